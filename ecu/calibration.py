@@ -1,0 +1,75 @@
+"""The firmware's calibration: its own copy of the plant model and the tuning of observer and controller.
+
+In a car the ECU is flashed with a model of the vehicle it expects; these values default to the paper's
+tables A1 and A2, and a user may set them wrong on purpose to test a mis-calibrated ECU against the plant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class ModelCalibration:
+    """The firmware's model of tyre and vehicle (defaults: tables A1 and A2; g and kb as in README)."""
+
+    vs: float = 6.57  #: Stribeck velocity [m/s]
+    sigma0: float = 181.54  #: bristle stiffness [1/m]
+    sigma1: float = 0.70  #: bristle damping [s/m]
+    sigma2: float = 0.0018  #: viscous relative damping [s/m]
+    mu_c: float = 0.8  #: normalised Coulomb friction [-]
+    mu_s: float = 1.55  #: normalised static friction [-]
+    alpha: float = 0.5  #: Stribeck exponent [-]
+    r: float = 0.323  #: rolling radius [m]
+    J: float = 2.603  #: wheel inertia [kg m^2]
+    m: float = 1701.0  #: vehicle mass [kg]
+    sigma_v: float = 0.005  #: rolling resistance [s/m]
+    sigma_w: float = 1.0  #: rotational viscous friction [N m s/rad]
+    g: float = 9.81  #: gravity [m/s^2]
+    kb: float = 0.85  #: brake gain [N m/Pa]
+
+    @property
+    def Fn(self) -> float:
+        """Normal load per wheel m g / 4 [N]."""
+        return self.m * self.g / 4.0
+
+    @property
+    def q(self) -> float:
+        """g + Fn r^2 / J (eq 12) [m/s^2]."""
+        return self.g + self.Fn * self.r**2 / self.J
+
+
+@dataclass(frozen=True)
+class ControllerCalibration:
+    """Sliding-mode controller, eq 30, with the sigmoid sigma / (|sigma| + delta) for sgn."""
+
+    m1: float = 10.0  #: linear reaching gain [1/s] (the paper: 5 with true states, 10 with the observer)
+    m2: float = 10.0  #: switching gain [m/s^2]
+    delta: float = 0.001  #: sigmoid width [m/s]
+    pb_max: float = 2.0e7  #: upper limit on the brake pressure [Pa]; never binds in the paper's runs
+
+
+@dataclass(frozen=True)
+class ObserverCalibration:
+    """Sliding-mode observer, eqs 35-49."""
+
+    k: float = 50.0  #: gain of the discontinuous injection nu = k sgn(e_y) [1/s ... units of f(x3) x1]
+    delta: float = 0.001  #: sigmoid width [rad/s]
+    gamma: float = -1.0  #: the scalar of eqs 40/41 [1/s]; -1 gives the published gains
+    tau_eq: float = 0.002  #: time constant of the low-pass filter that extracts nu_eq from nu [s]
+    tau_theta: float = 0.02  #: time constant of the filter on the theta estimate (section 4) [s]
+    theta_init: float = 2.5  #: road condition assumed before eq 49 can be evaluated [-]
+    theta_min: float = 0.5  #: eq 49's raw estimate is clipped to [theta_min, theta_max] [-]
+    theta_max: float = 6.0
+    z_guard: float = 1e-4  #: eq 49 is not evaluated while |x1_hat| is below this [m]
+    vr_guard: float = 0.05  #: ... or while |x3_hat| is below this [m/s]
+    max_substep: float = 1e-4  #: the observer integrates in substeps no longer than this [s]
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything the firmware is flashed with."""
+
+    model: ModelCalibration = field(default_factory=ModelCalibration)
+    observer: ObserverCalibration = field(default_factory=ObserverCalibration)
+    controller: ControllerCalibration = field(default_factory=ControllerCalibration)

@@ -1,0 +1,82 @@
+"""The firmware's model: Stribeck curve, the friction nonlinearity and the linear part of eq 32.
+
+x = [x1, x2, x3] = [z [m], v [m/s], r omega - v [m/s]]; u = Pb [Pa]; y = omega [rad/s].
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from ecu.calibration import ModelCalibration
+
+
+def stribeck(vr: float, c: ModelCalibration) -> float:
+    """Eq 7, h(vr) = mu_c + (mu_s - mu_c) exp(-|vr/vs|^alpha) [-] for vr [m/s]."""
+    return c.mu_c + (c.mu_s - c.mu_c) * math.exp(-((abs(vr) / c.vs) ** c.alpha))
+
+
+def fbar(x3: float, c: ModelCalibration) -> float:
+    """f(x3) of eq 8 without theta: sigma0 |x3| / h(x3) [1/s]; f = theta fbar."""
+    return c.sigma0 * abs(x3) / stribeck(x3, c)
+
+
+class LinearModel(NamedTuple):
+    """Eq 32-34: x' = A x + B u + D x1 f(x3), y = C x."""
+
+    A: np.ndarray  #: (3, 3)
+    B: np.ndarray  #: (3,)
+    C: np.ndarray  #: (3,)
+    D: np.ndarray  #: (3,)
+
+
+def linear_model(c: ModelCalibration) -> LinearModel:
+    """The matrices of eqs 33 and 34 (their minus signs restored from eqs 8, 10 and 12)."""
+    g, q, s12, J = c.g, c.q, c.sigma1 + c.sigma2, c.J
+    A = np.array(
+        [
+            [0.0, 0.0, 1.0],
+            [g * c.sigma0, -g * c.sigma_v, g * s12],
+            [-q * c.sigma0, g * c.sigma_v - c.sigma_w / J, -q * s12 - c.sigma_w / J],
+        ]
+    )
+    B = np.array([0.0, 0.0, -c.r * c.kb / J])
+    C = np.array([0.0, 1.0 / c.r, 1.0 / c.r])  # eq 34: y = (x2 + x3)/r = omega
+    D = np.array([-1.0, -g * c.sigma1, q * c.sigma1])
+    return LinearModel(A, B, C, D)
+
+
+def observer_gain(c: ModelCalibration, gamma: float) -> np.ndarray:
+    """The linear injection gain Gl = col(g1, g2, g3) of eqs 40/41, for the negative scalar gamma.
+
+    Built in the coordinates (e1, e2, e_y) of eqs 37-39, where the disturbance enters through
+    Dbar = col(Dbar1, Dbar2); L = Dbar1 / Dbar2, Gbar = [A11 L + A12 - L gamma; A22 + A21 L - gamma],
+    then mapped back: g1 = gbar1, g2 = gbar2, g3 = r gbar3 - gbar2.
+    """
+    if not gamma < 0.0:
+        raise ValueError(f"the observer's gamma must be negative (eq 40), got {gamma}")
+    g, r, J, Fn, s12 = c.g, c.r, c.J, c.Fn, c.sigma1 + c.sigma2
+    A11 = np.array([[0.0, -1.0], [g * c.sigma0, -g * (c.sigma_v + s12)]])  # eq 37
+    A12 = np.array([r, g * s12 * r])
+    A21 = np.array([-Fn * r * c.sigma0 / J, Fn * r * s12 / J])
+    A22 = -Fn * r**2 * s12 / J - c.sigma_w / J
+    D1 = np.array([-1.0, -g * c.sigma1])  # eq 38
+    D2 = Fn * r * c.sigma1 / J
+    L = D1 / D2
+    top = A11 @ L + A12 - L * gamma
+    bottom = A22 + A21 @ L - gamma
+    return np.array([top[0], top[1], r * bottom - top[1]])
+
+
+def sliding_poles(c: ModelCalibration) -> np.ndarray:
+    """Eigenvalues of the observer's reduced-order sliding motion, eq 47: -sigma0/sigma1 and -sigma_v g."""
+    return np.array([-c.sigma0 / c.sigma1, -c.sigma_v * c.g])
+
+
+def state_derivative(x: tuple[float, float, float], u: float, theta: float, c: ModelCalibration) -> np.ndarray:
+    """The firmware's full nonlinear model, eq 32: x' = A x + B u + D x1 theta fbar(x3), for u = Pb [Pa]."""
+    A, B, _, D = linear_model(c)
+    x = np.asarray(x, dtype=float)
+    return A @ x + B * u + D * (x[0] * theta * fbar(x[2], c))
