@@ -9,3 +9,11 @@ class AbsimError(Exception):
 
 class ConfigError(AbsimError, ValueError):
     """A scenario, calibration, profile or command-line value is invalid; the message names it."""
+
+
+class DbcError(AbsimError):
+    """The DBC does not load, breaks the codec's declarations, or names no such message; the text says which."""
+
+
+class DecodeError(AbsimError, ValueError):
+    """A received frame cannot be decoded; raised only where the caller asked for it, never in the loop."""

@@ -47,6 +47,9 @@ class ControllerCalibration:
     m2: float = 10.0  #: switching gain [m/s^2]
     delta: float = 0.001  #: sigmoid width [m/s]
     pb_max: float = 2.0e7  #: upper limit on the brake pressure [Pa]; never binds in the paper's runs
+    #: how long each command is held, the ECU tick [s]. The reaching law is met over the tick (implicit
+    #: Euler, see ``controller``); 0 evaluates eq 30 in continuous time, as the paper does.
+    tick: float = 1e-3
 
 
 @dataclass(frozen=True)

@@ -80,3 +80,17 @@ def state_derivative(x: tuple[float, float, float], u: float, theta: float, c: M
     A, B, _, D = linear_model(c)
     x = np.asarray(x, dtype=float)
     return A @ x + B * u + D * (x[0] * theta * fbar(x[2], c))
+
+
+def implicit_sigmoid_root(a: float, gain: float, delta: float) -> float:
+    """The root e of e + gain e / (|e| + delta) = a, for gain >= 0 and delta > 0.
+
+    This is implicit Euler of a sigmoid injection (observer) or reaching law (controller): the left side
+    is strictly increasing in e, so the root is unique; on each side of 0 it solves a quadratic.
+    """
+    sign = 1.0 if a >= 0.0 else -1.0
+    a = abs(a)
+    beta = delta + gain - a
+    root = math.sqrt(beta * beta + 4.0 * a * delta)
+    e = 2.0 * a * delta / (beta + root) if beta > 0.0 else 0.5 * (root - beta)  # the stable form of each branch
+    return sign * e

@@ -5,7 +5,7 @@ the injection's slope at e_y = 0 is k/delta = 5e4, and through C D it gives the 
 pole near -2e7 1/s: forward Euler at 1 ms (or at any step a processor could afford) diverges within a few
 samples. Each substep here is backward (implicit) Euler of the whole observer, eq 35: the linear part is a
 3x3 solve, and the implicit injection reduces to one scalar equation e + b nu(e) = a whose root has a closed
-form. Implicit Euler is L-stable, so the step is chosen for accuracy only: the step function splits any dt
+form (``model.implicit_sigmoid_root``). Implicit Euler is L-stable, so the step is chosen for accuracy only: the step function splits any dt
 into substeps of at most ``max_substep`` with the measurement interpolated linearly between samples, so
 the same function serves a 1 ms ECU tick and a 20 ms production wheel-speed rate.
 """
@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ecu.calibration import ModelCalibration, ObserverCalibration
-from ecu.model import fbar, linear_model, observer_gain
+from ecu.model import fbar, implicit_sigmoid_root, linear_model, observer_gain
 
 
 class ObserverState(NamedTuple):
@@ -79,16 +79,6 @@ def observer_init(design: ObserverDesign, x_hat0: tuple[float, float, float], y0
     return ObserverState(x, 0.0, th, th, float(y0))
 
 
-def _implicit_error(a: float, b: float, k: float, delta: float) -> float:
-    """The root e of e + b k e/(|e| + delta) = a (b > 0): implicit Euler of the sigmoid injection."""
-    s = 1.0 if a >= 0.0 else -1.0
-    a = abs(a)
-    beta = delta + b * k - a
-    root = math.sqrt(beta * beta + 4.0 * a * delta)
-    e = 2.0 * a * delta / (beta + root) if beta > 0.0 else 0.5 * (root - beta)
-    return s * e
-
-
 def observer_step(
     state: ObserverState, y: float, u: float, dt: float, design: ObserverDesign
 ) -> tuple[ObserverState, ObserverOutput]:
@@ -106,7 +96,7 @@ def observer_step(
     for i in range(1, n + 1):
         yi = state.y_prev + (y - state.y_prev) * (i / n)
         w = M @ x + MBh * u + MGh * yi
-        e = _implicit_error(yi - float(design.C @ w), b, cal.k, cal.delta)
+        e = implicit_sigmoid_root(yi - float(design.C @ w), b * cal.k, cal.delta)
         nu = cal.k * e / (abs(e) + cal.delta)  # nu = k sgn(e_y), sigmoid (section 4)
         x = w + MDh * nu  # eq 35, implicit Euler
         nu_eq += a_eq * (nu - nu_eq)

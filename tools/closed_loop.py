@@ -27,7 +27,6 @@ LoopMode = Literal["full_state", "observer"]
 class LoopConfig:
     mode: LoopMode = "observer"
     t_end: float = 5.0  #: [s]
-    dt: float = 1e-3  #: ECU tick [s]
     v0: float = 30.0  #: initial speed [m/s]
     vr0: float = 0.0  #: initial relative velocity v - r omega [m/s]
     observer_x0: tuple[float, float, float] = (0.0, 30.1, -0.1)  #: (z, v, r omega - v) of the observer
@@ -69,10 +68,11 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
         raise ValueError(f"unknown loop mode {cfg.mode!r}")
     fw_state = fw.init(cfg.observer_x0, (x[1] + x[2]) / r) if fw else None
     mc, cc = cfg.calibration.model, cfg.calibration.controller
-    n_max = int(round(cfg.t_end / cfg.dt)) + 1
+    dt = cc.tick  # the ECU tick is part of the firmware's calibration
+    n_max = int(round(cfg.t_end / dt)) + 1
     rows = []
     for k in range(n_max):
-        t = k * cfg.dt
+        t = k * dt
         th = cfg.theta(t)
         omega = (x[1] + x[2]) / r
         if fw is None:
@@ -82,14 +82,14 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
             ctl = control((x[0], x[1], x[2]), th, tgt.s, ds_dt, mc, cc)
             pb, sig, s_hat, xh, thh, ey, nueq = ctl.pb, ctl.sigma, tgt.s, x[:3], th, 0.0, 0.0
         else:
-            fw_state, res = firmware_step(fw_state, omega, cfg.dt if k else 0.0, fw)
+            fw_state, res = firmware_step(fw_state, omega, dt if k else 0.0, fw)
             o = fw_state.observer
             pb, sig, s_hat, xh, thh = res.control.pb, res.control.sigma, res.s_hat, o.x_hat, o.theta_hat
             ey, nueq = res.observer.e_y, o.nu_eq
         rows.append((t, *x, th, omega, pb, sig, s_hat, *xh, thh, ey, nueq))
         if x[1] < cfg.v_stop or k == n_max - 1:
             break
-        x, _ = plant.advance(x, t, cfg.dt, pb, cfg.theta)
+        x, _ = plant.advance(x, t, dt, pb, cfg.theta)
     a = np.array(rows)
     return LoopResult(a[:, 0], a[:, 1:5], a[:, 5], a[:, 6], a[:, 7], a[:, 8], a[:, 9], a[:, 10:13], a[:, 13], a[:, 14], a[:, 15])
 

@@ -42,8 +42,8 @@ def stopping_distance(
 
 
 def best_constant_slip(theta: float, plant: PlantParams, **kw) -> tuple[float, float]:
-    """(slip, distance [m]) of the constant slip in [0.002, 0.8] that stops shortest."""
-    grid = np.geomspace(0.002, 0.8, 25)
+    """(slip, distance [m]) of the constant slip in [2e-4, 0.8] that stops shortest."""
+    grid = np.geomspace(2e-4, 0.8, 30)
     d = [stopping_distance(lambda v, s=s: s, theta, plant, **kw) for s in grid]
     i = int(np.argmin(d))
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]

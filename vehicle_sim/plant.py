@@ -24,10 +24,14 @@ from vehicle_sim.params import PlantParams
 N_STATES = 4
 
 
-def derivative(x: np.ndarray | list[float], pb: float, theta: float, p: PlantParams) -> list[float]:
+def derivative(
+    x: np.ndarray | list[float], pb: float, theta: float, p: PlantParams, locked: bool | None = None
+) -> list[float]:
     """dx/dt of the plant for brake pressure pb [Pa] and road condition theta [-].
 
-    Returns [z', v', x3', d'] in SI units.
+    Returns [z', v', x3', d'] in SI units. locked says whether the brake holds the wheel at omega = 0;
+    None decides it from the state. The integrator fixes it for a whole step, so that Newton's method
+    never sees the switch.
     """
     tp, vp = p.tyre, p.vehicle
     z, v, x3 = float(x[0]), float(x[1]), float(x[2])
@@ -41,7 +45,9 @@ def derivative(x: np.ndarray | list[float], pb: float, theta: float, p: PlantPar
     dv = vp.g * mu - vp.sigma_v * vp.g * v  # eq 10 (eq 5 with Fn = m g / 4)
     # r omega' from J omega' = -r Fx - sigma_w omega - kb Pb (eq 4 corrected, see module docstring)
     drw = -(vp.Fn * vp.r**2 / vp.J) * mu - (vp.sigma_w / vp.J) * (v + x3) - (vp.r * vp.kb / vp.J) * pb
-    if v + x3 <= 0.0 and drw < 0.0:
+    if locked is None:
+        locked = v + x3 <= 0.0 and drw < 0.0
+    if locked:
         drw = 0.0  # locked wheel: the brake holds it, never reverses it
     return [dz, dv, drw - dv, v]  # x3' = r omega' - v' (eq 12)
 
@@ -95,38 +101,34 @@ class Plant:
         return x, StepStats(n, iters)
 
     def _sdirk_step(self, x, t, h, pb, theta):
-        jac = self._jacobian(x, pb, theta(t + h))
-        lu = np.linalg.inv(np.eye(N_STATES) - h * _GAMMA * jac)
-        iters = 0
+        # The wheel is locked for the whole step if it stands and the brake out-torques the ground.
+        locked = x[1] + x[2] <= 1e-12 and _wheel_accel(x, pb, theta(t), self.params) <= 0.0
+        jac = self._jacobian(x, pb, theta(t + h), locked)
+        inv = np.linalg.inv(np.eye(N_STATES) - h * _GAMMA * jac)
         # stage 1 at t + gamma h
-        th1 = theta(t + _GAMMA * h)
-        y1, k = self._solve_stage(x, x, h, pb, th1, lu)
-        iters += k
+        y1, k1_iters = self._solve_stage(x, x, h, pb, theta(t + _GAMMA * h), inv, locked)
         k1 = (y1 - x) / (h * _GAMMA)
         # stage 2 at t + h; stiffly accurate, so the stage value is the new state
-        base = x + h * (1.0 - _GAMMA) * k1
-        y2, k = self._solve_stage(base, y1, h, pb, theta(t + h), lu)
-        iters += k
+        y2, k2_iters = self._solve_stage(x + h * (1.0 - _GAMMA) * k1, y1, h, pb, theta(t + h), inv, locked)
         if y2[1] + y2[2] < 0.0:
-            y2[2] = -y2[1]  # a locked wheel stays at omega = 0
-        return y2, iters
+            y2[2] = -y2[1]  # the wheel locked during the step: it stops at omega = 0
+        return y2, k1_iters + k2_iters
 
-    def _solve_stage(self, base, guess, h, pb, th, inv):
+    def _solve_stage(self, base, guess, h, pb, th, inv, locked):
         """Simplified Newton on Y = base + h gamma f(Y)."""
         y = np.array(guess, dtype=float)
-        p = self.params
         for it in range(1, 30):
-            res = y - base - h * _GAMMA * np.asarray(derivative(y, pb, th, p))
+            res = y - base - h * _GAMMA * np.asarray(derivative(y, pb, th, self.params, locked))
             dy = inv @ res
             y -= dy
             if np.all(np.abs(dy) <= _NEWTON_TOL):
                 return y, it
         raise FloatingPointError(f"plant integrator did not converge at state {y} (pb {pb} Pa, theta {th})")
 
-    def _jacobian(self, x, pb, th):
+    def _jacobian(self, x, pb, th, locked):
         """Forward-difference Jacobian; exactness only affects Newton's speed, never the result."""
         p = self.params
-        f0 = np.asarray(derivative(x, pb, th, p))
+        f0 = np.asarray(derivative(x, pb, th, p, locked))
         jac = np.zeros((N_STATES, N_STATES))
         for j in range(3):  # d' = v does not depend on d
             e = 1e-7 * max(1.0, abs(x[j])) if j else 1e-9
@@ -134,5 +136,11 @@ class Plant:
                 e = -e  # difference towards braking: |x3| has its kink at 0
             xp = np.array(x, dtype=float)
             xp[j] += e
-            jac[:, j] = (np.asarray(derivative(xp, pb, th, p)) - f0) / e
+            jac[:, j] = (np.asarray(derivative(xp, pb, th, p, locked)) - f0) / e
         return jac
+
+
+def _wheel_accel(x, pb: float, theta: float, p: PlantParams) -> float:
+    """r omega' [m/s^2] with the brake free to act: negative means the brake would reverse the wheel."""
+    d = derivative(x, pb, theta, p, locked=False)
+    return d[2] + d[1]

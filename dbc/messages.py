@@ -1,0 +1,105 @@
+"""Which message carries which protection: the one table the codec compiles, and the DBC's value tables as enums.
+
+The layout itself lives in ``absim.dbc`` (classic CAN, 8-byte frames, 11-bit ids, Intel signals):
+
+- 0x100 WheelSpeedFront, VEHICLE_SIM, 1 ms, E2E: Tick, WheelSpeedFL/FR (16 bit, 0.005 rad/s, 0..327.675).
+- 0x101 WheelSpeedRear, VEHICLE_SIM, 1 ms, E2E: Tick, WheelSpeedRL/RR, as the front.
+- 0x110 BrakeCommand, ECU, 1 ms, E2E: BrakeMode, Tick echo, BrakePressureCmd (32 bit, 0.01 Pa, 0..40 MPa).
+- 0x120 DriverBrakeDemand, VEHICLE_SIM, 10 ms, E2E: DriverPressure (as BrakePressureCmd).
+- 0x200 EcuStatus, ECU, 10 ms: v_hat, theta_hat, target slip s_hat, slip estimate, sigma.
+- 0x210 SimStatus, VEHICLE_SIM, 10 ms: BrakeSource, AppliedPressure.
+- 0x300 EcuDiagnostic, ECU, 100 ms: FaultFlags, rejected-frame counts by reason, timeouts.
+
+Four wheels at 16 bits would fill a whole frame, so the wheel speeds are split over two frames that carry
+the same tick, each with room for the E2E CRC (byte 0), alive counter (low nibble of byte 1) and 16-bit tick.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from types import MappingProxyType
+
+from dbc.errors import ConfigError
+
+#: Ticks on the wire are 16 bits: they wrap at 65536 (65.536 s of 1 ms ticks); compare ``tick % TICK_MODULUS``.
+TICK_MODULUS = 1 << 16
+
+
+@dataclass(frozen=True)
+class E2E:
+    """AUTOSAR E2E profile 2 protection of one message: CRC in byte 0, alive counter in the low nibble of byte 1."""
+
+    data_ids: tuple[int, ...]  #: the 16 Data IDs, one per alive-counter value; unique ones catch masquerade
+    crc: str = "Crc"  #: name of the CRC signal
+    counter: str = "AliveCounter"  #: name of the alive-counter signal
+
+    def __post_init__(self) -> None:
+        if len(self.data_ids) != 16 or not all(0 <= d <= 0xFF for d in self.data_ids):
+            raise ConfigError(f"E2E profile 2 needs 16 Data IDs of one byte each, got {self.data_ids}")
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """What the codec does for one message besides packing its signals."""
+
+    e2e: E2E | None = None  #: profile 2 protection, or None for telemetry that the loop does not use
+    tick: str | None = None  #: name of the lockstep tick signal, filled from ``encode(..., tick=)``
+    timeout_cycles: int = 5  #: stale after this many cycle times without an accepted frame
+
+    def __post_init__(self) -> None:
+        if self.timeout_cycles < 1:
+            raise ConfigError(f"timeout_cycles must be at least 1, got {self.timeout_cycles}")
+
+
+#: Every message of ``absim.dbc``; the codec refuses a DBC with more or fewer.
+MESSAGES: Mapping[str, MessageSpec] = MappingProxyType(
+    {
+        "WheelSpeedFront": MessageSpec(
+            E2E((0x9C, 0xD2, 0xC6, 0x57, 0x43, 0xD0, 0x27, 0x5E, 0xB8, 0xC2, 0xDE, 0x5F, 0x56, 0x05, 0x3C, 0xB4)),
+            tick="Tick",
+        ),
+        "WheelSpeedRear": MessageSpec(
+            E2E((0xAE, 0x4E, 0xE7, 0x99, 0x20, 0xF5, 0x0D, 0x69, 0x5C, 0xC0, 0x4D, 0xAF, 0x9B, 0x16, 0x2F, 0xEB)),
+            tick="Tick",
+        ),
+        "BrakeCommand": MessageSpec(
+            E2E((0x08, 0x34, 0x54, 0x01, 0x3D, 0xE5, 0xEE, 0xD4, 0x6B, 0x67, 0x36, 0xFE, 0x77, 0xA0, 0xB0, 0xBB)),
+            tick="Tick",
+        ),
+        "DriverBrakeDemand": MessageSpec(
+            E2E((0xAA, 0x60, 0x6A, 0x40, 0xB6, 0x0F, 0xE6, 0x93, 0xFB, 0xF4, 0x48, 0x61, 0x3B, 0x38, 0x89, 0xF9)),
+        ),
+        "EcuStatus": MessageSpec(),
+        "SimStatus": MessageSpec(),
+        "EcuDiagnostic": MessageSpec(),
+    }
+)
+
+
+class BrakeMode(IntEnum):
+    """``BrakeCommand.BrakeMode``: which pressure the simulator applies."""
+
+    PASS_THROUGH = 0  #: the driver's pressure; the ECU does not intervene
+    ABS_ACTIVE = 1  #: the ECU's BrakePressureCmd
+    FAULT = 2  #: the ECU has a fault: the driver's pressure, as a real ABS falls back to plain braking
+
+
+class BrakeSource(IntEnum):
+    """``SimStatus.BrakeSource``: where the applied pressure came from."""
+
+    ECU = 0
+    DRIVER_FALLBACK = 1
+
+
+class FaultFlag(IntFlag):
+    """``EcuDiagnostic.FaultFlags``: one bit per active fault."""
+
+    NONE = 0
+    WHEEL_SPEED_TIMEOUT = 1
+    DRIVER_DEMAND_TIMEOUT = 2
+    BAD_CRC = 4
+    COUNTER_ERROR = 8
+    WRONG_LENGTH = 16
+    OBSERVER_DIVERGED = 32
