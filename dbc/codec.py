@@ -9,8 +9,10 @@ As opendbc's CANPacker and CANParser do, the codec is built once from the DBC an
   and never returns a frame with an unknown id, a wrong length, a bad CRC, or an alive counter other
   than the previous one + 1 mod 16. The first frame of a message, and the first after it went stale, is
   accepted whatever its counter. Rejections never raise.
-* A message is valid once ``debounce`` consecutive frames were accepted, and stays valid until no frame
-  was accepted for ``timeout_cycles`` cycle times. Sporadic rejected frames are tolerated until then:
+* A message is valid from its first accepted frame (power-up) and stays valid until no frame was accepted
+  for ``timeout_cycles`` cycle times; after such a timeout it is valid again once ``debounce``
+  consecutive frames were accepted (recovery is debounced, start-up is not: a node that has never heard
+  a message has no stale value to distrust, and the lockstep start must not lose its first ticks). Sporadic rejected frames are tolerated until then:
   they are never used, and a sender whose every frame is rejected (stuck counter, corruption) times out.
 
 Setup mistakes raise: DbcError for a DBC that does not load or does not match the declarations and for
@@ -97,6 +99,7 @@ class _Slot:
     rx_counter: int | None = None
     streak: int = 0  #: consecutive accepted frames
     valid: bool = False
+    recovering: bool = False  #: timed out at least once: validity needs ``debounce`` frames
     accepted: int = 0
     crc_errors: int = 0
     counter_errors: int = 0
@@ -120,7 +123,7 @@ class Codec:
     ) -> None:
         """Compile ``db`` against ``dbc.messages.MESSAGES``.
 
-        debounce: consecutive accepted frames that make a message valid, at start and after a timeout.
+        debounce: consecutive accepted frames that make a message valid again after a timeout.
         timeout_cycles: per-message overrides of the declared timeout, in cycle times.
         raise_unknown: raise DecodeError for a frame id the DBC does not define instead of counting it
         (for replaying a log, where it means the wrong DBC); every other rejection only counts.
@@ -243,9 +246,30 @@ class Codec:
         slot.last_ns = t_ns
         slot.accepted += 1
         slot.streak += 1
-        if slot.streak >= self._debounce:
+        if slot.streak >= (self._debounce if slot.recovering else 1):
             slot.valid = True
         return Decoded(slot.message.name, values, tick, t_ns)
+
+    def quantize(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
+        """The values a receiver decodes for ``signals`` of message ``name``: the DBC's scaling and rounding,
+        without touching counters or receive state (for reference runs that must match the bus bit for bit)."""
+        slot = self._slot(name)
+        values = {sig.name: max(0, sig.minimum or 0) for sig in slot.message.signals}  # fillers for the rest
+        values.update(signals)
+        decoded = slot.message.decode(slot.message.encode(values, strict=False), decode_choices=False)
+        return {k: float(v) for k, v in decoded.items() if k in signals}
+
+    def peek_tick(self, msg: can.Message) -> int | None:
+        """The raw lockstep tick a frame carries, unchecked (None for a frame without one). A lockstep node
+        reads it to know the time of a batch before it decodes the batch at that time."""
+        slot = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
+        if slot is None or slot.spec.tick is None or len(msg.data) != slot.message.length:
+            return None
+        return int(slot.message.decode(bytes(msg.data), decode_choices=False)[slot.spec.tick])
+
+    def ids_sent_by(self, node: str) -> frozenset[int]:
+        """Frame ids of the messages whose DBC sender is ``node`` (a node drops their echoes)."""
+        return frozenset(m.frame_id for m in self._db.messages if node in m.senders)
 
     def is_valid(self, name: str, t_ns: int) -> bool:
         """Whether message ``name`` is debounced and fresh at ``t_ns`` [ns]."""
@@ -288,6 +312,7 @@ class Codec:
         slot.rx_counter = None
         slot.streak = 0
         slot.valid = False
+        slot.recovering = True
         slot.timeouts += 1
         return True
 

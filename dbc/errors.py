@@ -17,3 +17,11 @@ class DbcError(AbsimError):
 
 class DecodeError(AbsimError, ValueError):
     """A received frame cannot be decoded; raised only where the caller asked for it, never in the loop."""
+
+
+class BusError(AbsimError, ConnectionError):
+    """The CAN bus cannot be opened or was lost; the text names the bus."""
+
+
+class NodeError(AbsimError, RuntimeError):
+    """A node of a run failed: a child process died, never became ready, or a lockstep answer never came."""

@@ -27,6 +27,17 @@ from dbc.errors import ConfigError
 TICK_MODULUS = 1 << 16
 
 
+def unwrap_tick(last: int, tick16: int) -> int:
+    """The tick on the wire (modulo TICK_MODULUS) as a count that keeps growing, given the last unwrapped
+    tick (-1 before the first)."""
+    if last < 0:
+        return tick16
+    t = last - last % TICK_MODULUS + tick16
+    if t < last - TICK_MODULUS // 2:
+        t += TICK_MODULUS
+    return t
+
+
 @dataclass(frozen=True)
 class E2E:
     """AUTOSAR E2E profile 2 protection of one message: CRC in byte 0, alive counter in the low nibble of byte 1."""

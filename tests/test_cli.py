@@ -4,7 +4,7 @@ import subprocess
 
 import pytest
 
-from tools.cli import SUBCOMMANDS, build_parser
+from tools.cli import build_parser
 
 
 def test_top_level_help(absim):
@@ -18,8 +18,8 @@ def test_each_subcommand_has_help(command, absim):
     assert res.returncode == 0 and res.stdout.startswith("usage: absim " + command)
 
 
-def test_every_module_is_registered():
-    assert len(build_parser()._subparsers._group_actions[0].choices) == len(SUBCOMMANDS)
+def test_the_subcommands():
+    assert set(build_parser()._subparsers._group_actions[0].choices) == {"run", "sim", "ecu", "paper", "slip-table"}
 
 
 def test_debug_shows_the_traceback(tmp_path, absim):

@@ -354,12 +354,18 @@ def test_garbage_never_raises():
 
 
 @pytest.mark.parametrize("debounce", [1, 2, 3])
-def test_valid_after_debounce_good_frames(debounce):
+def test_valid_from_the_first_frame_and_after_a_timeout_after_debounce_frames(debounce):
     rx = Codec.from_file(debounce=debounce)
+    assert not rx.is_valid(FRONT, 0)
     valid = []
     for i, f in enumerate(front_frames(5)):
         rx.decode(f, i * MS)
         valid.append(rx.is_valid(FRONT, i * MS))
+    assert valid == [True] * 5, "power-up: no stale value to distrust"
+    valid = []
+    for i, f in enumerate(front_frames(5)):
+        rx.decode(f, (100 + i) * MS)  # after a 96 ms silence
+        valid.append(rx.is_valid(FRONT, (100 + i) * MS))
     assert valid == [i + 1 >= debounce for i in range(5)]
 
 

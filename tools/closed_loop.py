@@ -12,13 +12,16 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from dbc.codec import Codec
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control
 from ecu.firmware import Firmware, firmware_step
 from ecu.model import state_derivative
+from ecu.supervisor import SupervisorLimits, supervise
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant, initial_state
-from vehicle_sim.road import ThetaProfile
+from vehicle_sim.app import PERIODIC_EVERY
+from vehicle_sim.road import PressureProfile, ThetaProfile
 
 LoopMode = Literal["full_state", "observer"]
 
@@ -29,12 +32,20 @@ class LoopConfig:
     t_end: float = 5.0  #: [s]
     v0: float = 30.0  #: initial speed [m/s]
     vr0: float = 0.0  #: initial relative velocity v - r omega [m/s]
-    observer_x0: tuple[float, float, float] = (0.0, 30.1, -0.1)  #: (z, v, r omega - v) of the observer
+    #: (z, v, r omega - v) the observer starts from; None starts it as the ECU does, from the first
+    #: wheel speed: (0, r omega, 0)
+    observer_x0: tuple[float, float, float] | None = (0.0, 30.1, -0.1)
     v_stop: float = 0.5  #: the run ends when the vehicle is slower than this [m/s]
     theta: ThetaProfile = ThetaProfile.constant(1.0)
     plant: PlantParams = PlantParams()
     calibration: Calibration = field(default_factory=Calibration)
     plant_max_step: float = 2.5e-4  #: [s]
+    #: the driver's demand; with one, the loop runs the ECU's supervisor (mode, command <= demand) as
+    #: ``ecu.app`` does, the demand sampled at its 10 ms cycle
+    driver: PressureProfile | None = None
+    limits: SupervisorLimits = SupervisorLimits()
+    #: quantize wheel speed, driver demand and brake command through the DBC, as the bus does
+    codec: Codec | None = None
 
 
 class LoopResult(NamedTuple):
@@ -66,7 +77,8 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
     fw = Firmware(cfg.calibration) if cfg.mode == "observer" else None
     if cfg.mode not in ("full_state", "observer"):
         raise ValueError(f"unknown loop mode {cfg.mode!r}")
-    fw_state = fw.init(cfg.observer_x0, (x[1] + x[2]) / r) if fw else None
+    fw_state = None
+    q = _Quantizer(cfg.codec)
     mc, cc = cfg.calibration.model, cfg.calibration.controller
     dt = cc.tick  # the ECU tick is part of the firmware's calibration
     n_max = int(round(cfg.t_end / dt)) + 1
@@ -74,7 +86,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
     for k in range(n_max):
         t = k * dt
         th = cfg.theta(t)
-        omega = (x[1] + x[2]) / r
+        omega = q("WheelSpeedFront", "WheelSpeedFL", (x[1] + x[2]) / r)
         if fw is None:
             tgt = fw_table(cfg)(x[1], th)
             dv = state_derivative(x[:3], 0.0, th, mc)[1]  # v' does not depend on Pb (eq 10)
@@ -82,16 +94,37 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
             ctl = control((x[0], x[1], x[2]), th, tgt.s, ds_dt, mc, cc)
             pb, sig, s_hat, xh, thh, ey, nueq = ctl.pb, ctl.sigma, tgt.s, x[:3], th, 0.0, 0.0
         else:
+            if fw_state is None:
+                x0 = cfg.observer_x0 if cfg.observer_x0 is not None else (0.0, omega * mc.r, 0.0)
+                fw_state = fw.init(x0, omega)
             fw_state, res = firmware_step(fw_state, omega, dt if k else 0.0, fw)
+            pb = res.control.pb
+            if cfg.driver is not None:
+                if k % PERIODIC_EVERY == 0:
+                    driver = q("DriverBrakeDemand", "DriverPressure", cfg.driver(t))
+                pb = supervise(True, True, driver, fw_state.observer.x_hat[1], pb, cfg.limits).pb
+                fw_state = fw_state._replace(pb=pb)
             o = fw_state.observer
-            pb, sig, s_hat, xh, thh = res.control.pb, res.control.sigma, res.s_hat, o.x_hat, o.theta_hat
+            sig, s_hat, xh, thh = res.control.sigma, res.s_hat, o.x_hat, o.theta_hat
             ey, nueq = res.observer.e_y, o.nu_eq
         rows.append((t, *x, th, omega, pb, sig, s_hat, *xh, thh, ey, nueq))
         if x[1] < cfg.v_stop or k == n_max - 1:
             break
-        x, _ = plant.advance(x, t, dt, pb, cfg.theta)
+        x, _ = plant.advance(x, t, dt, q("BrakeCommand", "BrakePressureCmd", pb), cfg.theta)
     a = np.array(rows)
     return LoopResult(a[:, 0], a[:, 1:5], a[:, 5], a[:, 6], a[:, 7], a[:, 8], a[:, 9], a[:, 10:13], a[:, 13], a[:, 14], a[:, 15])
+
+
+class _Quantizer:
+    """A value as the receiver decodes it from its frame, or unchanged without a codec."""
+
+    def __init__(self, codec: Codec | None) -> None:
+        self.codec = codec
+
+    def __call__(self, message: str, signal: str, value: float) -> float:
+        if self.codec is None:
+            return value
+        return self.codec.quantize(message, {signal: value})[signal]
 
 
 _TABLES: dict = {}

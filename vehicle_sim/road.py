@@ -1,6 +1,6 @@
-"""The road condition theta(t) as piecewise-linear knots: constant roads, steps and ramps.
+"""Time profiles as piecewise-linear knots: the road condition theta(t) and the driver's brake demand.
 
-theta = 1 is dry, 2.5 wet and 4 icy (section 2 of the paper).
+theta = 1 is dry, 2.5 wet and 4 icy (section 2 of the paper); constant roads, steps and ramps are all knots.
 """
 
 from __future__ import annotations
@@ -12,48 +12,53 @@ from dbc.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class ThetaProfile:
-    """theta(t) through knots (t_i, theta_i), held constant before the first and after the last.
+class Profile:
+    """y(t) through knots (t_i, y_i), held constant before the first and after the last.
 
-    A step is two knots close in time; exactly equal times make a jump (theta takes the later value).
+    A step is two knots close in time; exactly equal times make a jump (y takes the later value).
     """
 
     knots: tuple[tuple[float, float], ...]
+    quantity: str = "value"  #: what y is, for error messages
 
     def __post_init__(self) -> None:
         if not self.knots:
-            raise ConfigError("a theta profile needs at least one knot")
+            raise ConfigError(f"a {self.quantity} profile needs at least one knot")
         times = [t for t, _ in self.knots]
         if any(b < a for a, b in zip(times, times[1:])):
-            raise ConfigError(f"theta knots must be in time order: {self.knots}")
-        for t, th in self.knots:
-            if not th > 0.0:
-                raise ConfigError(f"theta must be positive, got {th} at t = {t} s")
+            raise ConfigError(f"{self.quantity} knots must be in time order: {self.knots}")
+        for t, y in self.knots:
+            self._check(t, y)
+
+    def _check(self, t: float, y: float) -> None:
+        if not y >= 0.0:
+            raise ConfigError(f"{self.quantity} must not be negative, got {y} at t = {t} s")
 
     @classmethod
-    def constant(cls, theta: float) -> "ThetaProfile":
-        return cls(((0.0, float(theta)),))
+    def constant(cls, y: float):
+        return cls(((0.0, float(y)),))
 
     @classmethod
-    def parse(cls, text: str) -> "ThetaProfile":
-        """Parse ``"t0:theta0,t1:theta1,..."`` (seconds:theta), e.g. ``"0:2.5,2:2.5,2.25:4"``."""
+    def parse(cls, text: str):
+        """Parse ``"t0:y0,t1:y1,..."`` (seconds:value), e.g. ``"0:2.5,2:2.5,2.25:4"``."""
+        quantity = cls.__dataclass_fields__["quantity"].default
         knots = []
         for item in text.split(","):
             item = item.strip()
             if not item:
                 continue
             try:
-                t, th = item.split(":")
-                knots.append((float(t), float(th)))
+                t, y = item.split(":")
+                knots.append((float(t), float(y)))
             except ValueError:
-                raise ConfigError(f"bad theta knot {item!r} in {text!r}: expected time:theta, e.g. 2.25:4") from None
+                raise ConfigError(f"bad {quantity} knot {item!r} in {text!r}: expected time:{quantity}, e.g. 2.25:4") from None
         return cls(tuple(knots))
 
     def _segment(self, t: float) -> int:
         return bisect.bisect_right([k[0] for k in self.knots], t)
 
     def __call__(self, t: float) -> float:
-        """theta at time t [s]."""
+        """y at time t [s]."""
         i = self._segment(t)
         if i == 0:
             return self.knots[0][1]
@@ -63,16 +68,30 @@ class ThetaProfile:
         return a + (b - a) * (t - t0) / (t1 - t0)
 
     def slope(self, t: float) -> float:
-        """d theta / dt at time t [1/s] (0 outside the knots and on flat segments)."""
+        """dy/dt at time t [s] (0 outside the knots and on flat segments)."""
         i = self._segment(t)
         if i == 0 or i == len(self.knots):
             return 0.0
         (t0, a), (t1, b) = self.knots[i - 1], self.knots[i]
         return (b - a) / (t1 - t0)
 
-    def breakpoints(self) -> list[float]:
-        """Knot times: the plant integrator steps onto them so a kink is never inside a step."""
-        return [t for t, _ in self.knots]
-
     def __str__(self) -> str:
         return ",".join(f"{t:g}:{th:g}" for t, th in self.knots)
+
+
+@dataclass(frozen=True)
+class ThetaProfile(Profile):
+    """The road condition theta(t) [-]: 1 dry, 2.5 wet, 4 icy."""
+
+    quantity: str = "theta"
+
+    def _check(self, t: float, y: float) -> None:
+        if not y > 0.0:
+            raise ConfigError(f"theta must be positive, got {y} at t = {t} s")
+
+
+@dataclass(frozen=True)
+class PressureProfile(Profile):
+    """The driver's brake demand [Pa] (the model's pressure unit) over time."""
+
+    quantity: str = "pressure"

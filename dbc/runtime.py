@@ -1,0 +1,156 @@
+"""What every node process needs besides its maths: a deadline ticker, a crash-safe trace, clean stops.
+
+Only node modules (``ecu.node``, ``vehicle_sim.node``, ``tools.canlog``) use this; the maths never does.
+"""
+
+from __future__ import annotations
+
+import csv
+import ctypes
+import json
+import os
+import signal
+import time
+import zlib
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Ticker:
+    """A periodic clock with absolute deadlines (python-can's periodic tasks do the same), so lateness never
+    accumulates: tick k is due at start + k period, whatever happened before. Times are integer ns."""
+
+    def __init__(self, period_ns: int) -> None:
+        self.period_ns = period_ns
+        self.start_ns = time.perf_counter_ns()
+        self.k = 0
+        self.lateness_ns: list[int] = []
+
+    def wait(self) -> int:
+        """Sleep until tick k is due; return its lateness [ns] (how late it actually starts)."""
+        due = self.start_ns + self.k * self.period_ns
+        while (now := time.perf_counter_ns()) < due:
+            left = due - now
+            if left > 200_000:
+                time.sleep((left - 150_000) / 1e9)  # sleep coarsely, then spin the last 0.15 ms
+        late = now - due
+        self.lateness_ns.append(late)
+        self.k += 1
+        return late
+
+    def now_ns(self) -> int:
+        """Time since the ticker started [ns]."""
+        return time.perf_counter_ns() - self.start_ns
+
+
+class Lateness(NamedTuple):
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    deadline_misses: int  #: ticks that started a whole period or more late
+
+    @classmethod
+    def of(cls, lateness_ns: list[int], period_ns: int) -> "Lateness":
+        if not lateness_ns:
+            return cls(0.0, 0.0, 0.0, 0)
+        a = np.asarray(lateness_ns, dtype=float)
+        return cls(
+            float(np.percentile(a, 50) / 1e6),
+            float(np.percentile(a, 99) / 1e6),
+            float(a.max() / 1e6),
+            int(np.count_nonzero(a >= period_ns)),
+        )
+
+
+class Trace:
+    """A CSV time series, flushed every ``flush_every`` rows so a killed process leaves a readable file
+    (at most the last unflushed rows are lost)."""
+
+    def __init__(self, path: Path, columns: list[str], flush_every: int = 50) -> None:
+        self.path = path
+        self._f = open(path, "w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(columns)
+        self._f.flush()
+        self._n = 0
+        self._flush_every = flush_every
+
+    def row(self, values) -> None:
+        self._w.writerow(values)
+        self._n += 1
+        if self._n % self._flush_every == 0:
+            self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+
+def read_trace(path: Path) -> dict[str, np.ndarray]:
+    """A trace as columns of floats; a last line cut short by a crash is dropped."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    data = np.array(body, dtype=float) if body else np.zeros((0, len(header)))
+    return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def write_json(path: Path, doc: dict) -> None:
+    """Write JSON atomically: a reader sees the old file or the new one, never half of one."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def signal_ready(out: Path | None, node: str) -> None:
+    """Tell the supervising ``absim run`` that this node is on the bus (a file, so no pipe can block)."""
+    if out is not None:
+        (out / f".{node}.ready").write_text(str(os.getpid()))
+
+
+class Stop(Exception):
+    """Raised in the main thread by SIGTERM/SIGINT, so the node's ``finally`` blocks close its files."""
+
+
+def install_stop_handlers() -> None:
+    def _stop(signum, frame):
+        raise Stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+
+def die_with_parent() -> None:
+    """Linux: get SIGTERM when the parent dies, so even a SIGKILLed ``absim run`` leaves no orphan node."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class TxLog:
+    """What a node put on the bus: frames per id and a digest of (id, data) in order, so a test can check
+    that the CAN log holds every frame, in order, byte for byte."""
+
+    def __init__(self) -> None:
+        self.counts: dict[int, int] = {}
+        self._crc = 0
+
+    def add(self, msg) -> None:
+        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
+        self._crc = frame_digest(self._crc, msg.arbitration_id, msg.data)
+
+    def summary(self) -> dict:
+        return {"frames": sum(self.counts.values()), "per_id": {f"0x{k:03X}": v for k, v in sorted(self.counts.items())},
+                "digest": f"{self._crc:08x}"}
+
+
+def frame_digest(crc: int, frame_id: int, data: bytes) -> int:
+    """Running CRC-32 over frames: fold one frame's id and payload into ``crc``."""
+    return zlib.crc32(frame_id.to_bytes(4, "little") + bytes(data), crc)

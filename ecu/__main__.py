@@ -1,0 +1,5 @@
+import sys
+
+from ecu.node import main
+
+sys.exit(main())

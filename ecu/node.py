@@ -1,0 +1,131 @@
+"""The ECU process: ``absim ecu`` / ``python -m ecu``. Runs until stopped (SIGTERM or Ctrl-C).
+
+Lockstep (the default): the ECU computes on arrival. It collects the simulator's batch for a tick and,
+when WheelSpeedFront closes it, decodes the batch at that tick's time (tick x period), runs one tick and
+answers with the same tick; BrakeCommand is the last frame of its answer.
+
+Real-time: a tick every period of the wall clock with absolute deadlines; each tick takes the newest
+valid wheel speed. At the end it reports how late ticks started (p50, p99, max) and the deadline misses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import threading
+from pathlib import Path
+
+from dbc.bus import add_bus_arguments, describe, drain, open_bus
+from dbc.codec import Codec
+from dbc.config import load_scenario
+from dbc.errors import AbsimError
+from dbc.messages import unwrap_tick
+from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from ecu.app import EcuApp, EcuTick
+from ecu.config import ecu_config
+from ecu.firmware import Firmware
+
+NODE = "ECU"
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
+    add_bus_arguments(ap)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The process: signals, the scenario's calibration, the bus, then ``serve`` until stopped."""
+    install_stop_handlers()
+    die_with_parent()
+    doc, origin = load_scenario(args.scenario)
+    cal, limits = ecu_config(doc, origin)
+    app = EcuApp(Firmware(cal), Codec.from_file(), limits)
+    with open_bus(args) as bus:
+        serve(app, bus, args.out, args.mode, describe(args))
+    return 0
+
+
+def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None) -> dict:
+    """Run the ECU on ``bus`` until SIGTERM/SIGINT (``Stop``) or ``stop`` is set; write ecu_trace.csv and
+    ecu.json into ``out``."""
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    trace = Trace(out / "ecu_trace.csv", [*EcuTick._fields, "late_ms"]) if out else None
+    tx = TxLog()
+    period = round(app.tick_s * 1e9)
+    stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
+    running = (lambda: True) if stop is None else (lambda: not stop.is_set())
+    ticker = None
+    signal_ready(out, "ecu")
+    try:
+        if mode == "lockstep":
+            _lockstep(app, bus, trace, tx, period, running)
+        else:
+            ticker = Ticker(period)
+            _realtime(app, bus, trace, tx, ticker, running)
+    except Stop as e:
+        stats["end"] = f"stopped by {e}"
+    finally:
+        if trace:
+            trace.close()
+        if ticker is not None:
+            stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
+        stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
+        if app.last is not None:
+            stats["last"] = app.last._asdict()
+        if out:
+            write_json(out / "ecu.json", stats)
+    return stats
+
+
+def _answer(app: EcuApp, bus, trace, tx: TxLog, t_ns: int, late_ms: float = 0.0) -> None:
+    for f in app.step(t_ns):
+        bus.send(f)
+        tx.add(f)
+    if trace:
+        trace.row([*app.last, late_ms])
+
+
+def _lockstep(app: EcuApp, bus, trace, tx: TxLog, period: int, running) -> None:
+    own = app.codec.ids_sent_by(NODE)
+    front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
+    batch = []
+    last_tick = -1  # unwrapped
+    while running():
+        msg = bus.recv(0.1)
+        if msg is None or msg.arbitration_id in own:
+            continue
+        batch.append(msg)
+        tick16 = app.codec.peek_tick(msg) if msg.arbitration_id == front else None
+        if tick16 is None:
+            continue
+        last_tick = unwrap_tick(last_tick, tick16)
+        t_ns = last_tick * period
+        for m in batch:
+            app.receive(m, t_ns)
+        batch.clear()
+        _answer(app, bus, trace, tx, t_ns)
+
+
+def _realtime(app: EcuApp, bus, trace, tx: TxLog, ticker: Ticker, running) -> None:
+    own = app.codec.ids_sent_by(NODE)
+    while running():
+        late = ticker.wait()
+        t_ns = ticker.now_ns()
+        for msg in drain(bus, own):
+            app.receive(msg, t_ns)
+        _answer(app, bus, trace, tx, t_ns, late / 1e6)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m ecu", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except AbsimError as e:
+        print(f"ecu: error: {e}", file=sys.stderr)
+        return 1

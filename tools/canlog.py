@@ -1,0 +1,104 @@
+"""The logger node: every frame on the bus into a standard CAN log (python-can's ``can.Logger``).
+
+The format follows the file's suffix: candump ``.log`` (absolute timestamps, the default), ``.asc``, ``.blf``
+and the others python-can writes. The file is flushed every 50 ms, so a crash of any process (this one
+included) leaves a log that python-can reads back, short of at most the last 50 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+
+from dbc.bus import add_bus_arguments, open_bus
+from dbc.errors import AbsimError
+from dbc.runtime import Stop, die_with_parent, install_stop_handlers, signal_ready, write_json
+
+FLUSH_EVERY_S = 0.05
+
+
+class FlushingLogger:
+    """``can.Logger`` that pushes buffered frames to the file on ``flush()``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.writer = can.Logger(str(path))
+        self.frames = 0
+
+    def __call__(self, msg: can.Message) -> None:
+        self.writer.on_message_received(msg)
+        self.frames += 1
+
+    def flush(self) -> None:
+        # BLF packs frames into compressed containers: write the open one out (python-can does this itself
+        # only when a container fills up or on stop)
+        if isinstance(self.writer, can.BLFWriter):
+            self.writer._flush()
+        self.writer.file.flush()
+
+    def stop(self) -> None:
+        self.writer.stop()
+
+
+def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event | None = None) -> None:
+    """Record until SIGTERM/SIGINT (``Stop``) or until ``stop`` is set, then take what is still queued."""
+    last_flush = time.monotonic()
+    while stop is None or not stop.is_set():
+        msg = bus.recv(FLUSH_EVERY_S)
+        if msg is not None:
+            logger(msg)
+        now = time.monotonic()
+        if now - last_flush >= FLUSH_EVERY_S:
+            logger.flush()
+            last_flush = now
+    drain_into(bus, logger)
+
+
+def drain_into(bus: can.BusABC, logger: FlushingLogger) -> None:
+    """Frames already queued on the bus are the run's last ones: take them too."""
+    while (msg := bus.recv(0.1)) is not None:
+        logger(msg)
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--log", type=Path, required=True, help="CAN log to write; the suffix picks the format")
+    ap.add_argument("--ready-dir", type=Path, default=None, help="folder for the ready signal (absim run)")
+    add_bus_arguments(ap)
+
+
+def run(args: argparse.Namespace) -> int:
+    install_stop_handlers()
+    die_with_parent()
+    logger = FlushingLogger(args.log)
+    try:
+        with open_bus(args) as bus:
+            signal_ready(args.ready_dir, "logger")
+            try:
+                log_bus(bus, logger)
+            except Stop:
+                drain_into(bus, logger)
+    finally:
+        logger.stop()
+        if args.ready_dir is not None:
+            write_json(args.ready_dir / "logger.json", {"frames": logger.frames, "log": str(args.log)})
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.canlog", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except AbsimError as e:
+        print(f"canlog: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""A run folder's summary.json and run.png, from the nodes' traces and reports and the CAN log."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import can
+import numpy as np
+
+from dbc.runtime import read_trace, write_json
+from tools import metrics
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def count_log(path: Path) -> int:
+    """Frames python-can reads back from a CAN log."""
+    if not path.exists():
+        return 0
+    with can.LogReader(str(path)) as reader:
+        return sum(1 for _ in reader)
+
+
+def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None) -> dict:
+    """Write out/summary.json from what the nodes left in ``out``; works on what a crash left too."""
+    sim, ecu = _json(out / "sim.json"), _json(out / "ecu.json")
+    st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
+    et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
+    rejected = 0
+    for node in (sim, ecu):
+        rx = node.get("rx", {})
+        rejected += sum(rx.get(k, 0) for k in ("crc", "counter", "length", "unknown_id"))
+    lateness = ecu.get("lateness")
+    # the ECU's figures while it held the brake: before and after, the driver has it
+    active = et["mode"] == 1 if et.get("mode", np.array([])).size else np.zeros(0, bool)
+    summary = {
+        "stop_distance_m": sim.get("distance_m"),
+        "stop_time_s": sim.get("t_end_s"),
+        "v_final": sim.get("v_final"),
+        "time_to_sliding_s": metrics.time_to_sliding(et["t"][active], et["sigma"][active]) if active.any() else None,
+        "theta_hat_final": float(et["theta_hat"][active][-1]) if active.any() else None,
+        "theta_final": float(st["theta"][-1]) if st.get("theta", np.array([])).size else None,
+        "ticks": sim.get("ticks"),
+        "ecu_ticks": ecu.get("ticks"),
+        "frames_logged": count_log(log),
+        "frames_rejected": rejected,
+        "deadline_misses": lateness["deadline_misses"] if lateness else 0,
+        "mode": mode,
+        "bus": bus,
+        "driver_fallback": bool(st.get("source", np.array([])).size and np.any(st["source"] == 1)),
+        "answers_missed": sim.get("answers_missed"),
+        "log": log.name,
+        **(extra or {}),
+    }
+    if lateness:
+        summary["tick_lateness_ms"] = {k: lateness[k] for k in ("p50_ms", "p99_ms", "max_ms")}
+    write_json(out / "summary.json", summary)
+    if st:
+        plot(out / "run.png", st, et)
+    return summary
+
+
+def plot(path: Path, st: dict, et: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    a = axs[0, 0]
+    a.plot(st["t"], st["v"], label="v")
+    a.plot(st["t"], st["v"] + st["x3"], label="r omega")
+    if et:
+        a.plot(et["t"], et["v_hat"], "--", label="v_hat (ECU)")
+    a.set(title="speeds (m/s)")
+    a.legend()
+    a = axs[0, 1]
+    a.plot(st["t"], st["slip"], label="slip")
+    if et:
+        a.plot(et["t"], et["s_hat"], "--", label="target s_hat")
+        a.plot(et["t"], et["slip_hat"], ":", label="slip estimate")
+    a.set(title="slip", ylim=(-0.05, 1.05))
+    a.legend()
+    a = axs[1, 0]
+    a.plot(st["t"], st["pb_applied"], label="applied")
+    a.plot(st["t"], st["driver_pb"], ":", label="driver demand")
+    a.set(title="brake pressure (Pa)", xlabel="time (s)")
+    a.legend()
+    a = axs[1, 1]
+    a.plot(st["t"], st["theta"], label="theta")
+    if et:
+        a.plot(et["t"], et["theta_hat"], "--", label="theta_hat (ECU)")
+    a.set(title="road condition", xlabel="time (s)")
+    a.legend()
+    for ax in axs.flat:
+        ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,236 @@
+"""``absim run``: a braking run end to end, each node a process of its own on a real CAN bus.
+
+With no bus flags the bus is a python-can-remote server bound to 127.0.0.1 on a free port with a virtual
+bus behind it (reliable and ordered, like a CAN segment; no root, no kernel CAN), which the run starts and
+stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i udp_multicast -c 239.74.163.2``, ...) the
+nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the logger as threads of one
+process on python-can's ``virtual`` bus, frames still packed and checked by the DBC codec.
+
+Teardown: when the simulator ends (the vehicle stopped, or the scenario's time is up) the ECU, the logger
+and the server are stopped in that order, each with SIGTERM, then SIGKILL after 5 s. Ctrl-C does the same.
+If the logger or the bus dies the run stops at once. If the ECU dies the run goes on, as a car does: the
+simulator falls back to the driver's pressure, and the summary and the exit status say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from dbc.bus import add_bus_arguments, bus_argv, bus_given, describe
+from dbc.codec import Codec
+from dbc.config import load_scenario
+from dbc.errors import NodeError
+from dbc.runtime import die_with_parent
+from ecu.app import EcuApp
+from ecu.config import ecu_config
+from ecu.firmware import Firmware
+from tools import report
+from vehicle_sim.app import SimApp
+from vehicle_sim.scenario import sim_scenario
+
+RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
+             ".sim.ready", ".ecu.ready", ".logger.ready")
+READY_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 5.0
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    ap = sub.add_parser(
+        "run",
+        help="a braking run end to end: bus, logger, simulator and ECU as separate processes",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("scenario", nargs="?", type=Path, default=None, metavar="SCENARIO",
+                    help="scenario file (TOML); default: the built-in scenario (the paper's observer run)")
+    ap.add_argument("--out", type=Path, default=Path("runs/default"), help="run folder (default: runs/default)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
+    ap.add_argument("--in-process", action="store_true", help="all nodes in this process on python-can's virtual bus")
+    ap.add_argument("--log", default="can.log", metavar="NAME",
+                    help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
+    add_bus_arguments(ap)
+    ap.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    # validate the whole scenario before anything starts
+    doc, origin = load_scenario(args.scenario)
+    sim_scenario(doc, origin)
+    ecu_config(doc, origin)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (*RUN_FILES, args.log):
+        (out / name).unlink(missing_ok=True)
+    log = out / args.log
+    if args.in_process:
+        extra = run_in_process(doc, origin, out, log, args.mode)
+        bus = "virtual (in-process)"
+    else:
+        extra, bus = run_processes(args, out, log)
+    summary = report.summarize(out, log, args.mode, bus, extra)
+    print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
+          f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
+          f"{summary['frames_rejected']} rejected; summary.json, run.png")
+    if extra.get("ecu_exit") is not None:
+        print(f"absim run: the ECU died ({extra['ecu_exit']}) at {extra.get('ecu_died_at_s', 0):.2f} s; "
+              "the simulator fell back to the driver's pressure", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> dict:
+    from ecu import node as ecu_node
+    from tools.canlog import FlushingLogger, log_bus
+    from vehicle_sim import node as sim_node
+
+    cal, limits = ecu_config(doc, origin)
+    channel = f"absim-{uuid.uuid4().hex[:8]}"
+    stop = threading.Event()
+    logger = FlushingLogger(log)
+    with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus, \
+            can.Bus(interface="virtual", channel=channel) as log_bus_:
+        threads = [
+            threading.Thread(target=log_bus, args=(log_bus_, logger, stop), name="logger"),
+            threading.Thread(target=ecu_node.serve, args=(EcuApp(Firmware(cal), Codec.from_file(), limits), ecu_bus, out, mode,
+                                                          "virtual (in-process)", stop), name="ecu"),
+        ]
+        for t in threads:
+            t.start()
+        try:
+            sim_node.serve(SimApp(sim_scenario(doc, origin), Codec.from_file()), sim_bus, out, mode, 2.0, "virtual (in-process)")
+        finally:
+            stop.set()
+            for t in threads:
+                t.join()
+            logger.stop()
+    return {}
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    out: Path
+
+    def tail(self, n: int = 5) -> str:
+        try:
+            return " | ".join(self.out.read_text().strip().splitlines()[-n:])
+        except OSError:
+            return ""
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _spawn(name: str, argv: list[str], out: Path) -> Child:
+    path = out / f"{name}.out"
+    with open(path, "w") as f:
+        # a session of its own: Ctrl-C reaches the run, which stops the nodes in order
+        proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, preexec_fn=die_with_parent)
+    return Child(name, proc, path)
+
+
+def _wait_ready(child: Child, out: Path) -> None:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not (out / f".{child.name}.ready").exists():
+        if child.proc.poll() is not None:
+            raise NodeError(f"{child.name} exited with {child.proc.returncode} before it was ready: {child.tail()}")
+        if time.monotonic() > deadline:
+            raise NodeError(f"{child.name} was not ready within {READY_TIMEOUT_S:.0f} s: {child.tail()}")
+        time.sleep(0.02)
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (the server binds it right after; a clash makes its start fail loudly)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_bus_server(out: Path) -> tuple[Child, list[str], str]:
+    """The default bus: python-can-remote on 127.0.0.1 with a virtual bus behind it."""
+    port = free_port()
+    child = _spawn("bus_server", [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "absim",
+                                  "-H", "127.0.0.1", "-p", str(port)], out)
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                break
+        except OSError:
+            if child.proc.poll() is not None or time.monotonic() > deadline:
+                child.stop()
+                raise NodeError(f"the bus server did not start on 127.0.0.1:{port}: {child.tail()}") from None
+            time.sleep(0.05)
+    url = f"ws://127.0.0.1:{port}/"
+    return child, ["-i", "remote", "-c", url], f"remote {url} (python-can-remote, virtual bus)"
+
+
+def run_processes(args: argparse.Namespace, out: Path, log: Path) -> tuple[dict, str]:
+    children: list[Child] = []
+    extra: dict = {}
+    py = sys.executable
+    scenario = ["--scenario", str(args.scenario)] if args.scenario else []
+    try:
+        if bus_given(args):
+            bus, bus_desc = bus_argv(args), describe(args)
+        else:
+            server, bus, bus_desc = start_bus_server(out)
+            children.append(server)
+        logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)
+        children.append(logger)
+        _wait_ready(logger, out)
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, "--mode", args.mode, "--out", str(out), *bus], out)
+        children.append(ecu)
+        _wait_ready(ecu, out)
+        sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, "--mode", args.mode, "--out", str(out), *bus], out)
+        children.append(sim)
+        _wait_ready(sim, out)
+        while sim.proc.poll() is None:
+            for c in children:
+                if c is not sim and c is not ecu and c.proc.poll() is not None:
+                    raise NodeError(f"{c.name} died (exit {c.proc.returncode}) during the run: {c.tail()}")
+            if ecu.proc.poll() is not None and "ecu_exit" not in extra:
+                extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
+                extra["ecu_died_at_s"] = _sim_time(out)
+            time.sleep(0.02)
+        if sim.proc.returncode != 0:
+            raise NodeError(f"the simulator failed (exit {sim.proc.returncode}): {sim.tail()}")
+        if ecu.proc.poll() is not None and "ecu_exit" not in extra:
+            extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
+    finally:
+        # ECU first, then the logger (it takes the frames still queued), the bus last
+        order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
+        for c in sorted(children, key=lambda c: order[c.name]):
+            c.stop()
+    return extra, bus_desc
+
+
+def _exit_text(rc: int) -> str:
+    return f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}"
+
+
+def _sim_time(out: Path) -> float | None:
+    """The simulated time the simulator's trace has reached [s]."""
+    try:
+        last = (out / "sim_trace.csv").read_text().strip().splitlines()[-1]
+        return float(last.split(",")[0])
+    except (OSError, IndexError, ValueError):
+        return None

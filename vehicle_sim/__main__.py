@@ -1,0 +1,5 @@
+import sys
+
+from vehicle_sim.node import main
+
+sys.exit(main())

@@ -1,0 +1,120 @@
+"""The simulator application: the plant between frames, the brake it applies, the frames it publishes.
+
+No clock and no bus: ``vehicle_sim.node`` runs it in lockstep or on the wall clock. The sim's batch for
+tick k ends with WheelSpeedFront, the frame the ECU answers, so lockstep order on the bus is fixed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import can
+
+from dbc.codec import Codec, Decoded
+from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
+from vehicle_sim.plant import Plant, initial_state
+from vehicle_sim.scenario import SimScenario
+
+PERIODIC_EVERY = 10  #: DriverBrakeDemand and SimStatus every 10 ticks (their 10 ms cycle)
+_WHEEL_MAX = 327.675  #: the DBC's wheel-speed range [rad/s]
+
+
+class SimTick(NamedTuple):
+    t: float  #: simulated time [s]
+    tick: int
+    z: float
+    v: float
+    x3: float
+    distance: float
+    omega: float
+    slip: float
+    theta: float
+    driver_pb: float  #: the driver's demand [Pa]
+    pb_applied: float  #: the pressure applied over this tick [Pa]
+    source: int  #: BrakeSource: ECU or DRIVER_FALLBACK
+    accel: float  #: vehicle acceleration [m/s^2]
+
+
+@dataclass
+class SimApp:
+    scenario: SimScenario
+    codec: Codec
+
+    def __post_init__(self) -> None:
+        sc = self.scenario
+        self.plant = Plant(sc.plant)
+        self.x = initial_state(sc.v0, sc.vr0)
+        self.k = 0
+        self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
+        self.source = BrakeSource.ECU
+        self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
+        self.last: SimTick | None = None
+
+    @property
+    def t(self) -> float:
+        return self.k * self.scenario.tick
+
+    def t_ns(self, k: int | None = None) -> int:
+        return round((self.k if k is None else k) * self.scenario.tick * 1e9)
+
+    @property
+    def omega(self) -> float:
+        return (self.x[1] + self.x[2]) / self.scenario.plant.vehicle.r
+
+    def done(self) -> bool:
+        return self.x[1] < self.scenario.v_stop or self.t >= self.scenario.t_max - 1e-12
+
+    def frames(self) -> list[can.Message]:
+        """The frames of tick k: periodic ones first, WheelSpeedFront last."""
+        out = []
+        w = min(max(self.omega, 0.0), _WHEEL_MAX)
+        if self.k % PERIODIC_EVERY == 0:
+            out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
+            pb = self.last.pb_applied if self.last is not None else 0.0
+            out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
+        # a quarter-car: one wheel's dynamics, reported for all four
+        out.append(self.codec.encode("WheelSpeedRear", {"WheelSpeedRL": w, "WheelSpeedRR": w}, tick=self.k))
+        out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": w, "WheelSpeedFR": w}, tick=self.k))
+        return out
+
+    def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
+        d = self.codec.decode(msg, t_ns)
+        if d is not None and d.name == "BrakeCommand":
+            self.command = d
+        return d
+
+    def answered(self) -> bool:
+        """Whether the ECU has answered tick k (lockstep)."""
+        return self.command is not None and self.command.tick == self.k % TICK_MODULUS
+
+    def advance(self) -> SimTick:
+        """Choose the pressure (the ECU's valid command, else the driver's) and integrate one tick."""
+        sc = self.scenario
+        t_ns = self.t_ns()
+        self.codec.check_timeouts(t_ns)
+        driver = sc.driver(self.t)
+        if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns):
+            source = BrakeSource.ECU
+            mode = BrakeMode(int(self.command.signals["BrakeMode"]))
+            pb = self.command.signals["BrakePressureCmd"] if mode == BrakeMode.ABS_ACTIVE else driver
+        else:
+            source, pb = BrakeSource.DRIVER_FALLBACK, driver
+        if source != self.source:
+            if source == BrakeSource.DRIVER_FALLBACK:
+                self.events.append((self.t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
+            else:
+                self.events.append((self.t, "INFO", "valid brake commands again: the ECU has the brake"))
+            self.source = source
+        x0 = self.x
+        self.x, _ = self.plant.advance(self.x, self.t, sc.tick, pb, sc.theta)
+        rec = SimTick(
+            self.t, self.k, *map(float, x0), self.omega_of(x0), float(-x0[2] / x0[1]) if x0[1] > 0 else 0.0,
+            sc.theta(self.t), driver, pb, int(source), float((self.x[1] - x0[1]) / sc.tick),
+        )
+        self.last = rec
+        self.k += 1
+        return rec
+
+    def omega_of(self, x) -> float:
+        return float((x[1] + x[2]) / self.scenario.plant.vehicle.r)

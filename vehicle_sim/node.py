@@ -1,0 +1,139 @@
+"""The simulator process: ``absim sim`` / ``python -m vehicle_sim``.
+
+Lockstep (the default): the simulator is the time master. It publishes tick k, waits for the ECU's
+BrakeCommand carrying tick k (up to --answer-timeout of wall time), then integrates one tick. Once an
+answer is missed it stops waiting, runs on with what it has (zero-order hold, then the driver's pressure
+after the codec's timeout) and waits again as soon as answers return.
+
+Real-time: the same exchange on the wall clock, one tick per period, never waiting for the ECU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from dbc.bus import add_bus_arguments, describe, drain, open_bus
+from dbc.codec import Codec
+from dbc.config import load_scenario
+from dbc.errors import AbsimError
+from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from vehicle_sim.app import SimApp, SimTick
+from vehicle_sim.scenario import sim_scenario
+
+NODE = "VEHICLE_SIM"
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML); default: the built-in scenario")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
+    ap.add_argument("--out", type=Path, default=None, help="folder for sim_trace.csv and sim.json")
+    ap.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
+                    help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
+    add_bus_arguments(ap)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The process: signals, the scenario, the bus, then ``serve``."""
+    install_stop_handlers()
+    die_with_parent()
+    doc, origin = load_scenario(args.scenario)
+    app = SimApp(sim_scenario(doc, origin), Codec.from_file())
+    with open_bus(args) as bus:
+        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args))
+    return 0
+
+
+def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float = 2.0, bus_desc: str = "") -> dict:
+    """Run the simulation on ``bus`` to its end; write sim_trace.csv and sim.json into ``out``."""
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    trace = Trace(out / "sim_trace.csv", list(SimTick._fields)) if out else None
+    tx = TxLog()
+    stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
+    reason = "end"
+    signal_ready(out, "sim")
+    try:
+        if mode == "lockstep":
+            stats["answers_missed"] = _lockstep(app, bus, trace, tx, answer_timeout)
+        else:
+            stats.update(_realtime(app, bus, trace, tx))
+    except Stop as e:
+        reason = f"stopped by {e}"
+    finally:
+        if trace:
+            trace.close()
+        summary = {
+            **stats,
+            "end": reason,
+            "ticks": app.k,
+            "t_end_s": app.t,
+            "v_final": float(app.x[1]),
+            "distance_m": float(app.x[3]),
+            "tx": tx.summary(),
+            "rx": dataclasses.asdict(app.codec.counts()),
+            "events": app.events,
+        }
+        if out:
+            write_json(out / "sim.json", summary)
+    return summary
+
+
+def _send(bus, frames, tx: TxLog) -> None:
+    for f in frames:
+        bus.send(f)
+        tx.add(f)
+
+
+def _lockstep(app: SimApp, bus, trace, tx: TxLog, answer_timeout: float) -> int:
+    own = app.codec.ids_sent_by(NODE)
+    missed, waiting = 0, True
+    while not app.done():
+        _send(bus, app.frames(), tx)
+        t_ns = app.t_ns()
+        deadline = time.monotonic() + (answer_timeout if waiting else 0.0)
+        while not app.answered():
+            msg = bus.recv(max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                break
+            if msg.arbitration_id not in own:
+                app.receive(msg, t_ns)
+        if app.answered():
+            waiting = True
+        else:
+            missed += 1
+            waiting = False  # run on without the ECU; wait again once it answers
+        rec = app.advance()
+        if trace:
+            trace.row(rec)
+    return missed
+
+
+def _realtime(app: SimApp, bus, trace, tx: TxLog) -> dict:
+    own = app.codec.ids_sent_by(NODE)
+    period = round(app.scenario.tick * 1e9)
+    ticker = Ticker(period)
+    ticker.wait()
+    while not app.done():
+        _send(bus, app.frames(), tx)
+        ticker.wait()
+        for msg in drain(bus, own):
+            app.receive(msg, app.t_ns())
+        rec = app.advance()
+        if trace:
+            trace.row(rec)
+    return {"lateness": Lateness.of(ticker.lateness_ns, period)._asdict()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m vehicle_sim", description=__doc__.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except AbsimError as e:
+        print(f"vehicle_sim: error: {e}", file=sys.stderr)
+        return 1

@@ -1,0 +1,75 @@
+"""The simulator's part of a scenario file: the vehicle, the road, the driver and the end condition.
+
+    [vehicle]  v0 = 30.0 (m/s), vr0 = 0.0 (m/s), variant = "lumped" | "average", kappa (1/m), any of
+               VehicleParams (r, J, m, kb, ...) and TyreParams (sigma0, mu_s, ...)
+    [road]     theta = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"   (time:theta knots)
+    [driver]   pressure = "0:5000"                       (time:Pa knots, the driver's brake demand)
+    [end]      t_max = 10.0 (s), v_stop = 0.5 (m/s)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from dbc.config import build, table, tick_of
+from dbc.errors import ConfigError
+from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
+from vehicle_sim.road import PressureProfile, ThetaProfile
+
+DEFAULT_THETA = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"
+
+
+@dataclass(frozen=True)
+class SimScenario:
+    v0: float = 30.0  #: initial speed [m/s]
+    vr0: float = 0.0  #: initial v - r omega [m/s]
+    plant: PlantParams = PlantParams()
+    theta: ThetaProfile = field(default_factory=lambda: ThetaProfile.parse(DEFAULT_THETA))
+    driver: PressureProfile = PressureProfile.constant(5000.0)  #: locks the wheels without ABS
+    t_max: float = 10.0  #: the run ends at this simulated time [s] ...
+    v_stop: float = 0.5  #: ... or when the vehicle is slower than this [m/s]
+    tick: float = 1e-3  #: simulation step between exchanges with the ECU [s]
+
+
+def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
+    """Build the simulator's scenario from a loaded scenario file (``dbc.config.load_scenario``)."""
+    veh = dict(table(doc, "vehicle", origin))
+    where = f"{origin} [vehicle]"
+    v0 = veh.pop("v0", 30.0)
+    vr0 = veh.pop("vr0", 0.0)
+    variant = veh.pop("variant", "lumped")
+    kappa = veh.pop("kappa", None)
+    tyre_keys = {f.name for f in fields(TyreParams)}
+    vehicle_keys = {f.name for f in fields(VehicleParams)}
+    unknown = set(veh) - tyre_keys - vehicle_keys
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {', '.join(sorted(unknown))}")
+    tyre = build(TyreParams, {k: v for k, v in veh.items() if k in tyre_keys}, where)
+    vehicle = build(VehicleParams, {k: v for k, v in veh.items() if k in vehicle_keys}, where)
+    plant = build(PlantParams, {"variant": variant, "kappa": kappa}, where, tyre=tyre, vehicle=vehicle)
+    road = table(doc, "road", origin)
+    driver = table(doc, "driver", origin)
+    end = table(doc, "end", origin)
+    for name, t, allowed in (("road", road, {"theta"}), ("driver", driver, {"pressure"}), ("end", end, {"t_max", "v_stop"})):
+        if extra := set(t) - allowed:
+            raise ConfigError(f"{origin} [{name}]: unknown key {', '.join(sorted(extra))}")
+    try:
+        theta = ThetaProfile.parse(str(road.get("theta", DEFAULT_THETA)))
+        pressure = PressureProfile.parse(str(driver.get("pressure", "0:5000")))
+    except ConfigError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    sc = build(
+        SimScenario,
+        {"v0": v0, "vr0": vr0, **{k: end[k] for k in ("t_max", "v_stop") if k in end}},
+        origin,
+        plant=plant,
+        theta=theta,
+        driver=pressure,
+        tick=tick_of(doc, origin),
+    )
+    if not sc.v0 > sc.v_stop:
+        raise ConfigError(f"{origin}: v0 ({sc.v0} m/s) must exceed [end] v_stop ({sc.v_stop} m/s)")
+    if not 0.0 <= sc.vr0 < sc.v0:
+        raise ConfigError(f"{origin}: [vehicle] vr0 must be in [0, v0), got {sc.vr0}")
+    return sc
