@@ -47,21 +47,26 @@ def build(cls: type[T], values: dict[str, Any], where: str, **fixed: Any) -> T:
     """``cls(**values, **fixed)`` for a dataclass; an unknown key or a value of the wrong type is a
     ConfigError naming ``where`` (file and table) and the key."""
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = set(values) - set(fields) - set(fixed)
+    unknown = set(values) - (set(fields) - set(fixed))  # a fixed field is set elsewhere, not in this table
     if unknown:
         raise ConfigError(f"{where}: unknown key {', '.join(sorted(unknown))} (known: {', '.join(sorted(set(fields) - set(fixed)))})")
     for key, value in values.items():
         default = getattr(cls, key, None)
         if isinstance(default, (int, float)) and not isinstance(default, bool):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
-            values = {**values, key: float(value) if isinstance(default, float) else value}
+            values = {**values, key: number(value, key, where) if isinstance(default, float) else value}
     try:
         return cls(**values, **fixed)
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{where}: {e}") from None
+
+
+def number(value: Any, key: str, where: str) -> float:
+    """``value`` as a float; ConfigError naming ``where`` and ``key`` if it is not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
+    return float(value)
 
 
 def tick_of(doc: dict[str, Any], origin: str) -> float:

@@ -23,7 +23,7 @@ class EcuTick(NamedTuple):
     """What one tick computed: the trace row and, where the node streams it, the telemetry."""
 
     t: float  #: ECU time [s]
-    sim_tick: int  #: the simulator tick the measurement came from (-1: none yet)
+    sim_tick: int  #: the simulator tick this tick answers (-1: none yet)
     omega: float  #: measured wheel speed [rad/s]
     z_hat: float
     v_hat: float
@@ -135,7 +135,7 @@ class EcuApp:
     def _record(self, t_ns, d, res, pb_control, pb_cmd, mode, faults) -> EcuTick:
         nan = float("nan")
         if self.state is None:
-            return EcuTick(t_ns / 1e9, -1, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, pb_cmd, int(mode), int(faults))
+            return EcuTick(t_ns / 1e9, self.answer_tick, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, pb_cmd, int(mode), int(faults))
         o = self.state.observer
         x = o.x_hat
         omega = d.signals["WheelSpeedFL"] if d is not None else (self.last.omega if self.last else nan)
@@ -145,7 +145,7 @@ class EcuApp:
             p = self.last
             e_y, nu, s_hat, slip_hat, sigma = (p.e_y, p.nu, p.s_hat, p.slip_hat, p.sigma) if p else (nan,) * 5
         return EcuTick(
-            t_ns / 1e9, self.sim_tick, omega, float(x[0]), float(x[1]), float(x[2]), float(o.theta_hat), float(o.theta_raw),
+            t_ns / 1e9, self.answer_tick, omega, float(x[0]), float(x[1]), float(x[2]), float(o.theta_hat), float(o.theta_raw),
             e_y, nu, float(o.nu_eq), s_hat, slip_hat, sigma, pb_control, pb_cmd, int(mode), int(faults),
         )
 

@@ -72,11 +72,17 @@ def _run(args: argparse.Namespace) -> int:
     for name in (*RUN_FILES, args.log):
         (out / name).unlink(missing_ok=True)
     log = out / args.log
-    if args.in_process:
-        extra = run_in_process(doc, origin, out, log, args.mode)
-        bus = "virtual (in-process)"
-    else:
-        extra, bus = run_processes(args, out, log)
+    extra: dict = {}
+    bus = "virtual (in-process)" if args.in_process else "starting"
+    try:
+        if args.in_process:
+            run_in_process(doc, origin, out, log, args.mode)
+        else:
+            bus = run_processes(args, out, log, extra)
+    except KeyboardInterrupt:
+        # the nodes are down and their files closed: summarize what the run got to
+        report.summarize(out, log, args.mode, bus, {**extra, "interrupted": True})
+        raise
     summary = report.summarize(out, log, args.mode, bus, extra)
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
@@ -88,7 +94,7 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> dict:
+def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
@@ -113,7 +119,6 @@ def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> d
             for t in threads:
                 t.join()
             logger.stop()
-    return {}
 
 
 @dataclass
@@ -183,9 +188,10 @@ def start_bus_server(out: Path) -> tuple[Child, list[str], str]:
     return child, ["-i", "remote", "-c", url], f"remote {url} (python-can-remote, virtual bus)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path) -> tuple[dict, str]:
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict) -> str:
+    """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description."""
     children: list[Child] = []
-    extra: dict = {}
+    bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
     try:
@@ -220,7 +226,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path) -> tuple[dict,
         order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
         for c in sorted(children, key=lambda c: order[c.name]):
             c.stop()
-    return extra, bus_desc
+    return bus_desc
 
 
 def _exit_text(rc: int) -> str:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from dbc.config import build, table, tick_of
+from dbc.config import build, number, table, tick_of
 from dbc.errors import ConfigError
 from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
@@ -36,8 +36,8 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
     """Build the simulator's scenario from a loaded scenario file (``dbc.config.load_scenario``)."""
     veh = dict(table(doc, "vehicle", origin))
     where = f"{origin} [vehicle]"
-    v0 = veh.pop("v0", 30.0)
-    vr0 = veh.pop("vr0", 0.0)
+    v0 = number(veh.pop("v0", 30.0), "v0", where)
+    vr0 = number(veh.pop("vr0", 0.0), "vr0", where)
     variant = veh.pop("variant", "lumped")
     kappa = veh.pop("kappa", None)
     tyre_keys = {f.name for f in fields(TyreParams)}
@@ -61,8 +61,10 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
         raise ConfigError(f"{origin}: {e}") from None
     sc = build(
         SimScenario,
-        {"v0": v0, "vr0": vr0, **{k: end[k] for k in ("t_max", "v_stop") if k in end}},
+        {k: number(end[k], k, f"{origin} [end]") for k in ("t_max", "v_stop") if k in end},
         origin,
+        v0=v0,
+        vr0=vr0,
         plant=plant,
         theta=theta,
         driver=pressure,

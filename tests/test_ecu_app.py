@@ -1,0 +1,114 @@
+"""The ECU application in simulated time: what it does with good, bad and missing frames."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from dbc.codec import Codec
+from dbc.messages import BrakeMode, FaultFlag
+from ecu.app import EcuApp
+from ecu.firmware import Firmware
+from ecu.supervisor import SupervisorLimits, supervise
+
+MS = 1_000_000
+FW = Firmware()
+
+
+class Bench:
+    """A simulator stand-in: frames from a codec of its own, decoded by the ECU at simulated times."""
+
+    def __init__(self) -> None:
+        self.tx = Codec.from_file()
+        self.ecu = EcuApp(FW, Codec.from_file())
+        self.answers: list[dict] = []
+        self.diags: list[dict] = []
+
+    def frames(self, k: int, omega: float = 90.0, driver: float = 5000.0) -> list[can.Message]:
+        out = []
+        if k % 10 == 0:
+            out.append(self.tx.encode("DriverBrakeDemand", {"DriverPressure": driver}))
+        out.append(self.tx.encode("WheelSpeedFront", {"WheelSpeedFL": omega, "WheelSpeedFR": omega}, tick=k))
+        return out
+
+    def tick(self, k: int, frames: list[can.Message] | None = None) -> dict:
+        for f in self.frames(k) if frames is None else frames:
+            self.ecu.receive(f, k * MS)
+        out = self.ecu.step(k * MS)
+        for m in out:
+            d = self.ecu.codec.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+            if m.arbitration_id == 0x300:
+                self.diags.append(d)
+        cmd = self.ecu.codec.db.decode_message(out[-1].arbitration_id, out[-1].data, decode_choices=False)
+        assert out[-1].arbitration_id == 0x110, "BrakeCommand closes every answer"
+        self.answers.append(cmd)
+        return cmd
+
+
+def test_modulates_from_the_first_tick_and_echoes_the_tick():
+    b = Bench()
+    for k in range(20):
+        cmd = b.tick(k)
+        assert cmd["Tick"] == k and cmd["BrakeMode"] == BrakeMode.ABS_ACTIVE
+    assert 0 < cmd["BrakePressureCmd"] <= 5000.0
+
+
+def test_a_bad_crc_is_rejected_counted_and_never_used():
+    b = Bench()
+    for k in range(10):
+        b.tick(k)
+    good = b.frames(10, omega=80.0)
+    bad = can.Message(arbitration_id=good[-1].arbitration_id, data=bytearray(good[-1].data), is_extended_id=False)
+    bad.data[4] ^= 0x40  # a flipped bit in the wheel speed
+    before = b.ecu.state.observer
+    b.tick(10, good[:-1] + [bad])
+    assert b.ecu.codec.counts().crc == 1
+    assert b.ecu.last.omega == pytest.approx(90.0, abs=0.01)  # the corrupt 80-ish value was never used
+    assert b.ecu.state.observer is before  # no observer step on a rejected measurement
+    assert b.ecu.last.faults & FaultFlag.BAD_CRC
+    b.tick(11)
+    assert not b.ecu.last.faults & FaultFlag.BAD_CRC  # reported for the tick it happened in ...
+    for k in range(12, 101):
+        b.tick(k)
+    assert b.diags[-1]["FaultFlags"] & FaultFlag.BAD_CRC and b.diags[-1]["RejectedCrc"] == 1  # ... and in the diagnostic
+
+
+def test_a_skipped_counter_is_rejected_and_counted():
+    b = Bench()
+    for k in range(10):
+        b.tick(k)
+    b.tx.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=10)  # lost on the way
+    b.tick(11)
+    assert b.ecu.codec.counts().counter == 1 and b.ecu.last.faults & FaultFlag.COUNTER_ERROR
+
+
+def test_wheel_speed_timeout_faults_and_recovers_after_the_debounce():
+    b = Bench()
+    for k in range(30):
+        b.tick(k)
+    for k in range(30, 40):  # wheel speed stops; the ECU keeps ticking on its own clock
+        b.tick(k, frames=[])
+    assert [a["BrakeMode"] for a in b.answers[30:40]] == [BrakeMode.ABS_ACTIVE] * 5 + [BrakeMode.FAULT] * 5
+    assert b.ecu.last.faults & FaultFlag.WHEEL_SPEED_TIMEOUT
+    assert b.answers[-1]["BrakePressureCmd"] == pytest.approx(5000.0)  # stops modulating: the driver's pressure
+    for k in range(40, 45):  # frames return: valid again on the third (debounce 3)
+        b.tick(k)
+    assert [a["BrakeMode"] for a in b.answers[40:45]] == [BrakeMode.FAULT] * 2 + [BrakeMode.ABS_ACTIVE] * 3
+    assert b.ecu.codec.counts().timeouts >= 1
+
+
+@pytest.mark.parametrize(
+    "wheel_ok,driver_ok,driver,v_hat,pb,mode,out",
+    [
+        (True, True, 5000.0, 20.0, 1800.0, BrakeMode.ABS_ACTIVE, 1800.0),
+        (True, True, 1000.0, 20.0, 1800.0, BrakeMode.ABS_ACTIVE, 1000.0),  # never more than the driver asks
+        (True, True, 10.0, 20.0, 1800.0, BrakeMode.PASS_THROUGH, 10.0),  # not braking
+        (True, True, 5000.0, 0.1, 1800.0, BrakeMode.PASS_THROUGH, 5000.0),  # nearly stopped
+        (False, True, 5000.0, 20.0, 1800.0, BrakeMode.FAULT, 5000.0),
+        (True, False, 5000.0, 20.0, 1800.0, BrakeMode.FAULT, 5000.0),
+    ],
+)
+def test_supervisor_table(wheel_ok, driver_ok, driver, v_hat, pb, mode, out):
+    d = supervise(wheel_ok, driver_ok, driver, v_hat, pb, SupervisorLimits())
+    assert d.mode == mode and d.pb == out
+    assert bool(d.faults) == (mode == BrakeMode.FAULT)

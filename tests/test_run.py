@@ -1,0 +1,195 @@
+"""``absim run`` end to end on the default bus: the same commands as the numerical core, tick for tick,
+every frame in the CAN log, determinism, and clean teardown."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dbc.config import load_scenario
+from dbc.messages import BrakeMode, BrakeSource
+from ecu.config import ecu_config
+from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, tx_of_log
+from tools.closed_loop import LoopConfig, run_loop
+from vehicle_sim.scenario import sim_scenario
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory, absim):
+    out = tmp_path_factory.mktemp("default-run")
+    res = absim_run(absim, out)
+    assert res.returncode == 0, res.stderr
+    return out, res
+
+
+def reference(scenario: Path | None):
+    """The in-process closed loop of the numerical core, with the DBC's quantization and the supervisor."""
+    doc, origin = load_scenario(scenario)
+    sc = sim_scenario(doc, origin)
+    cal, limits = ecu_config(doc, origin)
+    cfg = LoopConfig(mode="observer", t_end=sc.t_max, v0=sc.v0, vr0=sc.vr0, observer_x0=None, v_stop=sc.v_stop,
+                     theta=sc.theta, plant=sc.plant, calibration=cal, driver=sc.driver, limits=limits, codec=CODEC)
+    return run_loop(cfg)
+
+
+def brake_commands(log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rows = [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in log if m.arbitration_id == 0x110]
+    return (np.array([r["Tick"] for r in rows]), np.array([r["BrakePressureCmd"] for r in rows]),
+            np.array([r["BrakeMode"] for r in rows]))
+
+
+def test_same_brake_command_as_the_numerical_core_tick_for_tick(default_run):
+    out, _ = default_run
+    ticks, pb, mode = brake_commands(read_log(out / "can.log"))
+    np.testing.assert_array_equal(ticks, np.arange(len(ticks)))  # every tick answered once, in order
+    ref = reference(None)
+    expected = np.array([CODEC.quantize("BrakeCommand", {"BrakePressureCmd": p})["BrakePressureCmd"] for p in ref.pb])
+    n = len(ticks)
+    assert n > 4000 and len(expected) >= n
+    np.testing.assert_allclose(pb, expected[:n], atol=0.01)  # one LSB of the DBC
+    assert np.all(mode[:-10] == BrakeMode.ABS_ACTIVE)
+
+
+def test_every_frame_the_nodes_sent_is_in_the_log(default_run):
+    out, _ = default_run
+    log = read_log(out / "can.log")
+    sim, ecu = node_json(out, "sim"), node_json(out, "ecu")
+    assert tx_of_log(log, "VEHICLE_SIM") == sim["tx"]
+    assert tx_of_log(log, "ECU") == ecu["tx"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_logged"] == len(log) == sim["tx"]["frames"] + ecu["tx"]["frames"]
+    # candump with absolute timestamps: this run's wall-clock time, in order
+    t = np.array([m.timestamp for m in log])
+    assert abs(t[0] - time.time()) < 3600 and np.all(np.diff(t) >= 0)
+
+
+def test_summary_and_plot(default_run):
+    out, res = default_run
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("stop_distance_m", "stop_time_s", "v_final", "time_to_sliding_s", "theta_hat_final", "theta_final",
+                "ticks", "frames_logged", "frames_rejected", "deadline_misses", "mode", "bus"):
+        assert key in s and s[key] is not None, key
+    assert s["mode"] == "lockstep" and s["bus"].startswith("remote ws://127.0.0.1:")
+    assert s["v_final"] < 0.5 and 60 < s["stop_distance_m"] < 80
+    assert s["frames_rejected"] == 0 and s["deadline_misses"] == 0 and not s["driver_fallback"]
+    assert abs(s["theta_hat_final"] - s["theta_final"]) < 0.1
+    import matplotlib.image as mpimg
+
+    assert mpimg.imread(out / "run.png").std() > 0.01
+    assert "summary.json" in res.stdout
+
+
+def test_no_process_is_left_behind(default_run):
+    out, _ = default_run
+    assert len(pids(out)) == 3  # logger, ECU, simulator
+    assert not any(alive(p) for p in pids(out))
+
+
+def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, default_run):
+    """Two runs put the same frames, with the same payloads, in the same order on the bus: here a
+    second run in-process on python-can's virtual bus against the default-bus run."""
+    out, _ = default_run
+    res = absim_run(absim, tmp_path, "--in-process")
+    assert res.returncode == 0, res.stderr
+    a, b = read_log(out / "can.log"), read_log(tmp_path / "can.log")
+    assert [(m.arbitration_id, bytes(m.data)) for m in a] == [(m.arbitration_id, bytes(m.data)) for m in b]
+
+
+def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, absim):
+    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    trace = tmp_path / "sim_trace.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            lines = trace.read_text().strip().splitlines()
+            if len(lines) > 2 and float(lines[-1].split(",")[0]) >= 1.0:
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.02)
+    ecu_pid = int((tmp_path / ".ecu.ready").read_text())
+    import os
+
+    os.kill(ecu_pid, signal.SIGKILL)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 1
+    assert "the ECU died (killed by signal 9)" in err and "fell back to the driver's pressure" in err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["driver_fallback"] and s["ecu_exit"] == "killed by signal 9" and s["stop_time_s"] > 1.0
+    sim = node_json(tmp_path, "sim")
+    assert any(level == "WARN" and "falling back to the driver" in text for _, level, text in sim["events"])
+    log = read_log(tmp_path / "can.log")
+    status = [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in log if m.arbitration_id == 0x210]
+    sources = [r["BrakeSource"] for r in status]
+    assert sources[0] == BrakeSource.ECU and sources[-1] == BrakeSource.DRIVER_FALLBACK
+    applied = [r["AppliedPressure"] for r in status]
+    assert applied[-1] == pytest.approx(5000.0)  # the driver's demand
+    assert not any(alive(p) for p in pids(tmp_path))
+
+
+@pytest.mark.parametrize("victim", ["logger", "sim"])
+def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim):
+    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / ".sim.ready").exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.5)
+    import os
+
+    os.kill(int((tmp_path / f".{victim}.ready").read_text()), signal.SIGKILL)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert f"error: {victim}" in err or "simulator failed" in err
+    assert not any(alive(p) for p in pids(tmp_path))
+    # what was logged before the kill is readable
+    assert len(read_log(tmp_path / "can.log")) > 0
+
+
+def test_ctrl_c_tears_down_cleanly(tmp_path, absim):
+    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / ".sim.ready").exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert not any(alive(p) for p in pids(tmp_path))
+    log = read_log(tmp_path / "can.log")
+    ecu = node_json(tmp_path, "ecu")
+    assert tx_of_log(log, "ECU") == ecu["tx"]  # the ECU stopped cleanly: all it sent was logged
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] and s["frames_logged"] == len(log)
+
+
+def test_realtime_run_reports_tick_lateness(tmp_path, absim):
+    res = absim_run(absim, tmp_path, str(DATA / "short.toml"), "--mode", "realtime")
+    assert res.returncode == 0, res.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["mode"] == "realtime" and s["stop_time_s"] == pytest.approx(1.0)
+    lat = s["tick_lateness_ms"]
+    assert 0 <= lat["p50_ms"] <= lat["p99_ms"] <= lat["max_ms"]
+    assert isinstance(s["deadline_misses"], int) and s["deadline_misses"] >= 0
+    log = read_log(tmp_path / "can.log")
+    assert tx_of_log(log, "VEHICLE_SIM") == node_json(tmp_path, "sim")["tx"]
+    assert tx_of_log(log, "ECU") == node_json(tmp_path, "ecu")["tx"]
+    assert s["ecu_ticks"] >= s["ticks"]  # the ECU ticks on its own clock, from before the simulator starts
+
+
+def test_in_process_blf_log_reads_back(tmp_path, absim):
+    res = absim_run(absim, tmp_path, str(DATA / "short.toml"), "--in-process", "--log", "run.blf")
+    assert res.returncode == 0, res.stderr
+    log = read_log(tmp_path / "run.blf")
+    assert tx_of_log(log, "VEHICLE_SIM") == node_json(tmp_path, "sim")["tx"]
+    assert json.loads((tmp_path / "summary.json").read_text())["frames_logged"] == len(log) > 3000

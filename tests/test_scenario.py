@@ -1,0 +1,85 @@
+"""Scenario files: every shipped one loads; bad ones are refused with the file and key named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from dbc.config import load_scenario
+from dbc.errors import ConfigError
+from ecu.config import ecu_config
+from vehicle_sim.scenario import sim_scenario
+
+SHIPPED = sorted((Path(__file__).parents[1] / "tools" / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_scenarios_load(path):
+    doc, origin = load_scenario(path)
+    sc = sim_scenario(doc, origin)
+    cal, _ = ecu_config(doc, origin)
+    assert sc.v0 > sc.v_stop and cal.controller.tick == sc.tick
+
+
+def test_the_paper_scenario_is_the_default():
+    doc, origin = load_scenario(SHIPPED[[p.name for p in SHIPPED].index("paper.toml")])
+    assert sim_scenario(doc, origin) == sim_scenario({}, "default")
+    assert ecu_config(doc, origin) == ecu_config({}, "default")
+
+
+def test_values_reach_both_sides(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('tick = 0.002\n[vehicle]\nv0 = 20\nkb = 0.9\nvariant = "average"\n[ecu.model]\nkb = 1.1\n'
+                 '[ecu.observer]\nk = 60\n[driver]\npressure = "0:0,0.1:3000"\n')
+    doc, origin = load_scenario(p)
+    sc = sim_scenario(doc, origin)
+    cal, _ = ecu_config(doc, origin)
+    assert sc.v0 == 20.0 and sc.plant.vehicle.kb == 0.9 and sc.plant.variant == "average" and sc.tick == 0.002
+    assert cal.model.kb == 1.1 and cal.observer.k == 60.0 and cal.controller.tick == 0.002
+    assert sc.driver(0.05) == pytest.approx(1500.0)
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("tick = ", "not valid TOML"),
+        ("speed = 3", r"unknown key speed"),
+        ("[vehicle]\nvv0 = 3", r"\[vehicle\]: unknown key vv0"),
+        ("[vehicle]\nv0 = 'fast'", r"\[vehicle\]: v0 must be a number"),
+        ("[vehicle]\nvariant = 'distributed'", "unknown LuGre variant"),
+        ("[road]\ntheta = '0:1,x'", r"bad theta knot 'x'"),
+        ("[road]\nmu = 1", r"\[road\]: unknown key mu"),
+        ("[driver]\npressure = '0:-5'", "pressure must not be negative"),
+        ("[end]\nv_stop = 40", r"v0 \(30.0 m/s\) must exceed \[end\] v_stop"),
+        ("tick = 1.0", r"tick must be a number of seconds in \[0.0001, 0.1\]"),
+        ("[ecu.observer]\ngain = 3", r"\[ecu.observer\]: unknown key gain"),
+        ("[ecu.controller]\ntick = 0.002", r"\[ecu.controller\]: unknown key tick"),
+        ("[ecu]\nfirmware = 2", r"\[ecu\]: unknown key firmware"),
+        ("ecu = 3", r"\[ecu\] must be a table"),
+    ],
+)
+def test_bad_scenarios_name_the_file_and_key(tmp_path, text, match):
+    p = tmp_path / "bad.toml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError, match=match) as info:
+        doc, origin = load_scenario(p)
+        sim_scenario(doc, origin)
+        ecu_config(doc, origin)
+    assert str(p) in str(info.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match=f"cannot read scenario {tmp_path}/nope.toml"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_absim_run_refuses_a_bad_scenario_before_starting_anything(tmp_path, absim):
+    import subprocess
+
+    p = tmp_path / "bad.toml"
+    p.write_text("[vehicle]\nvv0 = 3\n")
+    res = subprocess.run([absim, "run", str(p), "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    assert res.returncode == 1
+    assert res.stderr.strip() == f"absim run: error: {p} [vehicle]: unknown key vv0"
+    assert not (tmp_path / "out").exists()

@@ -1,0 +1,38 @@
+"""The simulator application in simulated time: zero-order hold and the fallback to the driver."""
+
+from __future__ import annotations
+
+import pytest
+
+from dbc.codec import Codec
+from dbc.config import load_scenario
+from dbc.messages import BrakeMode, BrakeSource
+from vehicle_sim.app import SimApp
+from vehicle_sim.scenario import sim_scenario
+
+MS = 1_000_000
+
+
+def test_applies_the_command_holds_it_and_falls_back_when_it_stops():
+    doc, origin = load_scenario(None)
+    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file()), Codec.from_file()
+    names = []
+    for k in range(20):
+        names = [sim.codec.db.get_message_by_frame_id(f.arbitration_id).name for f in sim.frames()]
+        if k < 10:  # the ECU answers ticks 0..9, then dies
+            sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0}, tick=k), sim.t_ns())
+        rec = sim.advance()
+        if k < 15:
+            assert rec.source == BrakeSource.ECU and rec.pb_applied == pytest.approx(1500.0), k  # held for 5 ticks
+        else:
+            assert rec.source == BrakeSource.DRIVER_FALLBACK and rec.pb_applied == 5000.0, k
+    assert names[-1] == "WheelSpeedFront"  # the frame the ECU answers closes the batch
+    assert sim.events == [(pytest.approx(0.015), "WARN", "no valid brake command from the ECU: falling back to the driver's pressure")]
+
+
+def test_pass_through_applies_the_driver_pressure():
+    doc, origin = load_scenario(None)
+    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file()), Codec.from_file()
+    sim.frames()
+    sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0)
+    assert sim.advance().pb_applied == 5000.0
