@@ -118,7 +118,11 @@ class Stop(Exception):
 
 
 def install_stop_handlers() -> None:
+    """SIGTERM and SIGINT raise ``Stop`` once; a node already stopping ignores further SIGTERMs, so its
+    ``finally`` blocks always finish writing."""
+
     def _stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise Stop(signal.Signals(signum).name)
 
     signal.signal(signal.SIGTERM, _stop)
