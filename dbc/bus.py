@@ -12,6 +12,7 @@ from collections.abc import Iterable
 
 import can
 import can.cli
+import can.util
 
 from dbc.errors import BusError
 
@@ -24,8 +25,14 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def bus_given(ns: argparse.Namespace) -> bool:
-    """Whether the command line named a bus (python-can's flags leave absent ones out of the namespace)."""
-    return any(k in ns for k in ("interface", "channel", "bus_kwargs"))
+    """Whether a bus is chosen: any of python-can's flags (they leave absent ones out of the namespace), or
+    an interface in python-can's config file or CAN_INTERFACE environment."""
+    if any(k in ns for k in _BUS_KEYS):
+        return True
+    try:
+        return bool(can.util.load_config().get("interface"))
+    except can.CanError:  # python-can raises when nothing names an interface
+        return False
 
 
 def bus_argv(ns: argparse.Namespace) -> list[str]:

@@ -19,8 +19,10 @@ import numpy as np
 
 
 class Ticker:
-    """A periodic clock with absolute deadlines (python-can's periodic tasks do the same), so lateness never
-    accumulates: tick k is due at start + k period, whatever happened before. Times are integer ns."""
+    """A periodic clock with absolute deadlines (python-can's periodic tasks do the same): tick k is due at
+    start + k period whatever happened before, so jitter never accumulates into drift. A node whose work
+    takes longer than the period falls behind and catches up as fast as it can; its lateness then grows,
+    and ``Lateness`` counts every such tick as a deadline miss. Times are integer ns."""
 
     def __init__(self, period_ns: int) -> None:
         self.period_ns = period_ns

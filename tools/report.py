@@ -60,6 +60,9 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
     }
     if lateness:
         summary["tick_lateness_ms"] = {k: lateness[k] for k in ("p50_ms", "p99_ms", "max_ms")}
+    if sim_late := sim.get("lateness"):
+        summary["sim_tick_lateness_ms"] = {k: sim_late[k] for k in ("p50_ms", "p99_ms", "max_ms")}
+        summary["sim_deadline_misses"] = sim_late["deadline_misses"]
     write_json(out / "summary.json", summary)
     if st:
         plot(out / "run.png", st, et)

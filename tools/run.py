@@ -87,6 +87,9 @@ def _run(args: argparse.Namespace) -> int:
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png")
+    if summary.get("sim_deadline_misses"):
+        print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
+              "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)
     if extra.get("ecu_exit") is not None:
         print(f"absim run: the ECU died ({extra['ecu_exit']}) at {extra.get('ecu_died_at_s', 0):.2f} s; "
               "the simulator fell back to the driver's pressure", file=sys.stderr)

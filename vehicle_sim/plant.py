@@ -95,16 +95,21 @@ class Plant:
         h = dt / n
         x = np.array(x, dtype=float)
         iters = 0
+        newton = None  # (locked, iteration matrix), kept over the substeps of one interval
         for i in range(n):
-            x, k = self._sdirk_step(x, t + i * h, h, pb, theta)
+            x, k, newton = self._sdirk_step(x, t + i * h, h, pb, theta, newton)
             iters += k
         return x, StepStats(n, iters)
 
-    def _sdirk_step(self, x, t, h, pb, theta):
+    def _sdirk_step(self, x, t, h, pb, theta, newton):
         # The wheel is locked for the whole step if it stands and the brake out-torques the ground.
         locked = x[1] + x[2] <= 1e-12 and _wheel_accel(x, pb, theta(t), self.params) <= 0.0
-        jac = self._jacobian(x, pb, theta(t + h), locked)
-        inv = np.linalg.inv(np.eye(N_STATES) - h * _GAMMA * jac)
+        if newton is None or newton[0] != locked:
+            # simplified Newton: one Jacobian per control interval is enough (it only sets the speed of
+            # convergence, never the answer, which the tolerance on the update fixes)
+            jac = self._jacobian(x, pb, theta(t + h), locked)
+            newton = (locked, np.linalg.inv(np.eye(N_STATES) - h * _GAMMA * jac))
+        inv = newton[1]
         # stage 1 at t + gamma h
         y1, k1_iters = self._solve_stage(x, x, h, pb, theta(t + _GAMMA * h), inv, locked)
         k1 = (y1 - x) / (h * _GAMMA)
@@ -112,7 +117,7 @@ class Plant:
         y2, k2_iters = self._solve_stage(x + h * (1.0 - _GAMMA) * k1, y1, h, pb, theta(t + h), inv, locked)
         if y2[1] + y2[2] < 0.0:
             y2[2] = -y2[1]  # the wheel locked during the step: it stops at omega = 0
-        return y2, k1_iters + k2_iters
+        return y2, k1_iters + k2_iters, newton
 
     def _solve_stage(self, base, guess, h, pb, th, inv, locked):
         """Simplified Newton on Y = base + h gamma f(Y)."""
