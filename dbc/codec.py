@@ -143,6 +143,7 @@ class Codec:
         self._debounce = debounce
         self._raise_unknown = raise_unknown
         self._unknown = 0
+        self._totals = [0, 0, 0, 0, 0]  #: accepted, crc, counter, length, timeouts over all messages
         self._by_name = {m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name)) for m in db.messages}
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
         if len(self._by_id) != len(self._by_name):
@@ -223,12 +224,14 @@ class Codec:
         length = slot.message.length
         if msg.dlc != length or len(data) != length:
             slot.length_errors += 1
+            self._totals[3] += 1
             slot.streak = 0
             return None
         protection = slot.spec.e2e
         if protection is not None:
             if data[0] != e2e.crc(data, protection.data_ids):
                 slot.crc_errors += 1
+                self._totals[1] += 1
                 slot.streak = 0
                 return None
             counter = e2e.counter(data)
@@ -236,6 +239,7 @@ class Codec:
             slot.rx_counter = counter  # an authentic frame resynchronises, even when rejected
             if expected is not None and counter != (expected + 1) % e2e.COUNTER_MODULUS:
                 slot.counter_errors += 1
+                self._totals[2] += 1
                 slot.streak = 0
                 return None
         # without choices every value is a number
@@ -245,6 +249,7 @@ class Codec:
             del values[protocol_signal]
         slot.last_ns = t_ns
         slot.accepted += 1
+        self._totals[0] += 1
         slot.streak += 1
         if slot.streak >= (self._debounce if slot.recovering else 1):
             slot.valid = True
@@ -287,15 +292,8 @@ class Codec:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
         if name is not None:
             return self._slot(name).counts()
-        per_message = [slot.counts() for slot in self._by_name.values()]
-        return RxCounts(
-            accepted=sum(c.accepted for c in per_message),
-            crc=sum(c.crc for c in per_message),
-            counter=sum(c.counter for c in per_message),
-            length=sum(c.length for c in per_message),
-            unknown_id=self._unknown,
-            timeouts=sum(c.timeouts for c in per_message),
-        )
+        accepted, crc, counter, length, timeouts = self._totals  # kept as they happen: this runs every tick
+        return RxCounts(accepted, crc, counter, length, self._unknown, timeouts)
 
     def _slot(self, name: str) -> _Slot:
         try:
@@ -303,8 +301,7 @@ class Codec:
         except KeyError:
             raise DbcError(f"no message {name!r} in the DBC") from None
 
-    @staticmethod
-    def _expire(slot: _Slot, t_ns: int) -> bool:
+    def _expire(self, slot: _Slot, t_ns: int) -> bool:
         if slot.last_ns is None or t_ns - slot.last_ns <= slot.timeout_ns:
             return False
         # stale: the sender may have restarted, so the next authentic frame is taken as the first
@@ -314,6 +311,7 @@ class Codec:
         slot.valid = False
         slot.recovering = True
         slot.timeouts += 1
+        self._totals[4] += 1
         return True
 
 

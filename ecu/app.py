@@ -15,6 +15,7 @@ from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
 from ecu.firmware import Firmware, FirmwareState, firmware_step
 from ecu.supervisor import SupervisorLimits, supervise
 
+_REJECTIONS = FaultFlag.BAD_CRC | FaultFlag.COUNTER_ERROR | FaultFlag.WRONG_LENGTH  #: reported per tick, not latched
 STATUS_EVERY = 10  #: EcuStatus every 10 ticks (its 10 ms cycle at the 1 ms tick)
 DIAG_EVERY = 100  #: EcuDiagnostic every 100 ticks
 
@@ -56,6 +57,7 @@ class EcuApp:
         self.sim_tick = -1  #: unwrapped simulator tick of the last measurement used
         self.answer_tick = -1  #: unwrapped tick of the newest wheel-speed frame: BrakeCommand echoes it
         self.last: EcuTick | None = None
+        self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.counts()
         self._faults_seen = FaultFlag.NONE
 
@@ -106,6 +108,7 @@ class EcuApp:
         if self.state is not None:
             self.state = self.state._replace(pb=pb_cmd)  # the observer's input is what the wheel gets
         faults = dec.faults | self._rejection_faults()
+        self._note_changes(t_ns, dec.mode, dec.faults)
         self._faults_seen |= faults
         self.last = self._record(t_ns, d, res, pb_control, pb_cmd, dec.mode, faults)
         frames = []
@@ -118,6 +121,17 @@ class EcuApp:
         )
         self.k += 1
         return frames
+
+    def _note_changes(self, t_ns: int, mode: BrakeMode, faults: FaultFlag) -> None:
+        prev = self.last
+        if prev is None or prev.mode != mode:
+            level = "WARN" if mode == BrakeMode.FAULT else "INFO"
+            self.events.append((t_ns / 1e9, level, f"mode {mode.name}"))
+        if prev is not None and FaultFlag(prev.faults) & ~_REJECTIONS != faults:
+            if faults:
+                self.events.append((t_ns / 1e9, "WARN", f"fault {faults!s}"))
+            else:
+                self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
 
     def _rejection_faults(self) -> FaultFlag:
         """Rejections since the last tick raise their fault bit for that tick."""

@@ -22,6 +22,7 @@ from dbc.config import load_scenario
 from dbc.errors import AbsimError
 from dbc.messages import unwrap_tick
 from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.telemetry import BusHealth, RerunOptions, Telemetry, add_rerun_arguments, options_from, wall_ns
 from ecu.app import EcuApp, EcuTick
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
@@ -29,11 +30,46 @@ from ecu.firmware import Firmware
 NODE = "ECU"
 
 
+SIGNALS = ("omega_meas", "z_hat", "v_hat", "x3_hat", "vr_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat",
+           "slip_hat", "sigma", "pb_control", "pb_cmd", "mode", "faults", "late_ms")
+
+
+class EcuTelemetry:
+    """The ECU's signals, bus health and events on the Rerun timeline, at the simulator's time and tick."""
+
+    def __init__(self, app: EcuApp, opts: RerunOptions, realtime: bool) -> None:
+        self.app, self.realtime = app, realtime
+        self.health = BusHealth(app.codec, NODE)
+        self.tel = Telemetry("ecu", [*SIGNALS, *self.health.fields], opts)
+        self._events = 0
+
+    def tick(self, late_ms: float, tx: TxLog) -> None:
+        p, tick = self.app.last, self.app.answer_tick
+        if tick < 0:
+            return  # nothing heard from the simulator yet: no place on its timeline
+        t = tick * self.app.tick_s
+        values = (p.omega, p.z_hat, p.v_hat, p.x3_hat, -p.x3_hat, p.theta_hat, p.theta_raw, p.e_y, p.nu, p.nu_eq,
+                  p.s_hat, p.slip_hat, p.sigma, p.pb_control, p.pb_cmd, p.mode, p.faults, late_ms,
+                  *self.health.values(tx.counts))
+        self.tel.row(t, tick, values, wall_ns() if self.realtime else None)
+        for text in self.health.rejections():
+            self.tel.event(t, tick, "WARN", text)
+        for _, level, text in self.app.events[self._events:]:
+            self.tel.event(t, tick, level, text)
+        self._events = len(self.app.events)
+
+    def close(self, text: str) -> None:
+        tick = max(self.app.answer_tick, 0)
+        self.tel.event(tick * self.app.tick_s, tick, "INFO", text)
+        self.tel.close()
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     add_bus_arguments(ap)
+    add_rerun_arguments(ap)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,13 +80,14 @@ def run(args: argparse.Namespace) -> int:
     cal, limits = ecu_config(doc, origin)
     app = EcuApp(Firmware(cal), Codec.from_file(), limits)
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args))
+        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"))
     return 0
 
 
-def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None) -> dict:
-    """Run the ECU on ``bus`` until SIGTERM/SIGINT (``Stop``) or ``stop`` is set; write ecu_trace.csv and
-    ecu.json into ``out``."""
+def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
+          rerun: RerunOptions = RerunOptions(enabled=False)) -> dict:
+    """Run the ECU on ``bus`` until SIGTERM/SIGINT (``Stop``) or ``stop`` is set; write ecu_trace.csv,
+    ecu.json (and ecu.rrd) into ``out``."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     trace = Trace(out / "ecu_trace.csv", [*EcuTick._fields, "late_ms"]) if out else None
@@ -59,18 +96,33 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
     running = (lambda: True) if stop is None else (lambda: not stop.is_set())
     ticker = None
+    tel = EcuTelemetry(app, rerun, mode == "realtime") if rerun.enabled else None
+    if tel:
+        tel.tel.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
+
+    def answer(t_ns: int, late_ms: float = 0.0) -> None:
+        for f in app.step(t_ns):
+            bus.send(f)
+            tx.add(f)
+        if trace:
+            trace.row([*app.last, late_ms])
+        if tel:
+            tel.tick(late_ms, tx)
+
     signal_ready(out, "ecu")
     try:
         if mode == "lockstep":
-            _lockstep(app, bus, trace, tx, period, running)
+            _lockstep(app, bus, answer, period, running)
         else:
             ticker = Ticker(period)
-            _realtime(app, bus, trace, tx, ticker, running)
+            _realtime(app, bus, answer, ticker, running)
     except Stop as e:
         stats["end"] = f"stopped by {e}"
     finally:
         if trace:
             trace.close()
+        if tel:
+            tel.close(f"ECU {stats['end']} after {app.k} ticks")
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
@@ -81,15 +133,7 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     return stats
 
 
-def _answer(app: EcuApp, bus, trace, tx: TxLog, t_ns: int, late_ms: float = 0.0) -> None:
-    for f in app.step(t_ns):
-        bus.send(f)
-        tx.add(f)
-    if trace:
-        trace.row([*app.last, late_ms])
-
-
-def _lockstep(app: EcuApp, bus, trace, tx: TxLog, period: int, running) -> None:
+def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
     own = app.codec.ids_sent_by(NODE)
     front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
     batch = []
@@ -107,17 +151,17 @@ def _lockstep(app: EcuApp, bus, trace, tx: TxLog, period: int, running) -> None:
         for m in batch:
             app.receive(m, t_ns)
         batch.clear()
-        _answer(app, bus, trace, tx, t_ns)
+        answer(t_ns)
 
 
-def _realtime(app: EcuApp, bus, trace, tx: TxLog, ticker: Ticker, running) -> None:
+def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running) -> None:
     own = app.codec.ids_sent_by(NODE)
     while running():
         late = ticker.wait()
         t_ns = ticker.now_ns()
         for msg in drain(bus, own):
             app.receive(msg, t_ns)
-        _answer(app, bus, trace, tx, t_ns, late / 1e6)
+        answer(t_ns, late / 1e6)
 
 
 def main(argv: list[str] | None = None) -> int:

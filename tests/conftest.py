@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 from ecu.calibration import Calibration
@@ -29,3 +33,14 @@ def absim():
     found = str(exe) if exe.exists() else shutil.which("absim")
     assert found, "the absim console script is installed (pip install -e '.[test]')"
     return found
+
+
+@pytest.fixture(scope="session", autouse=True)
+def rerun_cli_without_analytics(tmp_path_factory):
+    """The rerun CLI writes an analytics setting on first use: tests give it a home of their own, with
+    analytics disabled, and every process they start inherits it."""
+    home = tmp_path_factory.mktemp("rerun-home")
+    os.environ["XDG_CONFIG_HOME"] = str(home / "config")
+    os.environ["XDG_DATA_HOME"] = str(home / "data")
+    subprocess.run([sys.executable, "-m", "rerun", "analytics", "disable"], check=True, capture_output=True)
+    yield

@@ -58,3 +58,33 @@ def alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def rrd_series(path: Path, entity: str) -> tuple["np.ndarray", "np.ndarray", "np.ndarray"]:
+    """(tick, sim_time [s], value) of a scalar entity in a .rrd, sorted by tick, read with rerun's RrdReader."""
+    import numpy as np
+    from rerun.chunk import RrdReader
+
+    ticks, times, values = [], [], []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path != entity or "tick" not in chunk.timeline_names:
+            continue
+        rb = chunk.to_record_batch()
+        ticks += rb.column("tick").to_pylist()
+        times += (rb.column("sim_time").cast("int64").to_numpy() / 1e9).tolist()
+        values += [v[0] for v in rb.column("Scalars:scalars").to_pylist()]
+    order = np.argsort(ticks, kind="stable")
+    return np.array(ticks)[order], np.array(times)[order], np.array(values, dtype=float)[order]
+
+
+def rrd_texts(path: Path) -> list[tuple[str, str, str]]:
+    """(entity, level, text) of every text log entry in a .rrd."""
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(path).stream():
+        rb = chunk.to_record_batch()
+        if "TextLog:text" in rb.schema.names:
+            for level, text in zip(rb.column("TextLog:level").to_pylist(), rb.column("TextLog:text").to_pylist()):
+                out.append((chunk.entity_path, level[0] if level else None, text[0]))
+    return out

@@ -15,7 +15,8 @@ import pytest
 from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
 from ecu.config import ecu_config
-from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, tx_of_log
+from dbc.runtime import read_trace
+from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, rrd_series, tx_of_log
 from tools.closed_loop import LoopConfig, run_loop
 from vehicle_sim.scenario import sim_scenario
 
@@ -134,6 +135,14 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
     applied = [r["AppliedPressure"] for r in status]
     assert applied[-1] == pytest.approx(5000.0)  # the driver's demand
     assert not any(alive(p) for p in pids(tmp_path))
+    # the killed ECU's own recording is readable and holds its ticks up to the kill (less the last flush)
+    last_traced = int(read_trace(tmp_path / "ecu_trace.csv")["sim_tick"][-1])
+    ticks = rrd_series(tmp_path / "ecu.rrd", "/ecu/pb_cmd")[0]
+    assert ticks.size and ticks[-1] >= last_traced - 150 and ticks[-1] * 1e-3 >= 0.9
+    np.testing.assert_array_equal(ticks, np.arange(ticks.size))
+    merged = rrd_series(tmp_path / "run.rrd", "/ecu/pb_cmd")[0]  # and the merged recording keeps it
+    np.testing.assert_array_equal(merged, ticks)
+    assert rrd_series(tmp_path / "run.rrd", "/sim/v")[0].size == s["ticks"]
 
 
 @pytest.mark.parametrize("victim", ["logger", "sim"])

@@ -15,6 +15,7 @@ simulator falls back to the driver's pressure, and the summary and the exit stat
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import subprocess
 import sys
@@ -34,12 +35,13 @@ from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
-from tools import report
+from dbc.telemetry import RerunOptions
+from tools import recording, report
 from vehicle_sim.app import SimApp
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
-             ".sim.ready", ".ecu.ready", ".logger.ready")
+             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready")
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 
@@ -58,6 +60,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--in-process", action="store_true", help="all nodes in this process on python-can's virtual bus")
     ap.add_argument("--log", default="can.log", metavar="NAME",
                     help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
+    g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
+    g.add_argument("--rerun-connect", default=None, metavar="URL",
+                   help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--rerun-spawn", action="store_true", help="start a viewer (where a display exists) and stream to it")
     add_bus_arguments(ap)
     ap.set_defaults(handler=_run)
 
@@ -74,19 +80,28 @@ def _run(args: argparse.Namespace) -> int:
     log = out / args.log
     extra: dict = {}
     bus = "virtual (in-process)" if args.in_process else "starting"
+    rerun_id = f"absim-{uuid.uuid4()}"
+    connect = _viewer(args)
     try:
         if args.in_process:
-            run_in_process(doc, origin, out, log, args.mode)
+            run_in_process(doc, origin, out, log, args.mode, rerun_id, connect)
         else:
-            bus = run_processes(args, out, log, extra)
+            bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
+                                                         *(["--rerun-connect", connect] if connect else [])])
     except KeyboardInterrupt:
         # the nodes are down and their files closed: summarize what the run got to
         report.summarize(out, log, args.mode, bus, {**extra, "interrupted": True})
+        recording.finish(out, rerun_id, [(0.0, "WARN", "run interrupted")])
         raise
     summary = report.summarize(out, log, args.mode, bus, extra)
+    events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
+    if extra.get("ecu_exit"):
+        events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
+    events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
+    recording.finish(out, rerun_id, events)
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
-          f"{summary['frames_rejected']} rejected; summary.json, run.png")
+          f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
     if summary.get("sim_deadline_misses"):
         print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
               "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)
@@ -97,7 +112,21 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> None:
+def _viewer(args: argparse.Namespace) -> str | None:
+    """The viewer URL to stream to: --rerun-connect's, or that of a viewer --rerun-spawn starts."""
+    if not args.rerun_spawn:
+        return args.rerun_connect
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print("absim run: warning: no display to start a Rerun viewer on; the recording goes to the run folder",
+              file=sys.stderr)
+        return args.rerun_connect
+    import rerun as rr
+
+    rr.spawn(connect=False)
+    return args.rerun_connect or "rerun+http://127.0.0.1:9876/proxy"
+
+
+def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
@@ -108,15 +137,17 @@ def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str) -> N
     logger = FlushingLogger(log)
     with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus, \
             can.Bus(interface="virtual", channel=channel) as log_bus_:
+        opts = {name: RerunOptions(rerun_id, out / f"{name}.rrd", connect) for name in ("sim", "ecu")}
         threads = [
             threading.Thread(target=log_bus, args=(log_bus_, logger, stop), name="logger"),
             threading.Thread(target=ecu_node.serve, args=(EcuApp(Firmware(cal), Codec.from_file(), limits), ecu_bus, out, mode,
-                                                          "virtual (in-process)", stop), name="ecu"),
+                                                          "virtual (in-process)", stop, opts["ecu"]), name="ecu"),
         ]
         for t in threads:
             t.start()
         try:
-            sim_node.serve(SimApp(sim_scenario(doc, origin), Codec.from_file()), sim_bus, out, mode, 2.0, "virtual (in-process)")
+            sim_node.serve(SimApp(sim_scenario(doc, origin), Codec.from_file()), sim_bus, out, mode, 2.0,
+                           "virtual (in-process)", opts["sim"])
         finally:
             stop.set()
             for t in threads:
@@ -191,7 +222,7 @@ def start_bus_server(out: Path) -> tuple[Child, list[str], str]:
     return child, ["-i", "remote", "-c", url], f"remote {url} (python-can-remote, virtual bus)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict) -> str:
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> str:
     """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description."""
     children: list[Child] = []
     bus_desc = describe(args)
@@ -206,10 +237,11 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict) -
         logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)
         children.append(logger)
         _wait_ready(logger, out)
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, "--mode", args.mode, "--out", str(out), *bus], out)
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus], out)
         children.append(ecu)
         _wait_ready(ecu, out)
-        sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, "--mode", args.mode, "--out", str(out), *bus], out)
+        sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus],
+                     out)
         children.append(sim)
         _wait_ready(sim, out)
         while sim.proc.poll() is None:

@@ -20,11 +20,39 @@ from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import AbsimError
+from dbc.telemetry import BusHealth, RerunOptions, Telemetry, add_rerun_arguments, options_from, wall_ns
 from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
 from vehicle_sim.app import SimApp, SimTick
 from vehicle_sim.scenario import sim_scenario
 
 NODE = "VEHICLE_SIM"
+
+
+SIGNALS = ("z", "v", "omega", "r_omega", "vr", "slip", "theta", "pb_applied", "pb_source", "distance", "accel", "driver_pb")
+
+
+class SimTelemetry:
+    """The simulator's signals, bus health and events on the Rerun timeline (``dbc.telemetry``)."""
+
+    def __init__(self, app: SimApp, opts: RerunOptions, realtime: bool) -> None:
+        self.app, self.realtime = app, realtime
+        self.health = BusHealth(app.codec, NODE)
+        self.tel = Telemetry("sim", [*SIGNALS, *self.health.fields], opts)
+        self._events = 0
+
+    def tick(self, rec: SimTick, tx: TxLog) -> None:
+        values = (rec.z, rec.v, rec.omega, rec.v + rec.x3, -rec.x3, rec.slip, rec.theta, rec.pb_applied, rec.source,
+                  rec.distance, rec.accel, rec.driver_pb, *self.health.values(tx.counts))
+        self.tel.row(rec.t, rec.tick, values, wall_ns() if self.realtime else None)
+        for text in self.health.rejections():
+            self.tel.event(rec.t, rec.tick, "WARN", text)
+        for t, level, text in self.app.events[self._events:]:
+            self.tel.event(t, rec.tick, level, text)
+        self._events = len(self.app.events)
+
+    def close(self, text: str) -> None:
+        self.tel.event(self.app.t, self.app.k, "INFO", text)
+        self.tel.close()
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -34,6 +62,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
                     help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
     add_bus_arguments(ap)
+    add_rerun_arguments(ap)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,29 +72,36 @@ def run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     app = SimApp(sim_scenario(doc, origin), Codec.from_file())
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args))
+        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"))
     return 0
 
 
-def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float = 2.0, bus_desc: str = "") -> dict:
-    """Run the simulation on ``bus`` to its end; write sim_trace.csv and sim.json into ``out``."""
+def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float = 2.0, bus_desc: str = "",
+          rerun: RerunOptions = RerunOptions(enabled=False)) -> dict:
+    """Run the simulation on ``bus`` to its end; write sim_trace.csv, sim.json (and sim.rrd) into ``out``."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     trace = Trace(out / "sim_trace.csv", list(SimTick._fields)) if out else None
     tx = TxLog()
+    tel = SimTelemetry(app, rerun, mode == "realtime") if rerun.enabled else None
+    if tel:
+        tel.tel.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
+    record = _recorder(trace, tel, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     reason = "end"
     signal_ready(out, "sim")
     try:
         if mode == "lockstep":
-            stats["answers_missed"] = _lockstep(app, bus, trace, tx, answer_timeout)
+            stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
         else:
-            stats.update(_realtime(app, bus, trace, tx))
+            stats.update(_realtime(app, bus, record, tx))
     except Stop as e:
         reason = f"stopped by {e}"
     finally:
         if trace:
             trace.close()
+        if tel:
+            tel.close(f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
         summary = {
             **stats,
             "end": reason,
@@ -82,13 +118,25 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     return summary
 
 
+def _recorder(trace: Trace | None, tel: SimTelemetry | None, tx: TxLog):
+    """What the loops call after each tick: the CSV trace and the telemetry."""
+
+    def record(rec: SimTick) -> None:
+        if trace:
+            trace.row(rec)
+        if tel:
+            tel.tick(rec, tx)
+
+    return record
+
+
 def _send(bus, frames, tx: TxLog) -> None:
     for f in frames:
         bus.send(f)
         tx.add(f)
 
 
-def _lockstep(app: SimApp, bus, trace, tx: TxLog, answer_timeout: float) -> int:
+def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int:
     own = app.codec.ids_sent_by(NODE)
     missed, waiting = 0, True
     while not app.done():
@@ -106,13 +154,11 @@ def _lockstep(app: SimApp, bus, trace, tx: TxLog, answer_timeout: float) -> int:
         else:
             missed += 1
             waiting = False  # run on without the ECU; wait again once it answers
-        rec = app.advance()
-        if trace:
-            trace.row(rec)
+        record(app.advance())
     return missed
 
 
-def _realtime(app: SimApp, bus, trace, tx: TxLog) -> dict:
+def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
     own = app.codec.ids_sent_by(NODE)
     period = round(app.scenario.tick * 1e9)
     ticker = Ticker(period)
@@ -122,9 +168,7 @@ def _realtime(app: SimApp, bus, trace, tx: TxLog) -> dict:
         ticker.wait()
         for msg in drain(bus, own):
             app.receive(msg, app.t_ns())
-        rec = app.advance()
-        if trace:
-            trace.row(rec)
+        record(app.advance())
     return {"lateness": Lateness.of(ticker.lateness_ns, period)._asdict()}
 
 

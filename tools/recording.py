@@ -1,0 +1,73 @@
+"""A run's Rerun recording: the nodes' .rrd files merged into DIR/run.rrd with the default blueprint,
+the estimation errors (figure 7, which needs truth and estimate together) and the run's own events."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from dbc.runtime import read_trace
+from dbc.telemetry import APP_ID, sim_time_ns
+from tools.blueprint import default_blueprint
+
+NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
+
+
+def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]]) -> None:
+    """The run's part of the recording: blueprint, estimation errors aligned by tick, and events."""
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.set_sinks(rr.FileSink(str(path)))
+    rec.send_blueprint(default_blueprint())
+    st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
+    et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
+    if st and et and st["tick"].size and et["sim_tick"].size:
+        # the ECU's last estimate at each simulator tick (real time can run several ECU ticks per tick)
+        ticks = et["sim_tick"].astype(np.int64)
+        last = {int(k): i for i, k in enumerate(ticks) if k >= 0}
+        sim_ticks = st["tick"].astype(np.int64)
+        keep = np.array([int(k) in last for k in sim_ticks], dtype=bool)
+        idx = np.array([last[int(k)] for k in sim_ticks[keep]], dtype=np.int64)
+        if idx.size:
+            tick = sim_ticks[keep]
+            indexes = [rr.TimeColumn("sim_time", duration=sim_time_ns(st["t"][keep])), rr.TimeColumn("tick", sequence=tick)]
+            errors = {
+                "z": st["z"][keep] - et["z_hat"][idx],
+                "v": st["v"][keep] - et["v_hat"][idx],
+                "vr": -(st["x3"][keep] - et["x3_hat"][idx]),
+                "theta_rel": (st["theta"][keep] - et["theta_hat"][idx]) / st["theta"][keep],
+            }
+            for name, values in errors.items():
+                rec.send_columns(f"/analysis/error/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+    levels = {"INFO": rr.TextLogLevel.INFO, "WARN": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
+    for t, level, text in events:
+        rec.set_time("sim_time", duration=sim_time_ns(np.array([t]))[0])
+        rec.log("/run/events", rr.TextLog(text, level=levels[level]))
+    rec.flush()
+    rec.disconnect()
+
+
+def merge(inputs: list[Path], output: Path) -> None:
+    """``rerun rrd merge`` from the bundled CLI; RuntimeError with its message if it fails. A node killed
+    mid-write leaves a file without its end: the CLI keeps everything before that."""
+    res = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", "--continue-on-error", *map(str, inputs),
+                          "-o", str(output)], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
+
+
+def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]]) -> Path | None:
+    """Write DIR/run.rrd; on failure warn and keep the nodes' own files (nothing recorded is lost)."""
+    meta = out / "run_meta.rrd"
+    try:
+        write_run_meta(meta, recording_id, out, events)
+        inputs = [out / n for n in NODE_RECORDINGS if (out / n).exists()] + [meta]
+        merge(inputs, out / "run.rrd")
+    except Exception as e:  # the run's other results stand without the merged recording
+        print(f"absim run: warning: could not write {out / 'run.rrd'} ({e}); the nodes' .rrd files are in {out}",
+              file=sys.stderr)
+        return None
+    return out / "run.rrd"
