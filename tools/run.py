@@ -234,11 +234,12 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         else:
             server, bus, bus_desc = start_bus_server(out)
             children.append(server)
+        # the logger and the ECU start side by side; both must be on the bus before the simulator's first tick
         logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)
         children.append(logger)
-        _wait_ready(logger, out)
         ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus], out)
         children.append(ecu)
+        _wait_ready(logger, out)
         _wait_ready(ecu, out)
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus],
                      out)
