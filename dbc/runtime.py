@@ -160,3 +160,20 @@ class TxLog:
 def frame_digest(crc: int, frame_id: int, data: bytes) -> int:
     """Running CRC-32 over frames: fold one frame's id and payload into ``crc``."""
     return zlib.crc32(frame_id.to_bytes(4, "little") + bytes(data), crc)
+
+
+def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = None) -> int:
+    """A node's command line: its arguments, then ``run``; an absim error is one ``error:`` line."""
+    import argparse
+    import sys
+
+    from dbc.errors import AbsimError
+
+    ap = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except AbsimError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1

@@ -179,3 +179,31 @@ class BusHealth:
                            else f"a message timed out ({n} so far)")
                 self._last[r] = n
         return out
+
+
+class NodeTelemetry:
+    """What a node streams each tick: its signals with the bus health after them, the rejections and the
+    node's own events (``events``, a list the node's app appends (t, level, text) to) as text logs."""
+
+    def __init__(self, name: str, signals: Sequence[str], codec, dbc_node: str, events: list, opts: RerunOptions,
+                 realtime: bool) -> None:
+        self.health = BusHealth(codec, dbc_node)
+        self.tel = Telemetry(name, [*signals, *self.health.fields], opts)
+        self.realtime = realtime
+        self._events = events
+        self._seen = 0
+
+    def tick(self, t_s: float, tick: int, values: Sequence[float], tx_counts: dict[int, int]) -> None:
+        self.tel.row(t_s, tick, (*values, *self.health.values(tx_counts)), wall_ns() if self.realtime else None)
+        for text in self.health.rejections():
+            self.tel.event(t_s, tick, "WARN", text)
+        for _, level, text in self._events[self._seen:]:
+            self.tel.event(t_s, tick, level, text)
+        self._seen = len(self._events)
+
+    def event(self, t_s: float, tick: int, level: str, text: str) -> None:
+        self.tel.event(t_s, tick, level, text)
+
+    def close(self, t_s: float, tick: int, text: str) -> None:
+        self.tel.event(t_s, tick, "INFO", text)
+        self.tel.close()

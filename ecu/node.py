@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import threading
 from pathlib import Path
 
 from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
-from dbc.errors import AbsimError
 from dbc.messages import unwrap_tick
-from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
-from dbc.telemetry import BusHealth, RerunOptions, Telemetry, add_rerun_arguments, options_from, wall_ns
+from dbc.runtime import node_main, Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
 from ecu.app import EcuApp, EcuTick
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
@@ -34,34 +32,10 @@ SIGNALS = ("omega_meas", "z_hat", "v_hat", "x3_hat", "vr_hat", "theta_hat", "the
            "slip_hat", "sigma", "pb_control", "pb_cmd", "mode", "faults", "late_ms")
 
 
-class EcuTelemetry:
-    """The ECU's signals, bus health and events on the Rerun timeline, at the simulator's time and tick."""
-
-    def __init__(self, app: EcuApp, opts: RerunOptions, realtime: bool) -> None:
-        self.app, self.realtime = app, realtime
-        self.health = BusHealth(app.codec, NODE)
-        self.tel = Telemetry("ecu", [*SIGNALS, *self.health.fields], opts)
-        self._events = 0
-
-    def tick(self, late_ms: float, tx: TxLog) -> None:
-        p, tick = self.app.last, self.app.answer_tick
-        if tick < 0:
-            return  # nothing heard from the simulator yet: no place on its timeline
-        t = tick * self.app.tick_s
-        values = (p.omega, p.z_hat, p.v_hat, p.x3_hat, -p.x3_hat, p.theta_hat, p.theta_raw, p.e_y, p.nu, p.nu_eq,
-                  p.s_hat, p.slip_hat, p.sigma, p.pb_control, p.pb_cmd, p.mode, p.faults, late_ms,
-                  *self.health.values(tx.counts))
-        self.tel.row(t, tick, values, wall_ns() if self.realtime else None)
-        for text in self.health.rejections():
-            self.tel.event(t, tick, "WARN", text)
-        for _, level, text in self.app.events[self._events:]:
-            self.tel.event(t, tick, level, text)
-        self._events = len(self.app.events)
-
-    def close(self, text: str) -> None:
-        tick = max(self.app.answer_tick, 0)
-        self.tel.event(tick * self.app.tick_s, tick, "INFO", text)
-        self.tel.close()
+def _ecu_values(app: EcuApp, late_ms: float) -> tuple:
+    p = app.last
+    return (p.omega, p.z_hat, p.v_hat, p.x3_hat, -p.x3_hat, p.theta_hat, p.theta_raw, p.e_y, p.nu, p.nu_eq,
+            p.s_hat, p.slip_hat, p.sigma, p.pb_control, p.pb_cmd, p.mode, p.faults, late_ms)
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -96,9 +70,9 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
     running = (lambda: True) if stop is None else (lambda: not stop.is_set())
     ticker = None
-    tel = EcuTelemetry(app, rerun, mode == "realtime") if rerun.enabled else None
+    tel = NodeTelemetry("ecu", SIGNALS, app.codec, NODE, app.events, rerun, mode == "realtime") if rerun.enabled else None
     if tel:
-        tel.tel.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
+        tel.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         for f in app.step(t_ns):
@@ -106,8 +80,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
             tx.add(f)
         if trace:
             trace.row([*app.last, late_ms])
-        if tel:
-            tel.tick(late_ms, tx)
+        if tel and app.answer_tick >= 0:  # before the simulator's first frame there is no place on its timeline
+            tel.tick(app.answer_tick * app.tick_s, app.answer_tick, _ecu_values(app, late_ms), tx.counts)
 
     signal_ready(out, "ecu")
     try:
@@ -122,7 +96,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         if trace:
             trace.close()
         if tel:
-            tel.close(f"ECU {stats['end']} after {app.k} ticks")
+            tick = max(app.answer_tick, 0)
+            tel.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
@@ -165,11 +140,4 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ecu", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except AbsimError as e:
-        print(f"ecu: error: {e}", file=sys.stderr)
-        return 1
+    return node_main("python -m ecu", __doc__, add_arguments, run, argv)

@@ -19,6 +19,20 @@ def absim_run(absim: str, out: Path, *args: str, timeout: float = 300) -> subpro
     return subprocess.run([absim, "run", "--out", str(out), *args], capture_output=True, text=True, timeout=timeout)
 
 
+def start_run(absim: str, out: Path, scenario: Path, settle_s: float = 0.5) -> subprocess.Popen:
+    """``absim run`` in the background, returned once its simulator is on the bus and running."""
+    import time
+
+    proc = subprocess.Popen([absim, "run", str(scenario), "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / ".sim.ready").exists():
+        assert proc.poll() is None and time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.02)
+    time.sleep(settle_s)
+    return proc
+
+
 def read_log(path: Path) -> list[can.Message]:
     with can.LogReader(str(path)) as reader:
         return list(reader)
@@ -60,7 +74,7 @@ def alive(pid: int) -> bool:
         return False
 
 
-def rrd_series(path: Path, entity: str) -> tuple["np.ndarray", "np.ndarray", "np.ndarray"]:
+def rrd_series(path: Path, entity: str) -> tuple:
     """(tick, sim_time [s], value) of a scalar entity in a .rrd, sorted by tick, read with rerun's RrdReader."""
     import numpy as np
     from rerun.chunk import RrdReader

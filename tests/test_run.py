@@ -4,6 +4,7 @@ every frame in the CAN log, determinism, and clean teardown."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import time
@@ -16,7 +17,7 @@ from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
 from ecu.config import ecu_config
 from dbc.runtime import read_trace
-from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, rrd_series, tx_of_log
+from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, rrd_series, start_run, tx_of_log
 from tools.closed_loop import LoopConfig, run_loop
 from vehicle_sim.scenario import sim_scenario
 
@@ -117,10 +118,7 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
         except (OSError, ValueError):
             pass
         time.sleep(0.02)
-    ecu_pid = int((tmp_path / ".ecu.ready").read_text())
-    import os
-
-    os.kill(ecu_pid, signal.SIGKILL)
+    os.kill(int((tmp_path / ".ecu.ready").read_text()), signal.SIGKILL)
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 1
     assert "the ECU died (killed by signal 9)" in err and "fell back to the driver's pressure" in err
@@ -147,14 +145,7 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
 
 @pytest.mark.parametrize("victim", ["logger", "sim"])
 def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim):
-    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (tmp_path / ".sim.ready").exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    time.sleep(0.5)
-    import os
-
+    proc = start_run(absim, tmp_path, DATA / "three_seconds.toml")
     os.kill(int((tmp_path / f".{victim}.ready").read_text()), signal.SIGKILL)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
@@ -165,12 +156,7 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):
-    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (tmp_path / ".sim.ready").exists() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    time.sleep(0.5)
+    proc = start_run(absim, tmp_path, DATA / "three_seconds.toml")
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130

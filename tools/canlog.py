@@ -16,8 +16,7 @@ from pathlib import Path
 import can
 
 from dbc.bus import add_bus_arguments, open_bus
-from dbc.errors import AbsimError
-from dbc.runtime import Stop, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.runtime import node_main, Stop, die_with_parent, install_stop_handlers, signal_ready, write_json
 
 FLUSH_EVERY_S = 0.05
 
@@ -90,14 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.canlog", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except AbsimError as e:
-        print(f"canlog: error: {e}", file=sys.stderr)
-        return 1
+    return node_main("python -m tools.canlog", __doc__, add_arguments, run, argv)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,6 @@ figures 4-5) and ``observer`` (section 4: the ECU sees only wheel speed; figures
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 

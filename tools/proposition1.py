@@ -87,7 +87,6 @@ def vertex_lmis_feasible(Q0: np.ndarray, Q1: np.ndarray, c: ModelCalibration = M
 
 
 def _vertex_constraints(Q0, Q1, M1, c: ModelCalibration, eps: float):
-    import cvxpy as cp
 
     A1 = sliding_matrix_slope(c)
     cons = [M1 >> eps * np.eye(2), A1 @ Q1 + Q1 @ A1.T + M1 >> 0]  # eqs 26, 25

@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
 from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
-from dbc.errors import AbsimError
-from dbc.telemetry import BusHealth, RerunOptions, Telemetry, add_rerun_arguments, options_from, wall_ns
-from dbc.runtime import Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
+from dbc.runtime import node_main, Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
 from vehicle_sim.app import SimApp, SimTick
 from vehicle_sim.scenario import sim_scenario
 
@@ -31,28 +29,9 @@ NODE = "VEHICLE_SIM"
 SIGNALS = ("z", "v", "omega", "r_omega", "vr", "slip", "theta", "pb_applied", "pb_source", "distance", "accel", "driver_pb")
 
 
-class SimTelemetry:
-    """The simulator's signals, bus health and events on the Rerun timeline (``dbc.telemetry``)."""
-
-    def __init__(self, app: SimApp, opts: RerunOptions, realtime: bool) -> None:
-        self.app, self.realtime = app, realtime
-        self.health = BusHealth(app.codec, NODE)
-        self.tel = Telemetry("sim", [*SIGNALS, *self.health.fields], opts)
-        self._events = 0
-
-    def tick(self, rec: SimTick, tx: TxLog) -> None:
-        values = (rec.z, rec.v, rec.omega, rec.v + rec.x3, -rec.x3, rec.slip, rec.theta, rec.pb_applied, rec.source,
-                  rec.distance, rec.accel, rec.driver_pb, *self.health.values(tx.counts))
-        self.tel.row(rec.t, rec.tick, values, wall_ns() if self.realtime else None)
-        for text in self.health.rejections():
-            self.tel.event(rec.t, rec.tick, "WARN", text)
-        for t, level, text in self.app.events[self._events:]:
-            self.tel.event(t, rec.tick, level, text)
-        self._events = len(self.app.events)
-
-    def close(self, text: str) -> None:
-        self.tel.event(self.app.t, self.app.k, "INFO", text)
-        self.tel.close()
+def _sim_values(rec: SimTick) -> tuple:
+    return (rec.z, rec.v, rec.omega, rec.v + rec.x3, -rec.x3, rec.slip, rec.theta, rec.pb_applied, rec.source,
+            rec.distance, rec.accel, rec.driver_pb)
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -83,9 +62,9 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
         out.mkdir(parents=True, exist_ok=True)
     trace = Trace(out / "sim_trace.csv", list(SimTick._fields)) if out else None
     tx = TxLog()
-    tel = SimTelemetry(app, rerun, mode == "realtime") if rerun.enabled else None
+    tel = NodeTelemetry("sim", SIGNALS, app.codec, NODE, app.events, rerun, mode == "realtime") if rerun.enabled else None
     if tel:
-        tel.tel.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
+        tel.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
     record = _recorder(trace, tel, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     reason = "end"
@@ -101,7 +80,7 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
         if trace:
             trace.close()
         if tel:
-            tel.close(f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
+            tel.close(app.t, app.k, f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
         summary = {
             **stats,
             "end": reason,
@@ -118,14 +97,14 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     return summary
 
 
-def _recorder(trace: Trace | None, tel: SimTelemetry | None, tx: TxLog):
+def _recorder(trace: Trace | None, tel: NodeTelemetry | None, tx: TxLog):
     """What the loops call after each tick: the CSV trace and the telemetry."""
 
     def record(rec: SimTick) -> None:
         if trace:
             trace.row(rec)
         if tel:
-            tel.tick(rec, tx)
+            tel.tick(rec.t, rec.tick, _sim_values(rec), tx.counts)
 
     return record
 
@@ -173,11 +152,4 @@ def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m vehicle_sim", description=__doc__.splitlines()[0])
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except AbsimError as e:
-        print(f"vehicle_sim: error: {e}", file=sys.stderr)
-        return 1
+    return node_main("python -m vehicle_sim", __doc__, add_arguments, run, argv)
