@@ -26,7 +26,7 @@ MS = 1_000_000
 
 def run(ticks: int, telemetry: Path | None) -> float:
     """Mean wall time of one ECU tick [us]."""
-    sim, ecu, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file()), TxLog()
+    sim, ecu, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
     tel = EcuTelemetry(ecu, RerunOptions("bench", telemetry), False) if telemetry else None
     frames = []
     for k in range(ticks):  # the simulator's side, prepared outside the timing

@@ -120,8 +120,12 @@ class Codec:
         debounce: int = 3,
         timeout_cycles: Mapping[str, int] | None = None,
         raise_unknown: bool = False,
+        tick_s: float = 0.0,
     ) -> None:
         """Compile ``db`` against ``dbc.messages.MESSAGES``.
+
+        tick_s: the node's tick [s]. A message cannot go out faster than once a tick, so its period is its
+        DBC cycle time or the tick, whichever is longer; timeouts count in such periods.
 
         debounce: consecutive accepted frames that make a message valid again after a timeout.
         timeout_cycles: per-message overrides of the declared timeout, in cycle times.
@@ -144,7 +148,8 @@ class Codec:
         self._raise_unknown = raise_unknown
         self._unknown = 0
         self._totals = [0, 0, 0, 0, 0]  #: accepted, crc, counter, length, timeouts over all messages
-        self._by_name = {m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name)) for m in db.messages}
+        self._tick_ms = tick_s * 1e3
+        self._by_name = {m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name), self._tick_ms) for m in db.messages}
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
@@ -157,9 +162,17 @@ class Codec:
         debounce: int = 3,
         timeout_cycles: Mapping[str, int] | None = None,
         raise_unknown: bool = False,
+        tick_s: float = 0.0,
     ) -> Codec:
         """Build from the DBC at ``path``, or the packaged ``dbc/absim.dbc`` if None."""
-        return cls(load_file(path), debounce=debounce, timeout_cycles=timeout_cycles, raise_unknown=raise_unknown)
+        return cls(load_file(path), debounce=debounce, timeout_cycles=timeout_cycles, raise_unknown=raise_unknown,
+                   tick_s=tick_s)
+
+    def every(self, name: str) -> int:
+        """Send message ``name`` every this many ticks: its DBC cycle time in ticks (at least one)."""
+        if self._tick_ms <= 0:
+            raise ConfigError("Codec.every needs the node's tick: build the codec with tick_s=")
+        return max(1, round(self._slot(name).message.cycle_time / self._tick_ms))
 
     @property
     def db(self) -> Database:
@@ -315,7 +328,7 @@ class Codec:
         return True
 
 
-def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None) -> _Slot:
+def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, tick_ms: float = 0.0) -> _Slot:
     """Check one DBC message against its declaration and build its slot; DbcError names what is wrong."""
     if message.is_extended_frame or message.is_fd or message.is_multiplexed() or message.is_container:
         raise DbcError(f"{message.name}: the codec handles classic CAN frames with 11-bit ids, no multiplexing")
@@ -352,7 +365,7 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None) ->
         payload_names=frozenset(r.name for r in payload),
         protocol=tuple(protocol),
         tick_modulus=tick_modulus,
-        timeout_ns=cycles * message.cycle_time * _NS_PER_MS,
+        timeout_ns=round(cycles * max(message.cycle_time, tick_ms) * _NS_PER_MS),
     )
 
 

@@ -7,6 +7,7 @@ A scenario is shared by the processes of a run; each side reads its own tables (
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from pathlib import Path
 from typing import Any, TypeVar
@@ -75,3 +76,13 @@ def tick_of(doc: dict[str, Any], origin: str) -> float:
     if isinstance(tick, bool) or not isinstance(tick, (int, float)) or not 1e-4 <= tick <= 0.1:
         raise ConfigError(f"{origin}: tick must be a number of seconds in [0.0001, 0.1], got {tick!r}")
     return float(tick)
+
+
+def check_ranges(obj: Any, positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = ()) -> None:
+    """ConfigError naming the first field of ``obj`` that is not a finite number > 0 (``positive``) or
+    >= 0 (``nonnegative``); the frozen dataclasses of parameters call it from ``__post_init__``."""
+    for names, ok, what in ((positive, lambda v: v > 0, "positive"), (nonnegative, lambda v: v >= 0, "non-negative")):
+        for name in names:
+            v = getattr(obj, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not ok(v):
+                raise ConfigError(f"{name} must be a {what} number, got {v!r}")

@@ -25,3 +25,7 @@ class BusError(AbsimError, ConnectionError):
 
 class NodeError(AbsimError, RuntimeError):
     """A node of a run failed: a child process died, never became ready, or a lockstep answer never came."""
+
+
+class SimulationError(AbsimError, ArithmeticError):
+    """The plant's integrator failed (the state and inputs are in the message)."""

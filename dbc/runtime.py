@@ -10,6 +10,7 @@ import ctypes
 import json
 import os
 import signal
+import threading
 import time
 import zlib
 from pathlib import Path
@@ -92,9 +93,11 @@ class Trace:
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
-    """A trace as columns of floats; a last line cut short by a crash is dropped."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    """A trace as columns of floats; a last line cut short by a crash (no newline yet) is dropped."""
+    text = path.read_text()
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.reader(text.splitlines()))
     if not rows:
         return {}
     header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
@@ -115,20 +118,24 @@ def signal_ready(out: Path | None, node: str) -> None:
         (out / f".{node}.ready").write_text(str(os.getpid()))
 
 
-class Stop(Exception):
-    """Raised in the main thread by SIGTERM/SIGINT, so the node's ``finally`` blocks close its files."""
+#: Set by SIGTERM or SIGINT: a node's loops check it between ticks and stop at a clean point, so every
+#: frame it sent is also in its report and its ``finally`` blocks run to the end.
+STOP = threading.Event()
+_stopped_by: list[str] = []
 
 
 def install_stop_handlers() -> None:
-    """SIGTERM and SIGINT raise ``Stop`` once; a node already stopping ignores further SIGTERMs, so its
-    ``finally`` blocks always finish writing."""
-
     def _stop(signum, frame):
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise Stop(signal.Signals(signum).name)
+        _stopped_by.append(signal.Signals(signum).name)
+        STOP.set()
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+
+
+def stop_reason() -> str:
+    """How the node was told to stop (e.g. ``stopped by SIGTERM``), or ``stopped``."""
+    return f"stopped by {_stopped_by[0]}" if _stopped_by else "stopped"
 
 
 def die_with_parent() -> None:

@@ -132,9 +132,9 @@ class Telemetry:
     def close(self) -> None:
         """Send what is buffered and close the sinks (the .rrd is complete after this)."""
         self._stop.set()
-        self._thread.join()
+        self._thread.join(timeout=5.0)
         self._flush()
-        self.rec.flush()
+        self.rec.flush(timeout_sec=5.0)
         self.rec.disconnect()
 
 

@@ -16,14 +16,13 @@ from ecu.firmware import Firmware, FirmwareState, firmware_step
 from ecu.supervisor import SupervisorLimits, supervise
 
 _REJECTIONS = FaultFlag.BAD_CRC | FaultFlag.COUNTER_ERROR | FaultFlag.WRONG_LENGTH  #: reported per tick, not latched
-STATUS_EVERY = 10  #: EcuStatus every 10 ticks (its 10 ms cycle at the 1 ms tick)
-DIAG_EVERY = 100  #: EcuDiagnostic every 100 ticks
 
 
 class EcuTick(NamedTuple):
     """What one tick computed: the trace row and, where the node streams it, the telemetry."""
 
-    t: float  #: ECU time [s]
+    t: float  #: simulated time of the tick this tick answers [s] (the ECU's own clock before the first)
+    ecu_t: float  #: the ECU's own clock [s]: equal to t in lockstep, the wall clock in real time
     sim_tick: int  #: the simulator tick this tick answers (-1: none yet)
     omega: float  #: measured wheel speed [rad/s]
     z_hat: float
@@ -97,12 +96,12 @@ class EcuApp:
                 dt = (tick - self.sim_tick) * self.tick_s
             self.sim_tick = tick
             self.state, res = firmware_step(self.state, omega, dt, self.fw)
-        v_hat = self.state.observer.x_hat[1] if self.state is not None else 0.0
+        v_hat = float(self.state.observer.x_hat[1]) if self.state is not None else 0.0
         pb_control = res.control.pb if res is not None else 0.0
         dec = supervise(wheel_ok, driver_ok, self.driver_pb, v_hat, pb_control, self.limits)
-        if res is None and dec.mode == BrakeMode.ABS_ACTIVE:
-            # valid but no new sample this tick (real-time jitter): hold the last command
-            pb_cmd = self.last.pb_cmd if self.last is not None else dec.pb
+        if res is None and dec.mode == BrakeMode.ABS_ACTIVE and self.last is not None:
+            # valid but no new sample this tick (real-time jitter): hold the last command, under the demand
+            pb_cmd = min(self.last.pb_cmd, self.driver_pb)
         else:
             pb_cmd = dec.pb
         if self.state is not None:
@@ -112,9 +111,9 @@ class EcuApp:
         self._faults_seen |= faults
         self.last = self._record(t_ns, d, res, pb_control, pb_cmd, dec.mode, faults)
         frames = []
-        if self.k % STATUS_EVERY == 0:
+        if self.k % self.codec.every("EcuStatus") == 0:
             frames.append(self._status())
-        if self.k % DIAG_EVERY == 0:
+        if self.k % self.codec.every("EcuDiagnostic") == 0:
             frames.append(self._diagnostic())
         frames.append(
             codec.encode("BrakeCommand", {"BrakeMode": int(dec.mode), "BrakePressureCmd": pb_cmd}, tick=max(self.answer_tick, 0))
@@ -149,7 +148,7 @@ class EcuApp:
     def _record(self, t_ns, d, res, pb_control, pb_cmd, mode, faults) -> EcuTick:
         nan = float("nan")
         if self.state is None:
-            return EcuTick(t_ns / 1e9, self.answer_tick, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, pb_cmd, int(mode), int(faults))
+            return EcuTick(t_ns / 1e9, t_ns / 1e9, self.answer_tick, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, pb_cmd, int(mode), int(faults))
         o = self.state.observer
         x = o.x_hat
         omega = d.signals["WheelSpeedFL"] if d is not None else (self.last.omega if self.last else nan)
@@ -158,8 +157,9 @@ class EcuApp:
         else:
             p = self.last
             e_y, nu, s_hat, slip_hat, sigma = (p.e_y, p.nu, p.s_hat, p.slip_hat, p.sigma) if p else (nan,) * 5
+        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 else t_ns / 1e9
         return EcuTick(
-            t_ns / 1e9, self.answer_tick, omega, float(x[0]), float(x[1]), float(x[2]), float(o.theta_hat), float(o.theta_raw),
+            t, t_ns / 1e9, self.answer_tick, omega, float(x[0]), float(x[1]), float(x[2]), float(o.theta_hat), float(o.theta_raw),
             e_y, nu, float(o.nu_eq), s_hat, slip_hat, sigma, pb_control, pb_cmd, int(mode), int(faults),
         )
 

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dbc.config import check_ranges
+from dbc.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class ModelCalibration:
@@ -27,6 +30,10 @@ class ModelCalibration:
     sigma_w: float = 1.0  #: rotational viscous friction [N m s/rad]
     g: float = 9.81  #: gravity [m/s^2]
     kb: float = 0.85  #: brake gain [N m/Pa]
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("vs", "sigma0", "sigma1", "mu_c", "mu_s", "alpha", "r", "J", "m", "g", "kb"),
+                     nonnegative=("sigma2", "sigma_v", "sigma_w"))
 
     @property
     def Fn(self) -> float:
@@ -51,6 +58,9 @@ class ControllerCalibration:
     #: Euler, see ``controller``); 0 evaluates eq 30 in continuous time, as the paper does.
     tick: float = 1e-3
 
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("delta", "pb_max"), nonnegative=("m1", "m2", "tick"))
+
 
 @dataclass(frozen=True)
 class ObserverCalibration:
@@ -67,6 +77,14 @@ class ObserverCalibration:
     z_guard: float = 1e-4  #: eq 49 is not evaluated while |x1_hat| is below this [m]
     vr_guard: float = 0.05  #: ... or while |x3_hat| is below this [m/s]
     max_substep: float = 1e-4  #: the observer integrates in substeps no longer than this [s]
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("k", "delta", "tau_eq", "tau_theta", "theta_init", "theta_min", "max_substep"),
+                     nonnegative=("z_guard", "vr_guard"))
+        if not self.gamma < 0:
+            raise ConfigError(f"gamma must be negative (eq 40), got {self.gamma}")
+        if not self.theta_min < self.theta_max:
+            raise ConfigError(f"theta_min ({self.theta_min}) must be below theta_max ({self.theta_max})")
 
 
 @dataclass(frozen=True)

@@ -4,12 +4,11 @@ supervisor's limits ([ecu.supervisor]); the top-level ``tick`` is the ECU tick.
     [ecu.model]       kb = 0.85 ...   the firmware's own model: set it wrong to test a mis-calibrated ECU
     [ecu.observer]    k = 50.0, gamma = -1.0, theta_init = 2.5 ...
     [ecu.controller]  m1 = 10.0, m2 = 10.0, pb_max = 2e7 ...
-    [ecu.supervisor]  driver_threshold = 50.0, v_min = 1.0
+    [ecu.supervisor]  driver_threshold = 50.0, v_min = 0.3
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 from dbc.config import build, table, tick_of
@@ -29,8 +28,3 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
     return Calibration(model=model, observer=observer, controller=controller), limits
-
-
-def with_tick(cal: Calibration, tick: float) -> Calibration:
-    """The calibration with another ECU tick [s]."""
-    return replace(cal, controller=replace(cal.controller, tick=tick))

@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dbc.errors import ConfigError
 from ecu.calibration import ModelCalibration
 
 
@@ -56,7 +57,7 @@ def observer_gain(c: ModelCalibration, gamma: float) -> np.ndarray:
     then mapped back: g1 = gbar1, g2 = gbar2, g3 = r gbar3 - gbar2.
     """
     if not gamma < 0.0:
-        raise ValueError(f"the observer's gamma must be negative (eq 40), got {gamma}")
+        raise ConfigError(f"the observer's gamma must be negative (eq 40), got {gamma}")
     g, r, J, Fn, s12 = c.g, c.r, c.J, c.Fn, c.sigma1 + c.sigma2
     A11 = np.array([[0.0, -1.0], [g * c.sigma0, -g * (c.sigma_v + s12)]])  # eq 37
     A12 = np.array([r, g * s12 * r])

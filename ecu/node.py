@@ -19,7 +19,19 @@ from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.messages import unwrap_tick
-from dbc.runtime import node_main, Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.runtime import (
+    STOP,
+    Lateness,
+    Ticker,
+    Trace,
+    TxLog,
+    die_with_parent,
+    install_stop_handlers,
+    node_main,
+    signal_ready,
+    stop_reason,
+    write_json,
+)
 from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
 from ecu.app import EcuApp, EcuTick
 from ecu.config import ecu_config
@@ -52,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
-    app = EcuApp(Firmware(cal), Codec.from_file(), limits)
+    app = EcuApp(Firmware(cal), Codec.from_file(tick_s=cal.controller.tick), limits)
     with open_bus(args) as bus:
         serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"))
     return 0
@@ -60,15 +72,16 @@ def run(args: argparse.Namespace) -> int:
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
           rerun: RerunOptions = RerunOptions(enabled=False)) -> dict:
-    """Run the ECU on ``bus`` until SIGTERM/SIGINT (``Stop``) or ``stop`` is set; write ecu_trace.csv,
-    ecu.json (and ecu.rrd) into ``out``."""
+    """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
+    ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     trace = Trace(out / "ecu_trace.csv", [*EcuTick._fields, "late_ms"]) if out else None
     tx = TxLog()
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
-    running = (lambda: True) if stop is None else (lambda: not stop.is_set())
+    stop = STOP if stop is None else stop
+    running = lambda: not stop.is_set()  # noqa: E731
     ticker = None
     tel = NodeTelemetry("ecu", SIGNALS, app.codec, NODE, app.events, rerun, mode == "realtime") if rerun.enabled else None
     if tel:
@@ -90,14 +103,11 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         else:
             ticker = Ticker(period)
             _realtime(app, bus, answer, ticker, running)
-    except Stop as e:
-        stats["end"] = f"stopped by {e}"
+        stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
+        # the report first: it must survive whatever closing the other files does
         if trace:
             trace.close()
-        if tel:
-            tick = max(app.answer_tick, 0)
-            tel.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
@@ -105,6 +115,9 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
             stats["last"] = app.last._asdict()
         if out:
             write_json(out / "ecu.json", stats)
+        if tel:
+            tick = max(app.answer_tick, 0)
+            tel.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")
     return stats
 
 

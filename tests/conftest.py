@@ -44,3 +44,37 @@ def rerun_cli_without_analytics(tmp_path_factory):
     os.environ["XDG_DATA_HOME"] = str(home / "data")
     subprocess.run([sys.executable, "-m", "rerun", "analytics", "disable"], check=True, capture_output=True)
     yield
+
+
+_NODE_MARKERS = ("-m ecu", "-m vehicle_sim", "-m tools.canlog", "-m can_remote", "rerun_cli")
+
+
+def _absim_processes() -> set[tuple[int, str]]:
+    """Processes of absim's nodes (and its bus server) on this machine, by command line."""
+    from pathlib import Path
+
+    found = set()
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and any(m in cmd for m in _NODE_MARKERS):
+            found.add((int(proc.name), cmd.strip()))
+    return found
+
+
+@pytest.fixture(autouse=True)
+def no_process_left_behind():
+    """Fails the test that leaves a node, a bus server or a viewer running."""
+    import time
+
+    before = _absim_processes()
+    yield
+    deadline = time.monotonic() + 5
+    while (left := _absim_processes() - before) and time.monotonic() < deadline:
+        time.sleep(0.1)  # give a teardown in progress a moment
+    assert not left, f"processes left running: {sorted(left)}"

@@ -13,6 +13,7 @@ from dbc.codec import Codec
 from dbc.runtime import frame_digest
 
 CODEC = Codec.from_file()
+DATA = Path(__file__).parent / "data"
 
 
 def absim_run(absim: str, out: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-MATHS = ["calibration", "model", "slip_table", "observer", "controller", "firmware"]
+MATHS = ["calibration", "model", "slip_table", "observer", "controller", "firmware", "supervisor"]
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -20,7 +20,7 @@ class Bench:
 
     def __init__(self) -> None:
         self.tx = Codec.from_file()
-        self.ecu = EcuApp(FW, Codec.from_file())
+        self.ecu = EcuApp(FW, Codec.from_file(tick_s=1e-3))
         self.answers: list[dict] = []
         self.diags: list[dict] = []
 
@@ -106,9 +106,40 @@ def test_wheel_speed_timeout_faults_and_recovers_after_the_debounce():
         (True, True, 5000.0, 0.1, 1800.0, BrakeMode.PASS_THROUGH, 5000.0),  # nearly stopped
         (False, True, 5000.0, 20.0, 1800.0, BrakeMode.FAULT, 5000.0),
         (True, False, 5000.0, 20.0, 1800.0, BrakeMode.FAULT, 5000.0),
+        (True, True, 5000.0, float("nan"), 1800.0, BrakeMode.FAULT, 5000.0),  # a diverged observer
+        (True, True, 5000.0, 20.0, float("inf"), BrakeMode.FAULT, 5000.0),
     ],
 )
 def test_supervisor_table(wheel_ok, driver_ok, driver, v_hat, pb, mode, out):
     d = supervise(wheel_ok, driver_ok, driver, v_hat, pb, SupervisorLimits())
     assert d.mode == mode and d.pb == out
     assert bool(d.faults) == (mode == BrakeMode.FAULT)
+
+
+def test_non_finite_estimates_are_a_fault_not_a_crash():
+    d = supervise(True, True, 5000.0, float("nan"), float("nan"), SupervisorLimits())
+    assert d.faults & FaultFlag.OBSERVER_DIVERGED and d.pb == 5000.0
+
+
+def test_a_held_command_stays_under_the_driver_demand():
+    b = Bench()
+    for k in range(20):
+        b.tick(k)
+    held = b.answers[-1]["BrakePressureCmd"]
+    assert held > 100.0
+    # the driver eases off to 100 Pa and the next wheel-speed sample is late: the held command obeys
+    b.tick(20, frames=[b.tx.encode("DriverBrakeDemand", {"DriverPressure": 100.0})])
+    assert b.answers[-1]["BrakeMode"] == BrakeMode.ABS_ACTIVE and b.answers[-1]["BrakePressureCmd"] == pytest.approx(100.0)
+
+
+def test_a_long_tick_keeps_the_10ms_messages_fresh():
+    """At a 10 ms tick the driver's demand goes out every tick, and timeouts count in ticks."""
+    tx, ecu = Codec.from_file(tick_s=0.01), EcuApp(Firmware(), Codec.from_file(tick_s=0.01))
+    for k in range(50):
+        t = k * 10 * MS
+        for f in [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}) if k % tx.every("DriverBrakeDemand") == 0 else None,
+                  tx.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k)]:
+            if f is not None:
+                ecu.receive(f, t)
+        ecu.step(t)
+        assert ecu.last.mode == BrakeMode.ABS_ACTIVE, k

@@ -3,7 +3,6 @@ when wheel speed stops and the recovery when it returns, all in simulated time (
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -30,12 +29,12 @@ def ecu_on_bus(tmp_path):
             assert ecu.poll() is None and time.monotonic() < deadline, ecu.stdout.read() if ecu.poll() is not None else "timeout"
             time.sleep(0.02)
         with can.Bus(interface="remote", channel=bus_args[-1]) as bus:
-            yield bus, tmp_path
+            yield bus, tmp_path, ecu
     finally:
-        ecu.terminate()
-        ecu.wait(10)
+        if ecu.poll() is None:  # the test stops the ECU itself; this is for a test that failed first
+            ecu.kill()
+            ecu.wait(10)
         server.stop()
-    assert ecu.returncode == 0
 
 
 def exchange(bus, tx: Codec, k: int) -> dict:
@@ -54,16 +53,14 @@ def exchange(bus, tx: Codec, k: int) -> dict:
 
 
 def test_ecu_faults_when_wheel_speed_stops_and_recovers_when_it_returns(ecu_on_bus):
-    bus, out = ecu_on_bus
+    bus, out, ecu = ecu_on_bus
     tx = Codec.from_file()
     modes = {k: exchange(bus, tx, k)["BrakeMode"] for k in [*range(30), *range(40, 60)]}  # 10 ms without wheel speed
     assert all(modes[k] == BrakeMode.ABS_ACTIVE for k in range(30))
     assert modes[40] == modes[41] == BrakeMode.FAULT  # stale, then debouncing the return
     assert all(modes[k] == BrakeMode.ABS_ACTIVE for k in range(42, 60))
-    os.kill(int((out / ".ecu.ready").read_text()), signal.SIGTERM)
-    deadline = time.monotonic() + 10
-    while not (out / "ecu.json").exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    ecu.send_signal(signal.SIGTERM)
+    assert ecu.wait(10) == 0  # a clean stop on SIGTERM
     tr = read_trace(out / "ecu_trace.csv")
     faults = dict(zip(tr["sim_tick"].astype(int), tr["faults"].astype(int)))
     assert faults[29] == 0 and faults[40] & FaultFlag.WHEEL_SPEED_TIMEOUT and faults[42] == 0

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
 from ecu.config import ecu_config
@@ -38,7 +39,8 @@ def reference(scenario: Path | None):
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
     cfg = LoopConfig(mode="observer", t_end=sc.t_max, v0=sc.v0, vr0=sc.vr0, observer_x0=None, v_stop=sc.v_stop,
-                     theta=sc.theta, plant=sc.plant, calibration=cal, driver=sc.driver, limits=limits, codec=CODEC)
+                     theta=sc.theta, plant=sc.plant, calibration=cal, driver=sc.driver, limits=limits,
+                     codec=Codec.from_file(tick_s=sc.tick))
     return run_loop(cfg)
 
 
@@ -180,6 +182,10 @@ def test_realtime_run_reports_tick_lateness(tmp_path, absim):
     assert tx_of_log(log, "VEHICLE_SIM") == node_json(tmp_path, "sim")["tx"]
     assert tx_of_log(log, "ECU") == node_json(tmp_path, "ecu")["tx"]
     assert s["ecu_ticks"] >= s["ticks"]  # the ECU ticks on its own clock, from before the simulator starts
+    et = read_trace(tmp_path / "ecu_trace.csv")
+    heard = et["sim_tick"] >= 0
+    np.testing.assert_allclose(et["t"][heard], et["sim_tick"][heard] * 1e-3)  # on the simulator's time base
+    assert np.all(np.diff(et["ecu_t"]) > 0)
 
 
 def test_in_process_blf_log_reads_back(tmp_path, absim):

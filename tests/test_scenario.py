@@ -57,6 +57,16 @@ def test_values_reach_both_sides(tmp_path):
         ("[ecu.controller]\ntick = 0.002", r"\[ecu.controller\]: unknown key tick"),
         ("[ecu]\nfirmware = 2", r"\[ecu\]: unknown key firmware"),
         ("ecu = 3", r"\[ecu\] must be a table"),
+        ("[vehicle]\nm = -1", r"\[vehicle\]: m must be a positive number, got -1.0"),
+        ("[vehicle]\nJ = 0", r"\[vehicle\]: J must be a positive number"),
+        ("[vehicle]\nkappa = 'x'", r"kappa must be a non-negative number, got 'x'"),
+        ("[vehicle]\nmu_s = 0.5", r"mu_s \(0.5\) must not be below mu_c"),
+        ("[end]\nt_max = -1", r"t_max must be a positive number"),
+        ("[ecu.model]\nkb = 0", r"\[ecu.model\]: kb must be a positive number"),
+        ("[ecu.observer]\nmax_substep = 0", r"\[ecu.observer\]: max_substep must be a positive number"),
+        ("[ecu.observer]\ngamma = 1", r"\[ecu.observer\]: gamma must be negative"),
+        ("[ecu.controller]\npb_max = 0", r"pb_max must be a positive number"),
+        ("[ecu.supervisor]\nv_min = -1", r"supervisor limits must not be negative"),
     ],
 )
 def test_bad_scenarios_name_the_file_and_key(tmp_path, text, match):
@@ -74,12 +84,32 @@ def test_missing_file(tmp_path):
         load_scenario(tmp_path / "nope.toml")
 
 
-def test_absim_run_refuses_a_bad_scenario_before_starting_anything(tmp_path, absim):
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("[vehicle]\nvv0 = 3", "[vehicle]: unknown key vv0"),
+        ("[vehicle]\nv0 = 200", ": v0 = 200.0 m/s turns the wheel faster than the DBC's 327.675 rad/s"),
+        ("[driver]\npressure = '0:5e7'", ": [driver] pressure above the DBC's 40000000 Pa"),
+    ],
+)
+def test_absim_run_refuses_a_bad_scenario_before_starting_anything(tmp_path, absim, text, message):
     import subprocess
 
     p = tmp_path / "bad.toml"
-    p.write_text("[vehicle]\nvv0 = 3\n")
+    p.write_text(text + "\n")
     res = subprocess.run([absim, "run", str(p), "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert res.returncode == 1
-    assert res.stderr.strip() == f"absim run: error: {p} [vehicle]: unknown key vv0"
+    assert res.stderr.strip() == f"absim run: error: {p}{message if message.startswith(':') else ' ' + message}"
     assert not (tmp_path / "out").exists()
+
+
+def test_a_trace_cut_by_a_crash_reads_back_without_its_last_line(tmp_path):
+    from dbc.runtime import Trace, read_trace
+
+    tr = Trace(tmp_path / "t.csv", ["t", "v"])
+    for k in range(10):
+        tr.row([k * 1e-3, 30.0 - k])
+    tr.close()
+    (tmp_path / "t.csv").write_text((tmp_path / "t.csv").read_text() + "0.01,1.5e-")  # killed mid-write
+    got = read_trace(tmp_path / "t.csv")
+    assert got["v"].tolist() == [30.0 - k for k in range(10)]

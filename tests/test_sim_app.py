@@ -15,7 +15,7 @@ MS = 1_000_000
 
 def test_applies_the_command_holds_it_and_falls_back_when_it_stops():
     doc, origin = load_scenario(None)
-    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file()), Codec.from_file()
+    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
     names = []
     for k in range(20):
         names = [sim.codec.db.get_message_by_frame_id(f.arbitration_id).name for f in sim.frames()]
@@ -32,7 +32,7 @@ def test_applies_the_command_holds_it_and_falls_back_when_it_stops():
 
 def test_pass_through_applies_the_driver_pressure():
     doc, origin = load_scenario(None)
-    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file()), Codec.from_file()
+    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
     sim.frames()
     sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0)
     assert sim.advance().pb_applied == 5000.0

@@ -16,7 +16,7 @@ from pathlib import Path
 import can
 
 from dbc.bus import add_bus_arguments, open_bus
-from dbc.runtime import node_main, Stop, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.runtime import STOP, die_with_parent, install_stop_handlers, node_main, signal_ready, write_json
 
 FLUSH_EVERY_S = 0.05
 
@@ -44,10 +44,10 @@ class FlushingLogger:
         self.writer.stop()
 
 
-def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event | None = None) -> None:
-    """Record until SIGTERM/SIGINT (``Stop``) or until ``stop`` is set, then take what is still queued."""
+def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP) -> None:
+    """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued."""
     last_flush = time.monotonic()
-    while stop is None or not stop.is_set():
+    while not stop.is_set():
         msg = bus.recv(FLUSH_EVERY_S)
         if msg is not None:
             logger(msg)
@@ -58,9 +58,11 @@ def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event | Non
     drain_into(bus, logger)
 
 
-def drain_into(bus: can.BusABC, logger: FlushingLogger) -> None:
-    """Frames already queued on the bus are the run's last ones: take them too."""
-    while (msg := bus.recv(0.1)) is not None:
+def drain_into(bus: can.BusABC, logger: FlushingLogger, within_s: float = 1.0) -> None:
+    """Frames already queued on the bus are the run's last ones: take them too (for at most ``within_s``,
+    since a real bus with other traffic never falls quiet)."""
+    end = time.monotonic() + within_s
+    while time.monotonic() < end and (msg := bus.recv(0.1)) is not None:
         logger(msg)
 
 
@@ -77,10 +79,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         with open_bus(args) as bus:
             signal_ready(args.ready_dir, "logger")
-            try:
-                log_bus(bus, logger)
-            except Stop:
-                drain_into(bus, logger)
+            log_bus(bus, logger)
     finally:
         logger.stop()
         if args.ready_dir is not None:

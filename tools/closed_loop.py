@@ -12,6 +12,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from dbc.codec import Codec
+from dbc.errors import ConfigError
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control
 from ecu.firmware import Firmware, firmware_step
@@ -19,7 +20,6 @@ from ecu.model import state_derivative
 from ecu.supervisor import SupervisorLimits, supervise
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant, initial_state
-from vehicle_sim.app import PERIODIC_EVERY
 from vehicle_sim.road import PressureProfile, ThetaProfile
 
 LoopMode = Literal["full_state", "observer"]
@@ -75,7 +75,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
     x = initial_state(cfg.v0, cfg.vr0)
     fw = Firmware(cfg.calibration) if cfg.mode == "observer" else None
     if cfg.mode not in ("full_state", "observer"):
-        raise ValueError(f"unknown loop mode {cfg.mode!r}")
+        raise ConfigError(f"unknown loop mode {cfg.mode!r}")
     fw_state = None
     q = _Quantizer(cfg.codec)
     mc, cc = cfg.calibration.model, cfg.calibration.controller
@@ -99,7 +99,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
             fw_state, res = firmware_step(fw_state, omega, dt if k else 0.0, fw)
             pb = res.control.pb
             if cfg.driver is not None:
-                if k % PERIODIC_EVERY == 0:
+                if k % (cfg.codec.every("DriverBrakeDemand") if cfg.codec else 1) == 0:
                     driver = q("DriverBrakeDemand", "DriverPressure", cfg.driver(t))
                 pb = supervise(True, True, driver, fw_state.observer.x_hat[1], pb, cfg.limits).pb
                 fw_state = fw_state._replace(pb=pb)

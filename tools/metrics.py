@@ -26,11 +26,6 @@ def distance_at_speed(t: np.ndarray, v: np.ndarray, d: np.ndarray, v_end: float 
     return float(d[i - 1] + w * (d[i] - d[i - 1]))
 
 
-def time_at_speed(t: np.ndarray, v: np.ndarray, v_end: float) -> float | None:
-    """Time [s] at which the speed first falls to v_end [m/s] (linear interpolation); None if never."""
-    return distance_at_speed(t, v, t, v_end)
-
-
 def value_at(t: np.ndarray, y: np.ndarray, when: float) -> float:
     """y at time `when` [s] (linear interpolation, held at the ends)."""
     return float(np.interp(when, t, y))

@@ -11,13 +11,13 @@ import numpy as np
 import rerun as rr
 
 from dbc.runtime import read_trace
-from dbc.telemetry import APP_ID, sim_time_ns
+from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
 from tools.blueprint import default_blueprint
 
 NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
 
 
-def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]]) -> None:
+def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]], tick_s: float) -> None:
     """The run's part of the recording: blueprint, estimation errors aligned by tick, and events."""
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)))
@@ -42,10 +42,10 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
             }
             for name, values in errors.items():
                 rec.send_columns(f"/analysis/error/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values))
-    levels = {"INFO": rr.TextLogLevel.INFO, "WARN": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
     for t, level, text in events:
         rec.set_time("sim_time", duration=sim_time_ns(np.array([t]))[0])
-        rec.log("/run/events", rr.TextLog(text, level=levels[level]))
+        rec.set_time("tick", sequence=round(t / tick_s))
+        rec.log("/run/events", rr.TextLog(text, level=LEVELS[level]))
     rec.flush()
     rec.disconnect()
 
@@ -59,11 +59,11 @@ def merge(inputs: list[Path], output: Path) -> None:
         raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
 
 
-def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]]) -> Path | None:
+def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]], tick_s: float) -> Path | None:
     """Write DIR/run.rrd; on failure warn and keep the nodes' own files (nothing recorded is lost)."""
     meta = out / "run_meta.rrd"
     try:
-        write_run_meta(meta, recording_id, out, events)
+        write_run_meta(meta, recording_id, out, events, tick_s)
         inputs = [out / n for n in NODE_RECORDINGS if (out / n).exists()] + [meta]
         merge(inputs, out / "run.rrd")
     except Exception as e:  # the run's other results stand without the merged recording

@@ -30,7 +30,7 @@ import can
 from dbc.bus import add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec
 from dbc.config import load_scenario
-from dbc.errors import NodeError
+from dbc.errors import AbsimError, ConfigError, NodeError
 from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
 from ecu.config import ecu_config
@@ -71,8 +71,15 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
-    sim_scenario(doc, origin)
-    ecu_config(doc, origin)
+    sc = sim_scenario(doc, origin)
+    cal, _ = ecu_config(doc, origin)
+    try:  # what each node builds at start-up, so that nothing starts that would fail
+        SimApp(sc, Codec.from_file(tick_s=sc.tick))
+        Firmware(cal)
+    except AbsimError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    if "timing" in args:
+        raise ConfigError("--timing cannot be passed on to the nodes' processes: put it in python-can's config file")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     for name in (*RUN_FILES, args.log):
@@ -84,21 +91,21 @@ def _run(args: argparse.Namespace) -> int:
     connect = _viewer(args)
     try:
         if args.in_process:
-            run_in_process(doc, origin, out, log, args.mode, rerun_id, connect)
+            run_in_process(doc, origin, out, log, args.mode, rerun_id, connect, extra)
         else:
             bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
                                                          *(["--rerun-connect", connect] if connect else [])])
     except KeyboardInterrupt:
         # the nodes are down and their files closed: summarize what the run got to
         report.summarize(out, log, args.mode, bus, {**extra, "interrupted": True})
-        recording.finish(out, rerun_id, [(0.0, "WARN", "run interrupted")])
+        recording.finish(out, rerun_id, [(0.0, "WARN", "run interrupted")], sc.tick)
         raise
     summary = report.summarize(out, log, args.mode, bus, extra)
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
     events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
-    recording.finish(out, rerun_id, events)
+    recording.finish(out, rerun_id, events, sc.tick)
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
@@ -126,33 +133,50 @@ def _viewer(args: argparse.Namespace) -> str | None:
     return args.rerun_connect or "rerun+http://127.0.0.1:9876/proxy"
 
 
-def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None) -> None:
+def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
+                   extra: dict) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
 
     cal, limits = ecu_config(doc, origin)
-    channel = f"absim-{uuid.uuid4().hex[:8]}"
+    # no digits in the name: a BLF log takes a channel number from the digits of a channel name
+    channel = "absim-" + "".join(chr(ord("a") + int(c, 16)) for c in uuid.uuid4().hex[:8])
     stop = threading.Event()
     logger = FlushingLogger(log)
     with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus, \
             can.Bus(interface="virtual", channel=channel) as log_bus_:
         opts = {name: RerunOptions(rerun_id, out / f"{name}.rrd", connect) for name in ("sim", "ecu")}
+        failures: dict[str, BaseException] = {}
+
+        def guarded(name, target, *a):
+            def body():
+                try:
+                    target(*a)
+                except BaseException as e:  # reported by the run, as a dead process would be
+                    failures[name] = e
+            return threading.Thread(target=body, name=name)
+
         threads = [
-            threading.Thread(target=log_bus, args=(log_bus_, logger, stop), name="logger"),
-            threading.Thread(target=ecu_node.serve, args=(EcuApp(Firmware(cal), Codec.from_file(), limits), ecu_bus, out, mode,
-                                                          "virtual (in-process)", stop, opts["ecu"]), name="ecu"),
+            guarded("logger", log_bus, log_bus_, logger, stop),
+            guarded("ecu", ecu_node.serve, EcuApp(Firmware(cal), Codec.from_file(tick_s=cal.controller.tick), limits),
+                    ecu_bus, out, mode, "virtual (in-process)", stop, opts["ecu"]),
         ]
         for t in threads:
             t.start()
         try:
-            sim_node.serve(SimApp(sim_scenario(doc, origin), Codec.from_file()), sim_bus, out, mode, 2.0,
+            sc = sim_scenario(doc, origin)
+            sim_node.serve(SimApp(sc, Codec.from_file(tick_s=sc.tick)), sim_bus, out, mode, 2.0,
                            "virtual (in-process)", opts["sim"])
         finally:
             stop.set()
             for t in threads:
-                t.join()
+                t.join(STOP_TIMEOUT_S)
             logger.stop()
+    if "logger" in failures:
+        raise NodeError(f"the logger failed: {failures['logger']!r}")
+    if "ecu" in failures:
+        extra["ecu_exit"] = f"raised {failures['ecu']!r}"
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""``absim view DIR``: open a run's (or a replay's) recording in the Rerun viewer."""
+"""``absim view DIR``: open a run's recording in the Rerun viewer."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from dbc.errors import ConfigError
 
-RECORDINGS = ("run.rrd", "replay.rrd")
+RECORDINGS = ("run.rrd",)
 
 
 def recording_in(folder: Path) -> Path:

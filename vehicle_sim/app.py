@@ -12,12 +12,11 @@ from typing import NamedTuple
 import can
 
 from dbc.codec import Codec, Decoded
+from dbc.errors import ConfigError
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
 from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
 
-PERIODIC_EVERY = 10  #: DriverBrakeDemand and SimStatus every 10 ticks (their 10 ms cycle)
-_WHEEL_MAX = 327.675  #: the DBC's wheel-speed range [rad/s]
 
 
 class SimTick(NamedTuple):
@@ -43,6 +42,13 @@ class SimApp:
 
     def __post_init__(self) -> None:
         sc = self.scenario
+        # what the scenario asks must fit the frames that carry it
+        wheel = self.codec.db.get_message_by_name("WheelSpeedFront").get_signal_by_name("WheelSpeedFL").maximum
+        if sc.v0 / sc.plant.vehicle.r > wheel:
+            raise ConfigError(f"v0 = {sc.v0} m/s turns the wheel faster than the DBC's {wheel} rad/s")
+        demand = self.codec.db.get_message_by_name("DriverBrakeDemand").get_signal_by_name("DriverPressure").maximum
+        if max(p for _, p in sc.driver.knots) > demand:
+            raise ConfigError(f"[driver] pressure above the DBC's {demand} Pa")
         self.plant = Plant(sc.plant)
         self.x = initial_state(sc.v0, sc.vr0)
         self.k = 0
@@ -58,18 +64,14 @@ class SimApp:
     def t_ns(self, k: int | None = None) -> int:
         return round((self.k if k is None else k) * self.scenario.tick * 1e9)
 
-    @property
-    def omega(self) -> float:
-        return (self.x[1] + self.x[2]) / self.scenario.plant.vehicle.r
-
     def done(self) -> bool:
         return self.x[1] < self.scenario.v_stop or self.t >= self.scenario.t_max - 1e-12
 
     def frames(self) -> list[can.Message]:
         """The frames of tick k: periodic ones first, WheelSpeedFront last."""
         out = []
-        w = min(max(self.omega, 0.0), _WHEEL_MAX)
-        if self.k % PERIODIC_EVERY == 0:
+        w = max(self.omega_of(self.x), 0.0)
+        if self.k % self.codec.every("DriverBrakeDemand") == 0:  # and SimStatus: both on a 10 ms cycle
             out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
             pb = self.last.pb_applied if self.last is not None else 0.0
             out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
@@ -117,4 +119,5 @@ class SimApp:
         return rec
 
     def omega_of(self, x) -> float:
+        """Wheel speed [rad/s] of plant state x."""
         return float((x[1] + x[2]) / self.scenario.plant.vehicle.r)

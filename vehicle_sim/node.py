@@ -19,7 +19,19 @@ from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
-from dbc.runtime import node_main, Lateness, Stop, Ticker, Trace, TxLog, die_with_parent, install_stop_handlers, signal_ready, write_json
+from dbc.runtime import (
+    STOP,
+    Lateness,
+    Ticker,
+    Trace,
+    TxLog,
+    die_with_parent,
+    install_stop_handlers,
+    node_main,
+    signal_ready,
+    stop_reason,
+    write_json,
+)
 from vehicle_sim.app import SimApp, SimTick
 from vehicle_sim.scenario import sim_scenario
 
@@ -49,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     install_stop_handlers()
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
-    app = SimApp(sim_scenario(doc, origin), Codec.from_file())
+    sc = sim_scenario(doc, origin)
+    app = SimApp(sc, Codec.from_file(tick_s=sc.tick))
     with open_bus(args) as bus:
         serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"))
     return 0
@@ -67,20 +80,16 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
         tel.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
     record = _recorder(trace, tel, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
-    reason = "end"
     signal_ready(out, "sim")
     try:
         if mode == "lockstep":
             stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
         else:
             stats.update(_realtime(app, bus, record, tx))
-    except Stop as e:
-        reason = f"stopped by {e}"
     finally:
+        reason = "end" if app.done() else stop_reason()
         if trace:
             trace.close()
-        if tel:
-            tel.close(app.t, app.k, f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
         summary = {
             **stats,
             "end": reason,
@@ -94,6 +103,8 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
         }
         if out:
             write_json(out / "sim.json", summary)
+        if tel:
+            tel.close(app.t, app.k, f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
     return summary
 
 
@@ -118,9 +129,10 @@ def _send(bus, frames, tx: TxLog) -> None:
 def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int:
     own = app.codec.ids_sent_by(NODE)
     missed, waiting = 0, True
-    while not app.done():
+    while not app.done() and not STOP.is_set():
         _send(bus, app.frames(), tx)
         t_ns = app.t_ns()
+        heard = app.command
         deadline = time.monotonic() + (answer_timeout if waiting else 0.0)
         while not app.answered():
             msg = bus.recv(max(0.0, deadline - time.monotonic()))
@@ -128,11 +140,11 @@ def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int
                 break
             if msg.arbitration_id not in own:
                 app.receive(msg, t_ns)
-        if app.answered():
-            waiting = True
-        else:
+        if not app.answered():
             missed += 1
-            waiting = False  # run on without the ECU; wait again once it answers
+        # Wait for the next answer unless the ECU is silent: once it is heard again (even answering an old
+        # tick, late), lockstep resumes; while it is dead, the simulator runs on without waiting.
+        waiting = app.command is not heard
         record(app.advance())
     return missed
 
@@ -142,7 +154,7 @@ def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
     period = round(app.scenario.tick * 1e9)
     ticker = Ticker(period)
     ticker.wait()
-    while not app.done():
+    while not app.done() and not STOP.is_set():
         _send(bus, app.frames(), tx)
         ticker.wait()
         for msg in drain(bus, own):

@@ -5,6 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from dbc.config import check_ranges
+from dbc.errors import ConfigError
+
 #: The plant variants: the paper's lumped LuGre (eq 3) or Canudas-de-Wit's average-lumped one.
 LuGreVariant = Literal["lumped", "average"]
 
@@ -22,6 +25,11 @@ class TyreParams:
     mu_s: float = 1.55  #: normalised static friction [-]
     alpha: float = 0.5  #: exponent of the Stribeck curve, eq 7 [-]
 
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("vs", "L", "sigma0", "sigma1", "mu_c", "mu_s", "alpha"), nonnegative=("sigma2",))
+        if self.mu_s < self.mu_c:
+            raise ConfigError(f"mu_s ({self.mu_s}) must not be below mu_c ({self.mu_c})")
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -34,6 +42,9 @@ class VehicleParams:
     sigma_w: float = 1.0  #: viscous rotational friction [N m s/rad]
     g: float = 9.81  #: gravity [m/s^2]; not printed, reproduces the published observer gains
     kb: float = 0.85  #: brake gain [N m/Pa]; lost from the text, backed out of figure 5
+
+    def __post_init__(self) -> None:
+        check_ranges(self, positive=("r", "J", "m", "g", "kb"), nonnegative=("sigma_v", "sigma_w"))
 
     @property
     def Fn(self) -> float:
@@ -60,7 +71,9 @@ class PlantParams:
 
     def __post_init__(self) -> None:
         if self.variant not in ("lumped", "average"):
-            raise ValueError(f"unknown LuGre variant {self.variant!r}: use 'lumped' or 'average'")
+            raise ConfigError(f"unknown LuGre variant {self.variant!r}: use 'lumped' or 'average'")
+        if self.kappa is not None:
+            check_ranges(self, nonnegative=("kappa",))
 
     @property
     def kappa_eff(self) -> float:

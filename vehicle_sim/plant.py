@@ -19,6 +19,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from dbc.errors import SimulationError
 from vehicle_sim.params import PlantParams
 
 N_STATES = 4
@@ -128,7 +129,7 @@ class Plant:
             y -= dy
             if np.all(np.abs(dy) <= _NEWTON_TOL):
                 return y, it
-        raise FloatingPointError(f"plant integrator did not converge at state {y} (pb {pb} Pa, theta {th})")
+        raise SimulationError(f"plant integrator did not converge at state {y} (pb {pb} Pa, theta {th})")
 
     def _jacobian(self, x, pb, th, locked):
         """Forward-difference Jacobian; exactness only affects Newton's speed, never the result."""

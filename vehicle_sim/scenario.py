@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from dbc.config import build, number, table, tick_of
+from dbc.config import build, check_ranges, number, table, tick_of
 from dbc.errors import ConfigError
 from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
@@ -70,6 +70,10 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
         driver=pressure,
         tick=tick_of(doc, origin),
     )
+    try:
+        check_ranges(sc, positive=("t_max",), nonnegative=("v_stop",))
+    except ConfigError as e:
+        raise ConfigError(f"{origin} [end]: {e}") from None
     if not sc.v0 > sc.v_stop:
         raise ConfigError(f"{origin}: v0 ({sc.v0} m/s) must exceed [end] v_stop ({sc.v_stop} m/s)")
     if not 0.0 <= sc.vr0 < sc.v0:
