@@ -19,7 +19,8 @@ from dbc.runtime import TxLog
 from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmware import Firmware
-from ecu.node import EcuTelemetry
+from dbc.telemetry import NodeTelemetry
+from ecu.node import NODE, SIGNALS, ecu_signal_values
 
 MS = 1_000_000
 
@@ -27,7 +28,7 @@ MS = 1_000_000
 def run(ticks: int, telemetry: Path | None) -> float:
     """Mean wall time of one ECU tick [us]."""
     sim, ecu, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
-    tel = EcuTelemetry(ecu, RerunOptions("bench", telemetry), False) if telemetry else None
+    tel = NodeTelemetry("ecu", SIGNALS, ecu.codec, NODE, ecu.events, RerunOptions("bench", telemetry), False) if telemetry else None
     frames = []
     for k in range(ticks):  # the simulator's side, prepared outside the timing
         omega = 92.0 - 0.01 * (k % 4000)
@@ -41,22 +42,26 @@ def run(ticks: int, telemetry: Path | None) -> float:
         for f in ecu.step(k * MS):
             tx.add(f)
         if tel:
-            tel.tick(0.0, tx)
+            tel.tick(k * 1e-3, k, ecu_signal_values(ecu, 0.0), tx.counts)
     elapsed = time.perf_counter() - t0
     if tel:
-        tel.close("bench done")
+        tel.close(ticks * 1e-3, ticks, "bench done")
     return elapsed / ticks * 1e6
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ticks", type=int, default=5000)
+    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--repeat", type=int, default=5, help="alternate off and on this many times; best of each")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         run(200, None)  # warm up imports and caches
-        off = run(args.ticks, None)
-        on = run(args.ticks, Path(d) / "ecu.rrd")
-    print(f"ECU tick over {args.ticks} ticks: telemetry off {off:.1f} us, on {on:.1f} us, "
+        offs, ons = [], []
+        for i in range(args.repeat):  # alternated, so a busy moment of the machine hits both alike
+            offs.append(run(args.ticks, None))
+            ons.append(run(args.ticks, Path(d) / f"ecu{i}.rrd"))
+    off, on = min(offs), min(ons)
+    print(f"ECU tick over {args.ticks} ticks, best of {args.repeat}: telemetry off {off:.1f} us, on {on:.1f} us, "
           f"ratio {on / off:.2f}, telemetry's share {on - off:.1f} us of a 1000 us tick")
 
 

@@ -51,7 +51,9 @@ def options_from(args: argparse.Namespace, node: str) -> RerunOptions:
     save = args.rerun_save
     if save is None and getattr(args, "out", None) is not None:
         save = args.out / f"{node}.rrd"
-    return RerunOptions(args.rerun_recording_id, save, args.rerun_connect, not args.no_rerun)
+    # with nowhere to send it to, the SDK would hold the whole recording in memory: no telemetry then
+    enabled = not args.no_rerun and (save is not None or args.rerun_connect is not None)
+    return RerunOptions(args.rerun_recording_id, save, args.rerun_connect, enabled)
 
 
 def viewer_reachable(url: str, timeout: float = 0.5) -> bool:

@@ -44,7 +44,7 @@ SIGNALS = ("omega_meas", "z_hat", "v_hat", "x3_hat", "vr_hat", "theta_hat", "the
            "slip_hat", "sigma", "pb_control", "pb_cmd", "mode", "faults", "late_ms")
 
 
-def _ecu_values(app: EcuApp, late_ms: float) -> tuple:
+def ecu_signal_values(app: EcuApp, late_ms: float) -> tuple:
     p = app.last
     return (p.omega, p.z_hat, p.v_hat, p.x3_hat, -p.x3_hat, p.theta_hat, p.theta_raw, p.e_y, p.nu, p.nu_eq,
             p.s_hat, p.slip_hat, p.sigma, p.pb_control, p.pb_cmd, p.mode, p.faults, late_ms)
@@ -94,7 +94,7 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         if trace:
             trace.row([*app.last, late_ms])
         if tel and app.answer_tick >= 0:  # before the simulator's first frame there is no place on its timeline
-            tel.tick(app.answer_tick * app.tick_s, app.answer_tick, _ecu_values(app, late_ms), tx.counts)
+            tel.tick(app.answer_tick * app.tick_s, app.answer_tick, ecu_signal_values(app, late_ms), tx.counts)
 
     signal_ready(out, "ecu")
     try:

@@ -109,6 +109,9 @@ def _run(args: argparse.Namespace) -> int:
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
+    if lat := summary.get("tick_lateness_ms"):
+        print(f"ECU tick lateness: p50 {lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms; "
+              f"{summary['deadline_misses']} of {summary['ecu_ticks']} deadlines missed")
     if summary.get("sim_deadline_misses"):
         print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
               "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)

@@ -41,7 +41,7 @@ NODE = "VEHICLE_SIM"
 SIGNALS = ("z", "v", "omega", "r_omega", "vr", "slip", "theta", "pb_applied", "pb_source", "distance", "accel", "driver_pb")
 
 
-def _sim_values(rec: SimTick) -> tuple:
+def sim_signal_values(rec: SimTick) -> tuple:
     return (rec.z, rec.v, rec.omega, rec.v + rec.x3, -rec.x3, rec.slip, rec.theta, rec.pb_applied, rec.source,
             rec.distance, rec.accel, rec.driver_pb)
 
@@ -115,7 +115,7 @@ def _recorder(trace: Trace | None, tel: NodeTelemetry | None, tx: TxLog):
         if trace:
             trace.row(rec)
         if tel:
-            tel.tick(rec.t, rec.tick, _sim_values(rec), tx.counts)
+            tel.tick(rec.t, rec.tick, sim_signal_values(rec), tx.counts)
 
     return record
 
