@@ -107,6 +107,7 @@ def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, defaul
     assert [(m.arbitration_id, bytes(m.data)) for m in a] == [(m.arbitration_id, bytes(m.data)) for m in b]
 
 
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the killed ECU's .rrd has no end: that is the point
 def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, absim):
     proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -6,6 +6,7 @@ figures 4-5) and ``observer`` (section 4: the ECU sees only wheel speed; figures
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
@@ -17,6 +18,7 @@ from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control
 from ecu.firmware import Firmware, firmware_step
 from ecu.model import state_derivative
+from ecu.slip_table import SlipTable
 from ecu.supervisor import SupervisorLimits, supervise
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant, initial_state
@@ -87,7 +89,7 @@ def run_loop(cfg: LoopConfig) -> LoopResult:
         th = cfg.theta(t)
         omega = q("WheelSpeedFront", "WheelSpeedFL", (x[1] + x[2]) / r)
         if fw is None:
-            tgt = fw_table(cfg)(x[1], th)
+            tgt = shipped_table()(x[1], th)
             dv = state_derivative(x[:3], 0.0, th, mc)[1]  # v' does not depend on Pb (eq 10)
             ds_dt = tgt.ds_dv * dv + tgt.ds_dtheta * cfg.theta.slope(t)
             ctl = control((x[0], x[1], x[2]), th, tgt.s, ds_dt, mc, cc)
@@ -126,16 +128,10 @@ class _Quantizer:
         return self.codec.quantize(message, {signal: value})[signal]
 
 
-_TABLES: dict = {}
-
-
-def fw_table(cfg: LoopConfig):
-    """The shipped slip table (loaded once): the full-state loop uses the same calibration data as the ECU."""
-    from ecu.slip_table import SlipTable
-
-    if "default" not in _TABLES:
-        _TABLES["default"] = SlipTable.load()
-    return _TABLES["default"]
+@functools.cache
+def shipped_table() -> SlipTable:
+    """The firmware's slip table, loaded once: the full-state loop uses the same calibration data as the ECU."""
+    return SlipTable.load()
 
 
 def paper_controller(mode: LoopMode) -> ControllerCalibration:
