@@ -154,8 +154,9 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
     assert proc.returncode == 1
     assert f"error: {victim}" in err or "simulator failed" in err
     assert not any(alive(p) for p in pids(tmp_path))
-    # what was logged before the kill is readable
+    # what was logged before the kill is readable, and the run still says what happened
     assert len(read_log(tmp_path / "can.log")) > 0
+    assert victim in json.loads((tmp_path / "summary.json").read_text())["failed"]
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):

@@ -95,10 +95,11 @@ def _run(args: argparse.Namespace) -> int:
         else:
             bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
                                                          *(["--rerun-connect", connect] if connect else [])])
-    except KeyboardInterrupt:
-        # the nodes are down and their files closed: summarize what the run got to
-        report.summarize(out, log, args.mode, bus, {**extra, "interrupted": True})
-        recording.finish(out, rerun_id, [(0.0, "WARN", "run interrupted")], sc.tick)
+    except (KeyboardInterrupt, NodeError) as e:
+        # the nodes are down and their files closed: summarize and record what the run got to
+        what = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+        report.summarize(out, log, args.mode, bus, {**extra, what: True if what == "interrupted" else str(e)})
+        recording.finish(out, rerun_id, [(0.0, "WARN" if what == "interrupted" else "ERROR", f"run {what}")], sc.tick)
         raise
     summary = report.summarize(out, log, args.mode, bus, extra)
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
