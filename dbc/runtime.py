@@ -155,6 +155,12 @@ class TxLog:
         self.counts: dict[int, int] = {}
         self._crc = 0
 
+    def send(self, bus, frames) -> None:
+        """Put ``frames`` on ``bus`` in order, each noted as it goes out."""
+        for f in frames:
+            bus.send(f)
+            self.add(f)
+
     def add(self, msg) -> None:
         self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
         self._crc = frame_digest(self._crc, msg.arbitration_id, msg.data)

@@ -88,9 +88,7 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         tel.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
-        for f in app.step(t_ns):
-            bus.send(f)
-            tx.add(f)
+        tx.send(bus, app.step(t_ns))
         if trace:
             trace.row([*app.last, late_ms])
         if tel and app.answer_tick >= 0:  # before the simulator's first frame there is no place on its timeline

@@ -14,7 +14,7 @@ import can
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
-from vehicle_sim.plant import Plant, initial_state
+from vehicle_sim.plant import Plant, initial_state, slip
 from vehicle_sim.scenario import SimScenario
 
 
@@ -111,7 +111,7 @@ class SimApp:
         x0 = self.x
         self.x, _ = self.plant.advance(self.x, self.t, sc.tick, pb, sc.theta)
         rec = SimTick(
-            self.t, self.k, *map(float, x0), self.omega_of(x0), float(-x0[2] / x0[1]) if x0[1] > 0 else 0.0,
+            self.t, self.k, *map(float, x0), self.omega_of(x0), float(slip(x0)),
             sc.theta(self.t), driver, pb, int(source), float((self.x[1] - x0[1]) / sc.tick),
         )
         self.last = rec

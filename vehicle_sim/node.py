@@ -120,17 +120,11 @@ def _recorder(trace: Trace | None, tel: NodeTelemetry | None, tx: TxLog):
     return record
 
 
-def _send(bus, frames, tx: TxLog) -> None:
-    for f in frames:
-        bus.send(f)
-        tx.add(f)
-
-
 def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int:
     own = app.codec.ids_sent_by(NODE)
     missed, waiting = 0, True
     while not app.done() and not STOP.is_set():
-        _send(bus, app.frames(), tx)
+        tx.send(bus, app.frames())
         t_ns = app.t_ns()
         heard = app.command
         deadline = time.monotonic() + (answer_timeout if waiting else 0.0)
@@ -155,7 +149,7 @@ def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
     ticker = Ticker(period)
     ticker.wait()
     while not app.done() and not STOP.is_set():
-        _send(bus, app.frames(), tx)
+        tx.send(bus, app.frames())
         ticker.wait()
         for msg in drain(bus, own):
             app.receive(msg, app.t_ns())
