@@ -29,3 +29,7 @@ class NodeError(AbsimError, RuntimeError):
 
 class SimulationError(AbsimError, ArithmeticError):
     """The plant's integrator failed (the state and inputs are in the message)."""
+
+
+class LogError(AbsimError, ValueError):
+    """A CAN log cannot be read or replayed; the text names the file and the line or frame."""

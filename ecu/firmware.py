@@ -47,11 +47,21 @@ class Firmware:
 def firmware_step(state: FirmwareState, omega: float, dt: float, fw: Firmware) -> tuple[FirmwareState, TickResult]:
     """One tick: advance the observer by dt [s] to the wheel speed omega [rad/s] under the command in force,
     then compute the next brake command. dt = 0 (the first tick) runs the controller on the initial estimate."""
-    c = fw.calibration
     obs, out = observer_step(state.observer, omega, state.pb, dt, fw.design)
-    x, th = obs.x_hat, obs.theta_hat
-    tgt = fw.table(x[1], th)
-    ds_dt = tgt.ds_dv * out.dx_hat[1] + tgt.ds_dtheta * out.dtheta_hat  # chain rule for eq 28
-    ctl = control((x[0], x[1], x[2]), th, tgt.s, ds_dt, c.model, c.controller)
-    slip_hat = -x[2] / x[1] if x[1] > 0.0 else 0.0
-    return FirmwareState(obs, ctl.pb), TickResult(ctl, out, tgt.s, ds_dt, slip_hat)
+    x = obs.x_hat
+    ctl, s_hat, ds_dt, slip_hat = firmware_control(float(x[0]), float(x[1]), float(x[2]), obs.theta_hat,
+                                                   float(out.dx_hat[1]), out.dtheta_hat, fw)
+    return FirmwareState(obs, ctl.pb), TickResult(ctl, out, s_hat, ds_dt, slip_hat)
+
+
+def firmware_control(z: float, v: float, x3: float, theta: float, dv: float, dtheta: float,
+                     fw: Firmware) -> tuple[ControlOutput, float, float, float]:
+    """The controller's half of a tick on the observer's estimates x_hat = (z [m], v [m/s], x3 [m/s]),
+    theta_hat and their rates dv [m/s^2] and dtheta [1/s]: (eq 30's command, target slip s_hat, its
+    derivative [1/s], estimated slip). Replay's shadow mode calls it on replayed estimates."""
+    c = fw.calibration
+    tgt = fw.table(v, theta)
+    ds_dt = tgt.ds_dv * dv + tgt.ds_dtheta * dtheta  # chain rule for eq 28
+    ctl = control((z, v, x3), theta, tgt.s, ds_dt, c.model, c.controller)
+    slip_hat = -x3 / v if v > 0.0 else 0.0
+    return ctl, tgt.s, ds_dt, slip_hat

@@ -16,12 +16,26 @@ from ecu.calibration import ModelCalibration
 
 def stribeck(vr: float, c: ModelCalibration) -> float:
     """Eq 7, h(vr) = mu_c + (mu_s - mu_c) exp(-|vr/vs|^alpha) [-] for vr [m/s]."""
-    return c.mu_c + (c.mu_s - c.mu_c) * math.exp(-((abs(vr) / c.vs) ** c.alpha))
+    return stribeck_value(vr, c.mu_c, c.mu_s, c.vs, c.alpha)
 
 
 def fbar(x3: float, c: ModelCalibration) -> float:
     """f(x3) of eq 8 without theta: sigma0 |x3| / h(x3) [1/s]; f = theta fbar."""
-    return c.sigma0 * abs(x3) / stribeck(x3, c)
+    return fbar_value(x3, c.sigma0, c.mu_c, c.mu_s, c.vs, c.alpha)
+
+
+# The two above on plain floats: the observer's substep loop calls these, interpreted in the ECU and
+# compiled by numba in replay (``tools.replay_kernel``), so they take no calibration object.
+def stribeck_value(vr: float, mu_c: float, mu_s: float, vs: float, alpha: float) -> float:
+    """Eq 7 on plain floats [-]."""
+    a = abs(vr) / vs
+    # the paper's alpha = 0.5 as a square root: exact, and a quarter of the cost of pow in replay's loop
+    return mu_c + (mu_s - mu_c) * math.exp(-(math.sqrt(a) if alpha == 0.5 else a**alpha))
+
+
+def fbar_value(x3: float, sigma0: float, mu_c: float, mu_s: float, vs: float, alpha: float) -> float:
+    """sigma0 |x3| / h(x3) on plain floats [1/s]."""
+    return sigma0 * abs(x3) / stribeck_value(x3, mu_c, mu_s, vs, alpha)
 
 
 class LinearModel(NamedTuple):

@@ -83,7 +83,7 @@ def test_absim_view_prints_the_command_without_a_display(run_dir, absim, monkeyp
     res = subprocess.run([absim, "view", str(run_dir)], capture_output=True, text=True, env=env)
     assert res.returncode == 0 and f"rerun {run_dir / 'run.rrd'}" in res.stdout
     res = subprocess.run([absim, "view", str(run_dir / "nothing")], capture_output=True, text=True, env=env)
-    assert res.returncode == 1 and "no run.rrd here" in res.stderr
+    assert res.returncode == 1 and "no run.rrd or replay.rrd here" in res.stderr
 
 
 def test_a_missing_viewer_degrades_to_the_file(tmp_path, absim):

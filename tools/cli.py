@@ -7,9 +7,9 @@ import sys
 import traceback
 
 from dbc.errors import AbsimError
-from tools import nodes, paper, run, slip_table, view
+from tools import nodes, paper, replay_cli, run, slip_table, view
 
-SUBCOMMANDS = (run, nodes, view, paper, slip_table)
+SUBCOMMANDS = (run, nodes, replay_cli, view, paper, slip_table)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from dbc.errors import ConfigError
 
-RECORDINGS = ("run.rrd",)
+RECORDINGS = ("run.rrd", "replay.rrd")
 
 
 def recording_in(folder: Path) -> Path:
@@ -21,7 +21,7 @@ def recording_in(folder: Path) -> Path:
     for name in RECORDINGS:
         if (folder / name).is_file():
             return folder / name
-    raise ConfigError(f"{folder}: no {' or '.join(RECORDINGS)} here (is it a run folder?)")
+    raise ConfigError(f"{folder}: no {' or '.join(RECORDINGS)} here (is it a run or replay folder?)")
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -1,0 +1,123 @@
+"""Benchmark: replay's speed, each figure and ratio measured side by side in one run.
+
+    .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeat R]
+
+A synthetic drive (``tools.synthetic``: wheel speed, brake command at 1 kHz, driver demand at 100 Hz, about
+2.1 frames per wheel-speed sample) is written as candump .log, .asc and .blf by python-can. Then, best of R
+runs each, alternated so a busy moment of the machine hits all alike:
+
+1. in memory, the frames already in columns: decode + observer (``Replay.feed``), then the same with the
+   columnar Rerun recording; in wheel-speed samples per second (target: 1 million or more);
+2. from the file, per format: python-can's reader alone (``for msg in can.LogReader(f)``), absim's whole
+   replay (``replay_log``: read, decode, observer, replay.rrd, estimates.csv, summary.json) and its ratio to
+   the reader (target: 1.5 or less);
+3. the naive path on the .log (``tools.replay_reference``: LogReader, cantools per frame, ``observer_step``
+   in Python), its ratio to absim's replay, and the largest difference between the two paths' estimates.
+
+numba's compilation is done (and cached) before anything is timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pyarrow.csv as pacsv
+
+from dbc.codec import load_file
+from ecu.firmware import Firmware
+from tools.logfile import LogFile, Problems
+from tools.replay import Replay, ReplayOptions
+from tools.replay_cli import replay_log
+from tools.replay_output import RecordingSink
+from tools.replay_reference import replay_reference
+from tools.signalmap import absim_map
+from tools.synthetic import drive_frames, write_log
+
+FORMATS = (".log", ".asc", ".blf")
+
+
+def best(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=200_000, help="wheel-speed samples in the drive (default 200000)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of this many runs of each (default 3)")
+    args = ap.parse_args()
+    fw, db = Firmware(), load_file()
+    smap = absim_map(db)
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        t = time.perf_counter()
+        frames = list(drive_frames(args.samples))
+        for ext in FORMATS:
+            write_log(str(d / f"drive{ext}"), frames)
+        print(f"drive: {args.samples} wheel-speed samples, {len(frames)} frames; written as {' '.join(FORMATS)} "
+              f"in {time.perf_counter() - t:.1f} s")
+        del frames
+        log = d / "drive.log"
+        chunks = list(LogFile(log).chunks())
+
+        def core(rrd: Path | None) -> None:
+            rp = Replay(fw, smap, LogFile(log), Problems(), ReplayOptions(), db, True)
+            sink = RecordingSink(rrd) if rrd else None
+            for c in chunks:
+                cols, _ = rp.feed(c)
+                if sink:
+                    sink.samples(cols)
+            if sink:
+                sink.close()
+
+        core(None)  # compile (or load numba's cache) and warm up
+        n = args.samples
+        t_core = best(lambda: core(None), args.repeat)
+        t_rrd = best(lambda: core(d / "core.rrd"), args.repeat)
+        print(f"\nin memory, {n} samples:")
+        print(f"  decode + observer            {t_core:7.3f} s  {n / t_core / 1e6:6.2f} M samples/s  (target >= 1)")
+        print(f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
+              f"(the recording alone {t_rrd - t_core:.3f} s)")
+
+        print("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.csv, summary.json):")
+        print(f"  {'format':7} {'python-can read':>16} {'absim replay':>13} {'ratio':>6}  (target ratio <= 1.5)")
+        fast = {}
+        for ext in FORMATS:
+            path = d / f"drive{ext}"
+            out = d / f"out{ext}"
+            out.mkdir()
+            reads, replays = [], []
+            for _ in range(args.repeat):  # alternated
+                t = time.perf_counter()
+                for _msg in can.LogReader(str(path), **({"relative_timestamp": False} if ext == ".asc" else {})):
+                    pass
+                reads.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                replay_log(LogFile(path, Problems()), fw, smap, db, True, ReplayOptions(), out)
+                replays.append(time.perf_counter() - t)
+            r, p = min(reads), min(replays)
+            fast[ext] = p
+            print(f"  {ext:7} {r:14.3f} s {p:11.3f} s {p / r:6.2f}")
+
+        t = time.perf_counter()
+        ref = replay_reference(str(log), fw, smap, use_tick=True)
+        t_naive = time.perf_counter() - t
+        t_fast = fast[".log"]
+        est = pacsv.read_csv(d / "out.log" / "estimates.csv")
+        diff = {k: float(np.max(np.abs(est[k].to_numpy() - ref[k]))) for k in ("v_hat", "theta_hat", "z_hat", "x3_hat")}
+        print(f"\nnaive path on .log (LogReader + cantools per frame + observer_step in Python): {t_naive:.3f} s, "
+              f"{t_naive / t_fast:.1f}x absim's replay ({t_fast:.3f} s)")
+        print("  largest difference between the paths' estimates: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,316 @@
+"""Replay a recorded CAN log through the ECU's observer (and, in shadow, its controller), chunk by chunk.
+
+For each chunk of frames (``tools.logfile.Frames``): pick the wheel-speed and brake-pressure frames, drop
+those with the wrong length (and, on the absim DBC, those failing the E2E check), decode them in bulk
+(``dbc.bulk``), put each wheel-speed sample on the time base, drop samples that go back in time, flag gaps,
+hold the newest brake pressure in file order as the input over each interval, and run the compiled observer
+(``tools.replay_kernel``) carrying its state on from the chunk before. Nothing of the log is kept in memory
+but the chunk.
+
+Decisions (README, "Replay"):
+- Time base. On the absim DBC the samples are placed by their Tick signal (tick x the ECU tick), as the ECU
+  itself does: a lockstep run's frames carry wall-clock timestamps that have nothing to do with simulated
+  time. Any other DBC uses the frames' timestamps. ``time_base`` overrides either.
+- The observer's input over the interval that ends at a sample is the newest brake-pressure frame before
+  that sample in the file: in an absim log that is the command the ECU sent after the sample before.
+- A silence of wheel speed longer than ``max_gap`` powers the observer up again from the wheel speed, as
+  the ECU does; shorter gaps are integrated through (implicit Euler is stable at any step) and reported
+  when longer than three cycle times.
+- The shadow controller is the firmware's ``firmware_control`` and the supervisor, per sample in Python: on
+  a foreign log the measured brake pressure stands in for the driver's demand, which caps the command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from cantools.database.can import Database
+
+from dbc import bulk
+from dbc.errors import ConfigError
+from dbc.messages import MESSAGES, TICK_MODULUS
+from ecu.firmware import Firmware, firmware_control
+from ecu.supervisor import SupervisorLimits, supervise
+from tools.logfile import Frames, LogFile, Problems, can_id_of
+from tools.replay_kernel import COLUMNS, run_observer
+from tools.signalmap import Channel, SignalMap
+
+TIME_BASES = ("auto", "tick", "stamps")
+#: per-sample columns of a replay, in the table's order
+SAMPLE_COLUMNS = ("t", "log_time", "loc", "omega_meas", "pb", *COLUMNS)
+SHADOW_COLUMNS = ("s_hat", "slip_hat", "sigma", "pb_control", "pb_shadow", "mode_shadow")
+#: the ECU's logged status (absim DBC) next to the replayed estimate at the same sample
+STATUS_SIGNALS = {"VehicleSpeedEst": "v_hat", "RoadConditionEst": "theta_hat", "TargetSlip": "s_hat",
+                  "SlipEst": "slip_hat", "SlidingSurface": "sigma"}
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    time_base: str = "auto"  #: auto, tick or stamps (module docstring)
+    max_gap: float = 0.2  #: a wheel-speed silence longer than this [s] restarts the observer
+    shadow: bool = False  #: also run the controller on the estimates
+    limits: SupervisorLimits = field(default_factory=SupervisorLimits)
+
+    def __post_init__(self) -> None:
+        if self.time_base not in TIME_BASES:
+            raise ConfigError(f"time base must be one of {', '.join(TIME_BASES)}, got {self.time_base!r}")
+        if not self.max_gap > 0:
+            raise ConfigError(f"max gap must be positive, got {self.max_gap}")
+
+
+@dataclass
+class _Stream:
+    """What carries over between chunks for one message."""
+
+    channel: Channel
+    counter: int = -1  #: last alive counter (E2E messages)
+    tick: int = -1  #: last unwrapped tick
+    count: int = 0  #: frames used
+
+
+@dataclass
+class StatusComparison:
+    """The ECU's logged EcuStatus against the replayed estimate at the same sample, signal by signal."""
+
+    frames: int = 0
+    max_abs: dict[str, float] = field(default_factory=dict)
+    resolution: dict[str, float] = field(default_factory=dict)
+
+    def add(self, name: str, diff: np.ndarray) -> None:
+        if diff.size:
+            self.max_abs[name] = max(self.max_abs.get(name, 0.0), float(np.nanmax(np.abs(diff))))
+
+
+class Replay:
+    """One log's replay. ``feed`` each chunk of frames in order; it returns that chunk's samples as columns
+    (``SAMPLE_COLUMNS``, plus ``SHADOW_COLUMNS`` in shadow mode) and, on the absim DBC, the logged status."""
+
+    def __init__(self, fw: Firmware, smap: SignalMap, log: LogFile, problems: Problems, opts: ReplayOptions,
+                 db: Database, absim: bool) -> None:
+        self.fw, self.smap, self.log, self.problems, self.opts = fw, smap, log, problems, opts
+        self.absim = absim
+        if opts.time_base == "tick" and not absim:
+            raise ConfigError("time base 'tick' needs the absim DBC, whose frames carry a Tick signal")
+        self.use_tick = absim and opts.time_base != "stamps"
+        self.tick_s = fw.calibration.controller.tick  #: the ECU tick that a Tick step stands for [s]
+        self.wheel = _Stream(smap.wheel)
+        self.brake = _Stream(smap.brake)
+        cycle = smap.wheel.message.cycle_time
+        self.period = cycle / 1000.0 if cycle else None  #: nominal wheel-speed period [s]; else from the log
+        self.t0: float | None = None  #: the first sample's log timestamp [s]: sim_time counts from here
+        self.last_time = -math.inf  #: time of the last sample on the time base [s]
+        self.last_stamp = math.nan
+        self.last_tick = -1
+        self.u = 0.0  #: brake pressure in force [Pa]
+        self.u_seen = False
+        self.driver = 0.0  #: absim's DriverBrakeDemand, for the shadow supervisor [Pa]
+        self.state: np.ndarray | None = None
+        self.last_row: dict[str, float] | None = None  #: the last sample, for status frames that follow it
+        self.samples = 0
+        self.restarts = 0
+        self.status = StatusComparison()
+        self._driver_rows = np.zeros(0, np.int64)
+        self._driver_values = np.zeros(0)
+        if absim:
+            self._status_msg = db.get_message_by_name("EcuStatus")
+            self._driver_msg = db.get_message_by_name("DriverBrakeDemand")
+            for sig, col in STATUS_SIGNALS.items():
+                self.status.resolution[col] = float(self._status_msg.get_signal_by_name(sig).scale)
+
+    def columns(self) -> tuple[str, ...]:
+        """The columns ``feed`` returns, in the table's order."""
+        return (*SAMPLE_COLUMNS[:3], *(("tick",) if self.use_tick else ()), *SAMPLE_COLUMNS[3:],
+                *(SHADOW_COLUMNS if self.opts.shadow else ()))
+
+    # -- frames -> samples ------------------------------------------------------------------------------
+
+    def _select(self, frames: Frames, stream: _Stream) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of one message that can be used, and their payloads; the others are reported and skipped."""
+        ch = stream.channel
+        rows = np.flatnonzero(frames.can_id == ch.can_id)
+        if not rows.size:
+            return rows, frames.data[:0, : ch.message.length]
+        length = ch.message.length
+        bad = frames.length[rows] != length
+        for r in rows[bad]:
+            self.problems.add("length", self.log.where(int(frames.loc[r])),
+                              f"{ch.message.name} (0x{ch.message.frame_id:X}) has {int(frames.length[r])} bytes, "
+                              f"the DBC says {length}; skipped")
+        rows = rows[~bad]
+        data = frames.data[rows, :length]
+        spec = MESSAGES.get(ch.message.name) if self.absim else None
+        if spec is not None and spec.e2e is not None and rows.size:
+            ok = bulk.e2e_crc(data, spec.e2e.data_ids) == data[:, 0]
+            counter = (data[:, 1] & 0x0F).astype(np.int64)
+            prev = np.concatenate(([stream.counter], counter[:-1]))
+            repeated = (prev == counter) & ok
+            if stream.counter < 0:
+                repeated[0] = False
+            for r in rows[~ok]:
+                self.problems.add("e2e", self.log.where(int(frames.loc[r])), f"{ch.message.name}: bad CRC; skipped")
+            for r in rows[repeated]:
+                self.problems.add("e2e", self.log.where(int(frames.loc[r])),
+                                  f"{ch.message.name}: alive counter repeats (a stale frame); skipped")
+            keep = ok & ~repeated
+            if keep.any():
+                stream.counter = int(counter[keep][-1])
+            rows, data = rows[keep], data[keep]
+        stream.count += rows.size
+        return rows, data
+
+    def _ticks(self, data: np.ndarray, stream: _Stream) -> np.ndarray:
+        """The Tick signal unwrapped past its 16 bits, carried on from the chunk before."""
+        raw = bulk.raw_signal(data, stream.channel.message.get_signal_by_name("Tick")).astype(np.int64)
+        if not raw.size:
+            return raw
+        start = raw[0] if stream.tick < 0 else stream.tick
+        step = (raw - np.concatenate(([start % TICK_MODULUS], raw[:-1]))) % TICK_MODULUS
+        step = np.where(step >= TICK_MODULUS // 2, step - TICK_MODULUS, step)  # back in time, not 65535 ahead
+        ticks = start + np.cumsum(step)
+        stream.tick = int(ticks[-1])
+        return ticks
+
+    def feed(self, frames: Frames) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
+        w_rows, w_data = self._select(frames, self.wheel)
+        b_rows, b_data = self._select(frames, self.brake)
+        omega = bulk.decode_signal(w_data, self.smap.wheel.signal) * self.smap.wheel.scale
+        pb = bulk.decode_signal(b_data, self.smap.brake.signal) * self.smap.brake.scale
+        stamps = frames.t[w_rows]
+        if self.use_tick:
+            ticks = self._ticks(w_data, self.wheel)
+            times = ticks * self.tick_s
+        else:
+            ticks = np.full(w_rows.size, -1, np.int64)
+            times = stamps
+        keep = self._forward(times, frames.loc[w_rows])
+        w_rows, omega, stamps, times, ticks = w_rows[keep], omega[keep], stamps[keep], times[keep], ticks[keep]
+        n = w_rows.size
+        if self.t0 is None and n:
+            self.t0 = float(stamps[0])
+        # the brake pressure in force at each sample: the newest brake frame before it in the file
+        before = np.searchsorted(b_rows, w_rows) - 1
+        u = np.where(before >= 0, pb[np.maximum(before, 0)], self.u)
+        if not self.u_seen and n and (before < 0).any():
+            first = int(np.argmax(before >= 0)) if (before >= 0).any() else n
+            if first > 1:  # the very first sample powers up with dt = 0: it needs no input
+                self.problems.add("gap", self.log.where(int(frames.loc[w_rows[0]])),
+                                  f"no {self.smap.brake} before the first {first} wheel-speed sample(s): 0 Pa assumed")
+        if pb.size:
+            self.u = float(pb[-1])
+            self.u_seen = True
+        dt, restart = self._steps(times, ticks, frames.loc[w_rows])
+        values, self.state = run_observer(dt, omega, u, restart, self.fw.design, self.state)
+        self.restarts += int(restart.sum())
+        t_rel = (ticks * self.tick_s) if self.use_tick else (stamps - (self.t0 if self.t0 is not None else 0.0))
+        out = {"t": t_rel, "log_time": stamps, "loc": frames.loc[w_rows].astype(np.float64), "omega_meas": omega, "pb": u}
+        out.update({name: values[:, i] for i, name in enumerate(COLUMNS)})
+        if self.use_tick:
+            out["tick"] = ticks
+        if self.absim:
+            self._driver(frames, w_rows)
+        if self.opts.shadow:
+            out.update(self._shadow(out, frames, w_rows))
+        status = self._compare(frames, w_rows, out) if self.absim else None
+        if n:
+            self.last_row = {k: float(v[-1]) for k, v in out.items()}
+        self.samples += n
+        return out, status
+
+    def _forward(self, times: np.ndarray, locs: np.ndarray) -> np.ndarray:
+        """Samples after every sample before them; the others are reported and dropped."""
+        if not times.size:
+            return np.ones(0, bool)
+        running = np.maximum.accumulate(np.concatenate(([self.last_time], times)))[:-1]
+        keep = times > running
+        for i in np.flatnonzero(~keep):
+            self.problems.add("backwards", self.log.where(int(locs[i])),
+                              f"{self.smap.wheel.message.name} at {_time_text(times[i], self.use_tick)} is not after "
+                              f"{_time_text(running[i], self.use_tick)}, the latest before it; skipped")
+        if keep.any():
+            self.last_time = float(times[keep][-1])
+        return keep
+
+    def _steps(self, times: np.ndarray, ticks: np.ndarray, locs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """dt [s] before each sample and where the observer powers up (the first sample, long gaps)."""
+        n = times.size
+        if self.use_tick:
+            prev = np.concatenate(([self.last_tick], ticks[:-1]))
+            dt = (ticks - prev) * self.tick_s  # whole ticks, as the ECU computes its dt
+            self.last_tick = int(ticks[-1]) if n else self.last_tick
+        else:
+            prev = np.concatenate(([self.last_stamp], times[:-1]))
+            dt = times - prev
+            self.last_stamp = float(times[-1]) if n else self.last_stamp
+        restart = np.zeros(n, bool)
+        if n and self.state is None:
+            restart[0] = True
+            dt[0] = 0.0
+        if self.period is None and n > 1:
+            self.period = float(np.median(np.diff(times)))
+        if self.period is not None and n:
+            long = ~restart & (dt > 3.0 * self.period)
+            for i in np.flatnonzero(long):
+                again = dt[i] > self.opts.max_gap
+                self.problems.add("gap", self.log.where(int(locs[i])),
+                                  f"{self.smap.wheel.message.name}: {dt[i]:.4g} s since the sample before "
+                                  f"(cycle {self.period:.4g} s)" + ("; the observer starts again" if again else ""))
+                restart[i] = again
+        return dt, restart
+
+    def _driver(self, frames: Frames, w_rows: np.ndarray) -> None:
+        """The newest driver demand at each sample (absim), kept for the shadow supervisor."""
+        m = self._driver_msg
+        rows = np.flatnonzero((frames.can_id == can_id_of(m.frame_id, m.is_extended_frame)) & (frames.length == m.length))
+        self._driver_rows = rows
+        self._driver_values = bulk.decode_signal(frames.data[rows, : m.length], m.get_signal_by_name("DriverPressure"))
+
+    def _shadow(self, out: dict[str, np.ndarray], frames: Frames, w_rows: np.ndarray) -> dict[str, np.ndarray]:
+        n = w_rows.size
+        if self.absim and self._driver_rows.size:
+            before = np.searchsorted(self._driver_rows, w_rows) - 1
+            driver = np.where(before >= 0, self._driver_values[np.maximum(before, 0)], self.driver)
+            self.driver = float(self._driver_values[-1])
+        elif self.absim:
+            driver = np.full(n, self.driver)
+        else:
+            driver = out["pb"]  # a foreign log: the measured pressure is the most the modulator may apply
+        cols = {name: np.empty(n) for name in SHADOW_COLUMNS}
+        z, v, x3, th, dv, dth = (out[k] for k in ("z_hat", "v_hat", "x3_hat", "theta_hat", "dv_hat", "dtheta_hat"))
+        lim, fw = self.opts.limits, self.fw
+        for k in range(n):
+            ctl, s_hat, _, slip_hat = firmware_control(z[k], v[k], x3[k], th[k], dv[k], dth[k], fw)
+            dec = supervise(True, True, float(driver[k]), float(v[k]), ctl.pb, lim)
+            cols["s_hat"][k], cols["slip_hat"][k], cols["sigma"][k] = s_hat, slip_hat, ctl.sigma
+            cols["pb_control"][k], cols["pb_shadow"][k], cols["mode_shadow"][k] = ctl.pb, dec.pb, int(dec.mode)
+        return cols
+
+    def _compare(self, frames: Frames, w_rows: np.ndarray, out: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+        """EcuStatus frames, each beside the replayed estimate at the wheel-speed sample it follows in the file
+        (the ECU sends its status right after the tick that sample ran)."""
+        m = self._status_msg
+        rows = np.flatnonzero((frames.can_id == can_id_of(m.frame_id, m.is_extended_frame)) & (frames.length == m.length))
+        at = np.searchsorted(w_rows, rows) - 1  # -1: the sample is the last one of an earlier chunk
+        if self.last_row is None:
+            rows, at = rows[at >= 0], at[at >= 0]  # status before any sample: nothing to compare with
+        if not rows.size:
+            return None
+        logged = bulk.decode_message(frames.data[rows, : m.length], m, STATUS_SIGNALS)
+
+        def at_sample(col: str) -> np.ndarray:
+            here = out[col][np.maximum(at, 0)] if out[col].size else np.zeros(at.size)
+            return np.where(at >= 0, here, self.last_row[col] if self.last_row is not None else math.nan)
+
+        res = {"t": at_sample("t"), "log_time": frames.t[rows]}
+        for sig, col in STATUS_SIGNALS.items():
+            res[f"logged_{col}"] = logged[sig]
+            if col in out:
+                res[f"replayed_{col}"] = at_sample(col)
+                self.status.add(col, res[f"replayed_{col}"] - logged[sig])
+        self.status.frames += rows.size
+        return res
+
+
+def _time_text(t: float, tick: bool) -> str:
+    return f"t = {t:.6f} s (by tick)" if tick else f"timestamp {t:.6f}"

@@ -1,0 +1,266 @@
+"""``absim replay LOG``: a recorded CAN log through the ECU's observer, or onto a live bus with ``--to-bus``.
+
+Offline it writes into DIR (``--out``): ``replay.rrd``, ``estimates.csv`` (or ``.parquet``) and
+``summary.json``, all of them also when the replay stops early (``--strict``, Ctrl-C), so nothing read so far
+is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cantools.database.can
+import numpy as np
+
+from dbc.bus import add_bus_arguments, describe, open_bus
+from dbc.codec import load_file
+from dbc.config import load_scenario
+from dbc.errors import ConfigError, LogError
+from dbc.messages import MESSAGES
+from dbc.runtime import STOP, install_stop_handlers, write_json
+from ecu.config import ecu_config
+from ecu.firmware import Firmware
+from tools import player
+from tools.logfile import KINDS, LogFile, Problem, Problems
+from tools.replay import TIME_BASES, Replay, ReplayOptions
+from tools.replay_output import RecordingSink, TableSink
+from tools.signalmap import SignalMap, absim_map, load_signal_map
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    ap = sub.add_parser(
+        "replay", help="replay a recorded CAN log through the observer (or onto a bus with --to-bus)",
+        description="Run the ECU's observer (and with --shadow its controller) on the wheel speed of a recorded "
+        "CAN log of any format python-can reads (.log .asc .blf .trc .csv .db .mf4, and .gz of the text formats "
+        "and .blf). Writes DIR/replay.rrd, DIR/estimates.csv (or .parquet) and DIR/summary.json. With --to-bus, "
+        "play the log's frames onto a bus with their original timing instead.")
+    ap.add_argument("log", type=Path, metavar="LOG", help="the CAN log")
+    ap.add_argument("--dbc", type=Path, default=None, metavar="FILE", help="the log's DBC (default: absim's)")
+    ap.add_argument("--signals", type=Path, default=None, metavar="MAP",
+                    help="TOML naming the wheel-speed and brake-pressure signals of --dbc (README, 'Replay')")
+    ap.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                    help="scenario whose [ecu] calibration the observer uses (default: the firmware's defaults)")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/replay/<log name>)")
+    ap.add_argument("--shadow", action="store_true", help="also run the controller: what the ECU would have commanded")
+    ap.add_argument("--table", choices=("csv", "parquet"), default="csv", help="format of the estimates (default: csv)")
+    ap.add_argument("--time-base", choices=TIME_BASES, default="auto",
+                    help="auto: the Tick signal on the absim DBC, the timestamps otherwise (default: auto)")
+    ap.add_argument("--max-gap", type=float, default=ReplayOptions.max_gap, metavar="S",
+                    help=f"a wheel-speed silence longer than S seconds restarts the observer (default: {ReplayOptions.max_gap})")
+    ap.add_argument("--strict", action="store_true", help="stop at the first problem in the log instead of skipping it")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar and no per-problem lines (errors still print)")
+    ap.add_argument("--no-rerun", action="store_true", help="no replay.rrd")
+    ap.add_argument("--to-bus", action="store_true", help="play the log onto the bus given by the bus options instead")
+    player.add_play_arguments(ap)
+    add_bus_arguments(ap)
+    ap.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    problems = Problems(strict=args.strict, report=None if args.quiet else _print_problem)
+    log = LogFile(args.log, problems)
+    if args.to_bus:
+        return _to_bus(args, log)
+    doc, origin = load_scenario(args.scenario)
+    cal, limits = ecu_config(doc, origin)
+    db, absim = _database(args.dbc)
+    smap = _signal_map(args, db, absim)
+    opts = ReplayOptions(args.time_base, args.max_gap, args.shadow, limits)
+    out = args.out if args.out is not None else Path("runs/replay") / args.log.name.split(".")[0]
+    out.mkdir(parents=True, exist_ok=True)
+    summary = replay_log(log, Firmware(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
+                         progress=not args.quiet and sys.stderr.isatty())
+    if not args.quiet:
+        print(_headline(summary))
+    return 0
+
+
+def _print_problem(p: Problem) -> None:
+    print(f"absim replay: {p}", file=sys.stderr)
+
+
+def _database(path: Path | None) -> tuple[cantools.database.can.Database, bool]:
+    """The DBC, and whether it is absim's own (then E2E, Tick and EcuStatus mean what the codec says)."""
+    db = load_file(path)
+    ours = load_file()
+    same = all(_has(db, m.name, m.frame_id) for m in ours.messages if m.name in MESSAGES)
+    return db, same
+
+
+def _has(db, name: str, frame_id: int) -> bool:
+    try:
+        return db.get_message_by_name(name).frame_id == frame_id
+    except KeyError:
+        return False
+
+
+def _signal_map(args: argparse.Namespace, db, absim: bool) -> SignalMap:
+    if args.signals is not None:
+        return load_signal_map(args.signals, db)
+    if not absim:
+        raise ConfigError(f"{args.dbc} is not absim's DBC: give --signals MAP naming its wheel-speed and brake-pressure "
+                          f"signals (README, 'Replay')")
+    return absim_map(db)
+
+
+def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
+               table: str = "csv", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
+    """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too)."""
+    start = time.perf_counter()
+    rp = Replay(fw, smap, log, log.problems, opts, db, absim)
+    rec = RecordingSink(out / "replay.rrd") if rerun else None
+    tab = TableSink(out / f"estimates.{table}", log.unit, rp.columns())
+    for stale in ("replay.rrd", "estimates.csv", "estimates.parquet"):
+        if (stale == "replay.rrd" and not rerun) or (stale.startswith("estimates.") and stale != f"estimates.{table}"):
+            (out / stale).unlink(missing_ok=True)
+    bar = _Progress(log) if progress else None
+    frames = 0
+    counts: dict[int, int] = {}
+    error: str | None = None
+    reported = 0
+
+    def process(chunk_frames) -> None:
+        nonlocal reported
+        ids, n = _unique_counts(chunk_frames.can_id)
+        for i, c in zip(ids, n):
+            counts[i] = counts.get(i, 0) + c
+        cols, status = rp.feed(chunk_frames)
+        tab.samples(cols)
+        if rec is not None:
+            rec.samples(cols)
+            if status is not None:
+                rec.status(status)
+            t_now = float(cols["t"][-1]) if cols["t"].size else 0.0
+            for p in log.problems.examples[reported:]:
+                rec.event(t_now, "WARN", str(p))
+            reported = len(log.problems.examples)
+
+    # one chunk is processed (decode, the compiled observer, the sinks: much of it without the GIL) while the
+    # next is read, so the reader, which is Python, sets the pace
+    pool = ThreadPoolExecutor(1, thread_name_prefix="replay")
+    pending = None
+    try:
+        for chunk_frames in log.chunks(chunk):
+            frames += len(chunk_frames)
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(process, chunk_frames)
+            if STOP.is_set():
+                error = "interrupted"
+                break
+            if bar is not None:
+                bar.update(frames)
+        if pending is not None:
+            pending.result()
+    except LogError as e:
+        error = str(e)
+        raise
+    except KeyboardInterrupt:
+        error = "interrupted"
+        raise
+    finally:
+        pool.shutdown(wait=True)
+        if bar is not None:
+            bar.done()
+        tab.close()
+        if rec is not None:
+            if error:
+                rec.event(rp.last_row["t"] if rp.last_row else 0.0, "ERROR", f"replay stopped: {error}")
+            rec.close()
+        summary = _summary(log, rp, smap, absim, opts, out, frames, counts, db, time.perf_counter() - start, error,
+                           tab.path, rec.path if rec else None)
+        write_json(out / "summary.json", summary)
+    return summary
+
+
+def _unique_counts(ids: np.ndarray) -> tuple[list[int], list[int]]:
+    u, c = np.unique(ids, return_counts=True)
+    return u.tolist(), c.tolist()
+
+
+def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: ReplayOptions, out: Path, frames: int,
+             counts: dict[int, int], db, elapsed: float, error: str | None, table: Path, rrd: Path | None) -> dict:
+    names = {}
+    for m in db.messages:
+        names[m.frame_id | (0x8000_0000 if m.is_extended_frame else 0)] = m.name
+    by_message = {names.get(i, f"0x{i & 0x1FFFFFFF:X}"): c for i, c in sorted(counts.items())}
+    last = rp.last_row or {}
+    s = {
+        "log": str(log.path),
+        "format": log.suffix + (".gz" if log.gz else ""),
+        "dbc": "absim" if absim else "user",
+        "signals": {"wheel_speed": str(smap.wheel), "brake_pressure": str(smap.brake), "map": smap.origin},
+        "time_base": "tick" if rp.use_tick else "stamps",
+        "frames": frames,
+        "frames_by_message": by_message,
+        "error_and_remote_frames": log.error_frames,
+        "samples": rp.samples,
+        "observer_restarts": rp.restarts,
+        "span_s": last.get("t", math.nan),
+        "problems": {"total": log.problems.total(), **log.problems.summary(),
+                     "kinds": {k: KINDS[k] for k in log.problems.counts}},
+        "final": {k: last[k] for k in ("v_hat", "theta_hat", "z_hat", "x3_hat") if k in last},
+        "shadow": opts.shadow,
+        "elapsed_s": round(elapsed, 3),
+        "samples_per_s": round(rp.samples / elapsed) if elapsed > 0 else None,
+        "outputs": {"table": str(table), "recording": str(rrd) if rrd else None},
+        "stopped": error,
+    }
+    if absim:
+        st = rp.status
+        s["ecu_status"] = {
+            "frames": st.frames,
+            "max_abs_diff": st.max_abs,
+            "resolution": {k: st.resolution[k] for k in st.max_abs},
+            "within_resolution": all(st.max_abs[k] <= st.resolution[k] for k in st.max_abs) if st.max_abs else None,
+        }
+    return s
+
+
+def _headline(s: dict) -> str:
+    line = (f"{s['log']}: {s['samples']} wheel-speed samples of {s['frames']} frames in {s['elapsed_s']:.2f} s"
+            f"; v_hat {s['final'].get('v_hat', math.nan):.3f} m/s, theta_hat {s['final'].get('theta_hat', math.nan):.3f} at the end")
+    if s["problems"]["total"]:
+        line += "; skipped or flagged: " + ", ".join(f"{n} {KINDS[k]}" for k, n in s["problems"]["counts"].items())
+    st = s.get("ecu_status")
+    if st and st["frames"]:
+        worst = ", ".join(f"{k} {v:.4g}" for k, v in st["max_abs_diff"].items())
+        line += f"; against the ECU's {st['frames']} status frames: max |diff| {worst}"
+    return line + f"\n  outputs in {Path(s['outputs']['table']).parent}"
+
+
+class _Progress:
+    """A one-line progress bar on stderr, redrawn at most every 0.2 s."""
+
+    def __init__(self, log: LogFile) -> None:
+        self.log = log
+        self.start = self.last = time.perf_counter()
+
+    def update(self, frames: int) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.2:
+            return
+        self.last = now
+        f = self.log.progress
+        done = f"[{'#' * int(f * 30):<30}] {f:4.0%} " if f is not None else ""
+        print(f"\r{self.log.path.name} {done}{frames / 1e6:.2f} M frames {now - self.start:.1f} s",
+              end="", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        print(file=sys.stderr)
+
+
+def _to_bus(args: argparse.Namespace, log: LogFile) -> int:
+    install_stop_handlers()
+    opts = player.options_from(args)
+    with open_bus(args) as bus:
+        stats = player.play(log, bus, opts)
+    if not args.quiet:
+        print(f"{log.path}: played {stats.frames} frames ({stats.loops} loop(s), {stats.log_seconds:.3f} s of log) onto "
+              f"{describe(args)} in {stats.wall_seconds:.3f} s; worst lateness {stats.max_late_s * 1e3:.1f} ms")
+    return 0

@@ -1,0 +1,107 @@
+"""The ECU's observer over a whole log in one compiled call.
+
+numba compiles the firmware's own substep functions (``ecu.observer.observer_substeps`` and the plain-float
+helpers it calls) rather than a copy of them: each is re-created with its calls bound to the compiled
+helpers and handed to ``numba.njit``. The ECU itself never imports numba. The loop around them is the
+ECU's tick for one wheel-speed sample (``ecu.app.EcuApp.step``): power up from the rolling wheel on the
+first sample (and after a gap), then one ``observer_step`` per sample.
+
+Compiling takes a few seconds; the result is cached on disk (numba's cache) in a folder named by a hash of
+the sources it is compiled from, ``ecu/model.py``, ``ecu/observer.py`` and this file, because numba's own
+cache only notices an edit to the file of the outermost function. ``NUMBA_CACHE_DIR`` overrides the place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import types
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from ecu import model, observer
+from ecu.observer import P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign
+
+
+def _cache_dir() -> Path:
+    sources = b"".join(Path(m.__file__).read_bytes() for m in (model, observer)) + Path(__file__).read_bytes()
+    key = hashlib.sha256(sources + numba.__version__.encode()).hexdigest()[:16]
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "absim" / "numba" / key
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    numba.config.CACHE_DIR = str(_cache_dir())
+
+
+def _compiled(fn, **calls):
+    """numba.njit of fn with the named globals it calls replaced by compiled functions."""
+    env = dict(fn.__globals__)
+    env.update(calls)
+    clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
+    return numba.njit(nogil=True, cache=True)(clone)
+
+
+_root = _compiled(model.implicit_sigmoid_root)
+_fbar = _compiled(model.fbar_value, stribeck_value=_compiled(model.stribeck_value))
+_count = _compiled(observer.substep_count)
+_matrices = _compiled(observer.substep_matrices)
+_substeps = _compiled(observer.observer_substeps, implicit_sigmoid_root=_root, fbar_value=_fbar)
+_rates = _compiled(observer.observer_rates)
+
+#: columns of ``run_observer``'s result, per sample
+COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y", "nu", "dv_hat", "dtheta_hat")
+
+
+#: the observer's state between calls of ``run_observer``: x_hat (3), nu_eq, theta_raw, theta_hat, y_prev
+STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
+
+
+@numba.njit(nogil=True, cache=True)
+def _run(dt, y, u, restart, p, r, theta_init, state, out):  # pragma: no cover - compiled
+    max_substep, tau_theta = p[P_MAX_SUBSTEP], p[P_TAU_THETA]
+    x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
+    h_last = -1.0
+    m = _matrices(0.0, p)
+    for k in range(y.shape[0]):
+        step = dt[k]
+        if restart[k]:
+            # power-up, as the ECU does: the rolling wheel, z = 0, no slip, theta_init; then a tick of dt = 0
+            x0, x1, x2, nu_eq, th_raw, th, y_prev = 0.0, y[k] * r, 0.0, 0.0, theta_init, theta_init, y[k]
+            step = 0.0
+        n = _count(step, max_substep)
+        h = step / n
+        if h != h_last:  # a steady sample rate asks for the same matrices every time
+            m = _matrices(h, p)
+            h_last = h
+        x0, x1, x2, nu_eq, th_raw, th, e, nu = _substeps(x0, x1, x2, nu_eq, th_raw, th, y_prev, y[k], u[k], n, h, m, p)
+        y_prev = y[k]
+        out[k, 0], out[k, 1], out[k, 2] = x0, x1, x2
+        out[k, 3], out[k, 4], out[k, 5] = nu_eq, th_raw, th
+        out[k, 6], out[k, 7] = e, nu
+        out[k, 8] = _rates(x0, x1, x2, u[k], e, nu, p)[1]
+        out[k, 9] = (th_raw - th) / tau_theta
+    state[0], state[1], state[2], state[3], state[4], state[5], state[6] = x0, x1, x2, nu_eq, th_raw, th, y_prev
+
+
+def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarray, design: ObserverDesign,
+                 state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The observer at every wheel-speed sample, as the ECU's tick runs it: dt [s] since the sample before
+    (ignored where restart), y [rad/s], u [Pa] the brake pressure held over that interval, restart (bool)
+    where the observer powers up again. ``state`` (``STATE``) carries on from an earlier call; without it the
+    first sample powers up. Returns ((N, len(COLUMNS)) float64, the state after the last sample)."""
+    n = y.shape[0]
+    out = np.empty((n, len(COLUMNS)))
+    restart = np.array(restart, dtype=np.bool_)
+    if state is None:
+        state = np.zeros(len(STATE))
+        if n:
+            restart[0] = True
+    else:
+        state = np.array(state, dtype=np.float64)
+    if n:
+        _run(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+             np.ascontiguousarray(u, dtype=np.float64), restart, np.ascontiguousarray(design.p),
+             float(design.model.r), float(design.cal.theta_init), state, out)
+    return out, state
