@@ -40,7 +40,8 @@ def _compiled(fn, **calls):
     env = dict(fn.__globals__)
     env.update(calls)
     clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
-    return numba.njit(nogil=True, cache=True)(clone)
+    # error_model numpy: no ZeroDivisionError checks inside the loop (no divisor there can be zero)
+    return numba.njit(nogil=True, cache=True, error_model="numpy")(clone)
 
 
 _root = _compiled(model.implicit_sigmoid_root)
@@ -58,7 +59,7 @@ COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y",
 STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _run(dt, y, u, restart, p, r, theta_init, state, out):  # pragma: no cover - compiled
     max_substep, tau_theta = p[P_MAX_SUBSTEP], p[P_TAU_THETA]
     x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
