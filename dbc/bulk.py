@@ -134,11 +134,6 @@ def decode_message(data: np.ndarray, message: Message, signals: Iterable[str] | 
     return {name: decode_signal(data, by_name[name]) for name in chosen}
 
 
-def crc8h2f_table() -> np.ndarray:
-    """The CRC-8H2F lookup table of ``dbc.e2e`` (256 uint8, read-only)."""
-    return _CRC_TABLE
-
-
 def e2e_crc(data: np.ndarray, data_ids: Sequence[int]) -> np.ndarray:
     """The E2E profile 2 CRC (uint8) of every row of ``data`` ((N, L) uint8, L >= 2), as ``dbc.e2e.crc``.
 

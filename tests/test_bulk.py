@@ -208,10 +208,6 @@ def test_signal_beyond_the_frame_is_refused(user_db):
         bulk.decode_signal(np.zeros((1, 8), np.uint8), tail)
 
 
-def test_crc_table_is_the_one_of_dbc_e2e():
-    assert bulk.crc8h2f_table().tobytes() == e2e._TABLE
-
-
 @pytest.mark.parametrize("length", [2, 8, 64])
 def test_e2e_crc_equals_the_scalar_crc_on_random_payloads(length):
     rng = np.random.default_rng(length)

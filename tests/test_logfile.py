@@ -90,7 +90,7 @@ def read(path: Path, size: int = 1 << 16, **problems) -> tuple[Frames, Problems,
     if not chunks:
         empty = np.zeros(0)
         return Frames(empty, empty.astype(np.uint32), empty.astype(np.uint8), np.zeros((0, 8), np.uint8),
-                      empty.astype(np.int64)), found, log
+                      empty.astype(np.int64), empty.astype(np.int16)), found, log
     return Frames(*(np.concatenate(cols) for cols in zip(*chunks))), found, log
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -119,9 +120,9 @@ def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tm
 # -- the fast path against the naive one -----------------------------------------------------------------
 
 
-def _fast(log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions()) -> dict[str, np.ndarray]:
+def _fast(log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions(), chunk: int = 997) -> dict[str, np.ndarray]:
     rp = Replay(Firmware(), smap, LogFile(log), Problems(), opts, db, absim)
-    cols = [rp.feed(c)[0] for c in LogFile(log).chunks(997)]  # small chunks: state carried across many
+    cols = [rp.feed(c)[0] for c in LogFile(log).chunks(chunk)]  # small chunks: state carried across many
     return {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
 
 
@@ -372,3 +373,70 @@ def test_a_recorded_drive_drives_a_live_ecu(tmp_path, absim):
     cmd = load_file().get_message_by_name("BrakeCommand")
     ticks = [cmd.decode(bytes(m.data))["Tick"] for m in answers]
     assert ticks == list(range(200))
+
+
+def test_view_opens_a_replay_folder(replayed_run, absim):
+    _, out, _ = replayed_run
+    res = subprocess.run([absim, "view", str(out)], capture_output=True, text=True, env={**os.environ, "DISPLAY": ""})
+    assert res.returncode == 0 and f"rerun {out / 'replay.rrd'}" in res.stdout
+
+
+def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim):
+    log = tmp_path / "long.log"
+    write_log(str(log), drive_frames(60000))
+    out = tmp_path / "out"
+    # --shadow makes the replay take seconds (about 0.1 ms a sample), so the signal lands in the middle of it
+    proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow", "--table", "parquet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "estimates.parquet").exists():
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(1.0)  # into the replay; where exactly it stops does not matter
+    proc.terminate()
+    _, err = proc.communicate(timeout=120)
+    s = summary(out)
+    assert proc.returncode == 130 and s["stopped"] == "interrupted", err
+    assert "the outputs hold what was replayed until then" in err
+    assert 0 < s["samples"] < 60000
+    assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
+    subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
+
+
+def test_a_log_without_brake_frames_or_with_a_first_chunk_without_wheel_speed(tmp_path):
+    """No brake frame at all holds 0 Pa; a first chunk of other messages still powers the observer up at the
+    first wheel-speed sample (small chunks put each case at a chunk boundary)."""
+    db = load_file()
+    frames = [f for f in drive_frames(400) if f.arbitration_id != 0x110]
+    codec = Codec.from_file()
+    lead = [codec.encode("EcuDiagnostic", {"FaultFlags": 0, "RejectedCrc": 0, "RejectedCounter": 0, "RejectedLength": 0,
+                                           "RejectedUnknownId": 0, "Timeouts": 0}) for _ in range(30)]
+    for f in lead:
+        f.timestamp = frames[0].timestamp - 0.1
+    log = tmp_path / "nobrake.log"
+    write_log(str(log), lead + frames)
+    fast = _fast(log, absim_map(db), db, True, chunk=25)
+    assert fast["v_hat"].size == 400 and np.all(fast["pb"] == 0.0)
+    assert fast["v_hat"][0] == pytest.approx(fast["omega_meas"][0] * 0.323)  # powered up from the wheel
+
+
+def test_a_log_without_wheel_speed_is_an_error(tmp_path, absim):
+    log = tmp_path / "brakes_only.log"
+    write_log(str(log), [f for f in drive_frames(100) if f.arbitration_id == 0x110])
+    res = replay(absim, log, tmp_path / "out", "--no-rerun")
+    assert res.returncode == 1
+    assert f"{log} has no usable WheelSpeedFront frame (0x100) to run the observer on; messages in it: BrakeCommand" in res.stderr
+    assert summary(tmp_path / "out")["span_s"] is None
+
+
+def test_two_channels_need_a_choice(tmp_path, absim):
+    two = [can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id, is_extended_id=False, data=f.data,
+                       channel=ch) for f in drive_frames(300) for ch in (0, 1)]  # candump writes them as can0, can1
+    log = tmp_path / "two.log"
+    write_log(str(log), two)
+    res = replay(absim, log, tmp_path / "out", "--no-rerun")
+    assert res.returncode == 1 and f"{log}: 0x100 comes on channels can0, can1; choose one with --log-channel" in res.stderr
+    res = replay(absim, log, tmp_path / "out", "--no-rerun", "--log-channel", "can1")
+    assert res.returncode == 0, res.stderr
+    s = summary(tmp_path / "out")
+    assert s["samples"] == 300 and s["problems"]["total"] == 0

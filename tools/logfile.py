@@ -24,6 +24,7 @@ import gzip
 import itertools
 import operator
 import re
+import threading
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -71,24 +72,27 @@ class Problem:
 @dataclass
 class Problems:
     """What a read or replay could not use, counted by kind. ``strict`` raises LogError at the first;
-    otherwise the first ``keep`` of each kind are kept verbatim and passed to ``report`` as they happen."""
+    otherwise the first ``keep`` of each kind are kept verbatim and passed to ``report`` as they happen (the
+    summary counts the rest)."""
 
     strict: bool = False
     keep: int = 10
     report: Callable[[Problem], None] | None = None
     counts: dict[str, int] = field(default_factory=dict)
     examples: list[Problem] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def add(self, kind: str, where: str, text: str) -> None:
         p = Problem(kind, where, text)
+        with self._lock:  # the reader and replay's worker thread both report
+            n = self.counts.get(kind, 0)
+            self.counts[kind] = n + 1
+            if n < self.keep:
+                self.examples.append(p)
         if self.strict:
             raise LogError(f"{p} (--strict stops at the first problem)")
-        n = self.counts.get(kind, 0)
-        self.counts[kind] = n + 1
-        if n < self.keep:
-            self.examples.append(p)
-            if self.report is not None:
-                self.report(p)
+        if n < self.keep and self.report is not None:
+            self.report(p)
 
     def total(self) -> int:
         return sum(self.counts.values())
@@ -105,6 +109,7 @@ class Frames(NamedTuple):
     length: np.ndarray  #: uint8 payload length [bytes]
     data: np.ndarray  #: (N, width) uint8 payloads, zero-padded; width >= 8
     loc: np.ndarray  #: int64 line (text formats) or frame number (binary), 1-based
+    channel: np.ndarray  #: int16 index into ``LogFile.channels`` of the channel each frame was logged on
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -173,6 +178,8 @@ class LogFile:
         self.text = self.suffix in TEXT
         self.unit = "line" if self.text else "frame"
         self.error_frames = 0  #: error and remote frames, which carry no signals: left out, counted
+        self.channels: list = []  #: the channels frames were logged on, in order of appearance (None: not said)
+        self._channel_ids: dict = {}
         self._raw = None
 
     def where(self, loc: int) -> str:
@@ -313,7 +320,16 @@ class LogFile:
                     continue
             ids = np.fromiter(map(_arbitration_id, msgs), np.uint32, n)
             ids[np.fromiter(map(_is_extended, msgs), bool, n)] |= EXTENDED
-            yield _frames(np.fromiter(map(_timestamp, msgs), np.float64, n), ids, list(map(_data, msgs)), locs)
+            channels = np.fromiter(map(self._channel_index, map(_channel, msgs)), np.int16, n)
+            yield _frames(np.fromiter(map(_timestamp, msgs), np.float64, n), ids, list(map(_data, msgs)), locs, channels)
+
+    def _channel_index(self, channel) -> int:
+        try:
+            return self._channel_ids[channel]
+        except KeyError:
+            self._channel_ids[channel] = len(self.channels)
+            self.channels.append(channel)
+            return len(self.channels) - 1
 
 
 @contextlib.contextmanager
@@ -330,15 +346,15 @@ def _no_gc() -> Iterator[None]:
 
 
 _first, _second = operator.itemgetter(0), operator.itemgetter(1)
-_timestamp, _arbitration_id, _is_extended, _data = (operator.attrgetter(a) for a in
-                                                     ("timestamp", "arbitration_id", "is_extended_id", "data"))
+_timestamp, _arbitration_id, _is_extended, _data, _channel = (
+    operator.attrgetter(a) for a in ("timestamp", "arbitration_id", "is_extended_id", "data", "channel"))
 
 
 def _not_data(msg: can.Message) -> bool:
     return msg.is_error_frame or msg.is_remote_frame
 
 
-def _frames(t: np.ndarray, ids: np.ndarray, datas: list[bytearray], locs: np.ndarray) -> Frames:
+def _frames(t: np.ndarray, ids: np.ndarray, datas: list[bytearray], locs: np.ndarray, channels: np.ndarray) -> Frames:
     n = len(datas)
     length = np.fromiter(map(len, datas), np.uint8, n)
     width = max(8, int(length.max()))
@@ -346,7 +362,7 @@ def _frames(t: np.ndarray, ids: np.ndarray, datas: list[bytearray], locs: np.nda
         data = bulk.frame_matrix(datas, width)
     else:
         data = np.frombuffer(b"".join(bytes(d).ljust(width, b"\0") for d in datas), np.uint8).reshape(n, width)
-    return Frames(t, ids, length, data, locs)
+    return Frames(t, ids, length, data, locs, channels)
 
 
 def _clip(text: str, n: int = 60) -> str:

@@ -104,7 +104,7 @@ def _play_pass(log: LogFile, bus: can.BusABC, opts: PlayOptions, stop: threading
             base += dt  # due with the frame before
             if index == 0:
                 log.problems.add("backwards", log.where(loc), f"timestamp {-dt:.6f} s before the frame before; sent at once")
-        prev = t
+        prev = max(prev, t)  # after a frame from the past, the next is measured from the latest before it
         pos = t - base  # schedule position [s of log time]; t - t_0 exactly while nothing is cut
         deadline = start + pos / opts.speed
         while (wait := deadline - clock()) > 0 and not stop.is_set():

@@ -29,11 +29,11 @@ import numpy as np
 from cantools.database.can import Database
 
 from dbc import bulk
-from dbc.errors import ConfigError
+from dbc.errors import ConfigError, LogError
 from dbc.messages import MESSAGES, TICK_MODULUS
 from ecu.firmware import Firmware, firmware_control
 from ecu.supervisor import SupervisorLimits, supervise
-from tools.logfile import Frames, LogFile, Problems, can_id_of
+from tools.logfile import EXTENDED, Frames, LogFile, Problems, can_id_of
 from tools.replay_kernel import COLUMNS, run_observer
 from tools.signalmap import Channel, SignalMap
 
@@ -49,6 +49,7 @@ STATUS_SIGNALS = {"VehicleSpeedEst": "v_hat", "RoadConditionEst": "theta_hat", "
 @dataclass(frozen=True)
 class ReplayOptions:
     time_base: str = "auto"  #: auto, tick or stamps (module docstring)
+    channel: str | None = None  #: replay only frames logged on this channel (as the log names it)
     max_gap: float = 0.2  #: a wheel-speed silence longer than this [s] restarts the observer
     shadow: bool = False  #: also run the controller on the estimates
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
@@ -67,7 +68,6 @@ class _Stream:
     channel: Channel
     counter: int = -1  #: last alive counter (E2E messages)
     tick: int = -1  #: last unwrapped tick
-    count: int = 0  #: frames used
 
 
 @dataclass
@@ -91,15 +91,19 @@ class Replay:
                  db: Database, absim: bool) -> None:
         self.fw, self.smap, self.log, self.problems, self.opts = fw, smap, log, problems, opts
         self.absim = absim
-        if opts.time_base == "tick" and not absim:
-            raise ConfigError("time base 'tick' needs the absim DBC, whose frames carry a Tick signal")
+        check_time_base(opts.time_base, absim)
         self.use_tick = absim and opts.time_base != "stamps"
+        if self.use_tick and "Tick" not in [sig.name for sig in smap.wheel.message.signals]:
+            raise ConfigError(f"{smap.origin}: {smap.wheel.message.name} has no Tick signal to time the samples by; "
+                              f"use --time-base stamps")
         self.tick_s = fw.calibration.controller.tick  #: the ECU tick that a Tick step stands for [s]
         self.wheel = _Stream(smap.wheel)
         self.brake = _Stream(smap.brake)
         cycle = smap.wheel.message.cycle_time
-        self.period = cycle / 1000.0 if cycle else None  #: nominal wheel-speed period [s]; else from the log
+        #: nominal wheel-speed period [s]: a tick on the tick time base, else the DBC's cycle, else from the log
+        self.period = self.tick_s if self.use_tick else (cycle / 1000.0 if cycle else None)
         self.t0: float | None = None  #: the first sample's log timestamp [s]: sim_time counts from here
+        self.t_first: float | None = None  #: the first sample's time on the timeline [s]
         self.last_time = -math.inf  #: time of the last sample on the time base [s]
         self.last_stamp = math.nan
         self.last_tick = -1
@@ -126,10 +130,23 @@ class Replay:
 
     # -- frames -> samples ------------------------------------------------------------------------------
 
+    def _on_channel(self, frames: Frames, can_id: int) -> np.ndarray:
+        """Rows of one id on the chosen channel; without a choice the id must come from one channel only."""
+        match = frames.can_id == can_id
+        names = self.log.channels
+        if self.opts.channel is not None:
+            chosen = [i for i, c in enumerate(names) if str(c) == self.opts.channel]
+            return np.flatnonzero(match & np.isin(frames.channel, chosen))
+        on = np.unique(frames.channel[match])
+        if on.size > 1:
+            raise LogError(f"{self.log.path}: 0x{can_id & ~EXTENDED:X} comes on channels "
+                           f"{', '.join(str(names[i]) for i in on)}; choose one with --log-channel")
+        return np.flatnonzero(match)
+
     def _select(self, frames: Frames, stream: _Stream) -> tuple[np.ndarray, np.ndarray]:
         """Rows of one message that can be used, and their payloads; the others are reported and skipped."""
         ch = stream.channel
-        rows = np.flatnonzero(frames.can_id == ch.can_id)
+        rows = self._on_channel(frames, ch.can_id)
         if not rows.size:
             return rows, frames.data[:0, : ch.message.length]
         length = ch.message.length
@@ -144,10 +161,10 @@ class Replay:
         if spec is not None and spec.e2e is not None and rows.size:
             ok = bulk.e2e_crc(data, spec.e2e.data_ids) == data[:, 0]
             counter = (data[:, 1] & 0x0F).astype(np.int64)
-            prev = np.concatenate(([stream.counter], counter[:-1]))
-            repeated = (prev == counter) & ok
-            if stream.counter < 0:
-                repeated[0] = False
+            # a counter equal to the one of the last good frame before it is a stale frame
+            good = counter[ok]
+            repeated = np.zeros(rows.size, bool)
+            repeated[ok] = good == np.concatenate(([stream.counter], good[:-1]))
             for r in rows[~ok]:
                 self.problems.add("e2e", self.log.where(int(frames.loc[r])), f"{ch.message.name}: bad CRC; skipped")
             for r in rows[repeated]:
@@ -157,7 +174,6 @@ class Replay:
             if keep.any():
                 stream.counter = int(counter[keep][-1])
             rows, data = rows[keep], data[keep]
-        stream.count += rows.size
         return rows, data
 
     def _ticks(self, data: np.ndarray, stream: _Stream) -> np.ndarray:
@@ -191,7 +207,7 @@ class Replay:
             self.t0 = float(stamps[0])
         # the brake pressure in force at each sample: the newest brake frame before it in the file
         before = np.searchsorted(b_rows, w_rows) - 1
-        u = np.where(before >= 0, pb[np.maximum(before, 0)], self.u)
+        u = np.where(before >= 0, pb[np.maximum(before, 0)], self.u) if pb.size else np.full(n, self.u)
         if not self.u_seen and n and (before < 0).any():
             first = int(np.argmax(before >= 0)) if (before >= 0).any() else n
             if first > 1:  # the very first sample powers up with dt = 0: it needs no input
@@ -201,20 +217,25 @@ class Replay:
             self.u = float(pb[-1])
             self.u_seen = True
         dt, restart = self._steps(times, ticks, frames.loc[w_rows])
-        values, self.state = run_observer(dt, omega, u, restart, self.fw.design, self.state)
+        if n:  # no sample, no step: the observer's first sample must still power it up
+            values, self.state = run_observer(dt, omega, u, restart, self.fw.design, self.state)
+        else:
+            values = np.zeros((0, len(COLUMNS)))
         self.restarts += int(restart.sum())
         t_rel = (ticks * self.tick_s) if self.use_tick else (stamps - (self.t0 if self.t0 is not None else 0.0))
         out = {"t": t_rel, "log_time": stamps, "loc": frames.loc[w_rows].astype(np.float64), "omega_meas": omega, "pb": u}
         out.update({name: values[:, i] for i, name in enumerate(COLUMNS)})
         if self.use_tick:
             out["tick"] = ticks
-        if self.absim:
-            self._driver(frames, w_rows)
         if self.opts.shadow:
+            if self.absim:
+                self._driver(frames)
             out.update(self._shadow(out, frames, w_rows))
         status = self._compare(frames, w_rows, out) if self.absim else None
         if n:
             self.last_row = {k: float(v[-1]) for k, v in out.items()}
+            if self.t_first is None:
+                self.t_first = float(out["t"][0])
         self.samples += n
         return out, status
 
@@ -259,10 +280,11 @@ class Replay:
                 restart[i] = again
         return dt, restart
 
-    def _driver(self, frames: Frames, w_rows: np.ndarray) -> None:
+    def _driver(self, frames: Frames) -> None:
         """The newest driver demand at each sample (absim), kept for the shadow supervisor."""
         m = self._driver_msg
-        rows = np.flatnonzero((frames.can_id == can_id_of(m.frame_id, m.is_extended_frame)) & (frames.length == m.length))
+        rows = self._on_channel(frames, can_id_of(m.frame_id, m.is_extended_frame))
+        rows = rows[frames.length[rows] == m.length]
         self._driver_rows = rows
         self._driver_values = bulk.decode_signal(frames.data[rows, : m.length], m.get_signal_by_name("DriverPressure"))
 
@@ -290,7 +312,8 @@ class Replay:
         """EcuStatus frames, each beside the replayed estimate at the wheel-speed sample it follows in the file
         (the ECU sends its status right after the tick that sample ran)."""
         m = self._status_msg
-        rows = np.flatnonzero((frames.can_id == can_id_of(m.frame_id, m.is_extended_frame)) & (frames.length == m.length))
+        rows = self._on_channel(frames, can_id_of(m.frame_id, m.is_extended_frame))
+        rows = rows[frames.length[rows] == m.length]
         at = np.searchsorted(w_rows, rows) - 1  # -1: the sample is the last one of an earlier chunk
         if self.last_row is None:
             rows, at = rows[at >= 0], at[at >= 0]  # status before any sample: nothing to compare with
@@ -310,6 +333,12 @@ class Replay:
                 self.status.add(col, res[f"replayed_{col}"] - logged[sig])
         self.status.frames += rows.size
         return res
+
+
+def check_time_base(time_base: str, absim: bool) -> None:
+    """ConfigError for a time base the DBC cannot give."""
+    if time_base == "tick" and not absim:
+        raise ConfigError("--time-base tick needs the absim DBC, whose frames carry a Tick signal")
 
 
 def _time_text(t: float, tick: bool) -> str:

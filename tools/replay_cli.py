@@ -1,8 +1,8 @@
 """``absim replay LOG``: a recorded CAN log through the ECU's observer, or onto a live bus with ``--to-bus``.
 
 Offline it writes into DIR (``--out``): ``replay.rrd``, ``estimates.csv`` (or ``.parquet``) and
-``summary.json``, all of them also when the replay stops early (``--strict``, Ctrl-C), so nothing read so far
-is lost.
+``summary.json``, all of them also when the replay stops early (``--strict``, Ctrl-C, SIGTERM), so nothing
+replayed so far is lost.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from dbc.runtime import STOP, install_stop_handlers, write_json
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
 from tools import player
-from tools.logfile import KINDS, LogFile, Problem, Problems
-from tools.replay import TIME_BASES, Replay, ReplayOptions
+from tools.logfile import EXTENDED, KINDS, LogFile, Problem, Problems, can_id_of
+from tools.replay import TIME_BASES, Replay, ReplayOptions, check_time_base
 from tools.replay_output import RecordingSink, TableSink
 from tools.signalmap import SignalMap, absim_map, load_signal_map
 
@@ -50,6 +50,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--table", choices=("csv", "parquet"), default="csv", help="format of the estimates (default: csv)")
     ap.add_argument("--time-base", choices=TIME_BASES, default="auto",
                     help="auto: the Tick signal on the absim DBC, the timestamps otherwise (default: auto)")
+    ap.add_argument("--log-channel", default=None, metavar="CH",
+                    help="replay only frames logged on channel CH (as the log names it; needed when the wheel-speed "
+                    "message comes on several)")
     ap.add_argument("--max-gap", type=float, default=ReplayOptions.max_gap, metavar="S",
                     help=f"a wheel-speed silence longer than S seconds restarts the observer (default: {ReplayOptions.max_gap})")
     ap.add_argument("--strict", action="store_true", help="stop at the first problem in the log instead of skipping it")
@@ -62,6 +65,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # SIGTERM and Ctrl-C stop at the end of a chunk, so the outputs are closed whole (a Parquet file needs its footer)
+    install_stop_handlers()
     problems = Problems(strict=args.strict, report=None if args.quiet else _print_problem)
     log = LogFile(args.log, problems)
     if args.to_bus:
@@ -70,13 +75,22 @@ def _run(args: argparse.Namespace) -> int:
     cal, limits = ecu_config(doc, origin)
     db, absim = _database(args.dbc)
     smap = _signal_map(args, db, absim)
-    opts = ReplayOptions(args.time_base, args.max_gap, args.shadow, limits)
+    opts = ReplayOptions(args.time_base, args.log_channel, args.max_gap, args.shadow, limits)
+    check_time_base(opts.time_base, absim)  # before anything is written
     out = args.out if args.out is not None else Path("runs/replay") / args.log.name.split(".")[0]
     out.mkdir(parents=True, exist_ok=True)
     summary = replay_log(log, Firmware(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
                          progress=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
         print(_headline(summary))
+    if summary["stopped"]:
+        print(f"absim replay: {summary['stopped']}; the outputs hold what was replayed until then", file=sys.stderr)
+        return 130
+    if not summary["samples"]:
+        seen = ", ".join(summary["frames_by_message"]) or "none"
+        print(f"absim replay: error: {log.path} has no usable {smap.wheel.message.name} frame "
+              f"(0x{smap.wheel.message.frame_id:X}) to run the observer on; messages in it: {seen}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -157,11 +171,11 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
                 bar.update(frames)
         if pending is not None:
             pending.result()
-    except LogError as e:
-        error = str(e)
-        raise
     except KeyboardInterrupt:
         error = "interrupted"
+        raise
+    except BaseException as e:  # recorded in the summary, then the CLI reports it
+        error = str(e) if isinstance(e, LogError) else f"{type(e).__name__}: {e}"
         raise
     finally:
         pool.shutdown(wait=True)
@@ -185,10 +199,9 @@ def _unique_counts(ids: np.ndarray) -> tuple[list[int], list[int]]:
 
 def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: ReplayOptions, out: Path, frames: int,
              counts: dict[int, int], db, elapsed: float, error: str | None, table: Path, rrd: Path | None) -> dict:
-    names = {}
-    for m in db.messages:
-        names[m.frame_id | (0x8000_0000 if m.is_extended_frame else 0)] = m.name
-    by_message = {names.get(i, f"0x{i & 0x1FFFFFFF:X}"): c for i, c in sorted(counts.items())}
+    names = {can_id_of(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
+    by_message = {names.get(i, f"0x{i & ~EXTENDED:X}" + (" (extended)" if i & EXTENDED else "")): c
+                  for i, c in sorted(counts.items())}
     last = rp.last_row or {}
     s = {
         "log": str(log.path),
@@ -201,7 +214,7 @@ def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: Repla
         "error_and_remote_frames": log.error_frames,
         "samples": rp.samples,
         "observer_restarts": rp.restarts,
-        "span_s": last.get("t", math.nan),
+        "span_s": last["t"] - rp.t_first if last and rp.t_first is not None else None,
         "problems": {"total": log.problems.total(), **log.problems.summary(),
                      "kinds": {k: KINDS[k] for k in log.problems.counts}},
         "final": {k: last[k] for k in ("v_hat", "theta_hat", "z_hat", "x3_hat") if k in last},
@@ -256,7 +269,6 @@ class _Progress:
 
 
 def _to_bus(args: argparse.Namespace, log: LogFile) -> int:
-    install_stop_handlers()
     opts = player.options_from(args)
     with open_bus(args) as bus:
         stats = player.play(log, bus, opts)
