@@ -6,8 +6,9 @@ A synthetic drive (``tools.synthetic``: wheel speed, brake command at 1 kHz, dri
 2.1 frames per wheel-speed sample) is written as candump .log, .asc and .blf by python-can. Then, best of R
 runs each, alternated so a busy moment of the machine hits all alike:
 
-1. in memory, the frames already in columns: decode + observer (``Replay.feed``), then the same with the
-   columnar Rerun recording; in wheel-speed samples per second (target: 1 million or more);
+1. in memory, the frames already in columns: decode + observer (``Replay.stream``, the compiled observer
+   on a second thread while the next chunk is decoded), then the same with the columnar Rerun recording;
+   in wheel-speed samples per second (target: 1 million or more); beside them the compiled observer alone;
 2. from the file, per format: python-can's reader alone (``for msg in can.LogReader(f)``), absim's whole
    replay (``replay_log``: read, decode, observer, replay.rrd, estimates.csv, summary.json) and its ratio to
    the reader (target: 1.5 or less);
@@ -72,8 +73,7 @@ def main() -> None:
         def core(rrd: Path | None) -> None:
             rp = Replay(fw, smap, LogFile(log), Problems(), ReplayOptions(), db, True)
             sink = RecordingSink(rrd) if rrd else None
-            for c in chunks:
-                cols, _ = rp.feed(c)
+            for cols, _ in rp.stream(chunks):  # as replay_log runs it: the observer on its own thread
                 if sink:
                     sink.samples(cols)
             if sink:
@@ -83,7 +83,17 @@ def main() -> None:
         n = args.samples
         t_core = best(lambda: core(None), args.repeat)
         t_rrd = best(lambda: core(d / "core.rrd"), args.repeat)
+        rp = Replay(fw, smap, LogFile(log), Problems(), ReplayOptions(), db, True)
+        prepared = [rp._prepare(c) for c in chunks]
+
+        def observer_alone() -> None:
+            rp.state = None
+            for p in prepared:
+                rp._observe(p)
+
+        t_obs = best(observer_alone, args.repeat)
         print(f"\nin memory, {n} samples:")
+        print(f"  the compiled observer alone  {t_obs:7.3f} s  {n / t_obs / 1e6:6.2f} M samples/s")
         print(f"  decode + observer            {t_core:7.3f} s  {n / t_core / 1e6:6.2f} M samples/s  (target >= 1)")
         print(f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
               f"(the recording alone {t_rrd - t_core:.3f} s)")

@@ -134,7 +134,7 @@ def test_fast_and_naive_paths_agree_on_an_absim_log(tmp_path):
     naive = replay_reference(str(log), Firmware(), absim_map(db), use_tick=True)
     assert fast["v_hat"].size == naive["v_hat"].size == 3000
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
-        np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding
 
 
 # -- a production car's log: its own DBC, a mapping file, wheel speed every 20 ms ------------------------
@@ -195,7 +195,7 @@ def test_fast_and_naive_paths_agree_on_a_car_log(car_drive, tmp_path):
     naive = replay_reference(str(log), Firmware(), smap, use_tick=False)
     assert fast["v_hat"].size == naive["v_hat"].size > 90
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
-        np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding
 
 
 def test_a_foreign_dbc_needs_a_mapping(absim, tmp_path):
@@ -293,7 +293,7 @@ def test_timestamps_that_go_backwards_and_gaps(tmp_path, absim):
     codec = Codec.from_file()
     # a wheel-speed frame stamped 50 ms in the past (with a fresh alive counter), then a 300 ms silence
     old = codec.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=10)
-    old.timestamp = frames[w[200]].timestamp - 0.05
+    old.timestamp, old.channel = frames[w[200]].timestamp - 0.05, 0
     kept = frames[: w[200] + 1] + [old] + [f for f in frames[w[200] + 1:] if not (w[200] < frames.index(f) < w[500])]
     res, out = _replay_frames(tmp_path, kept, "--time-base", "stamps", absim=absim)
     assert res.returncode == 0, res.stderr

@@ -23,7 +23,10 @@ Decisions (README, "Replay"):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from cantools.database.can import Database
@@ -70,6 +73,20 @@ class _Stream:
     tick: int = -1  #: last unwrapped tick
 
 
+class _Prepared(NamedTuple):
+    """A chunk decoded into wheel-speed samples, waiting for the observer."""
+
+    frames: Frames
+    w_rows: np.ndarray  #: the rows of the samples' frames
+    omega: np.ndarray  #: wheel speed [rad/s]
+    u: np.ndarray  #: brake pressure held over the interval before each sample [Pa]
+    dt: np.ndarray  #: [s]
+    restart: np.ndarray
+    ticks: np.ndarray  #: unwrapped ticks (-1 on the stamps time base)
+    stamps: np.ndarray  #: the frames' timestamps [s]
+    t_rel: np.ndarray  #: time on the timeline [s]
+
+
 @dataclass
 class StatusComparison:
     """The ECU's logged EcuStatus against the replayed estimate at the same sample, signal by signal."""
@@ -110,7 +127,8 @@ class Replay:
         self.u = 0.0  #: brake pressure in force [Pa]
         self.u_seen = False
         self.driver = 0.0  #: absim's DriverBrakeDemand, for the shadow supervisor [Pa]
-        self.state: np.ndarray | None = None
+        self.state: np.ndarray | None = None  #: the observer's (``replay_kernel.STATE``)
+        self.started = False  #: a sample has been prepared: the observer powers up at the first
         self.last_row: dict[str, float] | None = None  #: the last sample, for status frames that follow it
         self.samples = 0
         self.restarts = 0
@@ -189,6 +207,29 @@ class Replay:
         return ticks
 
     def feed(self, frames: Frames) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
+        """One chunk's samples (``columns()``) and, on the absim DBC, its logged status beside them."""
+        prep = self._prepare(frames)
+        return self._finish(prep, self._observe(prep))
+
+    def stream(self, chunks: Iterable[Frames]) -> Iterator[tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]]:
+        """``feed`` over every chunk, with the compiled observer of one chunk (which runs without the GIL)
+        computing on a second thread while the next chunk is decoded."""
+        with ThreadPoolExecutor(1, thread_name_prefix="observer") as pool:
+            held: tuple[_Prepared, Future] | None = None
+            for frames in chunks:
+                prep = self._prepare(frames)
+                if held is not None:
+                    values = held[1].result()  # the observer's state is carried: one chunk after the other
+                    nxt = (prep, pool.submit(self._observe, prep))
+                    yield self._finish(held[0], values)
+                    held = nxt
+                else:
+                    held = (prep, pool.submit(self._observe, prep))
+            if held is not None:
+                yield self._finish(held[0], held[1].result())
+
+    def _prepare(self, frames: Frames) -> _Prepared:
+        """Decode a chunk into wheel-speed samples with their input, dt and restarts (no observer yet)."""
         w_rows, w_data = self._select(frames, self.wheel)
         b_rows, b_data = self._select(frames, self.brake)
         omega = bulk.decode_signal(w_data, self.smap.wheel.signal) * self.smap.wheel.scale
@@ -217,16 +258,24 @@ class Replay:
             self.u = float(pb[-1])
             self.u_seen = True
         dt, restart = self._steps(times, ticks, frames.loc[w_rows])
-        if n:  # no sample, no step: the observer's first sample must still power it up
-            values, self.state = run_observer(dt, omega, u, restart, self.fw.design, self.state)
-        else:
-            values = np.zeros((0, len(COLUMNS)))
         self.restarts += int(restart.sum())
         t_rel = (ticks * self.tick_s) if self.use_tick else (stamps - (self.t0 if self.t0 is not None else 0.0))
-        out = {"t": t_rel, "log_time": stamps, "loc": frames.loc[w_rows].astype(np.float64), "omega_meas": omega, "pb": u}
+        return _Prepared(frames, w_rows, omega, u, dt, restart, ticks, stamps, t_rel)
+
+    def _observe(self, prep: _Prepared) -> np.ndarray:
+        """The compiled observer over the chunk's samples, carrying its state on (``run_observer``)."""
+        if not prep.w_rows.size:  # no sample, no step: the first sample must still power the observer up
+            return np.zeros((0, len(COLUMNS)))
+        values, self.state = run_observer(prep.dt, prep.omega, prep.u, prep.restart, self.fw.design, self.state)
+        return values
+
+    def _finish(self, prep: _Prepared, values: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
+        frames, w_rows, n = prep.frames, prep.w_rows, prep.w_rows.size
+        out = {"t": prep.t_rel, "log_time": prep.stamps, "loc": frames.loc[w_rows].astype(np.float64),
+               "omega_meas": prep.omega, "pb": prep.u}
         out.update({name: values[:, i] for i, name in enumerate(COLUMNS)})
         if self.use_tick:
-            out["tick"] = ticks
+            out["tick"] = prep.ticks
         if self.opts.shadow:
             if self.absim:
                 self._driver(frames)
@@ -265,9 +314,10 @@ class Replay:
             dt = times - prev
             self.last_stamp = float(times[-1]) if n else self.last_stamp
         restart = np.zeros(n, bool)
-        if n and self.state is None:
+        if n and not self.started:
             restart[0] = True
             dt[0] = 0.0
+            self.started = True
         if self.period is None and n > 1:
             self.period = float(np.median(np.diff(times)))
         if self.period is not None and n:

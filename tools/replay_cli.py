@@ -8,10 +8,12 @@ replayed so far is lost.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import queue
 import math
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import cantools.database.can
@@ -138,39 +140,38 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
     error: str | None = None
     reported = 0
 
-    def process(chunk_frames) -> None:
+    def consume(chunks) -> None:
         nonlocal reported
-        ids, n = _unique_counts(chunk_frames.can_id)
-        for i, c in zip(ids, n):
-            counts[i] = counts.get(i, 0) + c
-        cols, status = rp.feed(chunk_frames)
-        tab.samples(cols)
-        if rec is not None:
-            rec.samples(cols)
-            if status is not None:
-                rec.status(status)
-            t_now = float(cols["t"][-1]) if cols["t"].size else 0.0
-            for p in log.problems.examples[reported:]:
-                rec.event(t_now, "WARN", str(p))
-            reported = len(log.problems.examples)
+        for cols, status in rp.stream(chunks):
+            tab.samples(cols)
+            if rec is not None:
+                rec.samples(cols)
+                if status is not None:
+                    rec.status(status)
+                t_now = float(cols["t"][-1]) if cols["t"].size else 0.0
+                for p in log.problems.examples[reported:]:
+                    rec.event(t_now, "WARN", str(p))
+                reported = len(log.problems.examples)
 
-    # one chunk is processed (decode, the compiled observer, the sinks: much of it without the GIL) while the
-    # next is read, so the reader, which is Python, sets the pace
+    # Three threads: this one reads (python-can's readers are Python and set the pace), a worker decodes
+    # and writes the outputs, and ``Replay.stream`` runs the compiled observer on a third, without the GIL.
+    handoff = _Handoff()
     pool = ThreadPoolExecutor(1, thread_name_prefix="replay")
-    pending = None
+    worker = pool.submit(consume, handoff)
     try:
         for chunk_frames in log.chunks(chunk):
             frames += len(chunk_frames)
-            if pending is not None:
-                pending.result()
-            pending = pool.submit(process, chunk_frames)
+            ids, n = _unique_counts(chunk_frames.can_id)
+            for i, c in zip(ids, n):
+                counts[i] = counts.get(i, 0) + c
+            handoff.put(chunk_frames, worker)
             if STOP.is_set():
                 error = "interrupted"
                 break
             if bar is not None:
                 bar.update(frames)
-        if pending is not None:
-            pending.result()
+        handoff.close(worker)
+        worker.result()
     except KeyboardInterrupt:
         error = "interrupted"
         raise
@@ -178,6 +179,7 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
         error = str(e) if isinstance(e, LogError) else f"{type(e).__name__}: {e}"
         raise
     finally:
+        handoff.close(worker, discard=True)
         pool.shutdown(wait=True)
         if bar is not None:
             bar.done()
@@ -190,6 +192,47 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
                            tab.path, rec.path if rec else None)
         write_json(out / "summary.json", summary)
     return summary
+
+
+class _Handoff:
+    """Chunks from the reading thread to the worker, at most two waiting; iterating it is the worker's side."""
+
+    _END = object()
+
+    def __init__(self) -> None:
+        self.q: queue.Queue = queue.Queue(maxsize=2)
+        self.closed = False
+
+    def put(self, item, worker: Future) -> None:
+        while True:
+            if worker.done():
+                worker.result()  # the worker failed: its error, here
+                raise RuntimeError("the replay worker stopped early")
+            try:
+                self.q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def close(self, worker: Future, discard: bool = False) -> None:
+        """No more chunks; with discard, drop those still waiting (the replay is stopping on an error)."""
+        if self.closed:
+            return
+        self.closed = True
+        if discard:
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    self.q.get_nowait()
+        while not worker.done():
+            try:
+                self.q.put(self._END, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __iter__(self):
+        while (item := self.q.get()) is not self._END:
+            yield item
 
 
 def _unique_counts(ids: np.ndarray) -> tuple[list[int], list[int]]:

@@ -35,13 +35,18 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     numba.config.CACHE_DIR = str(_cache_dir())
 
 
+#: error_model numpy: no ZeroDivisionError checks in the loop (no divisor there can be zero); contract: each
+#: a * b + c is one fused multiply-add, rounded once instead of twice. That shortens the substep's chain of
+#: dependent operations (1.6x faster here) and moves results by rounding only: about 1e-10 m/s in v_hat.
+_JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
+
+
 def _compiled(fn, **calls):
     """numba.njit of fn with the named globals it calls replaced by compiled functions."""
     env = dict(fn.__globals__)
     env.update(calls)
     clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
-    # error_model numpy: no ZeroDivisionError checks inside the loop (no divisor there can be zero)
-    return numba.njit(nogil=True, cache=True, error_model="numpy")(clone)
+    return numba.njit(**_JIT)(clone)
 
 
 _root = _compiled(model.implicit_sigmoid_root)
@@ -59,7 +64,7 @@ COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y",
 STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
 
 
-@numba.njit(nogil=True, cache=True, error_model="numpy")
+@numba.njit(**_JIT)
 def _run(dt, y, u, restart, p, r, theta_init, state, out):  # pragma: no cover - compiled
     max_substep, tau_theta = p[P_MAX_SUBSTEP], p[P_TAU_THETA]
     x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
