@@ -10,7 +10,7 @@ runs each, alternated so a busy moment of the machine hits all alike:
    on a second thread while the next chunk is decoded), then the same with the columnar Rerun recording;
    in wheel-speed samples per second (target: 1 million or more); beside them the compiled observer alone;
 2. from the file, per format: python-can's reader alone (``for msg in can.LogReader(f)``), absim's whole
-   replay (``replay_log``: read, decode, observer, replay.rrd, estimates.csv, summary.json) and its ratio to
+   replay (``replay_log``: read, decode, observer, replay.rrd, estimates.parquet, summary.json) and its ratio to
    the reader (target: 1.5 or less);
 3. the naive path on the .log (``tools.replay_reference``: LogReader, cantools per frame, ``observer_step``
    in Python), its ratio to absim's replay, and the largest difference between the two paths' estimates.
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import can
 import numpy as np
-import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
 
 from dbc.codec import load_file
 from ecu.firmware import Firmware
@@ -98,7 +98,7 @@ def main() -> None:
         print(f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
               f"(the recording alone {t_rrd - t_core:.3f} s)")
 
-        print("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.csv, summary.json):")
+        print("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.parquet, summary.json):")
         print(f"  {'format':7} {'python-can read':>16} {'absim replay':>13} {'ratio':>6}  (target ratio <= 1.5)")
         fast = {}
         for ext in FORMATS:
@@ -122,7 +122,7 @@ def main() -> None:
         ref = replay_reference(str(log), fw, smap, use_tick=True)
         t_naive = time.perf_counter() - t
         t_fast = fast[".log"]
-        est = pacsv.read_csv(d / "out.log" / "estimates.csv")
+        est = pq.read_table(d / "out.log" / "estimates.parquet")
         diff = {k: float(np.max(np.abs(est[k].to_numpy() - ref[k]))) for k in ("v_hat", "theta_hat", "z_hat", "x3_hat")}
         print(f"\nnaive path on .log (LogReader + cantools per frame + observer_step in Python): {t_naive:.3f} s, "
               f"{t_naive / t_fast:.1f}x absim's replay ({t_fast:.3f} s)")

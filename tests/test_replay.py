@@ -43,7 +43,7 @@ def summary(out: Path) -> dict:
 
 
 def estimates(out: Path) -> dict[str, np.ndarray]:
-    t = pacsv.read_csv(out / "estimates.csv")
+    t = pq.read_table(out / "estimates.parquet")
     return {name: t[name].to_numpy() for name in t.column_names}
 
 
@@ -111,10 +111,11 @@ def test_the_replay_recording_holds_the_estimates(replayed_run):
 def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tmp_path):
     run, _, res = replayed_run
     assert "status frames: max |diff| v_hat" in res.stdout and res.stderr == ""
-    quiet = replay(absim, run / "can.log", tmp_path, "--quiet", "--no-rerun", "--table", "parquet")
+    quiet = replay(absim, run / "can.log", tmp_path, "--quiet", "--no-rerun", "--table", "csv")
     assert quiet.returncode == 0 and quiet.stdout == quiet.stderr == ""
-    table = pq.read_table(tmp_path / "estimates.parquet")
+    table = pacsv.read_csv(tmp_path / "estimates.csv")
     assert table.num_rows == summary(tmp_path)["samples"] and not (tmp_path / "replay.rrd").exists()
+    np.testing.assert_array_equal(table["v_hat"].to_numpy(), estimates(replayed_run[1])["v_hat"])
 
 
 # -- the fast path against the naive one -----------------------------------------------------------------
@@ -314,7 +315,7 @@ def test_strict_stops_at_the_first_problem_and_keeps_what_it_has(tmp_path, absim
     assert "(--strict stops at the first problem)" in res.stderr
     s = summary(out)
     assert s["stopped"] and "--strict" in s["stopped"]
-    assert (out / "estimates.csv").exists()
+    assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
 
 
 def test_an_unknown_format_is_named(tmp_path, absim):
@@ -386,7 +387,7 @@ def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim)
     write_log(str(log), drive_frames(60000))
     out = tmp_path / "out"
     # --shadow makes the replay take seconds (about 0.1 ms a sample), so the signal lands in the middle of it
-    proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow", "--table", "parquet"],
+    proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (out / "estimates.parquet").exists():

@@ -265,7 +265,7 @@ class Replay:
     def _observe(self, prep: _Prepared) -> np.ndarray:
         """The compiled observer over the chunk's samples, carrying its state on (``run_observer``)."""
         if not prep.w_rows.size:  # no sample, no step: the first sample must still power the observer up
-            return np.zeros((0, len(COLUMNS)))
+            return np.zeros((len(COLUMNS), 0))
         values, self.state = run_observer(prep.dt, prep.omega, prep.u, prep.restart, self.fw.design, self.state)
         return values
 
@@ -273,7 +273,7 @@ class Replay:
         frames, w_rows, n = prep.frames, prep.w_rows, prep.w_rows.size
         out = {"t": prep.t_rel, "log_time": prep.stamps, "loc": frames.loc[w_rows].astype(np.float64),
                "omega_meas": prep.omega, "pb": prep.u}
-        out.update({name: values[:, i] for i, name in enumerate(COLUMNS)})
+        out.update({name: values[i] for i, name in enumerate(COLUMNS)})
         if self.use_tick:
             out["tick"] = prep.ticks
         if self.opts.shadow:

@@ -1,6 +1,6 @@
 """``absim replay LOG``: a recorded CAN log through the ECU's observer, or onto a live bus with ``--to-bus``.
 
-Offline it writes into DIR (``--out``): ``replay.rrd``, ``estimates.csv`` (or ``.parquet``) and
+Offline it writes into DIR (``--out``): ``replay.rrd``, ``estimates.parquet`` (or ``.csv``) and
 ``summary.json``, all of them also when the replay stops early (``--strict``, Ctrl-C, SIGTERM), so nothing
 replayed so far is lost.
 """
@@ -39,7 +39,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "replay", help="replay a recorded CAN log through the observer (or onto a bus with --to-bus)",
         description="Run the ECU's observer (and with --shadow its controller) on the wheel speed of a recorded "
         "CAN log of any format python-can reads (.log .asc .blf .trc .csv .db .mf4, and .gz of the text formats "
-        "and .blf). Writes DIR/replay.rrd, DIR/estimates.csv (or .parquet) and DIR/summary.json. With --to-bus, "
+        "and .blf). Writes DIR/replay.rrd, DIR/estimates.parquet (or .csv) and DIR/summary.json. With --to-bus, "
         "play the log's frames onto a bus with their original timing instead.")
     ap.add_argument("log", type=Path, metavar="LOG", help="the CAN log")
     ap.add_argument("--dbc", type=Path, default=None, metavar="FILE", help="the log's DBC (default: absim's)")
@@ -49,7 +49,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     help="scenario whose [ecu] calibration the observer uses (default: the firmware's defaults)")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/replay/<log name>)")
     ap.add_argument("--shadow", action="store_true", help="also run the controller: what the ECU would have commanded")
-    ap.add_argument("--table", choices=("csv", "parquet"), default="csv", help="format of the estimates (default: csv)")
+    ap.add_argument("--table", choices=("parquet", "csv"), default="parquet",
+                    help="format of the estimates (default: parquet, typed and four times faster to write than csv)")
     ap.add_argument("--time-base", choices=TIME_BASES, default="auto",
                     help="auto: the Tick signal on the absim DBC, the timestamps otherwise (default: auto)")
     ap.add_argument("--log-channel", default=None, metavar="CH",
@@ -125,7 +126,7 @@ def _signal_map(args: argparse.Namespace, db, absim: bool) -> SignalMap:
 
 
 def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
-               table: str = "csv", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
+               table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
     """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too)."""
     start = time.perf_counter()
     rp = Replay(fw, smap, log, log.problems, opts, db, absim)
@@ -152,6 +153,8 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
                 for p in log.problems.examples[reported:]:
                     rec.event(t_now, "WARN", str(p))
                 reported = len(log.problems.examples)
+            if STOP.is_set():  # stopped while the reader was already done: stop here too
+                break
 
     # Three threads: this one reads (python-can's readers are Python and set the pace), a worker decodes
     # and writes the outputs, and ``Replay.stream`` runs the compiled observer on a third, without the GIL.
@@ -172,6 +175,8 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
                 bar.update(frames)
         handoff.close(worker)
         worker.result()
+        if STOP.is_set():
+            error = "interrupted"
     except KeyboardInterrupt:
         error = "interrupted"
         raise
@@ -205,9 +210,9 @@ class _Handoff:
 
     def put(self, item, worker: Future) -> None:
         while True:
-            if worker.done():
-                worker.result()  # the worker failed: its error, here
-                raise RuntimeError("the replay worker stopped early")
+            if worker.done():  # it failed (its error, here) or it was stopped: nothing more to hand over
+                worker.result()
+                return
             try:
                 self.q.put(item, timeout=0.1)
                 return

@@ -83,11 +83,11 @@ def _run(dt, y, u, restart, p, r, theta_init, state, out):  # pragma: no cover -
             h_last = h
         x0, x1, x2, nu_eq, th_raw, th, e, nu = _substeps(x0, x1, x2, nu_eq, th_raw, th, y_prev, y[k], u[k], n, h, m, p)
         y_prev = y[k]
-        out[k, 0], out[k, 1], out[k, 2] = x0, x1, x2
-        out[k, 3], out[k, 4], out[k, 5] = nu_eq, th_raw, th
-        out[k, 6], out[k, 7] = e, nu
-        out[k, 8] = _rates(x0, x1, x2, u[k], e, nu, p)[1]
-        out[k, 9] = (th_raw - th) / tau_theta
+        out[0, k], out[1, k], out[2, k] = x0, x1, x2
+        out[3, k], out[4, k], out[5, k] = nu_eq, th_raw, th
+        out[6, k], out[7, k] = e, nu
+        out[8, k] = _rates(x0, x1, x2, u[k], e, nu, p)[1]
+        out[9, k] = (th_raw - th) / tau_theta
     state[0], state[1], state[2], state[3], state[4], state[5], state[6] = x0, x1, x2, nu_eq, th_raw, th, y_prev
 
 
@@ -96,9 +96,10 @@ def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarr
     """The observer at every wheel-speed sample, as the ECU's tick runs it: dt [s] since the sample before
     (ignored where restart), y [rad/s], u [Pa] the brake pressure held over that interval, restart (bool)
     where the observer powers up again. ``state`` (``STATE``) carries on from an earlier call; without it the
-    first sample powers up. Returns ((N, len(COLUMNS)) float64, the state after the last sample)."""
+    first sample powers up. Returns ((len(COLUMNS), N) float64: one contiguous row per column, as the
+    outputs take them; the state after the last sample)."""
     n = y.shape[0]
-    out = np.empty((n, len(COLUMNS)))
+    out = np.empty((len(COLUMNS), n))
     restart = np.array(restart, dtype=np.bool_)
     if state is None:
         state = np.zeros(len(STATE))
