@@ -441,3 +441,14 @@ def test_two_channels_need_a_choice(tmp_path, absim):
     assert res.returncode == 0, res.stderr
     s = summary(tmp_path / "out")
     assert s["samples"] == 300 and s["problems"]["total"] == 0
+
+
+def test_on_the_tick_time_base_a_timestamp_that_goes_back_is_reported(tmp_path, absim):
+    frames = _drive(300)
+    i = _wheel_indexes(frames)[120]
+    frames[i].timestamp -= 0.5  # the Tick still places the sample: it is used
+    res, out = _replay_frames(tmp_path, frames, absim=absim)
+    assert res.returncode == 0, res.stderr
+    assert f"bad.log line {i + 1}: timestamp" in res.stderr and "(the samples are timed by their Tick)" in res.stderr
+    s = summary(out)
+    assert s["problems"]["counts"] == {"backwards": 1} and s["samples"] == 300

@@ -122,6 +122,7 @@ class Replay:
         self.t0: float | None = None  #: the first sample's log timestamp [s]: sim_time counts from here
         self.t_first: float | None = None  #: the first sample's time on the timeline [s]
         self.last_time = -math.inf  #: time of the last sample on the time base [s]
+        self.last_frame_stamp = -math.inf  #: the latest frame timestamp so far [s]
         self.last_stamp = math.nan
         self.last_tick = -1
         self.u = 0.0  #: brake pressure in force [Pa]
@@ -230,6 +231,8 @@ class Replay:
 
     def _prepare(self, frames: Frames) -> _Prepared:
         """Decode a chunk into wheel-speed samples with their input, dt and restarts (no observer yet)."""
+        if self.use_tick:
+            self._stamps_forward(frames)
         w_rows, w_data = self._select(frames, self.wheel)
         b_rows, b_data = self._select(frames, self.brake)
         omega = bulk.decode_signal(w_data, self.smap.wheel.signal) * self.smap.wheel.scale
@@ -287,6 +290,17 @@ class Replay:
                 self.t_first = float(out["t"][0])
         self.samples += n
         return out, status
+
+    def _stamps_forward(self, frames: Frames) -> None:
+        """On the tick time base the timestamps time nothing, but one that goes back is still reported."""
+        if not len(frames):
+            return
+        running = np.maximum.accumulate(np.concatenate(([self.last_frame_stamp], frames.t)))[:-1]
+        for i in np.flatnonzero(frames.t < running):
+            self.problems.add("backwards", self.log.where(int(frames.loc[i])),
+                              f"timestamp {frames.t[i]:.6f} is before {running[i]:.6f}, the latest before it "
+                              f"(the samples are timed by their Tick)")
+        self.last_frame_stamp = max(self.last_frame_stamp, float(frames.t.max()))
 
     def _forward(self, times: np.ndarray, locs: np.ndarray) -> np.ndarray:
         """Samples after every sample before them; the others are reported and dropped."""
