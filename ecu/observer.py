@@ -41,7 +41,7 @@ class ObserverOutput(NamedTuple):
     dtheta_hat: float  #: theta_hat' [1/s]
 
 
-# Layout of the flat parameter vector (``design_vector``): the matrices of eq 32-34 and the gain of eqs
+# Layout of the flat parameter vector (``ObserverDesign.p``): the matrices of eq 32-34 and the gain of eqs
 # 40/41 row-major, then the observer's tuning and the friction model that eq 49 divides by.
 P_A, P_B, P_C, P_D, P_GL = 0, 9, 12, 15, 18
 P_K, P_DELTA, P_TAU_EQ, P_TAU_THETA, P_Z_GUARD, P_VR_GUARD, P_THETA_MIN, P_THETA_MAX, P_MAX_SUBSTEP = range(21, 30)
