@@ -299,9 +299,10 @@ def test_timestamps_that_go_backwards_and_gaps(tmp_path, absim):
     res, out = _replay_frames(tmp_path, kept, "--time-base", "stamps", absim=absim)
     assert res.returncode == 0, res.stderr
     s = summary(out)
-    assert s["problems"]["counts"] == {"backwards": 1, "gap": 1}, res.stderr
+    assert s["problems"]["counts"] == {"backwards": 1, "gap": 2}, res.stderr  # wheel speed and brake pressure
     assert f"bad.log line {w[200] + 2}: WheelSpeedFront at timestamp" in res.stderr and "is not after" in res.stderr
     assert "0.3 s since the sample before (cycle 0.001 s); the observer starts again" in res.stderr
+    assert "BrakeCommand: 0.301 s since the frame before (cycle 0.001 s); the pressure before it was held" in res.stderr
     assert s["observer_restarts"] == 2
 
 
@@ -452,3 +453,16 @@ def test_on_the_tick_time_base_a_timestamp_that_goes_back_is_reported(tmp_path, 
     assert f"bad.log line {i + 1}: timestamp" in res.stderr and "(the samples are timed by their Tick)" in res.stderr
     s = summary(out)
     assert s["problems"]["counts"] == {"backwards": 1} and s["samples"] == 300
+
+
+def test_a_silence_of_the_brake_pressure_is_reported(tmp_path, absim):
+    frames = _drive(300)
+    brakes = [i for i, f in enumerate(frames) if f.arbitration_id == 0x110]
+    silent = set(brakes[100:150])  # 50 ticks without a brake command
+    kept = [f for i, f in enumerate(frames) if i not in silent]
+    res, out = _replay_frames(tmp_path, kept, absim=absim)
+    assert res.returncode == 0, res.stderr
+    line = kept.index(frames[brakes[150]]) + 1
+    assert (f"bad.log line {line}: BrakeCommand: 0.051 s since the frame before (cycle 0.001 s); the pressure before "
+            f"it was held meanwhile") in res.stderr
+    assert summary(out)["problems"]["counts"] == {"gap": 1}

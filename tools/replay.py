@@ -123,6 +123,7 @@ class Replay:
         self.t_first: float | None = None  #: the first sample's time on the timeline [s]
         self.last_time = -math.inf  #: time of the last sample on the time base [s]
         self.last_frame_stamp = -math.inf  #: the latest frame timestamp so far [s]
+        self.last_brake_time = math.nan  #: time of the last brake-pressure frame on the time base [s]
         self.last_stamp = math.nan
         self.last_tick = -1
         self.u = 0.0  #: brake pressure in force [Pa]
@@ -237,6 +238,7 @@ class Replay:
         b_rows, b_data = self._select(frames, self.brake)
         omega = bulk.decode_signal(w_data, self.smap.wheel.signal) * self.smap.wheel.scale
         pb = bulk.decode_signal(b_data, self.smap.brake.signal) * self.smap.brake.scale
+        self._brake_gaps(frames, b_rows, b_data)
         stamps = frames.t[w_rows]
         if self.use_tick:
             ticks = self._ticks(w_data, self.wheel)
@@ -290,6 +292,26 @@ class Replay:
                 self.t_first = float(out["t"][0])
         self.samples += n
         return out, status
+
+    def _brake_gaps(self, frames: Frames, rows: np.ndarray, data: np.ndarray) -> None:
+        """A silence of the brake pressure is reported: the observer holds the last pressure through it."""
+        msg = self.smap.brake.message
+        if self.use_tick:
+            if "Tick" not in [sig.name for sig in msg.signals]:
+                return
+            times, period = self._ticks(data, self.brake) * self.tick_s, self.tick_s
+        else:
+            times, period = frames.t[rows], (msg.cycle_time / 1000.0 if msg.cycle_time else None)
+            if period is None and times.size > 1:
+                period = float(np.median(np.diff(times)))
+        if not times.size or period is None:
+            return
+        dt = times - np.concatenate(([self.last_brake_time], times[:-1]))
+        for i in np.flatnonzero(dt > 3.0 * period):  # nan before the first frame: never a gap
+            self.problems.add("gap", self.log.where(int(frames.loc[rows[i]])),
+                              f"{msg.name}: {dt[i]:.4g} s since the frame before (cycle {period:.4g} s); the pressure "
+                              f"before it was held meanwhile")
+        self.last_brake_time = float(times[-1])
 
     def _stamps_forward(self, frames: Frames) -> None:
         """On the tick time base the timestamps time nothing, but one that goes back is still reported."""
