@@ -24,7 +24,7 @@ import can
 
 from dbc.errors import BusError, ConfigError
 from dbc.runtime import STOP
-from tools.logfile import LogFile
+from tools.logfile import LogFile, Problems
 
 _POLL = 0.1  # longest single sleep [s]: a stop is noticed within this even in a long pause
 _SEND_TIMEOUT = 1.0  # [s] a bus that takes no frame for this long is reported rather than waited on for ever
@@ -74,7 +74,9 @@ def play(log: LogFile, bus: can.BusABC, opts: PlayOptions = PlayOptions(), stop:
     frames = loops = 0
     log_seconds = max_late = 0.0
     while not stop.is_set() and (opts.loop == 0 or loops < opts.loop):
-        p = _play_pass(log, bus, opts, stop, clock, sleep, loops)
+        # the first pass reports what the log cannot read; later ones read the same file again, silently
+        source = log if loops == 0 else LogFile(log.path, Problems())
+        p = _play_pass(source, bus, opts, stop, clock, sleep, loops)
         frames += p.sent
         log_seconds += p.log_seconds
         max_late = max(max_late, p.max_late_s)
