@@ -124,8 +124,9 @@ class Replay:
         self.last_time = -math.inf  #: time of the last sample on the time base [s]
         self.last_frame_stamp = -math.inf  #: the latest frame timestamp so far [s]
         self.last_brake_time = math.nan  #: time of the last brake-pressure frame on the time base [s]
-        self.last_stamp = math.nan
-        self.last_tick = -1
+        self.last_stamp = math.nan  #: timestamp of the last sample, for dt on the stamps time base [s]
+        self.last_tick = -1  #: tick of the last sample, for dt on the tick time base
+        self._channels_of: dict[int, set[int]] = {}  #: the channels each id has come on
         self.u = 0.0  #: brake pressure in force [Pa]
         self.u_seen = False
         self.driver = 0.0  #: absim's DriverBrakeDemand, for the shadow supervisor [Pa]
@@ -157,10 +158,11 @@ class Replay:
         if self.opts.channel is not None:
             chosen = [i for i, c in enumerate(names) if str(c) == self.opts.channel]
             return np.flatnonzero(match & np.isin(frames.channel, chosen))
-        on = np.unique(frames.channel[match])
-        if on.size > 1:
+        on = self._channels_of.setdefault(can_id, set())  # over the whole log, not only this chunk
+        on.update(np.unique(frames.channel[match]).tolist())
+        if len(on) > 1:
             raise LogError(f"{self.log.path}: 0x{can_id & ~EXTENDED:X} comes on channels "
-                           f"{', '.join(str(names[i]) for i in on)}; choose one with --log-channel")
+                           f"{', '.join(str(names[i]) for i in sorted(on))}; choose one with --log-channel")
         return np.flatnonzero(match)
 
     def _select(self, frames: Frames, stream: _Stream) -> tuple[np.ndarray, np.ndarray]:
