@@ -6,34 +6,31 @@ helpers and handed to ``numba.njit``. The ECU itself never imports numba. The lo
 ECU's tick for one wheel-speed sample (``ecu.app.EcuApp.step``): power up from the rolling wheel on the
 first sample (and after a gap), then one ``observer_step`` per sample.
 
-Compiling takes a few seconds; the result is cached on disk (numba's cache) in a folder named by a hash of
+numba is imported and the loop compiled on the first ``run_observer``, not on import: every ``absim``
+command imports this module. Compiling takes a few seconds; the result is cached on disk (numba's cache) in a folder named by a hash of
 the sources it is compiled from, ``ecu/model.py``, ``ecu/observer.py`` and this file, because numba's own
 cache only notices an edit to the file of the outermost function. ``NUMBA_CACHE_DIR`` overrides the place.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import types
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from ecu import model, observer
-from ecu.observer import P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign
+from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
+                          substep_matrices)
 
+#: columns of ``run_observer``'s result, per sample
+COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y", "nu", "dv_hat", "dtheta_hat")
 
-def _cache_dir() -> Path:
-    sources = b"".join(Path(m.__file__).read_bytes() for m in (model, observer)) + Path(__file__).read_bytes()
-    key = hashlib.sha256(sources + numba.__version__.encode()).hexdigest()[:16]
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "absim" / "numba" / key
-
-
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = str(_cache_dir())
-
+#: the observer's state between calls of ``run_observer``: x_hat (3), nu_eq, theta_raw, theta_hat, y_prev
+STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
 
 #: error_model numpy: no ZeroDivisionError checks in the loop (no divisor there can be zero); contract: each
 #: a * b + c is one fused multiply-add, rounded once instead of twice. That shortens the substep's chain of
@@ -41,54 +38,57 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 _JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
 
 
-def _compiled(fn, **calls):
-    """numba.njit of fn with the named globals it calls replaced by compiled functions."""
-    env = dict(fn.__globals__)
-    env.update(calls)
-    clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
-    return numba.njit(**_JIT)(clone)
-
-
-_root = _compiled(model.implicit_sigmoid_root)
-_fbar = _compiled(model.fbar_value, stribeck_value=_compiled(model.stribeck_value))
-_count = _compiled(observer.substep_count)
-_matrices = _compiled(observer.substep_matrices)
-_substeps = _compiled(observer.observer_substeps, implicit_sigmoid_root=_root, fbar_value=_fbar)
-_rates = _compiled(observer.observer_rates)
-
-#: columns of ``run_observer``'s result, per sample
-COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y", "nu", "dv_hat", "dtheta_hat")
-
-
-#: the observer's state between calls of ``run_observer``: x_hat (3), nu_eq, theta_raw, theta_hat, y_prev
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
-
-
-@numba.njit(**_JIT)
-def _run(dt, y, u, restart, p, r, theta_init, state, out):  # pragma: no cover - compiled
+def _loop(dt, y, u, restart, p, r, theta_init, state, out):
+    """The ECU's tick per sample over a chunk; ``_compiled_loop`` compiles it with its calls bound to the
+    compiled twins of the ``ecu.observer`` functions it names."""
     max_substep, tau_theta = p[P_MAX_SUBSTEP], p[P_TAU_THETA]
     x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
     h_last = -1.0
-    m = _matrices(0.0, p)
+    m = substep_matrices(0.0, p)
     for k in range(y.shape[0]):
         step = dt[k]
         if restart[k]:
             # power-up, as the ECU does: the rolling wheel, z = 0, no slip, theta_init; then a tick of dt = 0
             x0, x1, x2, nu_eq, th_raw, th, y_prev = 0.0, y[k] * r, 0.0, 0.0, theta_init, theta_init, y[k]
             step = 0.0
-        n = _count(step, max_substep)
+        n = substep_count(step, max_substep)
         h = step / n
         if h != h_last:  # a steady sample rate asks for the same matrices every time
-            m = _matrices(h, p)
+            m = substep_matrices(h, p)
             h_last = h
-        x0, x1, x2, nu_eq, th_raw, th, e, nu = _substeps(x0, x1, x2, nu_eq, th_raw, th, y_prev, y[k], u[k], n, h, m, p)
+        x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(x0, x1, x2, nu_eq, th_raw, th, y_prev, y[k], u[k], n, h,
+                                                                 m, p)
         y_prev = y[k]
         out[0, k], out[1, k], out[2, k] = x0, x1, x2
         out[3, k], out[4, k], out[5, k] = nu_eq, th_raw, th
         out[6, k], out[7, k] = e, nu
-        out[8, k] = _rates(x0, x1, x2, u[k], e, nu, p)[1]
+        out[8, k] = observer_rates(x0, x1, x2, u[k], e, nu, p)[1]
         out[9, k] = (th_raw - th) / tau_theta
     state[0], state[1], state[2], state[3], state[4], state[5], state[6] = x0, x1, x2, nu_eq, th_raw, th, y_prev
+
+
+@functools.cache
+def _compiled_loop():
+    """``_loop`` compiled, with every function it calls compiled from the firmware's own source."""
+    import numba
+
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        sources = b"".join(Path(m.__file__).read_bytes() for m in (model, observer)) + Path(__file__).read_bytes()
+        key = hashlib.sha256(sources + numba.__version__.encode()).hexdigest()[:16]
+        numba.config.CACHE_DIR = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "absim" / "numba" / key)
+
+    def compiled(fn, **calls):
+        """numba.njit of fn with the named globals it calls replaced by compiled functions."""
+        env = dict(fn.__globals__)
+        env.update(calls)
+        return numba.njit(**_JIT)(types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__))
+
+    root = compiled(model.implicit_sigmoid_root)
+    fbar = compiled(model.fbar_value, stribeck_value=compiled(model.stribeck_value))
+    return compiled(_loop, substep_count=compiled(observer.substep_count),
+                    substep_matrices=compiled(observer.substep_matrices),
+                    observer_substeps=compiled(observer.observer_substeps, implicit_sigmoid_root=root, fbar_value=fbar),
+                    observer_rates=compiled(observer.observer_rates))
 
 
 def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarray, design: ObserverDesign,
@@ -108,7 +108,7 @@ def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarr
     else:
         state = np.array(state, dtype=np.float64)
     if n:
-        _run(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+        _compiled_loop()(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
              np.ascontiguousarray(u, dtype=np.float64), restart, np.ascontiguousarray(design.p),
              float(design.model.r), float(design.cal.theta_init), state, out)
     return out, state
