@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from dbc.codec import load_file
 from ecu.firmware import Firmware
-from tools.logfile import LogFile, Problems
+from tools.logfile import LogFile, Problems, reader_options
 from tools.replay import Replay, ReplayOptions
 from tools.replay_cli import replay_log
 from tools.replay_output import RecordingSink
@@ -108,7 +108,7 @@ def main() -> None:
             reads, replays = [], []
             for _ in range(args.repeat):  # alternated
                 t = time.perf_counter()
-                for _msg in can.LogReader(str(path), **({"relative_timestamp": False} if ext == ".asc" else {})):
+                for _msg in can.LogReader(str(path), **reader_options(path)):
                     pass
                 reads.append(time.perf_counter() - t)
                 t = time.perf_counter()

@@ -115,6 +115,18 @@ class Frames(NamedTuple):
         return self.t.shape[0]
 
 
+def _format_of(path: Path) -> tuple[str, bool]:
+    """(the format's suffix, whether gzipped): ``drive.asc.gz`` is (".asc", True)."""
+    suffixes = [s.lower() for s in path.suffixes]
+    gz = bool(suffixes) and suffixes[-1] == ".gz"
+    return ((suffixes[-2] if len(suffixes) >= 2 else "") if gz else (suffixes[-1] if suffixes else "")), gz
+
+
+def reader_options(path: Path | str) -> dict:
+    """What absim passes python-can's reader of this file, for anyone who opens it with ``can.LogReader``."""
+    return dict(_READER_OPTIONS.get(_format_of(Path(path))[0], {}))
+
+
 def can_id_of(frame_id: int, extended: bool) -> int:
     """The ``Frames.can_id`` value of a DBC message's id."""
     return frame_id | EXTENDED if extended else frame_id
@@ -165,9 +177,7 @@ class LogFile:
     def __init__(self, path: Path | str, problems: Problems | None = None) -> None:
         self.path = Path(path)
         self.problems = problems if problems is not None else Problems()
-        suffixes = [s.lower() for s in self.path.suffixes]
-        self.gz = bool(suffixes) and suffixes[-1] == ".gz"
-        self.suffix = (suffixes[-2] if len(suffixes) >= 2 else "") if self.gz else (suffixes[-1] if suffixes else "")
+        self.suffix, self.gz = _format_of(self.path)
         if self.suffix not in FORMATS or (self.gz and self.suffix in (".db", ".mf4")):
             known = " ".join(FORMATS) + " (and .gz of " + " ".join(TEXT + (".blf",)) + ")"
             raise LogError(f"{self.path}: unknown log format {''.join(self.path.suffixes) or '(no suffix)'!r}; "

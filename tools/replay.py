@@ -136,8 +136,6 @@ class Replay:
         self.samples = 0
         self.restarts = 0
         self.status = StatusComparison()
-        self._driver_rows = np.zeros(0, np.int64)
-        self._driver_values = np.zeros(0)
         if absim:
             self._status_msg = db.get_message_by_name("EcuStatus")
             self._driver_msg = db.get_message_by_name("DriverBrakeDemand")
@@ -284,8 +282,6 @@ class Replay:
         if self.use_tick:
             out["tick"] = prep.ticks
         if self.opts.shadow:
-            if self.absim:
-                self._driver(frames)
             out.update(self._shadow(out, frames, w_rows))
         status = self._compare(frames, w_rows, out) if self.absim else None
         if n:
@@ -368,22 +364,23 @@ class Replay:
                 restart[i] = again
         return dt, restart
 
-    def _driver(self, frames: Frames) -> None:
-        """The newest driver demand at each sample (absim), kept for the shadow supervisor."""
+    def _driver(self, frames: Frames, w_rows: np.ndarray) -> np.ndarray:
+        """The newest driver demand [Pa] at each sample (absim), for the shadow supervisor."""
         m = self._driver_msg
         rows = self._on_channel(frames, can_id_of(m.frame_id, m.is_extended_frame))
         rows = rows[frames.length[rows] == m.length]
-        self._driver_rows = rows
-        self._driver_values = bulk.decode_signal(frames.data[rows, : m.length], m.get_signal_by_name("DriverPressure"))
+        if not rows.size:
+            return np.full(w_rows.size, self.driver)
+        values = bulk.decode_signal(frames.data[rows, : m.length], m.get_signal_by_name("DriverPressure"))
+        before = np.searchsorted(rows, w_rows) - 1
+        driver = np.where(before >= 0, values[np.maximum(before, 0)], self.driver)
+        self.driver = float(values[-1])
+        return driver
 
     def _shadow(self, out: dict[str, np.ndarray], frames: Frames, w_rows: np.ndarray) -> dict[str, np.ndarray]:
         n = w_rows.size
-        if self.absim and self._driver_rows.size:
-            before = np.searchsorted(self._driver_rows, w_rows) - 1
-            driver = np.where(before >= 0, self._driver_values[np.maximum(before, 0)], self.driver)
-            self.driver = float(self._driver_values[-1])
-        elif self.absim:
-            driver = np.full(n, self.driver)
+        if self.absim:
+            driver = self._driver(frames, w_rows)
         else:
             driver = out["pb"]  # a foreign log: the measured pressure is the most the modulator may apply
         cols = {name: np.empty(n) for name in SHADOW_COLUMNS}

@@ -14,6 +14,7 @@ import numpy as np
 from dbc.messages import unwrap_tick
 from ecu.firmware import Firmware
 from ecu.observer import observer_init, observer_step
+from tools.logfile import reader_options
 from tools.signalmap import SignalMap
 
 COLUMNS = ("t", "omega_meas", "pb", "z_hat", "v_hat", "x3_hat", "theta_hat")
@@ -25,12 +26,11 @@ def replay_reference(path: str, fw: Firmware, smap: SignalMap, use_tick: bool, m
     the observer powers up again, as in replay."""
     design, tick_s, r = fw.design, fw.calibration.controller.tick, fw.calibration.model.r
     wheel, brake = smap.wheel, smap.brake
-    kwargs = {"relative_timestamp": False} if str(path).lower().endswith((".asc", ".asc.gz")) else {}
     rows: list[tuple] = []
     state = None
     u = 0.0
     last = -1
-    for msg in can.LogReader(path, **kwargs):
+    for msg in can.LogReader(path, **reader_options(path)):
         if msg.is_error_frame or msg.is_remote_frame:
             continue
         if msg.arbitration_id == brake.message.frame_id and msg.is_extended_id == brake.message.is_extended_frame:
