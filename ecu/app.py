@@ -4,16 +4,20 @@ and frames out. No clock and no bus: the node (``ecu.node``) passes time in as i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import can
+import numpy as np
 
 from dbc.codec import Codec, Decoded
+from dbc.jit import kernel
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
-from ecu.firmware import Firmware, FirmwareState, firmware_step
-from ecu.supervisor import SupervisorLimits, supervise
+from ecu import firmware as fwm
+from ecu.firmware import OUT, STATE, Firmware, ecu_tick
+from ecu.supervisor import SupervisorLimits
 
 _REJECTIONS = FaultFlag.BAD_CRC | FaultFlag.COUNTER_ERROR | FaultFlag.WRONG_LENGTH  #: reported per tick, not latched
 
@@ -42,27 +46,58 @@ class EcuTick(NamedTuple):
     faults: int
 
 
+#: EcuTick fields read straight from the firmware's state vector and its tick outputs, by name
+_FROM_STATE = {f: STATE.index(f) for f in ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "nu_eq")}
+_FROM_OUT = {f: OUT.index(f) for f in ("e_y", "nu", "s_hat", "slip_hat", "sigma")}
+
+
 @dataclass
 class EcuApp:
+    """The ECU between frames. ``compiled`` runs the numba-compiled tick (the default), False the same
+    source interpreted, for debugging."""
+
     fw: Firmware
     codec: Codec
-    limits: SupervisorLimits = SupervisorLimits()
+    limits: SupervisorLimits | None = None  #: overrides the firmware's supervisor limits
+    compiled: bool = True
 
     def __post_init__(self) -> None:
-        self.state: FirmwareState | None = None
+        if self.limits is not None and self.limits != self.fw.limits:
+            self.fw = dataclasses.replace(self.fw, limits=self.limits)
+        self.state = self.fw.new_state()  #: the firmware's state vector (``ecu.firmware.STATE``)
+        self._out = np.full(len(OUT), math.nan)  #: the last tick's outputs (``ecu.firmware.OUT``)
+        self._tick = kernel(ecu_tick, self.compiled)
+        self._params = self.fw.params()
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
         self.k = 0  #: ECU ticks run
         self.sim_tick = -1  #: unwrapped simulator tick of the last measurement used
         self.answer_tick = -1  #: unwrapped tick of the newest wheel-speed frame: BrakeCommand echoes it
+        self.omega = math.nan  #: the last wheel speed used [rad/s]
         self.last: EcuTick | None = None
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.counts()
         self._faults_seen = FaultFlag.NONE
+        self._every_status = self.codec.every("EcuStatus")
+        self._every_diagnostic = self.codec.every("EcuDiagnostic")
 
     @property
     def tick_s(self) -> float:
         return self.fw.calibration.controller.tick
+
+    @property
+    def started(self) -> bool:
+        """Whether the observer has powered up (from the first valid wheel speed)."""
+        return self.state[fwm.S_STARTED] != 0.0
+
+    @property
+    def observer_state(self) -> tuple[float, ...]:
+        """The observer's part of the state (estimates, filters, last sample), as a snapshot."""
+        return tuple(float(v) for v in self.state[: fwm.S_PB])
+
+    def warm_up(self) -> None:
+        """Compile the tick (or load it from the cache) now, on a scratch state: never inside the timed loop."""
+        self._tick(self.fw.new_state(), True, 90.0, 0.0, True, True, 0.0, *self._params, np.zeros(len(OUT)))
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Take one received frame at t_ns [ns]; rejected frames are counted by the codec and ignored."""
@@ -79,45 +114,32 @@ class EcuApp:
         """One ECU tick at t_ns [ns]: the frames to send, BrakeCommand last."""
         codec = self.codec
         codec.check_timeouts(t_ns)
-        wheel_ok = codec.is_valid("WheelSpeedFront", t_ns)
-        driver_ok = codec.is_valid("DriverBrakeDemand", t_ns)
-        res = None
+        wheel_ok = bool(codec.is_valid("WheelSpeedFront", t_ns))
+        driver_ok = bool(codec.is_valid("DriverBrakeDemand", t_ns))
         d, self.fresh = self.fresh, None
+        omega, dt = 0.0, 0.0
         if d is not None:
             self.answer_tick = unwrap_tick(self.answer_tick, d.tick)
-        if d is not None and wheel_ok:
-            omega = d.signals["WheelSpeedFL"]
-            tick = self.answer_tick
-            if self.state is None or not math.isfinite(self.state.observer.x_hat.sum()):
-                # power-up (or a diverged observer): start from the rolling wheel, z = 0, no slip
-                self.state = self.fw.init((0.0, omega * self.fw.calibration.model.r, 0.0), omega)
-                dt = 0.0
-            else:
-                dt = (tick - self.sim_tick) * self.tick_s
-            self.sim_tick = tick
-            self.state, res = firmware_step(self.state, omega, dt, self.fw)
-        v_hat = float(self.state.observer.x_hat[1]) if self.state is not None else 0.0
-        pb_control = res.control.pb if res is not None else 0.0
-        dec = supervise(wheel_ok, driver_ok, self.driver_pb, v_hat, pb_control, self.limits)
-        if res is None and dec.mode == BrakeMode.ABS_ACTIVE and self.last is not None:
-            # valid but no new sample this tick (real-time jitter): hold the last command, under the demand
-            pb_cmd = min(self.last.pb_cmd, self.driver_pb)
-        else:
-            pb_cmd = dec.pb
-        if self.state is not None:
-            self.state = self.state._replace(pb=pb_cmd)  # the observer's input is what the wheel gets
-        faults = dec.faults | self._rejection_faults()
-        self._note_changes(t_ns, dec.mode, dec.faults)
+            omega = self.omega = float(d.signals["WheelSpeedFL"])  # recorded even when not valid yet
+            if wheel_ok:
+                dt = (self.answer_tick - self.sim_tick) * self.tick_s
+                self.sim_tick = self.answer_tick
+        out = self._out
+        self._tick(self.state, d is not None, omega, dt, wheel_ok, driver_ok, float(self.driver_pb), *self._params, out)
+        mode = BrakeMode(int(out[fwm.O_MODE]))
+        faults = FaultFlag(int(out[fwm.O_FAULTS]))
+        pb_cmd = float(out[fwm.O_PB_CMD])
+        self._note_changes(t_ns, mode, faults)
+        faults |= self._rejection_faults()
         self._faults_seen |= faults
-        self.last = self._record(t_ns, d, res, pb_control, pb_cmd, dec.mode, faults)
+        self.last = self._record(t_ns, out[fwm.O_COMPUTED] != 0.0, pb_cmd, mode, faults)
         frames = []
-        if self.k % self.codec.every("EcuStatus") == 0:
+        if self.k % self._every_status == 0:
             frames.append(self._status())
-        if self.k % self.codec.every("EcuDiagnostic") == 0:
+        if self.k % self._every_diagnostic == 0:
             frames.append(self._diagnostic())
-        frames.append(
-            codec.encode("BrakeCommand", {"BrakeMode": int(dec.mode), "BrakePressureCmd": pb_cmd}, tick=max(self.answer_tick, 0))
-        )
+        frames.append(codec.encode("BrakeCommand", {"BrakeMode": int(mode), "BrakePressureCmd": pb_cmd},
+                                   tick=max(self.answer_tick, 0)))
         self.k += 1
         return frames
 
@@ -145,23 +167,18 @@ class EcuApp:
         self._reported = now
         return f
 
-    def _record(self, t_ns, d, res, pb_control, pb_cmd, mode, faults) -> EcuTick:
-        nan = float("nan")
-        if self.state is None:
-            return EcuTick(t_ns / 1e9, t_ns / 1e9, self.answer_tick, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, 0.0, pb_cmd, int(mode), int(faults))
-        o = self.state.observer
-        x = o.x_hat
-        omega = d.signals["WheelSpeedFL"] if d is not None else (self.last.omega if self.last else nan)
-        if res is not None:
-            e_y, nu, s_hat, slip_hat, sigma = res.observer.e_y, res.observer.nu, res.s_hat, res.slip_hat, res.control.sigma
-        else:
-            p = self.last
-            e_y, nu, s_hat, slip_hat, sigma = (p.e_y, p.nu, p.s_hat, p.slip_hat, p.sigma) if p else (nan,) * 5
-        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 else t_ns / 1e9
-        return EcuTick(
-            t, t_ns / 1e9, self.answer_tick, omega, float(x[0]), float(x[1]), float(x[2]), float(o.theta_hat), float(o.theta_raw),
-            e_y, nu, float(o.nu_eq), s_hat, slip_hat, sigma, pb_control, pb_cmd, int(mode), int(faults),
-        )
+    def _record(self, t_ns: int, computed: bool, pb_cmd: float, mode: BrakeMode, faults: FaultFlag) -> EcuTick:
+        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and self.started else t_ns / 1e9
+        rec = dict.fromkeys(EcuTick._fields, math.nan)
+        rec.update(t=t, ecu_t=t_ns / 1e9, sim_tick=self.answer_tick, pb_control=0.0, pb_cmd=pb_cmd, mode=int(mode),
+                   faults=int(faults))
+        if not self.started:
+            return EcuTick(**rec)
+        st, out = self.state, self._out
+        rec.update({f: float(st[i]) for f, i in _FROM_STATE.items()})
+        rec.update({f: float(out[i]) for f, i in _FROM_OUT.items()})  # the last computed, when none is new
+        rec.update(omega=self.omega, pb_control=float(out[fwm.O_PB_CONTROL]) if computed else 0.0)
+        return EcuTick(**rec)
 
     def _status(self) -> can.Message:
         p = self.last

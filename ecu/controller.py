@@ -10,10 +10,13 @@ m1 sigma+ + m2 sgm(sigma+). As dt -> 0 this is eq 30; at any dt it settles on si
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
+import numpy as np
+
 from ecu.calibration import ControllerCalibration, ModelCalibration
-from ecu.model import fbar, implicit_sigmoid_root
+from ecu.model import fbar_value, implicit_sigmoid_root
 
 
 class ControlOutput(NamedTuple):
@@ -25,6 +28,23 @@ class ControlOutput(NamedTuple):
 def sliding_surface(x2: float, x3: float, s_hat: float) -> float:
     """Eq 13: sigma = x3 + x2 s_hat [m/s]; sigma = 0 holds the slip -x3/x2 at s_hat."""
     return x3 + x2 * s_hat
+
+
+#: Layout of the controller's flat parameter vector (``control_params``): the model terms of eq 30, the
+#: friction curve of f(x3), then the tuning.
+(C_G, C_Q, C_SIGMA1, C_SIGMA12, C_SIGMA0, C_SIGMA_V, C_SIGMA_W, C_J, C_R, C_KB, C_MU_C, C_MU_S, C_VS, C_ALPHA,
+ C_M1, C_M2, C_DELTA, C_PB_MAX, C_TICK) = range(19)
+C_SIZE = 19
+
+
+@functools.lru_cache(maxsize=64)  # calibrations are frozen: one vector each
+def control_params(mc: ModelCalibration, cc: ControllerCalibration) -> np.ndarray:
+    """The flat parameter vector ``control_law`` takes (C_* layout), read-only."""
+    p = np.array([mc.g, mc.q, mc.sigma1, mc.sigma1 + mc.sigma2, mc.sigma0, mc.sigma_v, mc.sigma_w, mc.J, mc.r, mc.kb,
+                  mc.mu_c, mc.mu_s, mc.vs, mc.alpha, cc.m1, cc.m2, cc.delta, cc.pb_max, cc.tick], dtype=float)
+    assert p.size == C_SIZE
+    p.setflags(write=False)
+    return p
 
 
 def control(
@@ -41,17 +61,25 @@ def control(
     sigma / (|sigma| + delta) as in section 3, and the reaching law is met over the tick cc.tick (module
     docstring). The command is limited to [0, pb_max]: a brake can only push.
     """
-    x1, x2, x3 = x
-    g, q, s1, s12 = mc.g, mc.q, mc.sigma1, mc.sigma1 + mc.sigma2
-    f = theta * fbar(x3, mc)  # f(x3) = theta sigma0 |x3| / h(x3), eq 8
+    pb, pb_unlimited, sigma = control_law(float(x[0]), float(x[1]), float(x[2]), float(theta), float(s_hat),
+                                          float(ds_hat_dt), control_params(mc, cc))
+    return ControlOutput(float(pb), float(pb_unlimited), float(sigma))
+
+
+def control_law(x1: float, x2: float, x3: float, theta: float, s_hat: float, ds_hat_dt: float, p) -> tuple:
+    """``control`` on plain floats and the flat parameter vector p (``control_params``), for the compiled
+    tick: (pb [Pa] after its limits, eq 30 before them [Pa], sigma [m/s])."""
+    g, q, s1, s12 = p[C_G], p[C_Q], p[C_SIGMA1], p[C_SIGMA12]
+    sigma0, sigma_v, sigma_w, J = p[C_SIGMA0], p[C_SIGMA_V], p[C_SIGMA_W], p[C_J]
+    f = theta * fbar_value(x3, sigma0, p[C_MU_C], p[C_MU_S], p[C_VS], p[C_ALPHA])  # f(x3) = theta sigma0 |x3|/h(x3)
     phi1 = q * s1 * x1 * f - g * s1 * x1 * f * s_hat  # Phi1, section 3
-    f1 = -q * mc.sigma0 * x1 - x3 * q * s12 + mc.sigma_v * g * x2 - mc.sigma_w * (x2 + x3) / mc.J
-    f2 = g * (mc.sigma0 * x1 + x3 * s12) - mc.sigma_v * g * x2
+    f1 = -q * sigma0 * x1 - x3 * q * s12 + sigma_v * g * x2 - sigma_w * (x2 + x3) / J
+    f2 = g * (sigma0 * x1 + x3 * s12) - sigma_v * g * x2
     phi2 = f1 + x2 * ds_hat_dt + s_hat * f2  # Phi2, section 3
     sigma = sliding_surface(x2, x3, s_hat)
     # sigma at the end of the tick under the reaching law (eq 31, implicit Euler); sigma itself if tick = 0
-    dt = cc.tick
-    s_end = implicit_sigmoid_root(sigma / (1.0 + dt * cc.m1), dt * cc.m2 / (1.0 + dt * cc.m1), cc.delta)
-    reach = cc.m1 * s_end + cc.m2 * s_end / (abs(s_end) + cc.delta)
-    pb = mc.J / (mc.r * mc.kb) * (phi1 + phi2 + reach)  # eq 30
-    return ControlOutput(min(max(pb, 0.0), cc.pb_max), pb, sigma)
+    dt, m1, m2, delta = p[C_TICK], p[C_M1], p[C_M2], p[C_DELTA]
+    s_end = implicit_sigmoid_root(sigma / (1.0 + dt * m1), dt * m2 / (1.0 + dt * m1), delta)
+    reach = m1 * s_end + m2 * s_end / (abs(s_end) + delta)
+    pb = J / (p[C_R] * p[C_KB]) * (phi1 + phi2 + reach)  # eq 30
+    return min(max(pb, 0.0), p[C_PB_MAX]), pb, sigma

@@ -5,6 +5,7 @@ x = [x1, x2, x3] = [z [m], v [m/s], r omega - v [m/s]]; u = Pb [Pa]; y = omega [
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -91,10 +92,19 @@ def sliding_poles(c: ModelCalibration) -> np.ndarray:
 
 
 def state_derivative(x: tuple[float, float, float], u: float, theta: float, c: ModelCalibration) -> np.ndarray:
-    """The firmware's full nonlinear model, eq 32: x' = A x + B u + D x1 theta fbar(x3), for u = Pb [Pa]."""
-    A, B, _, D = linear_model(c)
-    x = np.asarray(x, dtype=float)
-    return A @ x + B * u + D * (x[0] * theta * fbar(x[2], c))
+    """The firmware's full nonlinear model, eq 32: x' = A x + B u + D x1 theta fbar(x3), for u = Pb [Pa]
+    (``observer.model_rates`` on the parameter vector of an observer design of this model)."""
+    from ecu.observer import model_rates  # the flat layout lives with the observer, which imports this module
+
+    return np.array(model_rates(float(x[0]), float(x[1]), float(x[2]), float(u), float(theta), _design_p(c)))
+
+
+@functools.lru_cache(maxsize=16)
+def _design_p(c: ModelCalibration) -> np.ndarray:
+    from ecu.calibration import ObserverCalibration
+    from ecu.observer import ObserverDesign
+
+    return ObserverDesign(c, ObserverCalibration()).p
 
 
 def implicit_sigmoid_root(a: float, gain: float, delta: float) -> float:

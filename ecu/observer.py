@@ -163,6 +163,16 @@ def observer_rates(x0: float, x1: float, x2: float, u: float, e: float, nu: floa
     return r0, r1, r2
 
 
+def model_rates(x0: float, x1: float, x2: float, u: float, theta: float, p) -> tuple:
+    """The firmware's nonlinear model, eq 32: x' = A x + B u + D x1 theta fbar(x3), on the flat parameter
+    vector (P_* layout), for brake pressure u [Pa] and road condition theta [-]."""
+    w = x0 * theta * fbar_value(x2, p[P_SIGMA0], p[P_MU_C], p[P_MU_S], p[P_VS], p[P_ALPHA])
+    r0 = p[P_A] * x0 + p[P_A + 1] * x1 + p[P_A + 2] * x2 + p[P_B] * u + p[P_D] * w
+    r1 = p[P_A + 3] * x0 + p[P_A + 4] * x1 + p[P_A + 5] * x2 + p[P_B + 1] * u + p[P_D + 1] * w
+    r2 = p[P_A + 6] * x0 + p[P_A + 7] * x1 + p[P_A + 8] * x2 + p[P_B + 2] * u + p[P_D + 2] * w
+    return r0, r1, r2
+
+
 def observer_init(design: ObserverDesign, x_hat0: tuple[float, float, float], y0: float | None = None) -> ObserverState:
     """Initial observer state: estimates x_hat0 and the calibration's theta_init."""
     x = np.array(x_hat0, dtype=float)

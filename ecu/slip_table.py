@@ -28,32 +28,61 @@ class SlipTarget(NamedTuple):
     ds_dtheta: float  #: d s_hat / d theta [-]
 
 
-def _hermite_weights(grid: np.ndarray, x: float) -> tuple[int, np.ndarray, np.ndarray]:
-    """Cell index i (interval grid[i]..grid[i+1]) and weights on nodes i-1..i+2 for value and d/dx."""
-    n = len(grid)
-    xc = min(max(x, grid[0]), grid[-1])
-    clamped = xc != x
-    i = int(np.searchsorted(grid, xc, side="right") - 1)
-    i = min(max(i, 0), n - 2)
+def hermite_weights(grid, x: float) -> tuple:
+    """Cell i (interval grid[i]..grid[i+1], clamped to the grid) of query x and the weights of nodes
+    i-1..i+2 for the value (w0..w3) and for d/dx (d0..d3; all zero where x was clamped): the cubic Hermite
+    basis with centred-difference node slopes (one-sided at the ends). Plain scalar code over a float64
+    grid, so that the ECU's compiled tick runs it too. Returns (i, w0, w1, w2, w3, d0, d1, d2, d3)."""
+    n = grid.shape[0]
+    xc = min(max(x, grid[0]), grid[n - 1])
+    lo, hi = 0, n  # bisect_right: the first node above xc
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if xc < grid[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    i = min(max(lo - 1, 0), n - 2)
     h = grid[i + 1] - grid[i]
     t = (xc - grid[i]) / h
-    h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
-    d00, d10, d01, d11 = 6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t
-    # Node slopes m_i as weights on nodes (i-1, i, i+1, i+2): centred differences, one-sided at the ends.
-    def slope_weights(j: int) -> np.ndarray:
-        w = np.zeros(4)
-        lo, hi = max(j - 1, 0), min(j + 1, n - 1)
-        d = grid[hi] - grid[lo]
-        w[hi - (i - 1)] += h / d
-        w[lo - (i - 1)] -= h / d
-        return w
+    t2, t3 = t * t, t * t * t
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
+    d00, d10, d01, d11 = 6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t
+    # node slopes m_i = (y[hi] - y[lo]) / (grid[hi] - grid[lo]) in units of the cell, as weights on the nodes
+    # (i-1, i, i+1, i+2): centred differences, one-sided at the grid's ends
+    a0 = h / (grid[min(i + 1, n - 1)] - grid[max(i - 1, 0)])  # slope at node i
+    a1 = h / (grid[min(i + 2, n - 1)] - grid[i])  # slope at node i+1
+    m0_lo, m0_hi = (-a0, 0.0) if i > 0 else (0.0, -a0)  # weight of node i-1, or of node i at the left end
+    m1_hi = a1 if i + 2 <= n - 1 else 0.0  # weight of node i+2, or of node i+1 at the right end
+    m1_mid = 0.0 if i + 2 <= n - 1 else a1
+    # value weights: h00 y_i + h10 m_i + h01 y_i+1 + h11 m_i+1 (m as node weights)
+    w0 = h10 * m0_lo
+    w1 = h00 + h10 * m0_hi - h11 * a1
+    w2 = h01 + h10 * a0 + h11 * m1_mid
+    w3 = h11 * m1_hi
+    scale = 0.0 if xc != x else 1.0 / h
+    d0 = scale * (d10 * m0_lo)
+    d1 = scale * (d00 + d10 * m0_hi - d11 * a1)
+    d2 = scale * (d01 + d10 * a0 + d11 * m1_mid)
+    d3 = scale * (d11 * m1_hi)
+    return i, w0, w1, w2, w3, d0, d1, d2, d3
 
-    m0, m1 = slope_weights(i), slope_weights(i + 1)
-    e0, e1 = np.array([0.0, 1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0, 0.0])
-    wv = h00 * e0 + h10 * m0 + h01 * e1 + h11 * m1
-    wd = 0.0 if clamped else 1.0
-    wdx = wd * (d00 * e0 + d10 * m0 + d01 * e1 + d11 * m1) / h
-    return i, wv, wdx
+
+def slip_lookup(v: float, theta: float, v_grid, theta_grid, padded) -> tuple:
+    """s_hat(v, theta) and its gradient: (s [-], ds/dv [s/m], ds/dtheta [-]). ``padded`` is the table's values
+    padded by one edge node on each side, so every cell has its 4 x 4 block (padded index i is node i-1)."""
+    i, a0, a1, a2, a3, da0, da1, da2, da3 = hermite_weights(v_grid, v)
+    j, b0, b1, b2, b3, db0, db1, db2, db3 = hermite_weights(theta_grid, theta)
+    s = ds_dv = ds_dth = 0.0
+    for r in range(4):
+        wr = a0 if r == 0 else a1 if r == 1 else a2 if r == 2 else a3
+        dr = da0 if r == 0 else da1 if r == 1 else da2 if r == 2 else da3
+        row = padded[i + r]
+        x = b0 * row[j] + b1 * row[j + 1] + b2 * row[j + 2] + b3 * row[j + 3]  # the row along theta
+        s += wr * x
+        ds_dv += dr * x
+        ds_dth += wr * (db0 * row[j] + db1 * row[j + 1] + db2 * row[j + 2] + db3 * row[j + 3])
+    return s, ds_dv, ds_dth
 
 
 @dataclass(frozen=True)
@@ -76,14 +105,14 @@ class SlipTable:
         object.__setattr__(self, "v", v)
         object.__setattr__(self, "theta", th)
         object.__setattr__(self, "values", s)
-        object.__setattr__(self, "_padded", np.pad(s, 1, mode="edge"))
+        padded = np.ascontiguousarray(np.pad(s, 1, mode="edge"))
+        padded.setflags(write=False)
+        object.__setattr__(self, "padded", padded)  #: ``slip_lookup``'s block layout [-]
 
     def __call__(self, v: float, theta: float) -> SlipTarget:
         """s_hat and its gradient at speed v [m/s] and road condition theta [-]."""
-        i, wv, wdv = _hermite_weights(self.v, float(v))
-        j, wt, wdt = _hermite_weights(self.theta, float(theta))
-        block = self._padded[i : i + 4, j : j + 4]  # padded index i is node i-1
-        return SlipTarget(float(wv @ block @ wt), float(wdv @ block @ wt), float(wv @ block @ wdt))
+        s, ds_dv, ds_dth = slip_lookup(float(v), float(theta), self.v, self.theta, self.padded)
+        return SlipTarget(float(s), float(ds_dv), float(ds_dth))
 
     def to_json(self, source: str = "") -> str:
         return json.dumps(

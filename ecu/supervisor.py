@@ -36,15 +36,30 @@ def supervise(
 ) -> Decision:
     """Decide the mode. In ABS_ACTIVE the command never exceeds the driver's demand: a modulator can only
     take pressure away from what the master cylinder supplies."""
-    faults = FaultFlag.NONE
+    mode, pb, faults = supervise_code(wheel_ok, driver_ok, float(driver_pb), float(v_hat), float(pb_control),
+                                      lim.driver_threshold, lim.v_min)
+    return Decision(BrakeMode(mode), float(pb), FaultFlag(faults))
+
+
+def supervise_code(wheel_ok: bool, driver_ok: bool, driver_pb: float, v_hat: float, pb_control: float,
+                   driver_threshold: float, v_min: float) -> tuple:
+    """``supervise`` on plain numbers, for the compiled tick: (BrakeMode as int, pb [Pa], FaultFlag as int)."""
+    faults = 0
     if not wheel_ok:
-        faults |= FaultFlag.WHEEL_SPEED_TIMEOUT
+        faults |= WHEEL_SPEED_TIMEOUT
     if not driver_ok:
-        faults |= FaultFlag.DRIVER_DEMAND_TIMEOUT
+        faults |= DRIVER_DEMAND_TIMEOUT
     if not (math.isfinite(v_hat) and math.isfinite(pb_control)):
-        faults |= FaultFlag.OBSERVER_DIVERGED
+        faults |= OBSERVER_DIVERGED
     if faults:
-        return Decision(BrakeMode.FAULT, driver_pb, faults)
-    if driver_pb < lim.driver_threshold or v_hat < lim.v_min:
-        return Decision(BrakeMode.PASS_THROUGH, driver_pb, faults)
-    return Decision(BrakeMode.ABS_ACTIVE, min(pb_control, driver_pb), faults)
+        return FAULT, driver_pb, faults
+    if driver_pb < driver_threshold or v_hat < v_min:
+        return PASS_THROUGH, driver_pb, faults
+    return ABS_ACTIVE, min(pb_control, driver_pb), faults
+
+
+# the enums' values as plain ints: compiled code takes no enum members
+FAULT, PASS_THROUGH, ABS_ACTIVE = int(BrakeMode.FAULT), int(BrakeMode.PASS_THROUGH), int(BrakeMode.ABS_ACTIVE)
+WHEEL_SPEED_TIMEOUT = int(FaultFlag.WHEEL_SPEED_TIMEOUT)
+DRIVER_DEMAND_TIMEOUT = int(FaultFlag.DRIVER_DEMAND_TIMEOUT)
+OBSERVER_DIVERGED = int(FaultFlag.OBSERVER_DIVERGED)

@@ -60,11 +60,11 @@ def test_a_bad_crc_is_rejected_counted_and_never_used():
     good = b.frames(10, omega=80.0)
     bad = can.Message(arbitration_id=good[-1].arbitration_id, data=bytearray(good[-1].data), is_extended_id=False)
     bad.data[4] ^= 0x40  # a flipped bit in the wheel speed
-    before = b.ecu.state.observer
+    before = b.ecu.observer_state
     b.tick(10, good[:-1] + [bad])
     assert b.ecu.codec.counts().crc == 1
     assert b.ecu.last.omega == pytest.approx(90.0, abs=0.01)  # the corrupt 80-ish value was never used
-    assert b.ecu.state.observer is before  # no observer step on a rejected measurement
+    assert b.ecu.observer_state == before  # no observer step on a rejected measurement
     assert b.ecu.last.faults & FaultFlag.BAD_CRC
     b.tick(11)
     assert not b.ecu.last.faults & FaultFlag.BAD_CRC  # reported for the tick it happened in ...

@@ -1,28 +1,16 @@
 """The ECU's observer over a whole log in one compiled call.
 
-numba compiles the firmware's own substep functions (``ecu.observer.observer_substeps`` and the plain-float
-helpers it calls) rather than a copy of them: each is re-created with its calls bound to the compiled
-helpers and handed to ``numba.njit``. The ECU itself never imports numba. The loop around them is the
-ECU's tick for one wheel-speed sample (``ecu.app.EcuApp.step``): power up from the rolling wheel on the
-first sample (and after a gap), then one ``observer_step`` per sample.
-
-numba is imported and the loop compiled on the first ``run_observer``, not on import: every ``absim``
-command imports this module. Compiling takes a few seconds; the result is cached on disk (numba's cache) in a folder named by a hash of
-the sources it is compiled from, ``ecu/model.py``, ``ecu/observer.py`` and this file, because numba's own
-cache only notices an edit to the file of the outermost function. ``NUMBA_CACHE_DIR`` overrides the place.
+The loop is the ECU's tick for one wheel-speed sample (``ecu.app.EcuApp.step``): power up from the rolling
+wheel on the first sample (and after a gap), then the firmware's own observer substeps. ``dbc.jit``
+compiles it with every function it calls compiled from the firmware's source (no copy of an equation),
+cached on disk; numba is imported on the first ``run_observer``, not on import.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import os
-import types
-from pathlib import Path
-
 import numpy as np
 
-from ecu import model, observer
+from dbc.jit import compiled
 from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
                           substep_matrices)
 
@@ -32,14 +20,8 @@ COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y",
 #: the observer's state between calls of ``run_observer``: x_hat (3), nu_eq, theta_raw, theta_hat, y_prev
 STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
 
-#: error_model numpy: no ZeroDivisionError checks in the loop (no divisor there can be zero); contract: each
-#: a * b + c is one fused multiply-add, rounded once instead of twice. That shortens the substep's chain of
-#: dependent operations (1.6x faster here) and moves results by rounding only: about 1e-10 m/s in v_hat.
-_JIT = dict(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
-
-
 def _loop(dt, y, u, restart, p, r, theta_init, state, out):
-    """The ECU's tick per sample over a chunk; ``_compiled_loop`` compiles it with its calls bound to the
+    """The ECU's tick per sample over a chunk; ``dbc.jit.compiled`` compiles it with its calls bound to the
     compiled twins of the ``ecu.observer`` functions it names."""
     max_substep, tau_theta = p[P_MAX_SUBSTEP], p[P_TAU_THETA]
     x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
@@ -67,30 +49,6 @@ def _loop(dt, y, u, restart, p, r, theta_init, state, out):
     state[0], state[1], state[2], state[3], state[4], state[5], state[6] = x0, x1, x2, nu_eq, th_raw, th, y_prev
 
 
-@functools.cache
-def _compiled_loop():
-    """``_loop`` compiled, with every function it calls compiled from the firmware's own source."""
-    import numba
-
-    if not os.environ.get("NUMBA_CACHE_DIR"):
-        sources = b"".join(Path(m.__file__).read_bytes() for m in (model, observer)) + Path(__file__).read_bytes()
-        key = hashlib.sha256(sources + numba.__version__.encode()).hexdigest()[:16]
-        numba.config.CACHE_DIR = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "absim" / "numba" / key)
-
-    def compiled(fn, **calls):
-        """numba.njit of fn with the named globals it calls replaced by compiled functions."""
-        env = dict(fn.__globals__)
-        env.update(calls)
-        return numba.njit(**_JIT)(types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__))
-
-    root = compiled(model.implicit_sigmoid_root)
-    fbar = compiled(model.fbar_value, stribeck_value=compiled(model.stribeck_value))
-    return compiled(_loop, substep_count=compiled(observer.substep_count),
-                    substep_matrices=compiled(observer.substep_matrices),
-                    observer_substeps=compiled(observer.observer_substeps, implicit_sigmoid_root=root, fbar_value=fbar),
-                    observer_rates=compiled(observer.observer_rates))
-
-
 def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarray, design: ObserverDesign,
                  state: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The observer at every wheel-speed sample, as the ECU's tick runs it: dt [s] since the sample before
@@ -108,7 +66,7 @@ def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarr
     else:
         state = np.array(state, dtype=np.float64)
     if n:
-        _compiled_loop()(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+        compiled(_loop)(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
              np.ascontiguousarray(u, dtype=np.float64), restart, np.ascontiguousarray(design.p),
              float(design.model.r), float(design.cal.theta_init), state, out)
     return out, state

@@ -5,8 +5,9 @@ theta = 1 is dry, 2.5 wet and 4 icy (section 2 of the paper); constant roads, st
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass
+
+import numpy as np
 
 from dbc.errors import ConfigError
 
@@ -29,6 +30,11 @@ class Profile:
             raise ConfigError(f"{self.quantity} knots must be in time order: {self.knots}")
         for t, y in self.knots:
             self._check(t, y)
+        # the knots as float64 columns, for ``profile_value`` in compiled code (not dataclass fields)
+        for name, col in (("times", times), ("values", [y for _, y in self.knots])):
+            a = np.array(col, dtype=float)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
 
     def _check(self, t: float, y: float) -> None:
         if not y >= 0.0:
@@ -54,26 +60,13 @@ class Profile:
                 raise ConfigError(f"bad {quantity} knot {item!r} in {text!r}: expected time:{quantity}, e.g. 2.25:4") from None
         return cls(tuple(knots))
 
-    def _segment(self, t: float) -> int:
-        return bisect.bisect_right([k[0] for k in self.knots], t)
-
     def __call__(self, t: float) -> float:
         """y at time t [s]."""
-        i = self._segment(t)
-        if i == 0:
-            return self.knots[0][1]
-        if i == len(self.knots):
-            return self.knots[-1][1]
-        (t0, a), (t1, b) = self.knots[i - 1], self.knots[i]
-        return a + (b - a) * (t - t0) / (t1 - t0)
+        return float(profile_value(t, self.times, self.values))
 
     def slope(self, t: float) -> float:
         """dy/dt at time t [s] (0 outside the knots and on flat segments)."""
-        i = self._segment(t)
-        if i == 0 or i == len(self.knots):
-            return 0.0
-        (t0, a), (t1, b) = self.knots[i - 1], self.knots[i]
-        return (b - a) / (t1 - t0)
+        return float(profile_slope(t, self.times, self.values))
 
     def __str__(self) -> str:
         return ",".join(f"{t:g}:{th:g}" for t, th in self.knots)
@@ -95,3 +88,35 @@ class PressureProfile(Profile):
     """The driver's brake demand [Pa] (the model's pressure unit) over time."""
 
     quantity: str = "pressure"
+
+
+def _segment(t: float, times) -> int:
+    """bisect_right: how many knots are at or before t (equal times make a jump to the later value)."""
+    lo, hi = 0, times.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if t < times[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+def profile_value(t: float, times, values) -> float:
+    """The piecewise-linear profile through knots (times [s], values) at t [s], held before the first and after
+    the last knot. Plain scalar code: the plant's compiled step samples the road with it."""
+    i = _segment(t, times)
+    if i == 0:
+        return values[0]
+    if i == times.shape[0]:
+        return values[i - 1]
+    t0, t1, a, b = times[i - 1], times[i], values[i - 1], values[i]
+    return a + (b - a) * (t - t0) / (t1 - t0)
+
+
+def profile_slope(t: float, times, values) -> float:
+    """d(profile)/dt at t [s]: 0 outside the knots and on flat segments."""
+    i = _segment(t, times)
+    if i == 0 or i == times.shape[0]:
+        return 0.0
+    return (values[i] - values[i - 1]) / (times[i] - times[i - 1])
