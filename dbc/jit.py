@@ -55,6 +55,11 @@ def cache_dir(fn: Callable) -> Path:
     """Where the compiled tree of kernel ``fn`` is cached: named by a hash of its modules' sources."""
     if env := os.environ.get("NUMBA_CACHE_DIR"):
         return Path(env)
+    return _hashed_dir(fn)
+
+
+@functools.cache
+def _hashed_dir(fn: Callable) -> Path:
     h = hashlib.sha256()
     for path in sorted({f.__code__.co_filename for f in _tree(fn)}):
         h.update(Path(path).name.encode() + Path(path).read_bytes())
@@ -102,6 +107,7 @@ def is_cached(fn: Callable) -> bool:
 
 def mark_cached(fn: Callable) -> None:
     """Note that kernel ``fn`` is in the cache, so that the next start knows it will not compile."""
-    d = cache_dir(fn)
-    d.mkdir(parents=True, exist_ok=True)
-    (d / f"{fn.__module__}.{fn.__qualname__}.ready").touch()
+    if not is_cached(fn):
+        d = cache_dir(fn)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / f"{fn.__module__}.{fn.__qualname__}.ready").touch()

@@ -13,7 +13,7 @@ import can
 import numpy as np
 
 from dbc.codec import Codec, Decoded
-from dbc.jit import kernel
+from dbc.jit import is_cached, kernel, mark_cached
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
 from ecu import firmware as fwm
 from ecu.firmware import OUT, STATE, Firmware, ecu_tick
@@ -46,9 +46,11 @@ class EcuTick(NamedTuple):
     faults: int
 
 
-#: EcuTick fields read straight from the firmware's state vector and its tick outputs, by name
-_FROM_STATE = {f: STATE.index(f) for f in ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "nu_eq")}
-_FROM_OUT = {f: OUT.index(f) for f in ("e_y", "nu", "s_hat", "slip_hat", "sigma")}
+#: Where each EcuTick field comes from, by name: the firmware's state vector, its tick outputs (the last computed
+#: ones, when a tick had no new sample) or the app (``_record``'s ``own``); resolved once, to indices.
+_OWN = ("t", "ecu_t", "sim_tick", "omega", "pb_control", "pb_cmd", "mode", "faults")
+_PLAN = tuple((0, STATE.index(f)) if f in STATE and f not in _OWN else (1, OUT.index(f)) if f in OUT and f not in _OWN
+              else (2, _OWN.index(f)) for f in EcuTick._fields)
 
 
 @dataclass
@@ -80,6 +82,7 @@ class EcuApp:
         self._faults_seen = FaultFlag.NONE
         self._every_status = self.codec.every("EcuStatus")
         self._every_diagnostic = self.codec.every("EcuDiagnostic")
+        self.warm_up()  # compiled (or loaded from the cache) now: never inside a timed loop
 
     @property
     def tick_s(self) -> float:
@@ -98,6 +101,13 @@ class EcuApp:
     def warm_up(self) -> None:
         """Compile the tick (or load it from the cache) now, on a scratch state: never inside the timed loop."""
         self._tick(self.fw.new_state(), True, 90.0, 0.0, True, True, 0.0, *self._params, np.zeros(len(OUT)))
+        if self.compiled:
+            mark_cached(ecu_tick)
+
+    @staticmethod
+    def is_cached() -> bool:
+        """Whether the compiled tick is in the on-disk cache already."""
+        return is_cached(ecu_tick)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Take one received frame at t_ns [ns]; rejected frames are counted by the codec and ignored."""
@@ -169,16 +179,14 @@ class EcuApp:
 
     def _record(self, t_ns: int, computed: bool, pb_cmd: float, mode: BrakeMode, faults: FaultFlag) -> EcuTick:
         t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and self.started else t_ns / 1e9
-        rec = dict.fromkeys(EcuTick._fields, math.nan)
-        rec.update(t=t, ecu_t=t_ns / 1e9, sim_tick=self.answer_tick, pb_control=0.0, pb_cmd=pb_cmd, mode=int(mode),
-                   faults=int(faults))
         if not self.started:
-            return EcuTick(**rec)
-        st, out = self.state, self._out
-        rec.update({f: float(st[i]) for f, i in _FROM_STATE.items()})
-        rec.update({f: float(out[i]) for f, i in _FROM_OUT.items()})  # the last computed, when none is new
-        rec.update(omega=self.omega, pb_control=float(out[fwm.O_PB_CONTROL]) if computed else 0.0)
-        return EcuTick(**rec)
+            return EcuTick._make([math.nan] * len(EcuTick._fields))._replace(
+                t=t, ecu_t=t_ns / 1e9, sim_tick=self.answer_tick, pb_control=0.0, pb_cmd=pb_cmd, mode=int(mode),
+                faults=int(faults))
+        pb_control = float(self._out[fwm.O_PB_CONTROL]) if computed else 0.0
+        sources = (self.state.tolist(), self._out.tolist(),
+                   (t, t_ns / 1e9, self.answer_tick, self.omega, pb_control, pb_cmd, int(mode), int(faults)))
+        return EcuTick._make([sources[src][i] for src, i in _PLAN])
 
     def _status(self) -> can.Message:
         p = self.last

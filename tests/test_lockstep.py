@@ -54,10 +54,12 @@ def test_a_stalled_ecu_is_run_past_and_lockstep_resumes_when_it_is_heard_again()
     stop, answered = threading.Event(), []
     sim = WatchedSim(sc, Codec.from_file(tick_s=sc.tick))
     with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus:
-        ecu = threading.Thread(target=slow_once_ecu, args=(ecu_bus, stop, 100, 0.4, answered))
+        # the stall outlasts the simulator's wait by 20 ms: long enough to be run past, short enough for the
+        # ECU to be heard again before the compiled simulator, not waiting, has run through the last ticks
+        ecu = threading.Thread(target=slow_once_ecu, args=(ecu_bus, stop, 100, 0.07, answered))
         ecu.start()
         try:
-            summary = sim_node.serve(sim, sim_bus, None, "lockstep", answer_timeout=0.1)
+            summary = sim_node.serve(sim, sim_bus, None, "lockstep", answer_timeout=0.05)
         finally:
             stop.set()
             ecu.join(5)

@@ -14,7 +14,7 @@ import can
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
-from vehicle_sim.plant import Plant, initial_state, slip
+from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
 
 
@@ -37,8 +37,12 @@ class SimTick(NamedTuple):
 
 @dataclass
 class SimApp:
+    """The simulator between frames. ``compiled`` integrates with the numba-compiled plant step (the
+    default), False with the same source interpreted, for debugging."""
+
     scenario: SimScenario
     codec: Codec
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -49,8 +53,10 @@ class SimApp:
         demand = self.codec.db.get_message_by_name("DriverBrakeDemand").get_signal_by_name("DriverPressure").maximum
         if max(p for _, p in sc.driver.knots) > demand:
             raise ConfigError(f"[driver] pressure above the DBC's {demand} Pa")
-        self.plant = Plant(sc.plant)
+        self.plant = Plant(sc.plant, compiled=self.compiled)
         self.x = initial_state(sc.v0, sc.vr0)
+        self._r = sc.plant.vehicle.r
+        self._every_driver = self.codec.every("DriverBrakeDemand")
         self.k = 0
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
         self.source = BrakeSource.ECU
@@ -71,7 +77,7 @@ class SimApp:
         """The frames of tick k: periodic ones first, WheelSpeedFront last."""
         out = []
         w = max(self.omega_of(self.x), 0.0)
-        if self.k % self.codec.every("DriverBrakeDemand") == 0:  # and SimStatus: both on a 10 ms cycle
+        if self.k % self._every_driver == 0:  # and SimStatus: both on a 10 ms cycle
             out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
             pb = self.last.pb_applied if self.last is not None else 0.0
             out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
@@ -93,31 +99,30 @@ class SimApp:
     def advance(self) -> SimTick:
         """Choose the pressure (the ECU's valid command, else the driver's) and integrate one tick."""
         sc = self.scenario
-        t_ns = self.t_ns()
+        t, t_ns = self.t, self.t_ns()
         self.codec.check_timeouts(t_ns)
-        driver = sc.driver(self.t)
+        driver = sc.driver(t)
         if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns):
             source = BrakeSource.ECU
-            mode = BrakeMode(int(self.command.signals["BrakeMode"]))
-            pb = self.command.signals["BrakePressureCmd"] if mode == BrakeMode.ABS_ACTIVE else driver
+            active = int(self.command.signals["BrakeMode"]) == BrakeMode.ABS_ACTIVE
+            pb = self.command.signals["BrakePressureCmd"] if active else driver
         else:
             source, pb = BrakeSource.DRIVER_FALLBACK, driver
         if source != self.source:
             if source == BrakeSource.DRIVER_FALLBACK:
-                self.events.append((self.t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
+                self.events.append((t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
             else:
-                self.events.append((self.t, "INFO", "valid brake commands again: the ECU has the brake"))
+                self.events.append((t, "INFO", "valid brake commands again: the ECU has the brake"))
             self.source = source
-        x0 = self.x
-        self.x, _ = self.plant.advance(self.x, self.t, sc.tick, pb, sc.theta)
-        rec = SimTick(
-            self.t, self.k, *map(float, x0), self.omega_of(x0), float(slip(x0)),
-            sc.theta(self.t), driver, pb, int(source), float((self.x[1] - x0[1]) / sc.tick),
-        )
+        z, v, x3, d = self.x.tolist()
+        self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
+        rec = SimTick(t=t, tick=self.k, z=z, v=v, x3=x3, distance=d, omega=(v + x3) / self._r,
+                      slip=-x3 / v if v > 0.0 else 0.0, theta=sc.theta(t), driver_pb=driver, pb_applied=pb,
+                      source=int(source), accel=(float(self.x[1]) - v) / sc.tick)
         self.last = rec
         self.k += 1
         return rec
 
     def omega_of(self, x) -> float:
         """Wheel speed [rad/s] of plant state x."""
-        return float((x[1] + x[2]) / self.scenario.plant.vehicle.r)
+        return float((x[1] + x[2]) / self._r)

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from dbc.errors import SimulationError
-from dbc.jit import kernel
+from dbc.jit import is_cached, kernel, mark_cached
 from vehicle_sim.params import PlantParams
 from vehicle_sim.road import Profile, profile_value
 
@@ -210,10 +210,19 @@ class Plant:
     def __post_init__(self) -> None:
         self.pp = _params_of(self.params)
         self._advance = kernel(plant_advance, self.compiled)
+        self.warm_up()  # compiled (or loaded from the cache) now: never inside a timed loop
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) now, outside any timed loop."""
-        self._advance(initial_state(30.0), 0.0, 1e-3, 0.0, np.zeros(1), np.ones(1), self.max_step, self.pp)
+        road = Profile(((0.0, 1.0),))  # read-only knot arrays, as every profile's: the same compiled signature
+        self._advance(initial_state(30.0), 0.0, 1e-3, 0.0, road.times, road.values, float(self.max_step), self.pp)
+        if self.compiled:
+            mark_cached(plant_advance)
+
+    @staticmethod
+    def is_cached() -> bool:
+        """Whether the compiled step is in the on-disk cache already."""
+        return is_cached(plant_advance)
 
     def advance(self, x: np.ndarray, t: float, dt: float, pb: float, theta: Profile) -> tuple[np.ndarray, StepStats]:
         """Integrate from t to t + dt [s] with brake pressure pb [Pa] held and theta(t) the road profile."""

@@ -30,11 +30,13 @@ class Profile:
             raise ConfigError(f"{self.quantity} knots must be in time order: {self.knots}")
         for t, y in self.knots:
             self._check(t, y)
-        # the knots as float64 columns, for ``profile_value`` in compiled code (not dataclass fields)
+        # the knots as float64 columns for ``profile_value`` in compiled code, and as tuples of floats for the
+        # interpreted calls, where indexing a tuple costs a tenth of indexing an array (not dataclass fields)
         for name, col in (("times", times), ("values", [y for _, y in self.knots])):
             a = np.array(col, dtype=float)
             a.setflags(write=False)
             object.__setattr__(self, name, a)
+            object.__setattr__(self, f"_{name}", tuple(float(v) for v in col))
 
     def _check(self, t: float, y: float) -> None:
         if not y >= 0.0:
@@ -62,11 +64,11 @@ class Profile:
 
     def __call__(self, t: float) -> float:
         """y at time t [s]."""
-        return float(profile_value(t, self.times, self.values))
+        return profile_value(t, self._times, self._values)
 
     def slope(self, t: float) -> float:
         """dy/dt at time t [s] (0 outside the knots and on flat segments)."""
-        return float(profile_slope(t, self.times, self.values))
+        return profile_slope(t, self._times, self._values)
 
     def __str__(self) -> str:
         return ",".join(f"{t:g}:{th:g}" for t, th in self.knots)
@@ -92,7 +94,7 @@ class PressureProfile(Profile):
 
 def _segment(t: float, times) -> int:
     """bisect_right: how many knots are at or before t (equal times make a jump to the later value)."""
-    lo, hi = 0, times.shape[0]
+    lo, hi = 0, len(times)
     while lo < hi:
         mid = (lo + hi) // 2
         if t < times[mid]:
@@ -108,7 +110,7 @@ def profile_value(t: float, times, values) -> float:
     i = _segment(t, times)
     if i == 0:
         return values[0]
-    if i == times.shape[0]:
+    if i == len(times):
         return values[i - 1]
     t0, t1, a, b = times[i - 1], times[i], values[i - 1], values[i]
     return a + (b - a) * (t - t0) / (t1 - t0)
@@ -117,6 +119,6 @@ def profile_value(t: float, times, values) -> float:
 def profile_slope(t: float, times, values) -> float:
     """d(profile)/dt at t [s]: 0 outside the knots and on flat segments."""
     i = _segment(t, times)
-    if i == 0 or i == times.shape[0]:
+    if i == 0 or i == len(times):
         return 0.0
     return (values[i] - values[i - 1]) / (times[i] - times[i - 1])
