@@ -12,30 +12,48 @@ As opendbc's CANPacker and CANParser do, the codec is built once from the DBC an
 * A message is valid from its first accepted frame (power-up) and stays valid until no frame was accepted
   for ``timeout_cycles`` cycle times; after such a timeout it is valid again once ``debounce``
   consecutive frames were accepted (recovery is debounced, start-up is not: a node that has never heard
-  a message has no stale value to distrust, and the lockstep start must not lose its first ticks). Sporadic rejected frames are tolerated until then:
-  they are never used, and a sender whose every frame is rejected (stuck counter, corruption) times out.
+  a message has no stale value to distrust, and the lockstep start must not lose its first ticks).
+  Sporadic rejected frames are tolerated until then: they are never used, and a sender whose every
+  frame is rejected (stuck counter, corruption) times out.
 
 Setup mistakes raise: DbcError for a DBC that does not load or does not match the declarations and for
 an unknown message name, ConfigError for a value that ``encode`` cannot send; both name message and signal.
+
+Per frame the codec does not go through cantools: as cantools compiles a message's layout once (bitstruct
+formats), ``Packer`` compiles it once more, into straight-line Python that ORs each signal's raw value into
+one integer of the whole payload (``int.to_bytes``) and cuts it out again (``int.from_bytes``), with
+cantools' own rounding, scaling and types. It gives the bytes of ``Message.encode`` and the values of
+``Message.decode(decode_choices=False)`` (the tests hold it to both) at a fraction of their cost; whatever
+it does not handle the same way (a value cantools treats otherwise than as a number, a raw value that does
+not fit its field) it leaves to cantools, so that its result, or its error, is cantools' own.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
-from collections.abc import Mapping
+import struct
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
-from typing import cast
+from typing import Any, cast
 
 import can
 import cantools
-from cantools.database.can import Database, Message
+from cantools.database.can import Database, Message, Signal
+from cantools.database.conversion import (
+    BaseConversion,
+    IdentityConversion,
+    LinearConversion,
+    LinearIntegerConversion,
+    NamedSignalConversion,
+)
 from cantools.errors import Error as CantoolsError
 
 from dbc import e2e
 from dbc.errors import ConfigError, DbcError, DecodeError
-from dbc.messages import MESSAGES, MessageSpec
+from dbc.messages import E2E, MESSAGES, MessageSpec
 
 _NS_PER_MS = 1_000_000
 
@@ -76,11 +94,33 @@ class RxCounts:
     timeouts: int = 0  #: times a message went stale
 
 
+_new = object.__new__
+_set_name, _set_signals, _set_tick, _set_t_ns = (
+    cast(Any, Decoded.__dict__[field]).__set__ for field in ("name", "signals", "tick", "t_ns")
+)
+
+
+def _decoded(name: str, signals: dict[str, float], tick: int | None, t_ns: int) -> Decoded:
+    """``Decoded(name, signals, tick, t_ns)`` at half the cost, one per accepted frame: a frozen dataclass's
+    ``__init__`` sets each field through ``object.__setattr__``; the slots' own descriptors set them directly."""
+    decoded = _new(Decoded)
+    _set_name(decoded, name)
+    _set_signals(decoded, signals)
+    _set_tick(decoded, tick)
+    _set_t_ns(decoded, t_ns)
+    return decoded
+
+
 @dataclass(frozen=True, slots=True)
 class _Range:
     name: str
     minimum: float
     maximum: float
+
+
+#: what ``encode`` takes per payload signal: name, the bounds of its one-test path (an empty range where the
+#: DBC's is not finite, so that isfinite decides) and the DBC range
+_Bounds = tuple[str, float, float, _Range]
 
 
 @dataclass(slots=True, eq=False)
@@ -89,11 +129,23 @@ class _Slot:
 
     message: Message
     spec: MessageSpec
+    # read per frame, so kept here: cantools' Message has them as properties, dearer to read
+    name: str
+    frame_id: int
+    length: int  #: [byte]
+    e2e: E2E | None
     payload: tuple[_Range, ...]  #: the signals callers pass, in DBC order
     payload_names: frozenset[str]
     protocol: tuple[str, ...]  #: the signals the codec fills: CRC, counter, tick
     tick_modulus: int
     timeout_ns: int
+    packer: Packer
+    bounds: tuple[_Bounds, ...]  #: ``payload`` as ``encode`` walks it
+    #: ``Packer.compile_frame``'s functions: the payload values (list, DBC order), counter and raw tick to the
+    #: frame's bytes with CRC 0; a frame to its payload values and raw tick; a frame to its raw tick
+    pack: Callable[[list[float], int, int], bytes]
+    unpack: Callable[[bytes | bytearray], tuple[dict[str, float], int | None]]
+    peek: Callable[[bytes | bytearray], int] | None
     tx_counter: int = 0
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
     rx_counter: int | None = None
@@ -149,7 +201,9 @@ class Codec:
         self._unknown = 0
         self._totals = [0, 0, 0, 0, 0]  #: accepted, crc, counter, length, timeouts over all messages
         self._tick_ms = tick_s * 1e3
-        self._by_name = {m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name), self._tick_ms) for m in db.messages}
+        self._by_name = {
+            m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name), self._tick_ms) for m in db.messages
+        }
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
@@ -192,36 +246,39 @@ class Codec:
         slot = self._slot(name)
         if signals.keys() != slot.payload_names:
             _raise_signal_set(slot, signals)
-        values: dict[str, float] = {}
-        for sig in slot.payload:
-            value = signals[sig.name]
-            try:
-                finite = math.isfinite(value)
-            except TypeError:
-                raise ConfigError(f"{name}.{sig.name}: expected a number, got {value!r}") from None
-            if not finite:
-                raise ConfigError(f"{name}.{sig.name}: {value} is not a finite value")
-            if not sig.minimum <= value <= sig.maximum:
-                if not saturate:
-                    raise ConfigError(f"{name}.{sig.name}: {value} is outside [{sig.minimum}, {sig.maximum}]")
-                value = min(max(value, sig.minimum), sig.maximum)
-            values[sig.name] = value
+        values: list[float] = []
+        plain = True  # every value an int or a float: the compiled packer's case
+        for signal, low, high, sig in slot.bounds:
+            value = signals[signal]
+            if isinstance(value, _NUMBER) and low <= value <= high:  # in range, hence finite: one test
+                values.append(value)
+                continue
+            value = _checked(name, sig, value, saturate)
+            plain = plain and isinstance(value, _NUMBER)
+            values.append(value)
         spec = slot.spec
         if spec.tick is not None:
             if not isinstance(tick, int) or tick < 0:
                 raise ConfigError(f"{name}: needs tick=, an integer >= 0, got {tick!r}")
-            values[spec.tick] = tick % slot.tick_modulus
+            tick %= slot.tick_modulus
         elif tick is not None:
             raise ConfigError(f"{name}: has no tick signal, got tick={tick!r}")
-        if spec.e2e is not None:
-            values[spec.e2e.counter] = slot.tx_counter
-            values[spec.e2e.crc] = 0
-        # values are complete and in range (checked above, naming the signal); skip cantools' second pass
-        data = bytearray(slot.message.encode(values, strict=False))
-        if spec.e2e is not None:
-            data[0] = e2e.crc(data, spec.e2e.data_ids)
-            slot.tx_counter = (slot.tx_counter + 1) % e2e.COUNTER_MODULUS
-        return can.Message(arbitration_id=slot.message.frame_id, data=data, is_extended_id=False, dlc=len(data))
+        counter = slot.tx_counter
+        data = None
+        if plain:
+            try:
+                data = bytearray(slot.pack(values, counter, cast(int, tick)))
+            except Exception:  # noqa: BLE001 - a value cantools packs otherwise, or refuses: cantools decides
+                data = None  # outside this handler, so that cantools' error is not chained to ours
+        if data is None:
+            data = bytearray(slot.message.encode(_cantools_values(slot, values, counter, tick), strict=False))
+        protection = slot.e2e
+        if protection is not None:
+            data[0] = e2e.crc(data, protection.data_ids)
+            slot.tx_counter = (counter + 1) % e2e.COUNTER_MODULUS
+        # positional: python-can's keyword parsing costs a third of the constructor
+        # (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data)
+        return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data)
 
     def decode(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Check and unpack a received frame at receive time ``t_ns`` [ns]; None if it is rejected."""
@@ -232,15 +289,16 @@ class Codec:
                 raise DecodeError(f"{kind} frame id 0x{msg.arbitration_id:X} is not in the DBC")
             self._unknown += 1
             return None
-        self._expire(slot, t_ns)
+        if slot.last_ns is not None and t_ns - slot.last_ns > slot.timeout_ns:
+            self._expire(slot, t_ns)
         data = msg.data
-        length = slot.message.length
+        length = slot.length
         if msg.dlc != length or len(data) != length:
             slot.length_errors += 1
             self._totals[3] += 1
             slot.streak = 0
             return None
-        protection = slot.spec.e2e
+        protection = slot.e2e
         if protection is not None:
             if data[0] != e2e.crc(data, protection.data_ids):
                 slot.crc_errors += 1
@@ -255,18 +313,14 @@ class Codec:
                 self._totals[2] += 1
                 slot.streak = 0
                 return None
-        # without choices every value is a number
-        values = cast(dict[str, float], slot.message.decode(bytes(data), decode_choices=False))
-        tick = None if slot.spec.tick is None else int(values[slot.spec.tick])
-        for protocol_signal in slot.protocol:
-            del values[protocol_signal]
+        values, tick = slot.unpack(data)  # cantools' decode_choices=False values, without the protocol signals
         slot.last_ns = t_ns
         slot.accepted += 1
         self._totals[0] += 1
         slot.streak += 1
         if slot.streak >= (self._debounce if slot.recovering else 1):
             slot.valid = True
-        return Decoded(slot.message.name, values, tick, t_ns)
+        return _decoded(slot.name, values, tick, t_ns)
 
     def quantize(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
         """The values a receiver decodes for ``signals`` of message ``name``: the DBC's scaling and rounding,
@@ -274,16 +328,16 @@ class Codec:
         slot = self._slot(name)
         values = {sig.name: max(0, sig.minimum or 0) for sig in slot.message.signals}  # fillers for the rest
         values.update(signals)
-        decoded = slot.message.decode(slot.message.encode(values, strict=False), decode_choices=False)
+        decoded = slot.packer.decode(slot.packer.encode(values))  # cantools' encode and decode, compiled
         return {k: float(v) for k, v in decoded.items() if k in signals}
 
     def peek_tick(self, msg: can.Message) -> int | None:
         """The raw lockstep tick a frame carries, unchecked (None for a frame without one). A lockstep node
         reads it to know the time of a batch before it decodes the batch at that time."""
         slot = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
-        if slot is None or slot.spec.tick is None or len(msg.data) != slot.message.length:
+        if slot is None or slot.peek is None or len(msg.data) != slot.length:
             return None
-        return int(slot.message.decode(bytes(msg.data), decode_choices=False)[slot.spec.tick])
+        return slot.peek(msg.data)
 
     def ids_sent_by(self, node: str) -> frozenset[int]:
         """Frame ids of the messages whose DBC sender is ``node`` (a node drops their echoes)."""
@@ -307,6 +361,12 @@ class Codec:
             return self._slot(name).counts()
         accepted, crc, counter, length, timeouts = self._totals  # kept as they happen: this runs every tick
         return RxCounts(accepted, crc, counter, length, self._unknown, timeouts)
+
+    def totals(self) -> tuple[int, int, int, int, int, int]:
+        """The codec-wide totals of ``counts()`` as a plain tuple, in RxCounts' field order (accepted, crc,
+        counter, length, unknown_id, timeouts): for a node that compares them every tick."""
+        accepted, crc, counter, length, timeouts = self._totals
+        return accepted, crc, counter, length, self._unknown, timeouts
 
     def _slot(self, name: str) -> _Slot:
         try:
@@ -358,14 +418,36 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
         if sig.minimum is None or sig.maximum is None:
             raise DbcError(f"{message.name}.{sig.name}: no [min|max] range in the DBC")
         payload.append(_Range(sig.name, sig.minimum, sig.maximum))
+    packer = Packer(message)
+    raw, zero = {}, []  # the protocol signals: raw integers the codec fills, and the CRC, filled in last
+    if spec.tick is not None:
+        raw[spec.tick] = "tick"
+    if spec.e2e is not None:
+        raw[spec.e2e.counter] = "counter"
+        zero.append(spec.e2e.crc)
+    # a range whose every value fits its field needs no overflow test per frame; encode checks the range
+    unsure = [r.name for r in payload if not packer.fits(r.name, r.minimum, r.maximum)]
+    pack, unpack, peek = packer.compile_frame(
+        [r.name for r in payload], raw=raw, zero=zero, tick=spec.tick, checked=unsure
+    )
+    finite = [math.isfinite(r.minimum) and math.isfinite(r.maximum) for r in payload]
     return _Slot(
         message=message,
         spec=spec,
+        name=message.name,
+        frame_id=message.frame_id,
+        length=message.length,
+        e2e=spec.e2e,
         payload=tuple(payload),
         payload_names=frozenset(r.name for r in payload),
         protocol=tuple(protocol),
         tick_modulus=tick_modulus,
         timeout_ns=round(cycles * max(message.cycle_time, tick_ms) * _NS_PER_MS),
+        packer=packer,
+        bounds=tuple((r.name, r.minimum, r.maximum, r) if ok else (r.name, 1, 0, r) for r, ok in zip(payload, finite)),
+        pack=pack,
+        unpack=unpack,
+        peek=peek,
     )
 
 
@@ -378,3 +460,349 @@ def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:
     if unknown := given - slot.payload_names:
         raise ConfigError(f"{name}: no signal {', '.join(sorted(unknown))} in this message")
     raise ConfigError(f"{name}: missing signal {', '.join(sorted(slot.payload_names - given))}")
+
+
+def _checked(message: str, sig: _Range, value: float, saturate: bool) -> float:
+    """A value ``encode`` sends for signal ``sig``, or ConfigError naming message and signal."""
+    try:
+        finite = math.isfinite(value)
+    except TypeError:
+        raise ConfigError(f"{message}.{sig.name}: expected a number, got {value!r}") from None
+    if not finite:
+        raise ConfigError(f"{message}.{sig.name}: {value} is not a finite value")
+    if not sig.minimum <= value <= sig.maximum:
+        if not saturate:
+            raise ConfigError(f"{message}.{sig.name}: {value} is outside [{sig.minimum}, {sig.maximum}]")
+        value = min(max(value, sig.minimum), sig.maximum)
+    return value
+
+
+def _cantools_values(slot: _Slot, values: Sequence[float], counter: int, tick: int | None) -> dict[str, float]:
+    """What cantools' encode takes for one frame: the payload, the raw tick, the counter and a CRC of 0."""
+    named = {r.name: value for r, value in zip(slot.payload, values)}
+    if slot.spec.tick is not None:
+        named[slot.spec.tick] = cast(int, tick)
+    if slot.e2e is not None:
+        named[slot.e2e.counter] = counter
+        named[slot.e2e.crc] = 0
+    return named
+
+
+# --- the per-message packer ----------------------------------------------------------------------------------
+
+_NUMBER = (int, float)  #: the values cantools' encode scales as numbers (bool, IntEnum and numpy floats among them)
+_F32 = struct.Struct("<f")
+_F64 = struct.Struct("<d")
+#: a payload's bytes as one integer: Intel signals are cut from the little-endian, Motorola from the big-endian one
+_WORDS = {"little_endian": "le", "big_endian": "be"}
+
+
+class _Fallback(Exception):
+    """Raised by compiled code for a value that cantools' encode treats otherwise: cantools must decide."""
+
+
+def _f32_bits(value: float) -> int:
+    """IEEE single bits of ``value``, as bitstruct packs them: a C cast, too large a value becomes +-inf."""
+    value = float(value)  # an int too large for a double raises OverflowError, as in bitstruct
+    try:
+        return int.from_bytes(_F32.pack(value), "little")
+    except OverflowError:  # struct refuses what the cast rounds to infinity
+        return int.from_bytes(_F32.pack(math.copysign(math.inf, value)), "little")
+
+
+def _f64_bits(value: float) -> int:
+    """IEEE double bits of ``value``."""
+    return int.from_bytes(_F64.pack(value), "little")
+
+
+def _f32_value(bits: int) -> float:
+    """The float of IEEE single bits, widened to a double as bitstruct does."""
+    return cast(float, _F32.unpack(bits.to_bytes(4, "little"))[0])
+
+
+def _f64_value(bits: int) -> float:
+    """The float of IEEE double bits."""
+    return cast(float, _F64.unpack(bits.to_bytes(8, "little"))[0])
+
+
+@dataclass(frozen=True, slots=True)
+class _Field:
+    """One signal of a message, compiled: where its raw value sits and how it relates to the physical value."""
+
+    name: str
+    word: str  #: ``le`` (Intel) or ``be`` (Motorola): the payload read as an integer of that byte order
+    shift: int  #: [bit] the raw value's LSB in that integer
+    length: int  #: [bit]
+    signed: bool
+    is_float: bool  #: an IEEE float of ``length`` bits
+    conversion: BaseConversion  #: cantools' conversion without choices (what ``decode_choices=False`` uses)
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    @property
+    def raw_bounds(self) -> tuple[int, int]:
+        """The raw integers the field holds, as bitstruct accepts them."""
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, self.mask
+
+
+def _field(message: Message, signal: Signal) -> _Field:
+    """Compile one signal; DbcError for what the packer cannot do exactly as cantools does."""
+    bits = 8 * message.length
+    if signal.byte_order == "little_endian":
+        shift = signal.start
+    else:
+        # cantools' Motorola start is the MSB in sawtooth numbering: its network bit number, as in dbc.bulk
+        msb = 8 * (signal.start // 8) + 7 - signal.start % 8
+        shift = bits - msb - signal.length
+    if signal.length < 1 or shift < 0 or shift + signal.length > bits:
+        raise DbcError(f"{message.name}.{signal.name}: does not fit the {message.length}-byte frame")
+    if signal.is_float and signal.length not in (32, 64):
+        raise DbcError(
+            f"{message.name}.{signal.name}: a float signal of {signal.length} bits; IEEE floats have 32 or 64"
+        )
+    conversion = signal.conversion
+    if isinstance(conversion, NamedSignalConversion):
+        # without choices cantools uses the conversion that the factory builds for its scale and offset
+        conversion = BaseConversion.factory(conversion.scale, conversion.offset, None, conversion.is_float)
+    return _Field(signal.name, _WORDS[signal.byte_order], shift, signal.length, signal.is_signed, signal.is_float,
+                  conversion)
+
+
+class _Source:
+    """Python source of one compiled function, and the namespace its constants live in."""
+
+    def __init__(self, length: int) -> None:
+        self.length = length  #: [byte] of the frame
+        self.lines: list[str] = []
+        self.namespace: dict[str, Any] = {
+            "_Fallback": _Fallback,
+            "_NUMBER": _NUMBER,
+            "_f32_bits": _f32_bits,
+            "_f64_bits": _f64_bits,
+            "_f32_value": _f32_value,
+            "_f64_value": _f64_value,
+        }
+
+    def constant(self, value: object) -> str:
+        """``value`` as an expression: a literal for ints and finite floats (exact: repr round-trips), else a name."""
+        if type(value) is int or (type(value) is float and math.isfinite(value)):
+            return f"({value!r})"
+        name = f"_k{len(self.namespace)}"
+        self.namespace[name] = value
+        return name
+
+    def to_raw(self, f: _Field, value: str) -> str:
+        """Expression of the raw value of physical ``value``: ``conversion.numeric_scaled_to_raw``, inlined."""
+        c = f.conversion
+        if type(c) is IdentityConversion:
+            return value if f.is_float else f"round({value})"
+        if type(c) is LinearConversion:
+            # x - (+0) is x for every float and int: the subtraction can go, a -0.0 offset's cannot
+            if not (c.offset == 0 and math.copysign(1.0, c.offset) > 0):
+                value = f"({value} - {self.constant(c.offset)})"
+            quotient = f"{value} / {self.constant(c.scale)}"
+            return quotient if f.is_float else f"round({quotient})"
+        # LinearIntegerConversion avoids a division where it can; its own method is the exact rule
+        return f"{self.constant(c.numeric_scaled_to_raw)}({value})"
+
+    def to_physical(self, f: _Field, raw: str) -> str:
+        """Expression of the physical value of ``raw``: ``conversion.raw_to_scaled``, inlined."""
+        c = f.conversion
+        if type(c) is IdentityConversion:
+            return raw
+        if type(c) in (LinearConversion, LinearIntegerConversion):
+            if not (type(c.scale) is int and c.scale == 1):
+                raw = f"{raw} * {self.constant(c.scale)}"
+            # int raw * positive scale is never -0.0, so adding a zero offset changes nothing; else it may
+            if not (c.offset == 0 and not f.is_float and c.scale > 0):
+                raw = f"{raw} + {self.constant(c.offset)}"
+            return raw
+        return f"{self.constant(c.raw_to_scaled)}({raw}, False)"
+
+    def extract(self, f: _Field) -> str:
+        """Expression of the field's raw value in ``le`` or ``be``: shift, mask, sign, float bits."""
+        expr = f.word
+        if f.shift:
+            expr = f"({expr} >> {f.shift})"
+        if f.shift + f.length < 8 * self.length:
+            expr = f"({expr} & {f.mask:#x})"
+        if f.is_float:
+            return f"_f{f.length}_value({expr})"
+        if f.signed:
+            sign = 1 << (f.length - 1)
+            return f"(({expr} ^ {sign:#x}) - {sign:#x})"
+        return expr
+
+    def insert(self, f: _Field, raw: str, *, checked: bool) -> None:
+        """Statements that OR the raw value ``raw`` into the field's word; ``checked``: refuse an overflow."""
+        if f.is_float:  # bitstruct takes any float: one too large for a single becomes infinite
+            bits = f"_f{f.length}_bits({raw})"
+        else:
+            self.lines.append(f"    r = {raw}")
+            if checked:  # bitstruct refuses a raw value its field cannot hold
+                low, high = f.raw_bounds
+                self.lines.append(f"    if type(r) is not int or not {low} <= r <= {high}: raise _Fallback")
+            bits = f"(r & {f.mask:#x})" if f.signed else "r"  # two's complement
+        self.lines.append(f"    {f.word} |= {bits} << {f.shift}" if f.shift else f"    {f.word} |= {bits}")
+
+    def finish_pack(self, words: Collection[str]) -> None:
+        """The return statement: the words as the frame's bytes."""
+        n = self.length
+        if words == {"le"}:
+            self.lines.append(f"    return le.to_bytes({n}, 'little')")
+        elif words == {"be"}:
+            self.lines.append(f"    return be.to_bytes({n}, 'big')")
+        elif words:
+            # the Motorola word's bytes reversed, then ORed into the Intel one
+            swapped = f"int.from_bytes(be.to_bytes({n}, 'big'), 'little')"
+            self.lines.append(f"    return (le | {swapped}).to_bytes({n}, 'little')")
+        else:
+            self.lines.append(f"    return bytes({n})")
+
+    def read_words(self, words: Collection[str], data: str = "data") -> None:
+        for word in sorted(words):
+            order = "little" if word == "le" else "big"
+            self.lines.append(f"    {word} = int.from_bytes({data}, '{order}')")
+
+    def build(self, head: str, name: str) -> tuple[Callable[..., Any], str]:
+        """Compile the function ``head`` + lines; returns it and its source."""
+        source = "\n".join([head, *self.lines]) + "\n"
+        exec(compile(source, f"<absim packer {name}>", "exec"), self.namespace)  # noqa: S102 - our own source
+        return self.namespace[head.split()[1].split("(")[0]], source
+
+
+class Packer:
+    """cantools' ``encode`` and ``decode`` of one message, compiled to straight-line Python.
+
+    ``encode(values)`` gives the bytes of ``message.encode(values, strict=False)`` and ``decode(data)`` the
+    dict of ``message.decode(data, decode_choices=False)``: same raw integers (cantools' rounding, Python's
+    ``round``, half to even), same physical values and types (int for integer conversions, float for the
+    others, ``raw * scale + offset`` in cantools' order), same key order. Intel and Motorola signals, signed,
+    unsigned and IEEE float ones; multiplexed and container messages are refused (DbcError). Where
+    cantools would do something else (a value that is not an int or float, a raw value its field cannot
+    hold, a frame of another length) the packer hands over to cantools, for its result or its error.
+    """
+
+    def __init__(self, message: Message) -> None:
+        if message.is_multiplexed() or message.is_container:
+            raise DbcError(f"{message.name}: the packer handles plain messages, no multiplexing or containers")
+        self.message = message
+        self.length = message.length  #: [byte]
+        self.fields = tuple(_field(message, s) for s in message.signals)  #: in cantools' (DBC) order
+        self._by_name = {f.name: f for f in self.fields}
+
+    @functools.cached_property
+    def _encoder(self) -> tuple[Callable[..., bytes], str]:
+        return self._compile_encode()  # on first use: the codec itself packs with compile_frame's functions
+
+    @functools.cached_property
+    def _decoder(self) -> tuple[Callable[..., dict[str, float]], str]:
+        return self._compile_decode()
+
+    @property
+    def encode_source(self) -> str:
+        """The Python source ``encode`` runs (for reading: what the packer compiled)."""
+        return self._encoder[1]
+
+    @property
+    def decode_source(self) -> str:
+        """The Python source ``decode`` runs."""
+        return self._decoder[1]
+
+    def encode(self, values: Mapping[str, float]) -> bytes:
+        """The frame of physical ``values`` (every signal of the message), as cantools' non-strict encode."""
+        try:
+            return cast(bytes, self._encoder[0](values))
+        except Exception:  # noqa: BLE001, S110 - cantools' encode decides, and raises what it raises
+            pass  # outside this handler, so that cantools' error is not chained to ours
+        return self.message.encode(cast(dict[str, float], values), strict=False)
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        """The physical values of ``data``, as cantools' ``decode(data, decode_choices=False)``."""
+        if len(data) != self.length:
+            return cast(dict[str, float], self.message.decode(bytes(data), decode_choices=False))
+        return cast(dict[str, float], self._decoder[0](data))
+
+    def compile_frame(
+        self, payload: Sequence[str], *, raw: Mapping[str, str] | None = None, zero: Collection[str] = (),
+        tick: str | None = None, checked: Collection[str] = (),
+    ) -> tuple[Callable[..., bytes], Callable[..., tuple[dict[str, float], int | None]], Callable[..., int] | None]:
+        """The codec's functions for one message: ``pack(p, counter, tick)``, ``unpack(data)`` and ``peek(data)``.
+
+        payload: the signals whose physical values ``pack`` takes in the list ``p``, in this order; they
+        must be numbers (int or float) and, but for those named in ``checked``, hold values whose raw value
+        fits the field (``pack`` raises _Fallback for a checked one that does not).
+        raw: the signals ``pack`` fills with a raw integer in range, by argument name (``counter``, ``tick``).
+        zero: the signals ``pack`` leaves 0 (the CRC, filled in later).
+        tick: the signal ``unpack`` returns apart and ``peek`` reads alone (None: ``peek`` is None).
+        ``unpack(data)`` gives (payload values as ``decode``, raw tick or None) for data of the message's length.
+        """
+        raw = dict(raw or {})
+        if set(payload) | raw.keys() | set(zero) != self._by_name.keys():
+            raise DbcError(f"{self.message.name}: compile_frame needs every signal once")
+        pack = _Source(self.length)
+        for f in self.fields:
+            if f.name in raw:
+                pack.insert(f, raw[f.name], checked=False)
+            elif f.name not in zero:
+                value = pack.to_raw(f, f"p[{list(payload).index(f.name)}]")
+                pack.insert(f, value, checked=f.name in checked)
+        words = {f.word for f in self.fields if f.name not in zero}
+        pack.lines[:0] = [f"    {word} = 0" for word in sorted(words)]
+        pack.finish_pack(words)
+        pack_fn, _ = pack.build("def pack(p, counter, tick):", self.message.name)
+
+        unpack = _Source(self.length)
+        out = [self._by_name[name] for name in (s.name for s in self.fields) if name in payload]
+        used = {f.word for f in out} | ({self._by_name[tick].word} if tick else set())
+        unpack.read_words(used)
+        items = ", ".join(f"{f.name!r}: {unpack.to_physical(f, unpack.extract(f))}" for f in out)
+        tick_expr = unpack.extract(self._by_name[tick]) if tick else "None"
+        unpack.lines.append(f"    return {{{items}}}, {tick_expr}")
+        unpack_fn, _ = unpack.build("def unpack(data):", self.message.name)
+
+        peek_fn = None
+        if tick is not None:
+            peek = _Source(self.length)
+            f = self._by_name[tick]
+            peek.read_words({f.word})
+            peek.lines.append(f"    return {peek.extract(f)}")
+            peek_fn, _ = peek.build("def peek(data):", self.message.name)
+        return pack_fn, unpack_fn, peek_fn
+
+    def fits(self, name: str, minimum: float, maximum: float) -> bool:
+        """Whether every value of signal ``name`` in [minimum, maximum] has a raw value its field holds.
+
+        The raw value is monotonic in the physical one, so the two ends tell. Float fields take any value.
+        """
+        f = self._by_name[name]
+        if f.is_float:
+            return True
+        try:
+            ends = [f.conversion.numeric_scaled_to_raw(minimum), f.conversion.numeric_scaled_to_raw(maximum)]
+        except (ArithmeticError, TypeError, ValueError):
+            return False
+        low, high = f.raw_bounds
+        return all(type(r) is int and low <= r <= high for r in ends)
+
+    def _compile_encode(self) -> tuple[Callable[..., bytes], str]:
+        src = _Source(self.length)
+        words = {f.word for f in self.fields}
+        src.lines += [f"    {word} = 0" for word in sorted(words)]
+        for f in self.fields:
+            src.lines.append(f"    v = values[{f.name!r}]")
+            src.lines.append("    if not isinstance(v, _NUMBER): raise _Fallback")  # strings, NamedSignalValue...
+            src.insert(f, src.to_raw(f, "v"), checked=True)
+        src.finish_pack(words)
+        return src.build("def encode(values):", self.message.name)
+
+    def _compile_decode(self) -> tuple[Callable[..., dict[str, float]], str]:
+        src = _Source(self.length)
+        src.read_words({f.word for f in self.fields})
+        items = ", ".join(f"{f.name!r}: {src.to_physical(f, src.extract(f))}" for f in self.fields)
+        src.lines.append(f"    return {{{items}}}")
+        return src.build("def decode(data):", self.message.name)

@@ -2,18 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import random
+import struct
 import uuid
+from decimal import Decimal
+from importlib import resources
 from pathlib import Path
 
 import can
+import cantools
+import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
+from cantools.database.conversion import BaseConversion
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from dbc import e2e
-from dbc.codec import Codec, Decoded, RxCounts, load_file
+from dbc.codec import Codec, Decoded, Packer, RxCounts, load_file
 from dbc.errors import ConfigError, DbcError, DecodeError
 from dbc.messages import MESSAGES, TICK_MODULUS, BrakeMode
 
@@ -465,3 +474,341 @@ def test_lockstep_over_a_virtual_bus():
         assert ecu.is_valid(FRONT, t_ns) and ecu.is_valid("WheelSpeedRear", t_ns) and sim.is_valid("BrakeCommand", t_ns)
         assert sim_bus.recv(timeout=0.0) is None and ecu_bus.recv(timeout=0.0) is None
     assert ecu.counts() == RxCounts(accepted=80) and sim.counts() == RxCounts(accepted=40)
+
+
+# --- the compiled packer against cantools --------------------------------------------------------------------
+#
+# Packer compiles cantools' encode and decode of a message; these hold it to cantools itself, byte for byte
+# and value for value (type, sign of zero and NaN included), on absim.dbc, on the Motorola messages of
+# tests/data/car.dbc and on a DBC made for it with every kind of signal cantools packs.
+
+SYNTHETIC_DBC = """VERSION ""
+
+NS_ :
+\tVAL_
+\tSIG_VALTYPE_
+
+BS_:
+
+BU_: A B
+
+BO_ 100 Mixed: 8 A
+ SG_ IntelSigned : 0|12@1- (0.5,-10) [-1034|1013.5] "" B
+ SG_ Flag : 12|1@1+ (1,0) [0|1] "" B
+ SG_ Mode : 13|3@1+ (1,0) [0|7] "" B
+ SG_ MotoScaledInt : 17|10@0+ (2,1) [1|2047] "" B
+ SG_ IntelSmall : 18|6@1- (1,0) [-32|31] "" B
+ SG_ MotoSigned : 39|16@0- (0.01,0) [-327.68|327.67] "" B
+ SG_ MotoNegScale : 55|8@0+ (-0.5,100) [-27.5|100] "" B
+ SG_ IntelOffset : 56|8@1+ (1.5,0.25) [0.25|382.75] "" B
+
+BO_ 101 Odd: 3 A
+ SG_ MotoAcross : 3|12@0- (0.1,-0.5) [-205.3|204.2] "" B
+ SG_ IntelTop : 16|8@1+ (1,-100) [-100|155] "" B
+
+BO_ 200 Floats: 8 A
+ SG_ SingleIntel : 0|32@1- (1,0) [-1e+30|1e+30] "" B
+ SG_ SingleMoto : 39|32@0- (0.5,2) [-1e+30|1e+30] "" B
+
+BO_ 201 Double: 8 A
+ SG_ DoubleIntel : 0|64@1- (1,0) [-1e+300|1e+300] "" B
+
+BO_ 202 DoubleMoto: 8 A
+ SG_ DoubleMoto : 7|64@0- (0.25,0) [-1e+300|1e+300] "" B
+
+BO_ 300 WideUnsigned: 8 A
+ SG_ U64 : 0|64@1+ (1,0) [0|18446744073709551615] "" B
+
+BO_ 301 WideSigned: 8 A
+ SG_ S64 : 7|64@0- (1,0) [-9223372036854775808|9223372036854775807] "" B
+
+BO_ 400 Sparse: 6 A
+ SG_ Low : 3|5@1+ (0.25,0) [0|7.75] "" B
+ SG_ Mid : 30|9@0- (1,0) [-256|255] "" B
+ SG_ Overflowing : 40|4@1+ (1,0) [0|20] "" B
+
+BO_ 401 Zeros: 2 A
+ SG_ NegScale : 0|8@1+ (-0.25,0) [-63.75|0] "" B
+ SG_ NegZeroOffset : 8|8@1- (0.5,-0.0) [-64|63.5] "" B
+
+VAL_ 100 Mode 0 "OFF" 1 "ON" 7 "FAULT" ;
+SIG_VALTYPE_ 200 SingleIntel : 1;
+SIG_VALTYPE_ 200 SingleMoto : 1;
+SIG_VALTYPE_ 201 DoubleIntel : 2;
+SIG_VALTYPE_ 202 DoubleMoto : 2;
+"""
+
+ABSIM_DB = load_file()
+CAR_DB = cantools.database.load_file(Path(__file__).parent / "data" / "car.dbc", strict=True)
+SYNTHETIC_DB = cantools.database.load_string(SYNTHETIC_DBC, database_format="dbc", strict=True)
+ALL_MESSAGES = [
+    pytest.param(m, id=f"{db_name}-{m.name}")
+    for db_name, db_ in (("absim", ABSIM_DB), ("car", CAR_DB), ("synthetic", SYNTHETIC_DB))
+    for m in db_.messages
+]
+EXAMPLES = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def exact(values: dict) -> list[tuple]:
+    """A decoded dict as comparable items: key order, type, and a float's very bits (-0.0, NaN)."""
+    return [(k, type(v), struct.pack("<d", v) if isinstance(v, float) else v) for k, v in values.items()]
+
+
+def outcome(fn, *args, **kwargs) -> tuple:
+    """What a call returns, or the type and text of what it raises."""
+    try:
+        result = fn(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - the exception is the outcome
+        return ("raises", type(exc), str(exc))
+    return ("returns", exact(result) if isinstance(result, dict) else result)
+
+
+def in_range(sig) -> st.SearchStrategy:
+    """Physical values of a signal within its DBC range: floats and, where the range has some, ints."""
+    low, high = sig.minimum, sig.maximum
+    # float(): a bound a float cannot hold (2**64 - 1) becomes the float next to it
+    values = st.floats(float(low), float(high), allow_nan=False, allow_infinity=False)
+    if math.ceil(low) <= math.floor(high):
+        values |= st.integers(math.ceil(low), math.floor(high))
+    return values
+
+
+ANY_VALUE = (
+    st.floats()  # NaN, infinities and huge values: cantools raises, or packs an infinite float
+    | st.integers(-(2**70), 2**70)
+    | st.booleans()
+    | st.sampled_from(["ON", "bogus", None, Decimal("1.5"), np.float32(2.5), np.float64(-3.25), BrakeMode.FAULT])
+)
+
+
+@pytest.mark.parametrize("message", ALL_MESSAGES)
+@EXAMPLES
+@given(data=st.data())
+def test_packer_encodes_in_range_values_as_cantools(message, data):
+    packer = Packer(message)
+    values = {s.name: data.draw(in_range(s), label=s.name) for s in message.signals}
+    assert outcome(packer.encode, values) == outcome(message.encode, values, strict=False)
+
+
+@pytest.mark.parametrize("message", ALL_MESSAGES)
+@EXAMPLES
+@given(data=st.data())
+def test_packer_decodes_any_bytes_as_cantools(message, data):
+    packer = Packer(message)
+    payload = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    assert exact(packer.decode(payload)) == exact(message.decode(payload, decode_choices=False))
+    assert exact(packer.decode(bytearray(payload))) == exact(message.decode(payload, decode_choices=False))
+
+
+@pytest.mark.parametrize("message", ALL_MESSAGES)
+@EXAMPLES
+@given(data=st.data())
+def test_packer_encodes_any_value_as_cantools_or_raises_what_it_raises(message, data):
+    packer = Packer(message)
+    values = {s.name: data.draw(ANY_VALUE, label=s.name) for s in message.signals}
+    assert outcome(packer.encode, values) == outcome(message.encode, values, strict=False)
+
+
+def test_packer_hands_other_lengths_and_missing_signals_to_cantools():
+    message = ABSIM_DB.get_message_by_name(FRONT)
+    packer = Packer(message)
+    for payload in (bytes(7), bytes(9), b""):
+        assert outcome(packer.decode, payload) == outcome(message.decode, payload, decode_choices=False)
+    assert outcome(packer.encode, WHEELS) == outcome(message.encode, WHEELS, strict=False)
+
+
+def test_packer_motorola_layout_by_hand():
+    """car.dbc's WHEEL_SPEEDS: big-endian 16-bit speeds from byte 0 on, a 4-bit counter in the low nibble of
+    byte 6 (its MSB at bit 51)."""
+    message = CAR_DB.get_message_by_name("WHEEL_SPEEDS")
+    packer = Packer(message)
+    values = {"WHEEL_SPEED_FL": 1.0, "WHEEL_SPEED_FR": 2.56, "WHEEL_SPEED_RL": 655.35, "COUNTER": 9}
+    frame = bytes([0x00, 0x64, 0x01, 0x00, 0xFF, 0xFF, 0x09, 0x00])
+    assert packer.encode(values) == message.encode(values) == frame
+    assert packer.decode(frame) == {**values, "WHEEL_SPEED_FR": 256 * 0.01, "COUNTER": 9}
+
+
+def test_packer_refuses_what_it_cannot_pack_exactly():
+    half = cantools.database.can.Signal("Half", 0, 16, conversion=BaseConversion.factory(is_float=True))
+    with pytest.raises(DbcError, match="M.Half: a float signal of 16 bits"):
+        Packer(cantools.database.can.Message(1, "M", 8, [half]))
+    mux = cantools.database.can.Signal("Mux", 0, 8, is_multiplexer=True)
+    muxed = cantools.database.can.Signal("A", 8, 8, multiplexer_ids=[1], multiplexer_signal="Mux")
+    with pytest.raises(DbcError, match="M: the packer handles plain messages"):
+        Packer(cantools.database.can.Message(1, "M", 8, [mux, muxed]))
+
+
+# --- the codec's compiled path against the cantools one it replaced ------------------------------------------
+
+
+def cantools_frame(name: str, values: dict, tick: int | None, counter: int) -> bytes:
+    """A frame as the codec built it with cantools: its encode of every signal, then the E2E CRC."""
+    message, spec = ABSIM_DB.get_message_by_name(name), MESSAGES[name]
+    full = dict(values)
+    if spec.tick is not None:
+        full[spec.tick] = tick % TICK_MODULUS
+    if spec.e2e is not None:
+        full[spec.e2e.counter] = counter
+        full[spec.e2e.crc] = 0
+    data = bytearray(message.encode(full, strict=False))
+    if spec.e2e is not None:
+        data[0] = e2e.crc(data, spec.e2e.data_ids)
+    return bytes(data)
+
+
+def cantools_decoded(name: str, data: bytes) -> tuple[list[tuple], int | None]:
+    """The payload values and tick the codec returned with cantools' decode."""
+    spec = MESSAGES[name]
+    values = ABSIM_DB.get_message_by_name(name).decode(data, decode_choices=False)
+    tick = None if spec.tick is None else int(values[spec.tick])
+    for protocol in (spec.tick, *((spec.e2e.crc, spec.e2e.counter) if spec.e2e else ())):
+        values.pop(protocol, None)
+    return exact(values), tick
+
+
+def payload_signals(name: str) -> list:
+    spec = MESSAGES[name]
+    filled = {spec.tick} | ({spec.e2e.crc, spec.e2e.counter} if spec.e2e else set())
+    return [s for s in ABSIM_DB.get_message_by_name(name).signals if s.name not in filled]
+
+
+@st.composite
+def frames(draw) -> tuple[str, dict, int | None, bool]:
+    """One frame to encode: message, payload values (beyond the range only when saturating), tick, saturate."""
+    name = draw(st.sampled_from(list(MESSAGES)))
+    saturate = draw(st.booleans())
+    values = {}
+    for s in payload_signals(name):
+        value = in_range(s)
+        if saturate:  # finite values anywhere, clipped by the codec
+            value |= st.floats(allow_nan=False, allow_infinity=False) | st.integers(-(2**40), 2**40)
+        values[s.name] = draw(value)
+    tick = draw(st.integers(0, 2**20)) if MESSAGES[name].tick else None
+    return name, values, tick, saturate
+
+
+@EXAMPLES
+@given(sequence=st.lists(frames(), min_size=1, max_size=20))
+def test_codec_frames_are_the_cantools_frames_and_decode_as_cantools_decodes(sequence):
+    tx, rx = Codec(ABSIM_DB), Codec(ABSIM_DB)
+    sent = dict.fromkeys(MESSAGES, 0)
+    for i, (name, values, tick, saturate) in enumerate(sequence):
+        msg = tx.encode(name, values, tick=tick, saturate=saturate)
+        payload = payload_signals(name)
+        clipped = {s.name: min(max(values[s.name], s.minimum), s.maximum) for s in payload}
+        assert bytes(msg.data) == cantools_frame(name, clipped, tick, sent[name] % 16)
+        sent[name] += 1
+        assert rx.peek_tick(msg) == (None if tick is None else tick % TICK_MODULUS)
+        got = rx.decode(msg, i * MS)
+        assert got is not None and (got.name, got.t_ns) == (name, i * MS)
+        assert (exact(got.signals), got.tick) == cantools_decoded(name, bytes(msg.data))
+
+
+@pytest.mark.parametrize("name", list(MESSAGES))
+@EXAMPLES
+@given(data=st.data())
+def test_codec_decodes_any_authentic_payload_as_cantools(name, data):
+    """Random payloads with a valid CRC, each the first frame a fresh receiver sees (any counter goes)."""
+    payload = bytearray(data.draw(st.binary(min_size=8, max_size=8)))
+    spec = MESSAGES[name]
+    if spec.e2e is not None:
+        payload[0] = e2e.crc(payload, spec.e2e.data_ids)
+    msg = can.Message(arbitration_id=ABSIM_DB.get_message_by_name(name).frame_id, data=payload, is_extended_id=False)
+    rx = Codec(ABSIM_DB)
+    raw_tick = None if spec.tick is None else ABSIM_DB.get_message_by_name(name).decode(bytes(payload))[spec.tick]
+    assert rx.peek_tick(msg) == raw_tick
+    got = rx.decode(msg, 0)
+    assert got is not None and (exact(got.signals), got.tick) == cantools_decoded(name, bytes(payload))
+
+
+QUANTIZER = Codec(ABSIM_DB)  # quantize keeps no state: one codec for every example
+
+
+@pytest.mark.parametrize("name", list(MESSAGES))
+@EXAMPLES
+@given(data=st.data())
+def test_quantize_is_cantools_encode_then_decode(name, data):
+    message = ABSIM_DB.get_message_by_name(name)
+    chosen = data.draw(st.sets(st.sampled_from([s.name for s in message.signals]), min_size=1))
+    signals = {n: data.draw(in_range(message.get_signal_by_name(n)) | ANY_VALUE, label=n) for n in sorted(chosen)}
+
+    def reference():  # the codec's quantize as it was, on cantools
+        values = {sig.name: max(0, sig.minimum or 0) for sig in message.signals}
+        values.update(signals)
+        decoded = message.decode(message.encode(values, strict=False), decode_choices=False)
+        return {k: float(v) for k, v in decoded.items() if k in signals}
+
+    assert outcome(QUANTIZER.quantize, name, signals) == outcome(reference)
+
+
+@pytest.mark.parametrize("value", [Decimal("1.5"), np.float32(1.5), np.int64(1)], ids=repr)
+def test_values_that_are_neither_int_nor_float_go_through_cantools_as_before(value):
+    """cantools' encode takes only int and float as numbers; what it does with the rest, the codec does."""
+    signals = {**WHEELS, "WheelSpeedFR": value}
+    expected = outcome(cantools_frame, FRONT, signals, 0, 0)
+    got = outcome(lambda: bytes(Codec(ABSIM_DB).encode(FRONT, signals, tick=0).data))
+    assert got == expected
+
+
+def test_frames_never_go_through_cantools_for_ints_floats_numpy_floats_and_enums(monkeypatch):
+    signals = {"BrakeMode": BrakeMode.ABS_ACTIVE, "BrakePressureCmd": np.float64(1234.565)}
+    expected = [cantools_frame("BrakeCommand", signals, k, k % 16) for k in range(3)]
+    expected_values = cantools_decoded("BrakeCommand", expected[0])
+    tx, rx = Codec(ABSIM_DB), Codec(ABSIM_DB)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("cantools was called per frame")
+
+    monkeypatch.setattr(cantools.database.can.Message, "encode", refuse)
+    monkeypatch.setattr(cantools.database.can.Message, "decode", refuse)
+    frames_ = [tx.encode("BrakeCommand", signals, tick=k, saturate=k == 2) for k in range(3)]
+    assert [bytes(f.data) for f in frames_] == expected
+    assert [rx.peek_tick(f) for f in frames_] == [0, 1, 2]
+    got = rx.decode(frames_[0], 0)
+    assert got is not None and (exact(got.signals), got.tick) == expected_values
+    tx.encode("EcuDiagnostic", {"FaultFlags": 1, "RejectedCrc": 5000, "RejectedCounter": True, "RejectedLength": 0,
+                                "RejectedUnknownId": 3, "Timeouts": 2.6}, saturate=True)
+
+
+def test_a_range_wider_than_its_field_raises_what_cantools_raises(tmp_path):
+    """A DBC range that does not fit its bits: the compiled path checks the raw value and hands over to cantools."""
+    text = (resources.files("dbc") / "absim.dbc").read_text()
+    db = cantools.database.load_string(
+        text.replace("SG_ Timeouts : 56|8@1+ (1,0) [0|255]", "SG_ Timeouts : 56|8@1+ (1,0) [0|300]"), strict=True
+    )
+    counts = {"FaultFlags": 0, "RejectedCrc": 1, "RejectedCounter": 2, "RejectedLength": 3, "RejectedUnknownId": 4}
+    tx = Codec(db)
+    assert tx.decode(tx.encode("EcuDiagnostic", {**counts, "Timeouts": 255}), 0) is not None
+    with pytest.raises(OverflowError, match="Unsigned integer value 300 out of range"):
+        tx.encode("EcuDiagnostic", {**counts, "Timeouts": 300})
+    with pytest.raises(OverflowError, match="Unsigned integer value 300 out of range"):
+        db.get_message_by_name("EcuDiagnostic").encode({**counts, "Timeouts": 300, "FaultFlags": 0}, strict=False)
+
+
+# --- what the compiled path builds -----------------------------------------------------------------------------
+
+
+def test_encoded_message_is_the_one_the_keyword_constructor_builds():
+    msg = Codec.from_file().encode(FRONT, WHEELS, tick=1)
+    reference = can.Message(arbitration_id=0x100, data=bytes(msg.data), is_extended_id=False, dlc=8)
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    assert {s: getattr(msg, s) for s in slots} == {s: getattr(reference, s) for s in slots}
+    assert type(msg.data) is bytearray and msg.timestamp == 0.0 and msg.channel is None and msg.is_rx
+
+
+def test_decoded_frames_are_plain_frozen_decoded():
+    rx = Codec.from_file()
+    got = rx.decode(front_frames(1)[0], 5)
+    assert type(got) is Decoded and got == Decoded(FRONT, got.signals, 0, 5)
+    assert got.signals == pytest.approx(WHEELS, abs=0.0025)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.tick = 1  # type: ignore[misc]
+
+
+def test_totals_are_the_codec_wide_counts_as_a_tuple():
+    rx = Codec.from_file()
+    f = front_frames(3)
+    feed(rx, [f[0], f[2], corrupted(f[1], 3)])
+    rx.decode(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), 3 * MS)
+    rx.check_timeouts(100 * MS)
+    assert rx.totals() == dataclasses.astuple(rx.counts()) == (1, 1, 1, 0, 1, 1)
