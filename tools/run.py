@@ -232,22 +232,20 @@ def free_port() -> int:
 
 
 def start_bus_server(out: Path) -> tuple[Child, list[str], str]:
-    """The default bus: python-can-remote on 127.0.0.1 with a virtual bus behind it."""
-    port = free_port()
-    child = _spawn("bus_server", [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "absim",
-                                  "-H", "127.0.0.1", "-p", str(port)], out)
+    """The default bus: absim's bus server (``tools.bus_server``) on 127.0.0.1, on a free port it picks itself
+    and writes to ``out/.bus_server.port`` once it listens (so no other process can take the port first)."""
+    port_file = out / ".bus_server.port"
+    port_file.unlink(missing_ok=True)
+    child = _spawn("bus_server", [sys.executable, "-m", "tools.bus_server", "--port", "0",
+                                  "--port-file", str(port_file)], out)
     deadline = time.monotonic() + READY_TIMEOUT_S
-    while True:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                break
-        except OSError:
-            if child.proc.poll() is not None or time.monotonic() > deadline:
-                child.stop()
-                raise NodeError(f"the bus server did not start on 127.0.0.1:{port}: {child.tail()}") from None
-            time.sleep(0.05)
-    url = f"ws://127.0.0.1:{port}/"
-    return child, ["-i", "remote", "-c", url], f"remote {url} (python-can-remote, virtual bus)"
+    while not port_file.exists():  # written atomically: once it exists it holds the whole port
+        if child.proc.poll() is not None or time.monotonic() > deadline:
+            child.stop()
+            raise NodeError(f"the bus server did not start: {child.tail()}")
+        time.sleep(0.02)
+    url = f"ws://127.0.0.1:{int(port_file.read_text())}/"
+    return child, ["-i", "remote", "-c", url], f"remote {url} (absim bus server)"
 
 
 def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> str:
