@@ -4,8 +4,8 @@
 
 For each server, in one run and on the same machine: the server is started on 127.0.0.1, an echo client B
 is started as a process of its own, and client A (this process) does N exchanges: A sends a frame, B answers
-one frame with the same payload, A waits for that answer. Both servers run at once and take turns, in 10
-blocks of N/10 exchanges each, so that a shared machine's load weighs on both alike. Both clients are
+one frame with the same payload, A waits for that answer. Both servers run at once and take turns, in 50
+blocks of N/50 exchanges each, so that a shared machine's load weighs on both alike. Both clients are
 python-can's unmodified ``remote`` interface (``can.Bus(interface="remote", ...)``), as absim's nodes are, so
 the figures include the clients' own costs (python-can-remote's client masks every byte in Python); that is
 what a lockstep run pays per exchange. Printed per server: p50 and p99 of the round trip in µs and exchanges per second
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 PING_ID, PONG_ID, STOP_ID = 0x100, 0x110, 0x7FF
 START_TIMEOUT_S = 30.0
-BLOCKS = 10  # the N exchanges per server are run in this many blocks, the servers taking turns
+BLOCKS = 50  # the N exchanges per server are run in this many blocks, the servers taking turns
 
 
 def free_port() -> int:
