@@ -1,5 +1,11 @@
+"""``python -m ecu``: the ECU's process (as ``absim ecu``)."""
+
 import sys
 
-from ecu.node import main
+from dbc.lean import node_process
+
+node_process()  # before ecu.node brings python-can in: no asammdf in a node
+
+from ecu.node import main  # noqa: E402
 
 sys.exit(main())

@@ -12,11 +12,16 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import can
-
-from dbc.bus import add_bus_arguments, open_bus
+from dbc.lean import node_process
 from dbc.runtime import STOP, die_with_parent, install_stop_handlers, node_main, signal_ready, write_json
+
+if TYPE_CHECKING:
+    import can
+
+# python-can (and dbc.bus, which imports it) only inside the functions: ``python -m tools.canlog`` first
+# decides whether asammdf may load (only for a .mf4 log, see the end), and that must precede ``import can``.
 
 FLUSH_EVERY_S = 0.05
 
@@ -25,8 +30,11 @@ class FlushingLogger:
     """``can.Logger`` that pushes buffered frames to the file on ``flush()``."""
 
     def __init__(self, path: Path) -> None:
+        import can
+
         self.path = path
         self.writer = can.Logger(str(path))
+        self._blf = isinstance(self.writer, can.BLFWriter)
         self.frames = 0
 
     def __call__(self, msg: can.Message) -> None:
@@ -36,7 +44,7 @@ class FlushingLogger:
     def flush(self) -> None:
         # BLF packs frames into compressed containers: write the open one out (python-can does this itself
         # only when a container fills up or on stop)
-        if isinstance(self.writer, can.BLFWriter):
+        if self._blf:
             self.writer._flush()
         self.writer.file.flush()
 
@@ -67,12 +75,16 @@ def drain_into(bus: can.BusABC, logger: FlushingLogger, within_s: float = 1.0) -
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
+    from dbc.bus import add_bus_arguments
+
     ap.add_argument("--log", type=Path, required=True, help="CAN log to write; the suffix picks the format")
     ap.add_argument("--ready-dir", type=Path, default=None, help="folder for the ready signal (absim run)")
     add_bus_arguments(ap)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dbc.bus import open_bus
+
     install_stop_handlers()
     die_with_parent()
     logger = FlushingLogger(args.log)
@@ -92,4 +104,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    node_process()  # the logger's own process, before python-can is imported: asammdf only for a .mf4 log
     sys.exit(main())

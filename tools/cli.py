@@ -1,37 +1,86 @@
-"""The ``absim`` command: one module per subcommand, each with ``add_subparser``."""
+"""The ``absim`` command: one module per subcommand, each with ``add_subparser``, imported only when it runs.
+
+``absim --help`` lists the subcommands from ``COMMANDS`` and imports none of their modules; ``absim CMD ...``
+(``--help`` included) imports CMD's module alone. This module imports nothing heavy (no numpy, no python-can),
+so that a mistyped command costs no more than the interpreter's own start.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import traceback
+from collections.abc import Sequence
 
 from dbc.errors import AbsimError
-from tools import nodes, paper, replay_cli, run, slip_table, view
 
-SUBCOMMANDS = (run, nodes, replay_cli, view, paper, slip_table)
+#: (name, module, one-line help). A module may register several names (``tools.nodes``: ``sim`` and ``ecu``);
+#: the help must be the one its ``add_subparser`` gives (tests/test_startup.py checks both).
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "tools.run", "a braking run end to end: bus, logger, simulator and ECU as separate processes"),
+    ("sim", "tools.nodes", "the vehicle simulator node"),
+    ("ecu", "tools.nodes", "the ECU node"),
+    ("replay", "tools.replay_cli", "replay a recorded CAN log through the observer (or onto a bus with --to-bus)"),
+    ("view", "tools.view", "open a run's Rerun recording in the viewer"),
+    ("paper", "tools.paper", "reproduce the paper's figures 1-8, gains and Proposition 1 (one process, no bus)"),
+    ("slip-table", "tools.slip_table", "generate the ECU's optimal-slip table from the tyre model"),
+)
+#: Subcommands that are node processes: they keep asammdf out (dbc.lean) before their module loads python-can.
+NODES = frozenset({"sim", "ecu"})
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_in(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option (absim's own options, ``--debug``
+    and ``--help``, take no value), or None."""
+    words = iter(argv)
+    for word in words:
+        if word == "--":  # what follows is positional, whatever it looks like
+            return next(words, None)
+        if not word.startswith("-"):
+            return word
+    return None
+
+
+def module_of(command: str | None) -> str | None:
+    """The module that registers ``command``, or None if no subcommand has that name."""
+    return next((module for name, module, _ in COMMANDS if name == command), None)
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """absim's parser. ``command``'s module is imported and adds its subcommands; every other subcommand is
+    an empty parser with its line of help, enough for ``absim --help`` and for argparse's "invalid choice"
+    (never parsed: ``main`` builds the parser for the command it is given)."""
     ap = argparse.ArgumentParser(prog="absim", description="absim: an ECU emulator for anti-lock braking research.")
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in SUBCOMMANDS:
-        module.add_subparser(sub)
+    wanted = module_of(command)
+    for name, module, help_ in COMMANDS:
+        if module != wanted:
+            sub.add_parser(name, help=help_)
+        elif name not in sub.choices:  # the module's first row: it adds all of its names, in the table's order
+            importlib.import_module(module).add_subparser(sub)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = command_in(argv)
+    args: argparse.Namespace | None = None
     try:
+        if command in NODES:
+            from dbc.lean import node_process
+
+            node_process(argv)
+        args = build_parser(command).parse_args(argv)
         return int(args.handler(args) or 0)
     except (AbsimError, OSError) as e:
-        if args.debug:
+        if args is None or args.debug:  # before the arguments were parsed: importing the module failed, a bug
             traceback.print_exc()
-        print(f"absim {args.command}: error: {e}", file=sys.stderr)
+        print(f"absim {command}: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"absim {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt:  # while the command ran, or while its module was still importing
+        print(f"absim {command}: interrupted", file=sys.stderr)
         return 130
 
 

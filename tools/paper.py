@@ -12,7 +12,7 @@ import numpy as np
 from ecu.calibration import Calibration, ModelCalibration
 from ecu.model import observer_gain
 from ecu.slip_table import SlipTable
-from tools import figures, metrics, proposition1, slip_study
+from tools import metrics
 from tools.closed_loop import LoopConfig, LoopResult, paper_controller, run_loop
 from tools.slip_table import first_peak_slip
 from vehicle_sim.road import ThetaProfile
@@ -46,6 +46,10 @@ def loop_metrics(res: LoopResult, with_observer: bool) -> dict:
 
 def reproduce(out: Path, theta: ThetaProfile) -> dict:
     """Run everything and write the figures and paper.json into out."""
+    # matplotlib (figures) and scipy.integrate (slip_study) here, not at the top: `absim paper --help` and a
+    # bad --theta answer at once
+    from tools import figures, proposition1, slip_study
+
     out.mkdir(parents=True, exist_ok=True)
     mc = ModelCalibration()
     table = SlipTable.load()

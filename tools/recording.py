@@ -7,18 +7,21 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-import rerun as rr
-
-from dbc.runtime import read_trace
-from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
-from tools.blueprint import default_blueprint
+# rerun (and what imports it: dbc.telemetry, tools.blueprint) only in write_run_meta, the one function that
+# writes with it: importing this module costs nothing
 
 NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
 
 
 def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]], tick_s: float) -> None:
     """The run's part of the recording: blueprint, estimation errors aligned by tick, and events."""
+    import numpy as np
+    import rerun as rr
+
+    from dbc.runtime import read_trace
+    from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
+    from tools.blueprint import default_blueprint
+
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)))
     rec.send_blueprint(default_blueprint())

@@ -30,7 +30,6 @@ from ecu.firmware import Firmware
 from tools import player
 from tools.logfile import EXTENDED, KINDS, LogFile, Problem, Problems, can_id_of
 from tools.replay import TIME_BASES, Replay, ReplayOptions, check_time_base
-from tools.replay_output import RecordingSink, TableSink
 from tools.signalmap import SignalMap, absim_map, load_signal_map
 
 
@@ -128,6 +127,9 @@ def _signal_map(args: argparse.Namespace, db, absim: bool) -> SignalMap:
 def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
                table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
     """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too)."""
+    # pyarrow and rerun only here: `absim replay --help` and `--to-bus` need neither
+    from tools.replay_output import RecordingSink, TableSink
+
     start = time.perf_counter()
     rp = Replay(fw, smap, log, log.problems, opts, db, absim)
     rec = RecordingSink(out / "replay.rrd") if rerun else None

@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from ecu.slip_table import SlipTable
 from vehicle_sim.params import TyreParams
@@ -30,6 +29,8 @@ def first_peak_slip(v: float, theta: float, p: TyreParams = TyreParams()) -> flo
     if peaks.size == 0:
         raise ValueError(f"the pseudo-static curve has no interior maximum at v = {v} m/s, theta = {theta}")
     i = int(peaks[0])
+    from scipy.optimize import minimize_scalar  # here, not at the top: importing this module needs no scipy
+
     res = minimize_scalar(
         lambda s: -float(pseudo_static_mu(s, v, theta, p)),
         bounds=(_S_SCAN[i - 1], _S_SCAN[i + 1]),
