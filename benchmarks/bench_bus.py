@@ -1,30 +1,41 @@
-"""How fast ``absim run`` goes on each bus, and how late real-time ticks start. Not a test.
+"""absim's speed, every figure of the compiled-tick issue side by side in one run. Not a test.
 
-    .venv/bin/python benchmarks/bench_bus.py [--scenario FILE] [--repeat N] [--keep DIR]
+    .venv/bin/python benchmarks/bench_bus.py [--repeat N] [--realtime-s S] [--tests] [--keep DIR] [--write FILE]
 
-It measures these in one run, one after another:
+Rows, each measured now, on this checkout, with its "before" measured again in the same run where the old
+path still exists (the interpreted tick, python-can-remote's own server):
 
-- lockstep simulated seconds per wall second on (a) the default bus (python-can-remote on 127.0.0.1),
-  (b) ``--in-process``, (c) udp_multicast inside a private network namespace, and (d) SocketCAN vcan0.
-  (c) and (d) print "skipped: <why>" when the machine cannot run them. The wall time is taken around the
-  whole ``absim run`` subprocess and nothing is subtracted from it. Each bus also gets a run of 2 ticks,
-  whose wall time is printed as the start-up overhead (imports, node start-up, teardown, summary, plot).
-- the real-time tick lateness at a 1 ms tick on the default bus: p50/p99/max and the deadline misses
-  from summary.json (the ECU's ticker), for a real-time run of the whole scenario.
+- lockstep: simulated seconds per wall second of ``absim run`` on the default bus (absim's bus server), on
+  python-can-remote 0.3's server with the interpreted tick (the path before), ``--in-process``,
+  udp_multicast inside a private network namespace and SocketCAN vcan0 (each "skipped: why" where the
+  machine cannot). ``realtime_factor`` from summary.json is the simulated part alone; the whole command's
+  wall time is printed beside it.
+- real time at a 1 ms tick on the default bus for ``--realtime-s`` simulated seconds: the ECU's and the
+  simulator's tick lateness (p50/p99/max of ordinary ticks), deadline misses besides host stalls, the stalls
+  (a tick later than 20 ms and its catch-up), and the command round trip (wheel-speed frame sent to the
+  BrakeCommand that echoes it arriving at the simulator).
+- the closed loop with no bus (``tools.closed_loop``), observer mode, compiled against interpreted.
+- ``absim --help`` against ``python -c "import numpy"``; ``absim run`` of the default scenario, warm cache.
+- the recording's cost on the ECU's tick (``benchmarks/bench_telemetry.py``, run as it is).
+- with ``--tests``, the README's test command's wall time.
 
 udp_multicast uses the IPv4 group 239.74.163.2 with a TTL of 1, inside ``unshare -n``, where only ``lo``
-exists. The preamble brings ``lo`` up, marks it multicast and routes 224.0.0.0/4 to it, so no datagram can
-reach a real interface. vcan0 is made in a private namespace too, or the machine's own vcan0 is used if
-it has one.
+exists: the preamble brings ``lo`` up, marks it multicast and routes 224.0.0.0/4 to it, so no datagram can
+reach a real interface. vcan0 is made in a private namespace too, or the machine's own vcan0 is used.
+``--write FILE`` also writes the table as Markdown (docs/figures/speed.md is this benchmark's), with the
+date, the machine and the command.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import platform
 import re
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -36,12 +47,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "tests" / "data" / "bus_bench.toml"
 ABSIM = Path(sys.executable).with_name("absim")
-TIMEOUT_S = 600
-TINY_T_MAX = 0.002  # a 2-tick run: what the run costs besides simulating
+TIMEOUT_S = 900
 
 MCAST_GROUP = "239.74.163.2"
 MCAST_NETNS = "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo"
 VCAN_NETNS = "ip link set lo up; ip link add dev vcan0 type vcan; ip link set vcan0 up"
+ENV = {**os.environ, "RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"}
 
 
 def in_netns(preamble: str, argv: list[str]) -> list[str]:
@@ -64,25 +75,28 @@ def netns_problem(preamble: str) -> str | None:
 
 
 class Bus:
-    """One way to run ``absim run``: extra argv and an optional network-namespace preamble."""
+    """One way to run ``absim run``: extra argv, an optional network-namespace preamble, an optional server."""
 
-    def __init__(self, name: str, args: list[str], netns: str | None = None, skip: str | None = None) -> None:
-        self.name, self.args, self.netns, self.skip = name, args, netns, skip
+    def __init__(self, name: str, args: list[str], netns: str | None = None, skip: str | None = None,
+                 remote_server: bool = False) -> None:
+        self.name, self.args, self.netns, self.skip, self.remote_server = name, args, netns, skip, remote_server
 
-    def argv(self, scenario: Path, out: Path, mode: str = "lockstep") -> list[str]:
-        argv = [str(ABSIM), "run", str(scenario), "--out", str(out), "--mode", mode, *self.args]
+    def argv(self, scenario: Path, out: Path, mode: str = "lockstep", extra: list[str] | None = None) -> list[str]:
+        argv = [str(ABSIM), "run", str(scenario), "--out", str(out), "--mode", mode, *self.args, *(extra or [])]
         return in_netns(self.netns, argv) if self.netns else argv
 
 
 def buses() -> list[Bus]:
-    out = [Bus("default (remote)", []), Bus("in-process", ["--in-process"])]
+    out = [Bus("default (absim bus server)", []),
+           Bus("before: python-can-remote 0.3 server, interpreted tick", ["--interpreted"], remote_server=True),
+           Bus("--in-process", ["--in-process"])]
     mcast = ["-i", "udp_multicast", "-c", MCAST_GROUP, "--bus-kwargs", "hop_limit=1"]
     if find_spec("msgpack") is None:
-        out.append(Bus("udp_multicast", mcast, skip="python-can's udp_multicast needs msgpack "
-                                                    "(pip install 'python-can[multicast]')"))
+        out.append(Bus("udp_multicast", mcast, skip="python-can's udp_multicast needs msgpack"))
     else:
         why = netns_problem(MCAST_NETNS)
-        out.append(Bus("udp_multicast", mcast, MCAST_NETNS, skip=why and f"no private network namespace: {why}"))
+        out.append(Bus("udp_multicast (private netns)", mcast, MCAST_NETNS,
+                       skip=why and f"no private network namespace: {why}"))
     vcan = ["-i", "socketcan", "-c", "vcan0"]
     why = netns_problem(VCAN_NETNS)
     if why is None:
@@ -94,112 +108,182 @@ def buses() -> list[Bus]:
     return out
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def run(argv: list[str], out: Path) -> tuple[float, dict]:
     """Run ``argv``, return (wall seconds, summary.json); raise with the run's output if it fails."""
-    env = {**os.environ, "RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"}
     t0 = time.perf_counter()
-    res = subprocess.run(argv, capture_output=True, text=True, timeout=TIMEOUT_S, env=env, stdin=subprocess.DEVNULL)
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=TIMEOUT_S, env=ENV, stdin=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         raise RuntimeError(f"exit {res.returncode}: {(res.stderr or res.stdout).strip()[-500:]}")
     return wall, json.loads((out / "summary.json").read_text())
 
 
-def best_of(n: int, bus: Bus, scenario: Path, out: Path, mode: str = "lockstep") -> tuple[float, dict]:
-    """The fastest of ``n`` runs (the least disturbed by whatever else the machine is doing)."""
-    runs = [run(bus.argv(scenario, out, mode), out) for _ in range(n)]
-    return min(runs, key=lambda r: r[0])
+def run_on(bus: Bus, scenario: Path, out: Path, mode: str = "lockstep") -> tuple[float, dict]:
+    """One ``absim run`` on ``bus``; a python-can-remote server of its own where the bus needs one."""
+    if not bus.remote_server:
+        return run(bus.argv(scenario, out, mode), out)
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1",
+                               "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("python-can-remote's server did not start") from None
+                time.sleep(0.05)
+        return run(bus.argv(scenario, out, mode, ["-i", "remote", "-c", f"ws://127.0.0.1:{port}/"]), out)
+    finally:
+        server.terminate()
+        server.wait(10)
 
 
-def tiny_scenario(scenario: Path, folder: Path) -> Path:
-    text, n = re.subn(r"(?m)^(\s*t_max\s*=\s*)[0-9.eE+-]+", rf"\g<1>{TINY_T_MAX}", scenario.read_text())
-    if n != 1:
-        raise SystemExit(f"{scenario}: expected one t_max line in [end]")
-    path = folder / "tiny.toml"
-    path.write_text(text)
+def best_of(n: int, fn):
+    """The fastest of ``n`` calls of fn() -> (wall, ...): the least disturbed by the rest of the machine."""
+    return min((fn() for _ in range(n)), key=lambda r: r[0])
+
+
+def timed(argv: list[str], n: int) -> float:
+    """The fastest wall time of ``n`` runs of a command [s]."""
+    best = float("inf")
+    for _ in range(n):
+        t0 = time.perf_counter()
+        subprocess.run(argv, capture_output=True, env=ENV, timeout=120, check=True)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def realtime_scenario(seconds: float, folder: Path) -> Path:
+    """The default stop run for ``seconds`` of simulated time: the car stops and stands until then."""
+    path = folder / "realtime.toml"
+    path.write_text(f'name = "realtime bench"\ntick = 0.001\n[end]\nt_max = {seconds}\nv_stop = 0.0\n')
     return path
 
 
-def nproc() -> str:
-    try:
-        return subprocess.run(["nproc"], capture_output=True, text=True, timeout=10).stdout.strip()
-    except OSError:
-        return str(len(os.sched_getaffinity(0)))
+def closed_loop_rows() -> list[tuple[str, str]]:
+    from ecu.calibration import Calibration
+    from tools.closed_loop import LoopConfig, paper_controller, run_loop
+    from vehicle_sim.scenario import DEFAULT_THETA
+    from vehicle_sim.road import ThetaProfile
+
+    base = dict(mode="observer", t_end=5.0, theta=ThetaProfile.parse(DEFAULT_THETA),
+                calibration=Calibration(controller=paper_controller("observer")))
+    run_loop(LoopConfig(**{**base, "t_end": 0.01}))  # compiled (or loaded) outside the timing
+    rows = []
+    rates = {}
+    for compiled, n in ((True, 5), (False, 1)):
+        best = float("inf")
+        for _ in range(n):
+            t0 = time.perf_counter()
+            r = run_loop(LoopConfig(**base, compiled=compiled))
+            best = min(best, time.perf_counter() - t0)
+        rates[compiled] = r.t[-1] / best
+        rows.append((f"closed loop, no bus, observer mode, 1 ms tick, {'compiled' if compiled else 'interpreted'}",
+                     f"{r.t[-1]:.3f} s simulated in {best * 1e3:.1f} ms: **{rates[compiled]:.0f}x real time**"))
+    rows.append(("closed loop: compiled / interpreted", f"{rates[True] / rates[False]:.0f}x"))
+    return rows
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", type=Path, default=SCENARIO, help=f"lockstep scenario (default: {SCENARIO.relative_to(ROOT)})")
-    ap.add_argument("--repeat", type=int, default=1, metavar="N", help="runs per measurement, the fastest counts (default: 1)")
-    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders here (default: a temp dir)")
+    ap.add_argument("--scenario", type=Path, default=SCENARIO, help="lockstep scenario (default: tests/data/bus_bench.toml)")
+    ap.add_argument("--repeat", type=int, default=2, metavar="N", help="runs per lockstep figure, the fastest counts")
+    ap.add_argument("--realtime-s", type=float, default=10.0, metavar="S", help="simulated seconds in real time")
+    ap.add_argument("--tests", action="store_true", help="also time the README's test command")
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders here")
+    ap.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the table as Markdown")
     args = ap.parse_args()
 
-    print(f"python-can {metadata.version('python-can')}, python-can-remote {metadata.version('python-can-remote')}, "
-          f"python {sys.version.split()[0]}, nproc {nproc()}")
-    print(f"scenario {args.scenario}; lockstep wall time around each `absim run`, best of {args.repeat}; "
-          f"start-up = a {TINY_T_MAX * 1e3:.0f} ms run")
+    head = (f"python-can {metadata.version('python-can')}, numba {metadata.version('numba')}, python "
+            f"{sys.version.split()[0]}, {platform.machine()}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}")
+    print(head)
     tmp = tempfile.TemporaryDirectory(prefix="bench_bus-")
     root = args.keep or Path(tmp.name)
     root.mkdir(parents=True, exist_ok=True)
-    tiny = tiny_scenario(args.scenario, Path(tmp.name))
+    rows: list[tuple[str, str]] = []
 
-    rows: list[tuple[Bus, dict | None]] = []
+    def row(name: str, value: str) -> None:
+        rows.append((name, value))
+        print(f"{name}: {value}", flush=True)
+
+    # compile (or load) the kernels once, outside every timing
+    run([str(ABSIM), "run", str(args.scenario), "--out", str(root / "warm"), "--in-process"], root / "warm")
+
     for i, bus in enumerate(buses()):
         if bus.skip:
-            rows.append((bus, None))
+            row(f"lockstep, {bus.name}", f"skipped: {bus.skip}")
             continue
-        out = root / f"{i}-{re.sub(r'[^a-z0-9]+', '_', bus.name)}"
+        out = root / f"{i}-{re.sub(r'[^a-z0-9]+', '_', bus.name.lower())}"
         try:
-            wall, summ = best_of(args.repeat, bus, args.scenario, out)
-            tiny_wall, _ = best_of(args.repeat, bus, tiny, out.with_name(out.name + "-tiny"))
+            wall, s = best_of(args.repeat, lambda: run_on(bus, args.scenario, out))
         except (RuntimeError, subprocess.TimeoutExpired) as e:
-            bus.skip = f"failed: {e}"
-            rows.append((bus, None))
+            row(f"lockstep, {bus.name}", f"failed: {e}")
             continue
-        rows.append((bus, {"wall": wall, "sim": summ["stop_time_s"], "ticks": summ["ticks"], "startup": tiny_wall,
-                           "frames": summ["frames_logged"], "rejected": summ["frames_rejected"]}))
+        row(f"lockstep, {bus.name}", f"**{s['realtime_factor']:.2f}** simulated s per wall s ({s['stop_time_s']:.1f} s "
+            f"in {s['wall_s']:.2f} s); whole command {wall:.1f} s, start-up {s['startup_s']:.1f} s; "
+            f"{s['frames_logged']} frames, {s['frames_rejected']} rejected")
 
-    ref = next((r for b, r in rows if b.name == "in-process" and r), None)
-    ref_rate = ref["sim"] / ref["wall"] if ref else None
-    print()
-    print(f"{'bus':<17} {'sim s':>6} {'wall s':>7} {'sim/wall':>9} {'vs in-proc':>10} {'start-up s':>10} "
-          f"{'frames':>7} {'rejected':>8}")
-    for bus, r in rows:
-        if r is None:
-            print(f"{bus.name:<17} skipped: {bus.skip}")
-            continue
-        rate = r["sim"] / r["wall"]
-        rel = f"{rate / ref_rate:.2f}x" if ref_rate else "-"
-        print(f"{bus.name:<17} {r['sim']:6.3f} {r['wall']:7.2f} {rate:9.3f} {rel:>10} {r['startup']:10.2f} "
-              f"{r['frames']:7d} {r['rejected']:8d}")
-
-    print()
-    rt_bus = rows[0][0]
-    rt_out = root / "realtime-default"
+    rt_out = root / "realtime"
     try:
-        wall, summ = run(rt_bus.argv(args.scenario, rt_out, "realtime"), rt_out)
-    except (RuntimeError, subprocess.TimeoutExpired) as e:
-        print(f"realtime, 1 ms tick, default bus: failed: {e}")
-        return 1
-    lat = summ.get("tick_lateness_ms") or {}
-    sim_lat = json.loads((rt_out / "sim.json").read_text()).get("lateness") or {}
-    print(f"realtime, {1e3 * float(_tick(args.scenario)):g} ms tick, default bus: {summ['stop_time_s']:.3f} s simulated "
-          f"in {wall:.2f} s wall, {summ['ticks']} sim ticks, {summ['ecu_ticks']} ECU ticks")
-    print(f"  ECU tick lateness (summary.json): p50 {lat.get('p50_ms', float('nan')):.3f} ms, "
-          f"p99 {lat.get('p99_ms', float('nan')):.3f} ms, max {lat.get('max_ms', float('nan')):.3f} ms; "
-          f"deadline misses {summ['deadline_misses']}")
-    if sim_lat:
-        print(f"  simulator tick lateness (sim.json): p50 {sim_lat['p50_ms']:.3f} ms, p99 {sim_lat['p99_ms']:.3f} ms, "
-              f"max {sim_lat['max_ms']:.3f} ms; deadline misses {sim_lat['deadline_misses']}")
-    print(f"  frames logged {summ['frames_logged']}, rejected {summ['frames_rejected']}")
+        wall, s = run(buses()[0].argv(realtime_scenario(args.realtime_s, root), rt_out, "realtime"), rt_out)
+        ecu_l = json.loads((rt_out / "ecu.json").read_text())["lateness"]
+        sim_j = json.loads((rt_out / "sim.json").read_text())
+        for who, lat in (("ECU", ecu_l), ("simulator", sim_j["lateness"])):
+            ordinary = lat["ticks"] - lat["stall_ticks"]
+            row(f"real time, 1 ms tick, default bus, {s['stop_time_s']:.1f} s: {who} tick lateness, ordinary ticks",
+                f"p50 {lat['p50_ms']:.3f} ms, **p99 {lat['p99_ms']:.3f} ms**, max {lat['max_ms']:.3f} ms; deadline "
+                f"misses {lat['deadline_misses']} of {ordinary} ({100 * lat['deadline_misses'] / max(ordinary, 1):.2f} %); "
+                f"host stalls {lat['stalls']} ({lat['stall_ticks']} ticks, longest {lat['stall_max_ms']:.0f} ms)")
+        rt = sim_j["round_trip_ms"]
+        row("real time: command round trip (wheel speed sent -> its BrakeCommand at the simulator)",
+            f"p50 {rt['p50_ms']:.3f} ms, **p99 {rt['p99_ms']:.3f} ms**, max {rt['max_ms']:.1f} ms over {rt['count']} "
+            f"answers; {sim_j['answers_missed']} ticks without their answer; driver fallback {s['driver_fallback']}")
+    except (RuntimeError, subprocess.TimeoutExpired, KeyError) as e:
+        row("real time, 1 ms tick, default bus", f"failed: {e}")
+
+    for name, value in closed_loop_rows():
+        row(name, value)
+
+    n = max(3, args.repeat)
+    t_np = timed([sys.executable, "-c", "import numpy"], n)
+    t_help = timed([str(ABSIM), "--help"], n)
+    row('`absim --help` against `python -c "import numpy"`', f"{t_help:.3f} s against {t_np:.3f} s: **{t_help / t_np:.2f}x**")
+    default_out = root / "default"
+    wall, s = best_of(args.repeat, lambda: run([str(ABSIM), "run", "--out", str(default_out)], default_out))
+    row("`absim run` of the default scenario, warm cache, wall", f"**{wall:.1f} s** ({s['stop_time_s']:.2f} s simulated, "
+        f"{s['wall_s']:.2f} s of it running, start-up {s['startup_s']:.1f} s)")
+
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_telemetry.py")], capture_output=True,
+                         text=True, env=ENV, timeout=TIMEOUT_S)
+    row("recording (traces, Rerun telemetry) on the ECU's compiled tick, on against off",
+        (res.stdout.strip().splitlines() or [res.stderr.strip()[-300:]])[-1])
+
+    if args.tests:
+        t0 = time.perf_counter()
+        res = subprocess.run([sys.executable, "-m", "pytest", "-q"], cwd=ROOT, capture_output=True, text=True, env=ENV)
+        last = (res.stdout.strip().splitlines() or ["?"])[-1]
+        row("README's test command (`python -m pytest -q`)", f"**{time.perf_counter() - t0:.0f} s**: {last}")
+
+    if args.write:
+        stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+        lines = [f"# Speed (written by `benchmarks/bench_bus.py`)", "",
+                 f"Measured {stamp} on {platform.node() or 'this machine'}: {head}.", "",
+                 f"Command: `.venv/bin/python benchmarks/bench_bus.py {' '.join(sys.argv[1:])}`", "",
+                 "| figure | measured |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows), ""]
+        args.write.parent.mkdir(parents=True, exist_ok=True)
+        args.write.write_text("\n".join(lines))
+        print(f"wrote {args.write}")
     tmp.cleanup()
     return 0
-
-
-def _tick(scenario: Path) -> float:
-    import tomllib
-
-    return tomllib.loads(scenario.read_text()).get("tick", 1e-3)
 
 
 if __name__ == "__main__":

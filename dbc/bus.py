@@ -8,7 +8,10 @@ reads its config file and CAN_INTERFACE / CAN_CHANNEL.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterable
+import queue
+import threading
+import time
+from collections.abc import Callable
 
 import can
 import can.cli
@@ -68,12 +71,62 @@ def open_bus(ns: argparse.Namespace, **kwargs) -> can.BusABC:
         raise BusError(f"cannot open the CAN bus ({describe(ns)}): {cause}") from cause
 
 
-def drain(bus: can.BusABC, own_ids: Iterable[int] = ()) -> list[can.Message]:
-    """Every frame waiting on ``bus`` now, without blocking, minus the ids this node sends itself
-    (udp_multicast echoes a node's own frames back to it)."""
-    own = frozenset(own_ids)
-    out = []
-    while (msg := bus.recv(0.0)) is not None:
-        if msg.arbitration_id not in own:
-            out.append(msg)
-    return out
+_SEGMENT_LOCK = threading.RLock()  #: sends and hand-overs on local segments, one at a time
+
+
+class LocalBus(can.BusABC):
+    """An in-process CAN segment for ``absim run --in-process``: every bus made with the same ``segment``
+    list hears every frame the others send, in order, never its own (as python-can's virtual bus with
+    receive_own_messages=False). Where python-can's virtual bus deep-copies a frame for each receiver, this
+    one stamps one copy and shares it: receivers only read frames, and at three frames a tick the copies
+    cost more than the rest of the tick."""
+
+    def __init__(self, segment: list, channel: str = "local", **kwargs) -> None:
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._deliver: Callable[[can.Message], None] | None = None
+        self._segment = segment
+        self._channel = channel  #: stamped on every frame: one word, as the log writers want it
+        segment.append(self)
+        self.channel_info = f"absim local segment {channel}"
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        frame = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                            is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame, dlc=msg.dlc,
+                            data=bytes(msg.data), is_fd=msg.is_fd, is_rx=True, channel=self._channel)
+        with _SEGMENT_LOCK:
+            handlers = []
+            for bus in self._segment:
+                if bus is self:
+                    continue
+                if bus._deliver is None:
+                    bus._queue.put(frame)
+                else:
+                    handlers.append(bus._deliver)
+        # queues first, so that every queued receiver (the logger) has the frame before a synchronous receiver's
+        # answer to it
+        for handler in handlers:
+            handler(frame)
+
+    def deliver_to(self, handler: Callable[[can.Message], None]) -> None:
+        """From now on hand each frame sent to this bus to ``handler`` at once, on the sender's thread, instead
+        of queueing it. A lockstep ECU on the same segment then answers within the simulator's send, with no
+        thread to wake: the same frames in the same order, without two thread switches a tick."""
+        with _SEGMENT_LOCK:  # no frame slips between the queue and the handler
+            while True:
+                try:
+                    handler(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            self._deliver = handler
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self in self._segment:
+            self._segment.remove(self)
+        super().shutdown()

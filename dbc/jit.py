@@ -23,12 +23,16 @@ from typing import Any
 
 #: Packages whose functions a kernel may call; anything else (math, numpy) numba types on its own.
 _PACKAGES = ("ecu", "vehicle_sim", "dbc", "tools")
-#: error_model numpy: no ZeroDivisionError checks (no divisor in a kernel can be zero: the callers guard);
-#: contract: each a * b + c is one fused multiply-add, rounded once instead of twice, which shortens the
-#: chains of dependent operations and moves results by rounding only.
-OPTIONS: dict[str, Any] = dict(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
+#: error_model numpy: no ZeroDivisionError checks (no divisor in a kernel can be zero: the callers guard). No
+#: fast-math: the compiled code does the interpreted code's IEEE operations in the same order, so both paths
+#: give the same bits (a run on the bus puts the same frames out either way, where a difference of 1e-16
+#: would now and then round to another DBC step and, through the closed loop, grow).
+OPTIONS: dict[str, Any] = dict(nogil=True, cache=True, error_model="numpy")
+#: ``fma=True`` adds contract: each a * b + c one fused multiply-add, rounded once instead of twice. That
+#: shortens chains of dependent operations (replay's observer loop: 1.6x) and moves results by rounding only.
+FMA: dict[str, Any] = dict(fastmath={"contract"})
 
-_compiled: dict[Callable, Callable] = {}
+_compiled: dict[tuple[Callable, bool], Callable] = {}
 
 
 def _is_kernel_function(obj: object) -> bool:
@@ -51,16 +55,17 @@ def _tree(fn: Callable, seen: dict[Callable, None] | None = None) -> list[Callab
     return list(seen)
 
 
-def cache_dir(fn: Callable) -> Path:
-    """Where the compiled tree of kernel ``fn`` is cached: named by a hash of its modules' sources."""
+def cache_dir(fn: Callable, fma: bool = False) -> Path:
+    """Where the compiled tree of kernel ``fn`` is cached: named by a hash of its modules' sources (and the
+    options: numba's cache does not tell two compilations of one function apart)."""
     if env := os.environ.get("NUMBA_CACHE_DIR"):
-        return Path(env)
-    return _hashed_dir(fn)
+        return Path(env) / ("fma" if fma else "ieee")
+    return _hashed_dir(fn, fma)
 
 
 @functools.cache
-def _hashed_dir(fn: Callable) -> Path:
-    h = hashlib.sha256()
+def _hashed_dir(fn: Callable, fma: bool) -> Path:
+    h = hashlib.sha256(b"fma" if fma else b"ieee")
     for path in sorted({f.__code__.co_filename for f in _tree(fn)}):
         h.update(Path(path).name.encode() + Path(path).read_bytes())
     from importlib.metadata import version
@@ -70,28 +75,29 @@ def _hashed_dir(fn: Callable) -> Path:
     return base / "absim" / "numba" / h.hexdigest()[:16]
 
 
-def compiled(fn: Callable) -> Callable:
+def compiled(fn: Callable, fma: bool = False) -> Callable:
     """The numba twin of ``fn``, with every absim function it calls (by bare global name) compiled and bound
-    in its place. Memoized per process: each function is compiled (or loaded from the cache) once."""
-    if (hit := _compiled.get(fn)) is not None:
+    in its place; ``fma`` contracts multiply-adds (``FMA``). Memoized per process: each function is compiled
+    (or loaded from the cache) once per option set."""
+    if (hit := _compiled.get((fn, fma))) is not None:
         return hit
     import numba
 
-    numba.config.CACHE_DIR = str(cache_dir(fn))
-    return _compile(fn, numba)
+    numba.config.CACHE_DIR = str(cache_dir(fn, fma))
+    return _compile(fn, fma, numba)
 
 
-def _compile(fn: Callable, numba) -> Callable:
-    if (hit := _compiled.get(fn)) is not None:
+def _compile(fn: Callable, fma: bool, numba) -> Callable:
+    if (hit := _compiled.get((fn, fma))) is not None:
         return hit
     env = dict(fn.__globals__)
     for name, callee in _callees(fn).items():
-        env[name] = _compile(callee, numba)
+        env[name] = _compile(callee, fma, numba)
     clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
     clone.__qualname__ = fn.__qualname__
     clone.__module__ = fn.__module__
-    jitted = numba.njit(**OPTIONS)(clone)
-    _compiled[fn] = jitted
+    jitted = numba.njit(**OPTIONS, **(FMA if fma else {}))(clone)
+    _compiled[(fn, fma)] = jitted
     return jitted
 
 

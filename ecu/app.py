@@ -69,7 +69,8 @@ class EcuApp:
         self.state = self.fw.new_state()  #: the firmware's state vector (``ecu.firmware.STATE``)
         self._out = np.full(len(OUT), math.nan)  #: the last tick's outputs (``ecu.firmware.OUT``)
         self._tick = kernel(ecu_tick, self.compiled)
-        self._params = self.fw.params()
+        pb_step = self.codec.db.get_message_by_name("BrakeCommand").get_signal_by_name("BrakePressureCmd").scale
+        self._params = self.fw.params(pb_step=float(pb_step))
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
         self.k = 0  #: ECU ticks run

@@ -35,8 +35,8 @@ OUT = ("e_y", "nu", "dv_hat", "dtheta_hat", "s_hat", "ds_hat_dt", "slip_hat", "s
 (O_E_Y, O_NU, O_DV, O_DTHETA, O_S_HAT, O_DS_DT, O_SLIP_HAT, O_SIGMA, O_PB_CONTROL, O_PB_UNLIMITED, O_MODE, O_FAULTS,
  O_PB_CMD, O_COMPUTED) = range(len(OUT))
 
-#: The supervisor's and the power-up's numbers (``Firmware.p_ecu``).
-E_R, E_THETA_INIT, E_DRIVER_THRESHOLD, E_V_MIN = range(4)
+#: The supervisor's and the power-up's numbers, and the resolution the command goes out with (``Firmware.params``).
+E_R, E_THETA_INIT, E_DRIVER_THRESHOLD, E_V_MIN, E_PB_STEP = range(5)
 
 
 def power_up(st, omega: float, r: float, theta_init: float) -> None:
@@ -89,10 +89,18 @@ def ecu_tick(st, have_sample: bool, omega: float, dt: float, wheel_ok: bool, dri
                                       p_ecu[E_V_MIN])
     if not computed and mode == ABS_ACTIVE and math.isfinite(st[S_PB_CMD]):
         pb = min(st[S_PB_CMD], driver_pb)
+    if p_ecu[E_PB_STEP] > 0.0:
+        pb = quantize(pb, p_ecu[E_PB_STEP])  # the command as its frame carries it
     if started:
         st[S_PB] = pb  # the observer's input is what the wheel gets
     st[S_PB_CMD] = pb
     out[O_MODE], out[O_FAULTS], out[O_PB_CMD], out[O_COMPUTED] = mode, faults, pb, 1.0 if computed else 0.0
+
+
+def quantize(value: float, step: float) -> float:
+    """value [Pa] on a DBC signal's grid of resolution step (no offset), rounded half to even as cantools
+    rounds a raw value: what a receiver decodes from the frame."""
+    return np.rint(value / step) * step
 
 
 class TickResult(NamedTuple):
@@ -118,20 +126,19 @@ class Firmware:
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
     design: ObserverDesign = field(init=False)
     p_ctl: np.ndarray = field(init=False, repr=False)  #: ``controller.control_params``
-    p_ecu: np.ndarray = field(init=False, repr=False)  #: E_* layout: radius, theta_init, supervisor limits
 
     def __post_init__(self) -> None:
         c = self.calibration
         object.__setattr__(self, "design", ObserverDesign(c.model, c.observer))
         object.__setattr__(self, "p_ctl", control_params(c.model, c.controller))
-        p_ecu = np.array([c.model.r, c.observer.theta_init, self.limits.driver_threshold, self.limits.v_min])
-        p_ecu.setflags(write=False)
-        object.__setattr__(self, "p_ecu", p_ecu)
 
-    def params(self) -> tuple:
-        """The arguments ``ecu_tick`` takes after ``driver_pb``, up to ``out``."""
-        t = self.table
-        return self.design.p, self.p_ctl, self.p_ecu, t.v, t.theta, t.padded
+    def params(self, pb_step: float = 0.0) -> tuple:
+        """The arguments ``ecu_tick`` takes after ``driver_pb``, up to ``out``; pb_step [Pa] is the resolution of
+        the frame the command goes out in (0: not quantized)."""
+        c, t = self.calibration, self.table
+        p_ecu = np.array([c.model.r, c.observer.theta_init, self.limits.driver_threshold, self.limits.v_min, pb_step])
+        p_ecu.setflags(write=False)
+        return self.design.p, self.p_ctl, p_ecu, t.v, t.theta, t.padded
 
     def new_state(self) -> np.ndarray:
         """The state vector before power-up."""

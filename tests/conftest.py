@@ -23,6 +23,31 @@ def observer_run_dry():
 
 
 @pytest.fixture(scope="session")
+def default_run(tmp_path_factory, absim):
+    """One default ``absim run`` for the whole test run, shared by every test file and every xdist worker
+    (the first worker to ask runs it under a file lock; the others read its folder). Tests only read it.
+    Returns (run folder, the CompletedProcess of the run)."""
+    import fcntl
+    import json
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the folder all workers share
+    out = root / "shared-default-run"
+    with open(root / "shared-default-run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "shared-default-run.json"
+        if not done.exists():
+            res = subprocess.run([absim, "run", "--out", str(out)], capture_output=True, text=True, timeout=300)
+            done.write_text(json.dumps({"args": res.args, "returncode": res.returncode, "stdout": res.stdout,
+                                        "stderr": res.stderr}))
+        d = json.loads(done.read_text())
+    res = subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
+    assert res.returncode == 0, res.stderr
+    return out, res
+
+
+@pytest.fixture(scope="session")
 def absim():
     """The installed ``absim`` console script (beside this interpreter, as in the venv CI makes)."""
     import shutil
@@ -46,24 +71,33 @@ def rerun_cli_without_analytics(tmp_path_factory):
     yield
 
 
-_NODE_MARKERS = ("-m ecu", "-m vehicle_sim", "-m tools.canlog", "-m can_remote", "rerun_cli")
+_NODE_MARKERS = ("-m ecu", "-m vehicle_sim", "-m tools.canlog", "-m can_remote", "-m tools.bus_server",
+                 "-m dbc.recorder", "rerun_cli")
+#: every process this test session starts inherits this mark, orphans too: tests running side by side in other
+#: xdist workers (or other sessions) are not taken for processes this one left behind
+_MARK = f"ABSIM_TEST_SESSION={os.getpid()}-{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
+os.environ["ABSIM_TEST_SESSION"] = _MARK.split("=", 1)[1]
 
 
 def _absim_processes() -> set[tuple[int, str]]:
-    """Processes of absim's nodes (and its bus server) on this machine, by command line."""
+    """Processes of absim's nodes (and its bus server) that this test session started, by command line."""
     from pathlib import Path
 
     found = set()
+    mark = _MARK.encode()
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
             continue
         try:
             cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
             state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
+            if state == "Z" or not any(m in cmd for m in _NODE_MARKERS):
+                continue
+            if mark not in (proc / "environ").read_bytes().split(b"\0"):
+                continue
         except OSError:
             continue
-        if state != "Z" and any(m in cmd for m in _NODE_MARKERS):
-            found.add((int(proc.name), cmd.strip()))
+        found.add((int(proc.name), cmd.strip()))
     return found
 
 

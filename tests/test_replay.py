@@ -51,11 +51,9 @@ def estimates(out: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def replayed_run(tmp_path_factory, absim):
-    """A default ``absim run`` and ``absim replay --shadow`` of its CAN log."""
-    run = tmp_path_factory.mktemp("run")
-    res = absim_run(absim, run)
-    assert res.returncode == 0, res.stderr
+def replayed_run(tmp_path_factory, absim, default_run):
+    """The shared default ``absim run`` (conftest) and ``absim replay --shadow`` of its CAN log."""
+    run, _ = default_run
     out = tmp_path_factory.mktemp("replay")
     res = replay(absim, run / "can.log", out, "--shadow")
     assert res.returncode == 0, res.stderr

@@ -25,14 +25,6 @@ from vehicle_sim.scenario import sim_scenario
 DATA = Path(__file__).parent / "data"
 
 
-@pytest.fixture(scope="module")
-def default_run(tmp_path_factory, absim):
-    out = tmp_path_factory.mktemp("default-run")
-    res = absim_run(absim, out)
-    assert res.returncode == 0, res.stderr
-    return out, res
-
-
 def reference(scenario: Path | None):
     """The in-process closed loop of the numerical core, with the DBC's quantization and the supervisor."""
     doc, origin = load_scenario(scenario)

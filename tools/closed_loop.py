@@ -17,7 +17,7 @@ from dbc.jit import kernel
 from ecu import firmware as fwm
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law
-from ecu.firmware import OUT, Firmware, firmware_tick, power_up
+from ecu.firmware import OUT, Firmware, firmware_tick, power_up, quantize
 from ecu.observer import model_rates
 from ecu.slip_table import slip_lookup
 from ecu.supervisor import SupervisorLimits, supervise_code
@@ -93,12 +93,6 @@ class LoopResult(NamedTuple):
         return np.where(v > 0, -self.x[:, 2] / np.where(v > 0, v, 1.0), 0.0)
 
 
-def quantize(value: float, scale: float, offset: float) -> float:
-    """A value as a receiver decodes it from its frame: the DBC's scaling, rounded half to even as cantools
-    rounds the raw value."""
-    return np.rint((value - offset) / scale) * scale + offset
-
-
 def closed_loop(x, st, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, p_obs, p_ctl, p_ecu, v_grid, theta_grid, padded,
                 tick_out, rows) -> int:
     """The closed loop from the plant state x (updated in place) for up to n_max ticks: at each tick the wheel
@@ -115,7 +109,7 @@ def closed_loop(x, st, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, p_obs, p_ctl
         th = profile_value(t, th_t, th_v)
         omega = (x[1] + x[2]) / s[L_R]  # measured with the plant's true radius
         if quant:
-            omega = quantize(omega, s[L_Q_WHEEL], 0.0)
+            omega = quantize(omega, s[L_Q_WHEEL])
         if s[L_FULL_STATE] != 0.0:
             tgt, ds_dv, ds_dth = slip_lookup(x[1], th, v_grid, theta_grid, padded)
             dv = model_rates(x[0], x[1], x[2], 0.0, th, p_obs)[1]  # v' does not depend on Pb (eq 10)
@@ -133,13 +127,16 @@ def closed_loop(x, st, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, p_obs, p_ctl
                 if k % driver_every == 0:
                     driver = profile_value(t, drv_t, drv_v)
                     if quant:
-                        driver = quantize(driver, s[L_Q_DRIVER], 0.0)
+                        driver = quantize(driver, s[L_Q_DRIVER])
                 pb = supervise_code(True, True, driver, st[fwm.S_V], pb, p_ecu[fwm.E_DRIVER_THRESHOLD],
                                     p_ecu[fwm.E_V_MIN])[1]
                 st[fwm.S_PB] = pb
             sig, s_hat = tick_out[fwm.O_SIGMA], tick_out[fwm.O_S_HAT]
             xh0, xh1, xh2, thh = st[fwm.S_Z], st[fwm.S_V], st[fwm.S_X3], st[fwm.S_THETA]
             ey, nueq = tick_out[fwm.O_E_Y], st[fwm.S_NU_EQ]
+        pbq = quantize(pb, s[L_Q_BRAKE]) if quant else pb
+        if s[L_FULL_STATE] == 0.0:
+            st[fwm.S_PB] = pbq  # the observer's input is the command as its frame carries it, as in the ECU
         row = rows[k]
         row[C_T], row[C_Z], row[C_V], row[C_X3], row[C_DISTANCE] = t, x[0], x[1], x[2], x[3]
         row[C_THETA], row[C_OMEGA], row[C_PB], row[C_SIGMA], row[C_S_HAT] = th, omega, pb, sig, s_hat
@@ -147,7 +144,6 @@ def closed_loop(x, st, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, p_obs, p_ctl
         row[C_E_Y], row[C_NU_EQ] = ey, nueq
         if x[1] < s[L_V_STOP] or k == n_max - 1:
             return k + 1
-        pbq = quantize(pb, s[L_Q_BRAKE], 0.0) if quant else pb
         if plant_advance(x, t, dt, pbq, th_t, th_v, s[L_MAX_STEP], pp)[1] < 0:
             return -(k + 2)
     return n_max

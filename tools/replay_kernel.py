@@ -3,7 +3,8 @@
 The loop is the ECU's tick for one wheel-speed sample (``ecu.app.EcuApp.step``): power up from the rolling
 wheel on the first sample (and after a gap), then the firmware's own observer substeps. ``dbc.jit``
 compiles it with every function it calls compiled from the firmware's source (no copy of an equation),
-cached on disk; numba is imported on the first ``run_observer``, not on import.
+cached on disk; numba is imported on the first ``run_observer``, not on import. Unlike the ECU's tick it
+fuses multiply-adds (``fma``): 1.6 times the throughput, for results that differ by rounding alone.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def run_observer(dt: np.ndarray, y: np.ndarray, u: np.ndarray, restart: np.ndarr
     else:
         state = np.array(state, dtype=np.float64)
     if n:
-        compiled(_loop)(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+        compiled(_loop, fma=True)(np.ascontiguousarray(dt, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
              np.ascontiguousarray(u, dtype=np.float64), restart, np.ascontiguousarray(design.p),
              float(design.model.r), float(design.cal.theta_init), state, out)
     return out, state

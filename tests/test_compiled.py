@@ -1,0 +1,86 @@
+"""The compiled tick and the interpreted one are the same source: they agree to rounding over whole runs, in the
+closed loop and on the bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbc.codec import Codec
+from ecu.app import EcuApp
+from ecu.calibration import Calibration
+from ecu.firmware import Firmware
+from tests.runs import CODEC, DATA, absim_run, read_log
+from tools.closed_loop import LoopConfig, paper_controller, run_loop
+from vehicle_sim.plant import Plant
+from vehicle_sim.params import PlantParams
+from vehicle_sim.road import ThetaProfile
+from vehicle_sim.scenario import DEFAULT_THETA
+
+#: the compiled tick does the interpreted tick's IEEE operations in the same order (no fast-math): bit for bit
+TOL = 0.0
+
+
+@pytest.mark.parametrize("mode", ["observer", "full_state"])
+def test_the_closed_loop_compiled_and_interpreted_agree_over_a_whole_stop(mode):
+    cfg = dict(mode=mode, t_end=6.0, theta=ThetaProfile.parse(DEFAULT_THETA), observer_x0=None,
+               calibration=Calibration(controller=paper_controller(mode)), codec=Codec.from_file(tick_s=1e-3))
+    fast, slow = run_loop(LoopConfig(**cfg)), run_loop(LoopConfig(**cfg, compiled=False))
+    assert len(fast.t) == len(slow.t) > 4000  # the stop ends on the same tick
+    for name in ("x", "x_hat", "theta_hat", "pb", "sigma", "s_hat", "omega"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        np.testing.assert_allclose(a, b, rtol=TOL, atol=TOL, err_msg=name)
+    print(f"{mode}: largest difference in v {np.abs(fast.x[:, 1] - slow.x[:, 1]).max():.1e} m/s, "
+          f"in pb {np.abs(fast.pb - slow.pb).max():.1e} Pa")
+
+
+def test_the_plant_step_compiled_and_interpreted_agree():
+    x = np.array([-0.002, 25.0, -3.0, 10.0])
+    road = ThetaProfile.parse("0:1,0.01:4")
+    for params in (PlantParams(), PlantParams(variant="average")):
+        a, sa = Plant(params).advance(x, 0.0, 0.01, 1500.0, road)
+        b, sb = Plant(params, compiled=False).advance(x, 0.0, 0.01, 1500.0, road)
+        np.testing.assert_allclose(a, b, rtol=TOL, atol=TOL)
+        assert sa.substeps == sb.substeps == 40
+
+
+def test_the_ecu_app_compiled_and_interpreted_send_the_same_frames():
+    tx = Codec.from_file()
+    apps = [EcuApp(Firmware(), Codec.from_file(tick_s=1e-3), compiled=c) for c in (True, False)]
+    for k in range(300):
+        omega = 92.0 - 0.05 * k
+        batch = [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
+        batch.append(tx.encode("WheelSpeedFront", {"WheelSpeedFL": omega, "WheelSpeedFR": omega}, tick=k))
+        answers = []
+        for app in apps:
+            for f in batch:
+                app.receive(f, k * 1_000_000)
+            answers.append(app.step(k * 1_000_000))
+        assert [(m.arbitration_id, bytes(m.data)) for m in answers[0]] == [(m.arbitration_id, bytes(m.data))
+                                                                          for m in answers[1]], k
+    np.testing.assert_allclose(apps[0].state, apps[1].state, rtol=TOL, atol=TOL)
+
+
+def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(tmp_path, absim):
+    logs = []
+    for flag in ([], ["--interpreted"]):
+        out = tmp_path / ("interpreted" if flag else "compiled")
+        res = absim_run(absim, out, str(DATA / "short.toml"), "--in-process", *flag)
+        assert res.returncode == 0, res.stderr
+        logs.append(read_log(out / "can.log"))
+    fast, slow = logs
+    assert [m.arbitration_id for m in fast] == [m.arbitration_id for m in slow]  # the same frames, in order
+    assert len(fast) > 3000
+    differ = steps = 0
+    for a, b in zip(fast, slow):
+        if a.data == b.data:
+            continue
+        differ += 1
+        msg = CODEC.db.get_message_by_frame_id(a.arbitration_id)
+        da, db_ = (msg.decode(bytes(m.data), decode_choices=False, scaling=False) for m in (a, b))
+        for sig in msg.signals:
+            if sig.name in ("Crc", "AliveCounter"):
+                continue
+            steps = max(steps, abs(da[sig.name] - db_[sig.name]))
+    print(f"{differ} of {len(fast)} frames differ; the largest difference is {steps} quantization step(s)")
+    assert steps <= 1  # the issue asks for at most one step; the same bits give none
