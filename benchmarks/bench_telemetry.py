@@ -1,10 +1,14 @@
-"""Benchmark: the ECU tick's cost with Rerun telemetry on and off, side by side in one run.
+"""Benchmark: the ECU tick's cost with recording (CSV trace and Rerun telemetry) on and off, side by side.
 
-    .venv/bin/python benchmarks/bench_telemetry.py [--ticks N]
+    .venv/bin/python benchmarks/bench_telemetry.py [--ticks N] [--repeat R]
 
 Each variant runs the same ECU ticks (decode the simulator's frames, one firmware tick, encode the answer)
-in one process with no bus; "on" adds the telemetry row and bus-health values per tick, with the columns
-flushed to a .rrd file by the background thread as in a run. Prints per-tick means and the ratio.
+in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the row and the bus health to
+a ``dbc.recorder.Recorder``, whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
+start and its finishing the files are outside the timing; its work runs beside the loop, as in a run).
+Off and on alternate, best of R each, as wall time and as this process's CPU time (the node's cost: the
+recorder process's work is not in it, the price of a core of its own on a busy machine is in the wall
+time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows.
 """
 
 from __future__ import annotations
@@ -15,55 +19,100 @@ import time
 from pathlib import Path
 
 from dbc.codec import Codec
+from dbc.recorder import Recorder
 from dbc.runtime import TxLog
 from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmware import Firmware
-from dbc.telemetry import NodeTelemetry
-from ecu.node import NODE, SIGNALS, ecu_signal_values
+from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
 
 MS = 1_000_000
 
 
-def run(ticks: int, telemetry: Path | None) -> float:
-    """Mean wall time of one ECU tick [us]."""
-    sim, ecu, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
-    tel = NodeTelemetry("ecu", SIGNALS, ecu.codec, NODE, ecu.events, RerunOptions("bench", telemetry), False) if telemetry else None
-    frames = []
-    for k in range(ticks):  # the simulator's side, prepared outside the timing
+def recorder(out: Path, app: EcuApp) -> Recorder:
+    """The ECU node's recorder, writing into ``out``, returned once its process is up (it has opened the
+    .rrd): in a run it starts with the node, long before the simulator's first tick."""
+    rec = Recorder("ecu", out / "ecu_trace.csv", TRACE_COLUMNS, RerunOptions("bench", out / "ecu.rrd"), app.codec,
+                   NODE, signals=SIGNALS, events=app.events)
+    deadline = time.monotonic() + 30
+    while not (out / "ecu.rrd").exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.2)
+    return rec
+
+
+def frames(ticks: int) -> list[list]:
+    """The simulator's side of ``ticks`` ticks, prepared outside the timing."""
+    sim, out = Codec.from_file(), []
+    for k in range(ticks):
         omega = 92.0 - 0.01 * (k % 4000)
         batch = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
         batch.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": omega, "WheelSpeedFR": omega}, tick=k))
-        frames.append(batch)
-    t0 = time.perf_counter()
-    for k, batch in enumerate(frames):
+        out.append(batch)
+    return out
+
+
+def run(batches: list[list], out: Path | None) -> tuple[float, float]:
+    """Mean wall time and CPU time of this process of one ECU tick [us], recording into ``out`` (None: no
+    recording)."""
+    app, tx = EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
+    app.warm_up()
+    rec = recorder(out, app) if out else None
+    t0, c0 = time.perf_counter(), time.process_time()
+    for k, batch in enumerate(batches):
         for f in batch:
-            ecu.receive(f, k * MS)
-        for f in ecu.step(k * MS):
+            app.receive(f, k * MS)
+        for f in app.step(k * MS):
             tx.add(f)
-        if tel:
-            tel.tick(k * 1e-3, k, ecu_signal_values(ecu, 0.0), tx.counts)
+        if rec:
+            p = app.last
+            rec.tick(p.t, p.sim_tick, (*p, 0.0), tx.counts)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if rec:
+        rec.close(len(batches) * 1e-3, len(batches), "bench done")
+    return wall / len(batches) * 1e6, cpu / len(batches) * 1e6
+
+
+def recorder_alone(rows: int, out: Path) -> float:
+    """Mean cost of ``Recorder.tick`` [us] on ECU-sized rows, with nothing else in the loop."""
+    app, tx = EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
+    for f in app.step(0):
+        tx.add(f)
+    p = app.last
+    rows_ = [(k * 1e-3, k, (*p[:2], k, *p[3:], 0.0)) for k in range(rows)]
+    rec = recorder(out, app)
+    t0 = time.perf_counter()
+    for t, k, row in rows_:
+        rec.tick(t, k, row, tx.counts)
     elapsed = time.perf_counter() - t0
-    if tel:
-        tel.close(ticks * 1e-3, ticks, "bench done")
-    return elapsed / ticks * 1e6
+    rec.close(rows * 1e-3, rows, "bench done")
+    return elapsed / rows * 1e6
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ticks", type=int, default=3000)
+    ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=5, help="alternate off and on this many times; best of each")
     args = ap.parse_args()
+    batches = frames(args.ticks)
     with tempfile.TemporaryDirectory() as d:
-        run(200, None)  # warm up imports and caches
-        offs, ons = [], []
+        run(batches[:200], None)  # warm up imports and caches
+        offs, ons, alone = [], [], []
         for i in range(args.repeat):  # alternated, so a busy moment of the machine hits both alike
-            offs.append(run(args.ticks, None))
-            ons.append(run(args.ticks, Path(d) / f"ecu{i}.rrd"))
-    off, on = min(offs), min(ons)
-    print(f"ECU tick over {args.ticks} ticks, best of {args.repeat}: telemetry off {off:.1f} us, on {on:.1f} us, "
-          f"ratio {on / off:.2f}, telemetry's share {on - off:.1f} us of a 1000 us tick")
-
+            offs.append(run(batches, None))
+            (Path(d) / f"on{i}").mkdir()
+            ons.append(run(batches, Path(d) / f"on{i}"))
+        for i in range(args.repeat):
+            (Path(d) / f"alone{i}").mkdir()
+            alone.append(recorder_alone(args.ticks, Path(d) / f"alone{i}"))
+    (wall_off, cpu_off), (wall_on, cpu_on) = (tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons))
+    print(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
+    print(f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us; "
+          f"Recorder.tick alone {min(alone):.2f} us")
+    # the last line is the figure (benchmarks/bench_bus.py quotes it)
+    print(f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
+          f"(+{cpu_on - cpu_off:.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
+          f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}")
 
 if __name__ == "__main__":
     main()

@@ -23,7 +23,6 @@ from dbc.runtime import (
     STOP,
     Lateness,
     Ticker,
-    Trace,
     TxLog,
     die_with_parent,
     install_stop_handlers,
@@ -32,7 +31,8 @@ from dbc.runtime import (
     stop_reason,
     write_json,
 )
-from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
+from dbc.recorder import Recorder
+from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from ecu.app import EcuApp, EcuTick
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
@@ -40,14 +40,13 @@ from ecu.firmware import Firmware
 NODE = "ECU"
 
 
-SIGNALS = ("omega_meas", "z_hat", "v_hat", "x3_hat", "vr_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat",
-           "slip_hat", "sigma", "pb_control", "pb_cmd", "mode", "faults", "late_ms")
-
-
-def ecu_signal_values(app: EcuApp, late_ms: float) -> tuple:
-    p = app.last
-    return (p.omega, p.z_hat, p.v_hat, p.x3_hat, -p.x3_hat, p.theta_hat, p.theta_raw, p.e_y, p.nu, p.nu_eq,
-            p.s_hat, p.slip_hat, p.sigma, p.pb_control, p.pb_cmd, p.mode, p.faults, late_ms)
+#: ecu_trace.csv's columns: a tick's row, what the recorder gets
+TRACE_COLUMNS = (*EcuTick._fields, "late_ms")
+#: the Rerun entities /ecu/<signal>, each an expression over the row's columns (computed by the recorder)
+SIGNALS = {"omega_meas": "omega", "z_hat": "z_hat", "v_hat": "v_hat", "x3_hat": "x3_hat", "vr_hat": "-x3_hat",
+           "theta_hat": "theta_hat", "theta_raw": "theta_raw", "e_y": "e_y", "nu": "nu", "nu_eq": "nu_eq",
+           "s_hat": "s_hat", "slip_hat": "slip_hat", "sigma": "sigma", "pb_control": "pb_control", "pb_cmd": "pb_cmd",
+           "mode": "mode", "faults": "faults", "late_ms": "late_ms"}
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -76,23 +75,20 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    trace = Trace(out / "ecu_trace.csv", [*EcuTick._fields, "late_ms"]) if out else None
     tx = TxLog()
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
     stop = STOP if stop is None else stop
     running = lambda: not stop.is_set()  # noqa: E731
     ticker = None
-    tel = NodeTelemetry("ecu", SIGNALS, app.codec, NODE, app.events, rerun, mode == "realtime") if rerun.enabled else None
-    if tel:
-        tel.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
+    rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, TRACE_COLUMNS, rerun, app.codec, NODE,
+                   mode == "realtime", signals=SIGNALS, events=app.events)
+    rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         tx.send(bus, app.step(t_ns))
-        if trace:
-            trace.row([*app.last, late_ms])
-        if tel and app.answer_tick >= 0:  # before the simulator's first frame there is no place on its timeline
-            tel.tick(app.answer_tick * app.tick_s, app.answer_tick, ecu_signal_values(app, late_ms), tx.counts)
+        p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
+        rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
 
     signal_ready(out, "ecu")
     try:
@@ -104,8 +100,6 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         # the report first: it must survive whatever closing the other files does
-        if trace:
-            trace.close()
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
@@ -113,9 +107,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
             stats["last"] = app.last._asdict()
         if out:
             write_json(out / "ecu.json", stats)
-        if tel:
-            tick = max(app.answer_tick, 0)
-            tel.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")
+        tick = max(app.answer_tick, 0)
+        rec.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")  # the trace and .rrd complete
     return stats
 
 

@@ -31,6 +31,7 @@ from dbc.bus import add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
+from dbc.recorder import wait_recorded
 from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
 from ecu.config import ecu_config
@@ -41,7 +42,8 @@ from vehicle_sim.app import SimApp
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
-             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready")
+             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
+             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded")
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 
@@ -288,6 +290,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
         for c in sorted(children, key=lambda c: order[c.name]):
             c.stop()
+        wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read
     return bus_desc
 
 

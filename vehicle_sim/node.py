@@ -18,12 +18,12 @@ from pathlib import Path
 from dbc.bus import add_bus_arguments, describe, drain, open_bus
 from dbc.codec import Codec
 from dbc.config import load_scenario
-from dbc.telemetry import NodeTelemetry, RerunOptions, add_rerun_arguments, options_from
+from dbc.recorder import Recorder
+from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from dbc.runtime import (
     STOP,
     Lateness,
     Ticker,
-    Trace,
     TxLog,
     die_with_parent,
     install_stop_handlers,
@@ -38,12 +38,10 @@ from vehicle_sim.scenario import sim_scenario
 NODE = "VEHICLE_SIM"
 
 
-SIGNALS = ("z", "v", "omega", "r_omega", "vr", "slip", "theta", "pb_applied", "pb_source", "distance", "accel", "driver_pb")
-
-
-def sim_signal_values(rec: SimTick) -> tuple:
-    return (rec.z, rec.v, rec.omega, rec.v + rec.x3, -rec.x3, rec.slip, rec.theta, rec.pb_applied, rec.source,
-            rec.distance, rec.accel, rec.driver_pb)
+#: the Rerun entities /sim/<signal>, each an expression over sim_trace.csv's columns (computed by the recorder)
+SIGNALS = {"z": "z", "v": "v", "omega": "omega", "r_omega": "v + x3", "vr": "-x3", "slip": "slip", "theta": "theta",
+           "pb_applied": "pb_applied", "pb_source": "source", "distance": "distance", "accel": "accel",
+           "driver_pb": "driver_pb"}
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -73,12 +71,11 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     """Run the simulation on ``bus`` to its end; write sim_trace.csv, sim.json (and sim.rrd) into ``out``."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    trace = Trace(out / "sim_trace.csv", list(SimTick._fields)) if out else None
     tx = TxLog()
-    tel = NodeTelemetry("sim", SIGNALS, app.codec, NODE, app.events, rerun, mode == "realtime") if rerun.enabled else None
-    if tel:
-        tel.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
-    record = _recorder(trace, tel, tx)
+    rec = Recorder("sim", out / "sim_trace.csv" if out else None, SimTick._fields, rerun, app.codec, NODE,
+                   mode == "realtime", signals=SIGNALS, events=app.events)
+    rec.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
+    record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     signal_ready(out, "sim")
     try:
@@ -88,8 +85,6 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             stats.update(_realtime(app, bus, record, tx))
     finally:
         reason = "end" if app.done() else stop_reason()
-        if trace:
-            trace.close()
         summary = {
             **stats,
             "end": reason,
@@ -103,19 +98,15 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
         }
         if out:
             write_json(out / "sim.json", summary)
-        if tel:
-            tel.close(app.t, app.k, f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
+        rec.close(app.t, app.k, f"simulator stopped: {reason} at {app.t:.3f} s, v = {app.x[1]:.2f} m/s")
     return summary
 
 
-def _recorder(trace: Trace | None, tel: NodeTelemetry | None, tx: TxLog):
-    """What the loops call after each tick: the CSV trace and the telemetry."""
+def _recorder(rec: Recorder, tx: TxLog):
+    """What the loops call after each tick: the row to the recorder (the CSV trace and the telemetry)."""
 
-    def record(rec: SimTick) -> None:
-        if trace:
-            trace.row(rec)
-        if tel:
-            tel.tick(rec.t, rec.tick, sim_signal_values(rec), tx.counts)
+    def record(r: SimTick) -> None:
+        rec.tick(r.t, r.tick, r, tx.counts)
 
     return record
 

@@ -1,0 +1,214 @@
+"""The recorder process (``dbc.recorder``): what a node's ticks become in its trace and .rrd, read back with
+``read_trace`` and rerun's RrdReader; a node killed with SIGKILL still leaves both readable; a recorder that
+dies or stalls never stops or slows the node."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+from typing import NamedTuple
+
+import can
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from dbc.codec import Codec
+from dbc.recorder import Recorder, _alive, wait_recorded
+from dbc.runtime import TxLog, read_trace
+from dbc.telemetry import RerunOptions
+from ecu.app import EcuApp
+from ecu.firmware import Firmware
+from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
+from tests.runs import rrd_series, rrd_texts
+from tools.run import start_bus_server
+
+MS = 1_000_000
+
+
+class Row(NamedTuple):
+    t: float
+    tick: int
+    v: float
+    x3: float
+    mode: int
+
+
+def rows_of(n: int, before: int = 0) -> list[tuple]:
+    """``before`` rows off the timeline (tick -1, the node's own clock), then ticks 0..n-1."""
+    out = [(0.0005 * i, -1, 30.0, 0.0, 0) for i in range(before)]
+    return out + [(k * 1e-3, k, 30.0 - 0.01 * k, -0.001 * (k % 7), k % 3) for k in range(n)]
+
+
+def test_a_trace_and_an_rrd_that_read_back(tmp_path):
+    events: list = []
+    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields, RerunOptions("absim-test", tmp_path / "sim.rrd"),
+                   realtime=True, signals={"v": "v", "vr": "-x3", "r_omega": "v + x3", "mode": "mode"}, events=events)
+    rec.event(0.0, 0, "INFO", "started")
+    rows = rows_of(1000, before=5)
+    for i, r in enumerate(rows):
+        if r[1] == 500:
+            events.append((0.5, "WARN", "halfway"))
+        # a NamedTuple with numpy numbers (marshal takes neither) as well as plain tuples
+        rec.tick(r[0], r[1], Row(*map(np.float64, r)) if i % 2 else r)
+    rec.close(1.0, 1000, "stopped")
+    # the trace: every row, every column, exactly
+    tr = read_trace(tmp_path / "trace.csv")
+    assert list(tr) == list(Row._fields)
+    np.testing.assert_array_equal(np.column_stack([tr[c] for c in Row._fields]), np.array(rows, dtype=float))
+    # the .rrd: the signals computed from the columns, on the tick's place of the timeline (tick >= 0 only)
+    on = np.array(rows[5:], dtype=float)
+    tick, t, vr = rrd_series(tmp_path / "sim.rrd", "/sim/vr")
+    np.testing.assert_array_equal(tick, np.arange(1000))
+    np.testing.assert_allclose(t, tick * 1e-3)
+    np.testing.assert_array_equal(vr, -on[:, 3])
+    np.testing.assert_array_equal(rrd_series(tmp_path / "sim.rrd", "/sim/r_omega")[2], on[:, 2] + on[:, 3])
+    np.testing.assert_array_equal(rrd_series(tmp_path / "sim.rrd", "/sim/mode")[2], on[:, 4])
+    reader = RrdReader(tmp_path / "sim.rrd")
+    rec_ = reader.recordings()[0]
+    assert rec_.application_id == "absim" and rec_.recording_id == "absim-test"
+    timelines = {tl for c in reader.stream() if c.entity_path == "/sim/v" for tl in c.timeline_names}
+    assert {"sim_time", "tick", "wall_time"} <= timelines  # real time: the wall clock too
+    texts = rrd_texts(tmp_path / "sim.rrd")
+    assert [x for x in texts if x[0] == "/sim/events"] == [("/sim/events", "INFO", "started"),
+                                                          ("/sim/events", "WARN", "halfway"),
+                                                          ("/sim/events", "INFO", "stopped")]
+    res = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "sim.rrd")],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    marker = json.loads((tmp_path / ".sim.recorded").read_text())
+    assert marker["rows"] == len(rows) and marker["closed"]
+    assert not _alive(marker["pid"])  # close() returns once the recorder has exited
+
+
+def test_the_bus_health_and_its_rejections(tmp_path):
+    sim, app, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
+    rec = Recorder("ecu", None, TRACE_COLUMNS, RerunOptions("absim-test", tmp_path / "ecu.rrd"), app.codec, NODE,
+                   signals=SIGNALS, events=app.events)
+    for k in range(200):
+        frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
+        frames.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k))
+        if k == 120:
+            bad = sim.encode("WheelSpeedRear", {"WheelSpeedRL": 90.0, "WheelSpeedRR": 90.0}, tick=k)
+            bad.data[2] ^= 0xFF  # the CRC no longer matches
+            frames.insert(0, bad)
+        for f in frames:
+            app.receive(f, k * MS)
+        for f in app.step(k * MS):
+            tx.add(f)
+        rec.tick(app.last.t, app.last.sim_tick, (*app.last, 0.0), tx.counts)
+    rec.close(0.2, 199, "done")
+    rrd = tmp_path / "ecu.rrd"
+    counts = app.codec.counts
+    assert rrd_series(rrd, "/ecu/bus/rx/WheelSpeedFront")[2][-1] == counts("WheelSpeedFront").accepted == 200
+    assert rrd_series(rrd, "/ecu/bus/rx/DriverBrakeDemand")[2][-1] == counts("DriverBrakeDemand").accepted
+    assert rrd_series(rrd, "/ecu/bus/tx/BrakeCommand")[2][-1] == tx.counts[0x110] == 200
+    tick, _, crc = rrd_series(rrd, "/ecu/bus/rejected/crc")
+    assert crc[-1] == counts().crc == 1 and crc[tick < 120].max() == 0
+    assert ("/ecu/events", "WARN", "rejected 1 frame(s): bad CRC (1 so far)") in rrd_texts(rrd)
+    assert any(e == "/ecu/events" and text.startswith("mode ") for e, _, text in rrd_texts(rrd))  # the app's own
+    np.testing.assert_array_equal(rrd_series(rrd, "/ecu/vr_hat")[2], -rrd_series(rrd, "/ecu/x3_hat")[2])
+
+
+def test_a_stalled_recorder_never_makes_the_node_wait(tmp_path):
+    """A recorder that takes nothing (stopped) while the node writes far more than the pipe holds: no tick
+    waits, and once it runs again the trace gets every row."""
+    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields)
+    pid = int((tmp_path / ".sim.recorder").read_text())
+    os.kill(pid, signal.SIGSTOP)
+    watchdog = threading.Timer(20.0, os.kill, (pid, signal.SIGCONT))  # a tick that waits for it fails, not hangs
+    watchdog.start()
+    try:
+        rows, worst = rows_of(40_000), 0.0
+        for r in rows:  # ~2.5 MB of rows against a pipe of 1 MiB
+            t0 = time.perf_counter()
+            rec.tick(r[0], r[1], r)
+            worst = max(worst, time.perf_counter() - t0)
+    finally:
+        watchdog.cancel()
+        os.kill(pid, signal.SIGCONT)
+    assert worst < 1.0, f"a tick waited {worst:.1f} s for the recorder"  # (a preempted tick takes ms, not s)
+    rec.close(40.0, 40_000)
+    assert read_trace(tmp_path / "trace.csv")["tick"].size == 40_000
+
+
+# --- a real node: the ECU process on the default bus ---------------------------------------------------
+
+
+@pytest.fixture
+def ecu_on_bus(tmp_path):
+    server, bus_args, _ = start_bus_server(tmp_path)
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), *bus_args],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (tmp_path / ".ecu.ready").exists():
+            assert ecu.poll() is None and time.monotonic() < deadline, "the ECU did not start"
+            time.sleep(0.02)
+        with can.Bus(interface="remote", channel=bus_args[-1]) as bus:
+            yield bus, tmp_path, ecu
+    finally:
+        if ecu.poll() is None:
+            ecu.kill()
+        ecu.wait(10)
+        wait_recorded(tmp_path)
+        server.stop()
+
+
+def answer(bus, tx: Codec, k: int) -> None:
+    """Send tick k as the simulator does and wait for the ECU's BrakeCommand for it."""
+    if k % 10 == 0:
+        bus.send(tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}))
+    bus.send(tx.encode("WheelSpeedFront", {"WheelSpeedFL": 92.0 - 0.02 * k, "WheelSpeedFR": 92.0}, tick=k))
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        m = bus.recv(1.0)
+        if m is not None and m.arbitration_id == 0x110:
+            if tx.db.decode_message(m.arbitration_id, m.data, decode_choices=False)["Tick"] == k:
+                return
+    raise AssertionError(f"no answer to tick {k}")
+
+
+def test_a_node_killed_with_sigkill_leaves_a_readable_trace_and_rrd(ecu_on_bus):
+    bus, out, ecu = ecu_on_bus
+    tx = Codec.from_file()
+    for k in range(300):
+        answer(bus, tx, k)
+    ecu.kill()
+    ecu.wait(10)
+    assert wait_recorded(out) == []  # the recorder outlived the node and finished the files
+    marker = json.loads((out / ".ecu.recorded").read_text())
+    assert not marker["closed"]  # the recorder knows the node did not close the recording
+    tr = read_trace(out / "ecu_trace.csv")
+    ticks = tr["sim_tick"].astype(int)
+    assert 250 <= ticks.size <= 300  # all but the rows after the last flush (50 at most)
+    np.testing.assert_array_equal(ticks, np.arange(ticks.size))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a complete file: no "RRD file has no footer"
+        rrd_ticks, _, pb = rrd_series(out / "ecu.rrd", "/ecu/pb_cmd")
+    np.testing.assert_array_equal(rrd_ticks, ticks)  # the .rrd holds exactly what the trace holds
+    np.testing.assert_array_equal(pb, tr["pb_cmd"])
+    texts = rrd_texts(out / "ecu.rrd")
+    assert any(e == "/ecu/events" and level == "WARN" and "without closing it" in text for e, level, text in texts)
+
+
+def test_a_dead_recorder_does_not_stop_the_node(ecu_on_bus):
+    bus, out, ecu = ecu_on_bus
+    tx = Codec.from_file()
+    for k in range(50):
+        answer(bus, tx, k)
+    os.kill(int((out / ".ecu.recorder").read_text()), signal.SIGKILL)
+    for k in range(50, 300):  # every tick still answered
+        answer(bus, tx, k)
+    ecu.send_signal(signal.SIGTERM)
+    assert ecu.wait(10) == 0  # and a clean stop
+    said = ecu.stdout.read()
+    assert said.count("the recorder process is gone") == 1, said
+    assert json.loads((out / "ecu.json").read_text())["ticks"] == 300
