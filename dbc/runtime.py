@@ -11,60 +11,11 @@ import json
 import os
 import signal
 import threading
-import time
 import zlib
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-
-
-class Ticker:
-    """A periodic clock with absolute deadlines (python-can's periodic tasks do the same): tick k is due at
-    start + k period whatever happened before, so jitter never accumulates into drift. A node whose work
-    takes longer than the period falls behind and catches up as fast as it can; its lateness then grows,
-    and ``Lateness`` counts every such tick as a deadline miss. Times are integer ns."""
-
-    def __init__(self, period_ns: int) -> None:
-        self.period_ns = period_ns
-        self.start_ns = time.perf_counter_ns()
-        self.k = 0
-        self.lateness_ns: list[int] = []
-
-    def wait(self) -> int:
-        """Sleep until tick k is due; return its lateness [ns] (how late it actually starts)."""
-        due = self.start_ns + self.k * self.period_ns
-        while (now := time.perf_counter_ns()) < due:
-            left = due - now
-            if left > 200_000:
-                time.sleep((left - 150_000) / 1e9)  # sleep coarsely, then spin the last 0.15 ms
-        late = now - due
-        self.lateness_ns.append(late)
-        self.k += 1
-        return late
-
-    def now_ns(self) -> int:
-        """Time since the ticker started [ns]."""
-        return time.perf_counter_ns() - self.start_ns
-
-
-class Lateness(NamedTuple):
-    p50_ms: float
-    p99_ms: float
-    max_ms: float
-    deadline_misses: int  #: ticks that started a whole period or more late
-
-    @classmethod
-    def of(cls, lateness_ns: list[int], period_ns: int) -> "Lateness":
-        if not lateness_ns:
-            return cls(0.0, 0.0, 0.0, 0)
-        a = np.asarray(lateness_ns, dtype=float)
-        return cls(
-            float(np.percentile(a, 50) / 1e6),
-            float(np.percentile(a, 99) / 1e6),
-            float(a.max() / 1e6),
-            int(np.count_nonzero(a >= period_ns)),
-        )
 
 
 class Trace:

@@ -13,16 +13,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import threading
+import time
 from pathlib import Path
 
-from dbc.bus import add_bus_arguments, describe, drain, open_bus
+from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
+from dbc.clock import Lateness, Ticker, precise_timers
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
-    Lateness,
-    Ticker,
     TxLog,
     die_with_parent,
     install_stop_handlers,
@@ -38,6 +38,8 @@ from ecu.config import ecu_config
 from ecu.firmware import Firmware
 
 NODE = "ECU"
+#: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
+ALIGN_PHASE = 0.3
 
 
 #: ecu_trace.csv's columns: a tick's row, what the recorder gets
@@ -53,6 +55,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
+    ap.add_argument("--interpreted", action="store_true",
+                    help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
@@ -63,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
-    app = EcuApp(Firmware(cal), Codec.from_file(tick_s=cal.controller.tick), limits)
+    app = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
+                 compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
+    precise_timers()
     with open_bus(args) as bus:
         serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"))
     return 0
@@ -96,7 +102,7 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
             _lockstep(app, bus, answer, period, running)
         else:
             ticker = Ticker(period)
-            _realtime(app, bus, answer, ticker, running)
+            _realtime(app, bus, answer, ticker, running, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         # the report first: it must survive whatever closing the other files does
@@ -113,18 +119,22 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
 
 
 def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
+    """Compute on arrival: collect the simulator's batch for a tick and, when WheelSpeedFront closes it, decode
+    the batch at that tick's time (tick x period) and answer. On an in-process segment that can deliver
+    frames at once (``LocalBus.deliver_to``) the answer is computed within the simulator's send."""
     own = app.codec.ids_sent_by(NODE)
     front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
     batch = []
     last_tick = -1  # unwrapped
-    while running():
-        msg = bus.recv(0.1)
-        if msg is None or msg.arbitration_id in own:
-            continue
+
+    def on_frame(msg) -> None:
+        nonlocal last_tick
+        if msg.arbitration_id in own:
+            return
         batch.append(msg)
         tick16 = app.codec.peek_tick(msg) if msg.arbitration_id == front else None
         if tick16 is None:
-            continue
+            return
         last_tick = unwrap_tick(last_tick, tick16)
         t_ns = last_tick * period
         for m in batch:
@@ -132,15 +142,39 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
         batch.clear()
         answer(t_ns)
 
-
-def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running) -> None:
-    own = app.codec.ids_sent_by(NODE)
+    if isinstance(bus, LocalBus):
+        bus.deliver_to(on_frame)
+        while running():
+            time.sleep(0.05)
+        return
     while running():
-        late = ticker.wait()
-        t_ns = ticker.now_ns()
-        for msg in drain(bus, own):
-            app.receive(msg, t_ns)
-        answer(t_ns, late / 1e6)
+        msg = bus.recv(0.1)
+        if msg is not None:
+            on_frame(msg)
+
+
+def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) -> None:
+    """A tick every period of the wall clock, on absolute deadlines; each takes the newest valid wheel speed.
+    Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The first
+    wheel-speed frame aligns the ticks to the simulator's: the next deadline moves (later, never earlier) to
+    align_ns after its arrival, so that each tick runs just after its sample, as an ECU synchronised to a
+    cyclic sensor message does."""
+    own = app.codec.ids_sent_by(NODE)
+    front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
+    t0 = time.perf_counter_ns()
+    aligned = False
+
+    def handle(msg) -> None:
+        nonlocal aligned
+        now = time.perf_counter_ns()
+        if not aligned and msg.arbitration_id == front:
+            ticker.shift((now + align_ns - ticker.due_ns()) % ticker.period_ns)
+            aligned = True
+        app.receive(msg, now - t0)
+
+    while running():
+        late = ticker.wait(bus, handle, own)
+        answer(time.perf_counter_ns() - t0, late / 1e6)
 
 
 def main(argv: list[str] | None = None) -> int:

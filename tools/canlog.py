@@ -53,7 +53,10 @@ class FlushingLogger:
 
 
 def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP) -> None:
-    """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued."""
+    """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued.
+
+    Every frame is taken as it arrives: a datagram bus (udp_multicast) drops what its socket buffer cannot
+    hold, so the logger must not sleep while the nodes run faster than real time."""
     last_flush = time.monotonic()
     while not stop.is_set():
         msg = bus.recv(FLUSH_EVERY_S)

@@ -27,6 +27,12 @@ def count_log(path: Path) -> int:
         return sum(1 for _ in reader)
 
 
+def _stalls(lateness: dict) -> dict:
+    """A node's host stalls (ticks later than 20 ms, with their catch-up): how many, the ticks, the longest."""
+    return {"count": lateness.get("stalls", 0), "ticks": lateness.get("stall_ticks", 0),
+            "longest_ms": lateness.get("stall_max_ms", 0.0)}
+
+
 def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None) -> dict:
     """Write out/summary.json from what the nodes left in ``out``; works on what a crash left too."""
     sim, ecu = _json(out / "sim.json"), _json(out / "ecu.json")
@@ -58,11 +64,16 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         "log": log.name,
         **(extra or {}),
     }
+    # real time: the ordinary ticks' lateness and deadline misses, the host stalls apart (dbc.clock.Lateness)
     if lateness:
         summary["tick_lateness_ms"] = {k: lateness[k] for k in ("p50_ms", "p99_ms", "max_ms")}
+        summary["host_stalls"] = {"ecu": _stalls(lateness)}
     if sim_late := sim.get("lateness"):
         summary["sim_tick_lateness_ms"] = {k: sim_late[k] for k in ("p50_ms", "p99_ms", "max_ms")}
         summary["sim_deadline_misses"] = sim_late["deadline_misses"]
+        summary.setdefault("host_stalls", {})["sim"] = _stalls(sim_late)
+    if rt := sim.get("round_trip_ms"):
+        summary["round_trip_ms"] = rt
     write_json(out / "summary.json", summary)
     if st:
         plot(out / "run.png", st, et)

@@ -4,7 +4,7 @@ With no bus flags the bus is a python-can-remote server bound to 127.0.0.1 on a 
 bus behind it (reliable and ordered, like a CAN segment; no root, no kernel CAN), which the run starts and
 stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i udp_multicast -c 239.74.163.2``, ...) the
 nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the logger as threads of one
-process on python-can's ``virtual`` bus, frames still packed and checked by the DBC codec.
+process on an in-process CAN segment (``dbc.bus.LocalBus``), frames still packed and checked by the DBC codec.
 
 Teardown: when the simulator ends (the vehicle stopped, or the scenario's time is up) the ECU, the logger
 and the server are stopped in that order, each with SIGTERM, then SIGKILL after 5 s. Ctrl-C does the same.
@@ -15,6 +15,7 @@ simulator falls back to the driver's pressure, and the summary and the exit stat
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import socket
 import subprocess
@@ -25,9 +26,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import can
 
-from dbc.bus import add_bus_arguments, bus_argv, bus_given, describe
+from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
@@ -39,11 +39,13 @@ from ecu.firmware import Firmware
 from dbc.telemetry import RerunOptions
 from tools import recording, report
 from vehicle_sim.app import SimApp
+from vehicle_sim.plant import Plant
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded")
+IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
 
@@ -59,9 +61,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     help="scenario file (TOML); default: the built-in scenario (the paper's observer run)")
     ap.add_argument("--out", type=Path, default=Path("runs/default"), help="run folder (default: runs/default)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
-    ap.add_argument("--in-process", action="store_true", help="all nodes in this process on python-can's virtual bus")
+    ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
                     help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
+    ap.add_argument("--interpreted", action="store_true",
+                    help="the ECU's tick and the plant interpreted (the same source, for debugging) instead of compiled")
     g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
     g.add_argument("--rerun-connect", default=None, metavar="URL",
                    help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -71,13 +75,19 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    t_start = time.time()
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
-    cal, _ = ecu_config(doc, origin)
+    cal, limits = ecu_config(doc, origin)
+    if not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached()):
+        # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
+        print("absim run: compiling the tick (once for this version of absim; later runs load it from the cache)",
+              file=sys.stderr, flush=True)
     try:  # what each node builds at start-up, so that nothing starts that would fail
-        SimApp(sc, Codec.from_file(tick_s=sc.tick))
-        Firmware(cal)
+        sim = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)
+        ecu = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
+                     compiled=not args.interpreted)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -88,22 +98,23 @@ def _run(args: argparse.Namespace) -> int:
         (out / name).unlink(missing_ok=True)
     log = out / args.log
     extra: dict = {}
-    bus = "virtual (in-process)" if args.in_process else "starting"
+    bus = IN_PROCESS_BUS if args.in_process else "starting"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
     try:
         if args.in_process:
-            run_in_process(doc, origin, out, log, args.mode, rerun_id, connect, extra)
+            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
         else:
             bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
                                                          *(["--rerun-connect", connect] if connect else [])])
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
         what = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
-        report.summarize(out, log, args.mode, bus, {**extra, what: True if what == "interrupted" else str(e)})
+        report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start),
+                                                    what: True if what == "interrupted" else str(e)})
         recording.finish(out, rerun_id, [(0.0, "WARN" if what == "interrupted" else "ERROR", f"run {what}")], sc.tick)
         raise
-    summary = report.summarize(out, log, args.mode, bus, extra)
+    summary = report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start)})
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
@@ -113,8 +124,12 @@ def _run(args: argparse.Namespace) -> int:
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
     if lat := summary.get("tick_lateness_ms"):
+        stalls = summary.get("host_stalls", {})
         print(f"ECU tick lateness: p50 {lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms; "
-              f"{summary['deadline_misses']} of {summary['ecu_ticks']} deadlines missed")
+              f"{summary['deadline_misses']} of {summary['ecu_ticks']} deadlines missed besides "
+              f"{stalls.get('ecu', {}).get('count', 0)} host stall(s)")
+    if (rt := summary.get("round_trip_ms")) and rt.get("count"):
+        print(f"command round trip: p50 {rt['p50_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms, max {rt['max_ms']:.3f} ms")
     if summary.get("sim_deadline_misses"):
         print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
               "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)
@@ -123,6 +138,20 @@ def _run(args: argparse.Namespace) -> int:
               "the simulator fell back to the driver's pressure", file=sys.stderr)
         return 1
     return 0
+
+
+def timing(out: Path, t_start: float) -> dict:
+    """The run's wall-clock figures from the simulator's report: ``wall_s`` (the simulated part),
+    ``startup_s`` (from the command's start to the simulated part) and ``realtime_factor`` (simulated s per
+    wall s)."""
+    try:
+        sim = json.loads((out / "sim.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    wall, start, t_end = sim.get("wall_s"), sim.get("start_unix"), sim.get("t_end_s")
+    if wall is None or start is None:
+        return {}
+    return {"wall_s": wall, "startup_s": start - t_start, "realtime_factor": t_end / wall if wall > 0 else None}
 
 
 def _viewer(args: argparse.Namespace) -> str | None:
@@ -139,19 +168,18 @@ def _viewer(args: argparse.Namespace) -> str | None:
     return args.rerun_connect or "rerun+http://127.0.0.1:9876/proxy"
 
 
-def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
+def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
                    extra: dict) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
 
-    cal, limits = ecu_config(doc, origin)
     # no digits in the name: a BLF log takes a channel number from the digits of a channel name
     channel = "absim-" + "".join(chr(ord("a") + int(c, 16)) for c in uuid.uuid4().hex[:8])
     stop = threading.Event()
     logger = FlushingLogger(log)
-    with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus, \
-            can.Bus(interface="virtual", channel=channel) as log_bus_:
+    segment: list = []
+    with LocalBus(segment, channel) as sim_bus, LocalBus(segment, channel) as ecu_bus, LocalBus(segment, channel) as log_bus_:
         opts = {name: RerunOptions(rerun_id, out / f"{name}.rrd", connect) for name in ("sim", "ecu")}
         failures: dict[str, BaseException] = {}
 
@@ -165,15 +193,14 @@ def run_in_process(doc: dict, origin: str, out: Path, log: Path, mode: str, reru
 
         threads = [
             guarded("logger", log_bus, log_bus_, logger, stop),
-            guarded("ecu", ecu_node.serve, EcuApp(Firmware(cal), Codec.from_file(tick_s=cal.controller.tick), limits),
-                    ecu_bus, out, mode, "virtual (in-process)", stop, opts["ecu"]),
+            guarded("ecu", ecu_node.serve, ecu,
+                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"]),
         ]
         for t in threads:
             t.start()
         try:
-            sc = sim_scenario(doc, origin)
-            sim_node.serve(SimApp(sc, Codec.from_file(tick_s=sc.tick)), sim_bus, out, mode, 2.0,
-                           "virtual (in-process)", opts["sim"])
+            sim_node.serve(sim, sim_bus, out, mode, 2.0,
+                           IN_PROCESS_BUS, opts["sim"])
         finally:
             stop.set()
             for t in threads:
@@ -265,12 +292,14 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         # the logger and the ECU start side by side; both must be on the bus before the simulator's first tick
         logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)
         children.append(logger)
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus], out)
+        kernel = ["--interpreted"] if args.interpreted else []
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
+                             *bus], out)
         children.append(ecu)
         _wait_ready(logger, out)
         _wait_ready(ecu, out)
-        sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, "--mode", args.mode, "--out", str(out), *rerun_argv, *bus],
-                     out)
+        sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
+                             *rerun_argv, *bus], out)
         children.append(sim)
         _wait_ready(sim, out)
         while sim.proc.poll() is None:

@@ -15,15 +15,15 @@ import dataclasses
 import time
 from pathlib import Path
 
-from dbc.bus import add_bus_arguments, describe, drain, open_bus
+from dbc.bus import add_bus_arguments, describe, open_bus
+from dbc.clock import Lateness, Ticker, percentiles_ms, precise_timers
+from dbc.messages import TICK_MODULUS
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from dbc.runtime import (
     STOP,
-    Lateness,
-    Ticker,
     TxLog,
     die_with_parent,
     install_stop_handlers,
@@ -50,6 +50,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=None, help="folder for sim_trace.csv and sim.json")
     ap.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
                     help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
+    ap.add_argument("--interpreted", action="store_true",
+                    help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
-    app = SimApp(sc, Codec.from_file(tick_s=sc.tick))
+    app = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)  # compiles before ready
+    precise_timers()
     with open_bus(args) as bus:
         serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"))
     return 0
@@ -78,6 +81,8 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     signal_ready(out, "sim")
+    stats["start_unix"] = time.time()  #: when the simulated part began: what came before is start-up
+    t_start = time.perf_counter()
     try:
         if mode == "lockstep":
             stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
@@ -85,6 +90,7 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             stats.update(_realtime(app, bus, record, tx))
     finally:
         reason = "end" if app.done() else stop_reason()
+        stats["wall_s"] = time.perf_counter() - t_start  #: wall time of the simulated part [s]
         summary = {
             **stats,
             "end": reason,
@@ -135,17 +141,30 @@ def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int
 
 
 def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
+    """One tick per period of the wall clock on absolute deadlines, never waiting for the ECU. Between deadlines
+    it waits on the bus, so that each BrakeCommand is stamped as it arrives: the round trip is from the
+    wheel-speed frame's send to the arrival of the BrakeCommand that echoes its tick."""
     own = app.codec.ids_sent_by(NODE)
     period = round(app.scenario.tick * 1e9)
+    sent: dict[int, int] = {}  #: tick modulo the wire's range -> when its WheelSpeedFront went out [ns]
+    round_trips: list[int] = []
+
+    def handle(msg) -> None:
+        d = app.receive(msg, app.t_ns())
+        if d is not None and d.name == "BrakeCommand" and (t_sent := sent.pop(d.tick, None)) is not None:
+            round_trips.append(time.perf_counter_ns() - t_sent)
+
     ticker = Ticker(period)
-    ticker.wait()
+    ticker.mark()
     while not app.done() and not STOP.is_set():
         tx.send(bus, app.frames())
-        ticker.wait()
-        for msg in drain(bus, own):
-            app.receive(msg, app.t_ns())
+        sent[app.k % TICK_MODULUS] = time.perf_counter_ns()
+        if len(sent) > 64:  # an answer that has not come within 64 ticks never will
+            del sent[next(iter(sent))]
+        ticker.wait(bus, handle, own)
         record(app.advance())
-    return {"lateness": Lateness.of(ticker.lateness_ns, period)._asdict()}
+    return {"lateness": Lateness.of(ticker.lateness_ns, period)._asdict(), "round_trip_ms": percentiles_ms(round_trips),
+            "answers_missed": app.k - len(round_trips)}
 
 
 def main(argv: list[str] | None = None) -> int:
