@@ -17,6 +17,8 @@ neither hides the other.
 from __future__ import annotations
 
 import ctypes
+import gc
+import os
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -33,6 +35,31 @@ def precise_timers() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(29, 1)  # PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         pass
+
+
+#: SCHED_FIFO priority of the real-time processes (the nodes and the bus server): above every ordinary
+#: process, far below the kernel's own real-time threads
+FIFO_PRIORITY = 10
+
+
+def realtime_priority(priority: int = FIFO_PRIORITY) -> str:
+    """Linux: run this process under SCHED_FIFO at ``priority``, as a real-time task on an ECU test bench
+    runs, so that a recorder or a test suite on the same two cores cannot delay a tick (the kernel keeps 5 %
+    of every second for the rest: /proc/sys/kernel/sched_rt_runtime_us). Returns what the process got: the
+    policy, or why it stays an ordinary process (no permission, another OS)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (OSError, AttributeError) as e:
+        return f"normal (no SCHED_FIFO: {e})"
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every object alive into the collector's permanent generation (``gc.freeze``):
+    the full collections that a loop's allocations trigger now and then would otherwise walk every object
+    numba, cantools and python-can left behind at start-up, for milliseconds, in the middle of a tick."""
+    gc.collect()
+    gc.freeze()
 
 
 class Ticker:
@@ -71,8 +98,9 @@ class Ticker:
         return late
 
     def shift(self, delay_ns: int) -> None:
-        """Move every later deadline by delay_ns >= 0 (a node aligning its ticks to a sender's)."""
-        self.start_ns += delay_ns
+        """Move every later deadline by delay_ns (a node aligning its ticks to a sender's); an earlier deadline
+        never falls before now."""
+        self.start_ns += max(delay_ns, time.perf_counter_ns() - self.due_ns())
 
     def now_ns(self) -> int:
         """Time since the ticker started [ns]."""

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
-from dbc.clock import Lateness, Ticker, precise_timers
+from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.messages import unwrap_tick
@@ -39,7 +39,8 @@ from ecu.firmware import Firmware
 
 NODE = "ECU"
 #: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
-ALIGN_PHASE = 0.3
+ALIGN_PHASE = 0.1
+ALIGN_FRAMES = 200  #: wheel-speed frames between two adjustments of the tick's phase
 
 
 #: ecu_trace.csv's columns: a tick's row, what the recorder gets
@@ -97,10 +98,12 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
 
     signal_ready(out, "ecu")
+    freeze_heap()
     try:
         if mode == "lockstep":
             _lockstep(app, bus, answer, period, running)
         else:
+            stats["priority"] = realtime_priority()
             ticker = Ticker(period)
             _realtime(app, bus, answer, ticker, running, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
@@ -155,21 +158,33 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
 
 def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) -> None:
     """A tick every period of the wall clock, on absolute deadlines; each takes the newest valid wheel speed.
-    Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The first
-    wheel-speed frame aligns the ticks to the simulator's: the next deadline moves (later, never earlier) to
-    align_ns after its arrival, so that each tick runs just after its sample, as an ECU synchronised to a
-    cyclic sensor message does."""
+    Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The ticks follow
+    the simulator's wheel-speed frames, as an ECU synchronised to a cyclic sensor message does: the first
+    frame puts the next deadline align_ns after its arrival, and every ``ALIGN_FRAMES`` frames the phase moves
+    so that 95 % of them arrive at least align_ns before the tick that uses them."""
     own = app.codec.ids_sent_by(NODE)
     front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
+    period = ticker.period_ns
     t0 = time.perf_counter_ns()
     aligned = False
+    phases: list[int] = []  #: where in the ECU's period each wheel-speed frame arrived [ns after a tick]
 
     def handle(msg) -> None:
         nonlocal aligned
         now = time.perf_counter_ns()
-        if not aligned and msg.arbitration_id == front:
-            ticker.shift((now + align_ns - ticker.due_ns()) % ticker.period_ns)
-            aligned = True
+        if msg.arbitration_id == front:
+            if not aligned:
+                ticker.shift((now + align_ns - ticker.due_ns()) % period)
+                aligned = True
+            else:
+                phases.append((now - ticker.due_ns()) % period)
+                if len(phases) >= ALIGN_FRAMES:
+                    phases.sort()
+                    late = phases[int(0.95 * len(phases))]  # 95 % of the frames arrive this far after a tick
+                    shift = late + align_ns - period
+                    if abs(shift) > period // 50:
+                        ticker.shift(shift)
+                    phases.clear()
         app.receive(msg, now - t0)
 
     while running():

@@ -656,7 +656,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="write the port here once listening (atomically), e.g. with --port 0")
     ap.add_argument("--max-buffer", type=int, default=MAX_BUFFER, metavar="BYTES",
                     help=f"a client with more unsent bytes than this is disconnected (default {MAX_BUFFER})")
+    ap.add_argument("--realtime-priority", action="store_true",
+                    help="run under SCHED_FIFO, as the nodes of a real-time run do: the relay is on every tick's path")
     args = ap.parse_args(argv)
+    if args.realtime_priority:
+        from dbc.clock import realtime_priority
+
+        log(f"scheduling: {realtime_priority()}")
     try:
         listener = listen(args.host, args.port)
     except ValueError as e:

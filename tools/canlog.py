@@ -52,11 +52,21 @@ class FlushingLogger:
         self.writer.stop()
 
 
-def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP) -> None:
+def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP, batch: bool = False) -> None:
     """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued.
 
-    Every frame is taken as it arrives: a datagram bus (udp_multicast) drops what its socket buffer cannot
-    hold, so the logger must not sleep while the nodes run faster than real time."""
+    By default every frame is taken as it arrives: a datagram bus (udp_multicast) drops what its socket buffer
+    cannot hold, so the logger must not sleep while the nodes run faster than real time. ``batch`` (for a
+    bus that queues without bound, the in-process segment) takes what is queued every ``FLUSH_EVERY_S``
+    instead: a thread that wakes 20 times a second, not at every frame, takes the GIL from the nodes' ticks
+    20 times a second."""
+    if batch:
+        while not stop.wait(FLUSH_EVERY_S):
+            while (msg := bus.recv(0.0)) is not None:
+                logger(msg)
+            logger.flush()
+        drain_into(bus, logger)
+        return
     last_flush = time.monotonic()
     while not stop.is_set():
         msg = bus.recv(FLUSH_EVERY_S)

@@ -192,7 +192,7 @@ def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, re
             return threading.Thread(target=body, name=name)
 
         threads = [
-            guarded("logger", log_bus, log_bus_, logger, stop),
+            guarded("logger", log_bus, log_bus_, logger, stop, True),  # the segment queues: take frames in batches
             guarded("ecu", ecu_node.serve, ecu,
                     ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"]),
         ]
@@ -260,13 +260,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_bus_server(out: Path) -> tuple[Child, list[str], str]:
+def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str], str]:
     """The default bus: absim's bus server (``tools.bus_server``) on 127.0.0.1, on a free port it picks itself
-    and writes to ``out/.bus_server.port`` once it listens (so no other process can take the port first)."""
+    and writes to ``out/.bus_server.port`` once it listens (so no other process can take the port first);
+    ``realtime``: under SCHED_FIFO like the nodes, since it relays every frame of every tick."""
     port_file = out / ".bus_server.port"
     port_file.unlink(missing_ok=True)
     child = _spawn("bus_server", [sys.executable, "-m", "tools.bus_server", "--port", "0",
-                                  "--port-file", str(port_file)], out)
+                                  "--port-file", str(port_file), *(["--realtime-priority"] if realtime else [])], out)
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not port_file.exists():  # written atomically: once it exists it holds the whole port
         if child.proc.poll() is not None or time.monotonic() > deadline:
@@ -287,7 +288,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         if bus_given(args):
             bus, bus_desc = bus_argv(args), describe(args)
         else:
-            server, bus, bus_desc = start_bus_server(out)
+            server, bus, bus_desc = start_bus_server(out, realtime=args.mode == "realtime")
             children.append(server)
         # the logger and the ECU start side by side; both must be on the bus before the simulator's first tick
         logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)

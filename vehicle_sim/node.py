@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from dbc.bus import add_bus_arguments, describe, open_bus
-from dbc.clock import Lateness, Ticker, percentiles_ms, precise_timers
+from dbc.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
 from dbc.messages import TICK_MODULUS
 from dbc.codec import Codec
 from dbc.config import load_scenario
@@ -81,12 +81,14 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     signal_ready(out, "sim")
+    freeze_heap()
     stats["start_unix"] = time.time()  #: when the simulated part began: what came before is start-up
     t_start = time.perf_counter()
     try:
         if mode == "lockstep":
             stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
         else:
+            stats["priority"] = realtime_priority()
             stats.update(_realtime(app, bus, record, tx))
     finally:
         reason = "end" if app.done() else stop_reason()
