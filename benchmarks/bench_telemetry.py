@@ -111,7 +111,7 @@ def main() -> None:
           f"Recorder.tick alone {min(alone):.2f} us")
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
     print(f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
-          f"(+{cpu_on - cpu_off:.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
+          f"({cpu_on - cpu_off:+.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
           f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}")
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 tick next to nothing and never waits.
 
 The node's side, ``Recorder``, keeps each tick's row as it comes (a tuple appended to a list) and every
-``flush_rows`` rows or ``flush_s`` of simulated time packs the rows into float64s and writes them to a
+``flush_rows`` rows or ``flush_s`` of simulated time packs the rows (``marshal``) and writes them to a
 pipe, the recorder's stdin. The pipe is non-blocking and enlarged: a slow recorder makes the node keep the
 bytes and try again at the next flush, never wait; a dead one costs a warning and the recording, never the
 node. The recorder, ``python -m dbc.recorder`` (the only process that imports rerun and pyarrow), writes
@@ -17,10 +17,12 @@ go to the trace only. The bus health (frames sent and accepted per message, reje
 ``health_every`` ticks; the recorder turns new rejections into WARN events.
 
 Wire format: messages of a header (kind, payload size [B]: two little-endian u32) and a payload in
-``marshal``'s format (the same interpreter at both ends; it packs a batch of floats 4 x faster than
-``struct``): CONFIG, a dict, first; ROWS and HEALTH, lists of records (t [s], tick, wall [ns after the
-config's ``wall_base_ns``, 0 in lockstep], values); EVENT, (t, tick, level, text); CLOSE, None (the node
-closed the recording: without it the recorder notes that the node died).
+``marshal``'s format 2 (the same interpreter at both ends; it packs a batch of floats twice as fast as
+``struct``, and format 2 has no back-references to look up): CONFIG, a dict, first; ROWS and HEALTH, lists
+of records (t [s], tick, wall [ns after the config's ``wall_base_ns``, 0 in lockstep], values); EVENT,
+(t, tick, level, text); CLOSE, None (the node closed the recording: without it the recorder notes that the
+node died). The recorder polls the pipe (``POLL_S``) rather than wait on it: a write that has to wake a
+waiting reader costs the node more than twice as much.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
 HEADER = struct.Struct("<II")
 MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B] (minutes of a 1 kHz node)
 EMIT_S = 0.1  #: how often the recorder sends its batches to Rerun [s of wall time]
+POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
+MARSHAL = 2  #: marshal's format on the pipe
 REASONS = (("crc", "bad CRC"), ("counter", "unexpected alive counter"), ("length", "wrong length"),
            ("unknown_id", "unknown id"), ("timeouts", "message timeout"))
 
@@ -103,8 +107,8 @@ class Recorder:
         self._realtime = realtime
         self._base_ns = time.time_ns()
         self._flush_rows, self._flush_s, self._flush_at = flush_rows, flush_s, flush_s
-        self._health_every = health_every
-        self._health_in = 1 if self._health else 1 << 62  #: ticks to the next bus health sample
+        self._every = health_every
+        self._left = 1  #: ticks to the next bus health sample and flush check
         self._close_timeout_s = close_timeout_s
         self._rows: list[tuple] = []
         self._samples: list[tuple] = []
@@ -159,17 +163,20 @@ class Recorder:
         (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
         if self._off:
             return
-        wall = time.time_ns() if self._realtime else 0
-        rows = self._rows
-        rows.append((t_s, tick, wall, values))
-        self._health_in -= 1
-        if self._health_in <= 0:  # a sample every health_every ticks: one costs as much as ten rows
-            self._health_in = self._health_every
-            self._tx = tx_counts if tx_counts is not None else {}
-            self._samples.append((t_s, tick, wall, self._health.values(self._tx)))
+        self._rows.append((t_s, tick, time.time_ns() if self._realtime else 0, values))
+        self._left -= 1
+        if self._left <= 0:
+            self._every_few(t_s, tick, tx_counts)
         if len(self._events) > self._seen and tick >= 0:
             self._forward(t_s, tick)
-        if len(rows) >= self._flush_rows or t_s >= self._flush_at:
+
+    def _every_few(self, t_s: float, tick: int, tx_counts: Mapping[int, int] | None) -> None:
+        """Every health_every ticks: a bus health sample (one costs as much as ten rows), the flush when due."""
+        self._left = self._every
+        if self._health is not None:
+            self._tx = tx_counts if tx_counts is not None else {}
+            self._samples.append((t_s, tick, self._rows[-1][2], self._health.values(self._tx)))
+        if len(self._rows) >= self._flush_rows or t_s >= self._flush_at:
             self._flush(t_s)
 
     def event(self, t_s: float, tick: int, level: str, text: str) -> None:
@@ -239,10 +246,15 @@ class Recorder:
         base = self._base_ns
         if self._realtime:
             records = [(t, k, w - base, v) for t, k, w, v in records]
-        try:
-            return _message(kind, records)
-        except ValueError:  # marshal takes plain tuples, floats and ints only: not a NamedTuple, numpy, an enum
-            pass
+        if type(records[0][3]) is not tuple:  # a NamedTuple: marshal takes plain tuples only
+            records = [(t, k, w, tuple(v)) for t, k, w, v in records]
+        # marshal writes a numpy number as bytes, without a word: only rows of plain numbers go its way (the
+        # first and the last stand for the batch; the recorder drops, and says so, a row that slips through)
+        if _plain(records[0]) and _plain(records[-1]):
+            try:
+                return _message(kind, records)
+            except ValueError:  # an enum, ...
+                pass
         plain = []
         for t, k, w, v in records:
             try:
@@ -283,9 +295,17 @@ class Recorder:
             _warn(self.name, text)
 
 
+_PLAIN = frozenset((float, int, bool))
+
+
+def _plain(record: tuple) -> bool:
+    """Whether a record (t, tick, wall, values) holds Python's own numbers only."""
+    return {type(record[0]), type(record[1]), *map(type, record[3])} <= _PLAIN
+
+
 def _message(kind: int, obj) -> bytes:
     """One message of the wire format: header and marshalled payload."""
-    payload = marshal.dumps(obj)
+    payload = marshal.dumps(obj, MARSHAL)
     return HEADER.pack(kind, len(payload)) + payload
 
 
@@ -416,7 +436,8 @@ class _Files:
                 continue
             if row.shape == (PREFIX + width,):
                 good.append(row)
-        self._say("width", f"dropped {len(records) - len(good)} record(s) not of {width} numbers")
+        self._say("width", f"dropped {len(records) - len(good)} record(s) not of {width} plain numbers (a numpy "
+                  "number comes as bytes)")
         return np.array(good, dtype=float).reshape(-1, PREFIX + width)
 
     def on_rows(self, block: np.ndarray) -> None:
@@ -530,16 +551,19 @@ class _Stream:
         self.buf = bytearray()
         self.eof = False
 
-    def read(self, timeout: float | None) -> bool:
-        """Wait up to ``timeout`` [s] (None: for ever) for data; whether some came (or the end)."""
-        if not select.select([self.fd], [], [], timeout)[0]:
-            return False
-        data = os.read(self.fd, 1 << 20)
-        if data:
+    def read(self) -> bool:
+        """Take what the pipe holds, without waiting; whether anything came (or the end)."""
+        got = False
+        while True:
+            try:
+                data = os.read(self.fd, 1 << 20)
+            except BlockingIOError:
+                return got
+            if not data:
+                self.eof = True
+                return True
             self.buf += data
-        else:
-            self.eof = True
-        return True
+            got = True
 
     def messages(self, limit: int | None = None) -> list[tuple[int, object]]:
         """The complete messages read so far (at most ``limit``), taken off the buffer: (kind, payload)."""
@@ -566,8 +590,10 @@ def _main() -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the node stops first and closes the pipe: that ends us
     stream = _Stream(sys.stdin.fileno())
+    os.set_blocking(stream.fd, False)
     while not (first := stream.messages(limit=1)) and not stream.eof:
-        stream.read(None)
+        if not stream.read():
+            time.sleep(POLL_S)
     if not first:
         return 0  # the node went before it said anything
     kind, cfg = first[0]
@@ -588,11 +614,12 @@ def _main() -> int:
                     files.closed = True
             if stream.eof:
                 break
+            # batches of EMIT_S to Rerun: fewer, larger chunks, whatever the node's flush rate
             if files.pending() and time.monotonic() - emitted >= EMIT_S:
                 files.emit()
                 emitted = time.monotonic()
-            # batches of EMIT_S to Rerun: fewer, larger chunks, whatever the node's flush rate
-            stream.read(max(0.0, emitted + EMIT_S - time.monotonic()) if files.pending() else None)
+            if not stream.read():
+                time.sleep(POLL_S)
     except ValueError as e:
         _warn(files.name, f"recorder: {e}; recording stops here")
     finally:
