@@ -589,6 +589,11 @@ def _main() -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the node stops first and closes the pipe: that ends us
+    try:  # an ordinary process, whatever the node runs as: a real-time one (SCHED_FIFO) would compete with it
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
     stream = _Stream(sys.stdin.fileno())
     os.set_blocking(stream.fd, False)
     while not (first := stream.messages(limit=1)) and not stream.eof:
