@@ -71,14 +71,13 @@ class _BusHealth:
         received = [m.name for m in msgs if node not in m.senders]
         self.fields = [f"bus/tx/{m.name}" for m in msgs if node in m.senders] + \
             [f"bus/rx/{n}" for n in received] + [f"bus/rejected/{r}" for r, _ in REASONS]
-        # the codec's own counters: its public counts() builds a dataclass per message, ~1 us each
+        # the codec's own per-message counters: its public counts() builds a dataclass per message, ~1 us each
         self._slots = [codec._slot(n) for n in received]
 
     def values(self, tx_counts: Mapping[int, int]) -> tuple:
-        tot = self.codec._totals  # accepted, crc, counter, length, timeouts
         get = tx_counts.get
-        return (*[get(i, 0) for i in self.sent], *[s.accepted for s in self._slots], tot[1], tot[2], tot[3],
-                self.codec._unknown, tot[4])
+        # totals(): accepted, then the rejections in REASONS' order
+        return (*[get(i, 0) for i in self.sent], *[s.accepted for s in self._slots], *self.codec.totals()[1:])
 
 
 class Recorder:
