@@ -78,8 +78,8 @@ class LocalBus(can.BusABC):
     """An in-process CAN segment for ``absim run --in-process``: every bus made with the same ``segment``
     list hears every frame the others send, in order, never its own (as python-can's virtual bus with
     receive_own_messages=False). Where python-can's virtual bus deep-copies a frame for each receiver, this
-    one stamps one copy and shares it: receivers only read frames, and at three frames a tick the copies
-    cost more than the rest of the tick."""
+    one stamps the sender's frame and shares it: nodes only read frames, and at three frames a tick the
+    copies cost more than the rest of the tick."""
 
     def __init__(self, segment: list, channel: str = "local", **kwargs) -> None:
         self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
@@ -91,9 +91,10 @@ class LocalBus(can.BusABC):
         super().__init__(channel=channel, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        frame = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                            is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame, dlc=msg.dlc,
-                            data=bytes(msg.data), is_fd=msg.is_fd, is_rx=True, channel=self._channel)
+        # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
+        # sending it or changes one it received, and a copy costs more than the rest of a send
+        frame = msg
+        frame.timestamp, frame.channel, frame.is_rx = time.time(), self._channel, True
         with _SEGMENT_LOCK:
             handlers = []
             for bus in self._segment:

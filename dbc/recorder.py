@@ -49,7 +49,11 @@ from dbc.telemetry import APP_ID, LEVELS, RerunOptions, sim_time_ns, viewer_reac
 CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
 HEADER = struct.Struct("<II")
 MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B] (minutes of a 1 kHz node)
-EMIT_S = 0.1  #: how often the recorder sends its batches to Rerun [s of wall time]
+#: The recorder sends its batches to Rerun every EMIT_ROWS rows or EMIT_S of wall time, whichever comes first:
+#: one ``send_columns`` costs about 0.4 ms whatever its length, so 1000 rows a call cost 40 entities 15 us a
+#: row, 100 rows 150 us (at a 1 kHz tick a live viewer sees the data a second late, then)
+EMIT_ROWS = 1000
+EMIT_S = 1.0
 POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
 MARSHAL = 2  #: marshal's format on the pipe
 REASONS = (("crc", "bad CRC"), ("counter", "unexpected alive counter"), ("length", "wrong length"),
@@ -383,6 +387,7 @@ class _Files:
         self.last = (0.0, 0)  #: (t [s], tick) of the newest row on the timeline
         self._rejected = [0] * len(REASONS)
         self._pending: list[np.ndarray] = []
+        self.pending_rows = 0  #: rows waiting for ``emit``
         self._pending_health: list[np.ndarray] = []
         self._said: set[str] = set()
         self._dirty = False  #: trace rows not flushed to the file yet
@@ -446,6 +451,7 @@ class _Files:
         self.rows += len(block)
         if self.rec is not None:
             self._pending.append(block)
+            self.pending_rows += len(block)
         on = block[block[:, 1] >= 0]
         if len(on):
             self.last = (float(on[-1, 0]), int(on[-1, 1]))
@@ -480,12 +486,16 @@ class _Files:
         """Whether something waits for ``emit``."""
         return bool(self._dirty or self._pending or self._pending_health)
 
-    def emit(self) -> None:
-        """The trace down to the file, the batches to Rerun."""
+    def flush_trace(self) -> None:
+        """The trace's rows down to the file: as they come, so that the CSV follows the node closely."""
         if self._f is not None and self._dirty:
             self._f.flush()
             self._dirty = False
-        rows, self._pending = self._pending, []
+
+    def emit(self) -> None:
+        """The trace down to the file, the batches to Rerun."""
+        self.flush_trace()
+        rows, self._pending, self.pending_rows = self._pending, [], 0
         health, self._pending_health = self._pending_health, []
         try:
             if rows:
@@ -591,6 +601,7 @@ def _main() -> int:
     try:  # an ordinary process, whatever the node runs as: a real-time one (SCHED_FIFO) would compete with it
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.nice(10)  # and a polite one: on two cores the nodes' ticks go first, the recording catches up
     except (OSError, AttributeError):
         pass
     stream = _Stream(sys.stdin.fileno())
@@ -618,8 +629,9 @@ def _main() -> int:
                     files.closed = True
             if stream.eof:
                 break
-            # batches of EMIT_S to Rerun: fewer, larger chunks, whatever the node's flush rate
-            if files.pending() and time.monotonic() - emitted >= EMIT_S:
+            files.flush_trace()
+            # large batches to Rerun: few, long chunks, whatever the node's flush rate
+            if files.pending() and (files.pending_rows >= EMIT_ROWS or time.monotonic() - emitted >= EMIT_S):
                 files.emit()
                 emitted = time.monotonic()
             if not stream.read():

@@ -19,7 +19,8 @@ from ecu import firmware as fwm
 from ecu.firmware import OUT, STATE, Firmware, ecu_tick
 from ecu.supervisor import SupervisorLimits
 
-_REJECTIONS = FaultFlag.BAD_CRC | FaultFlag.COUNTER_ERROR | FaultFlag.WRONG_LENGTH  #: reported per tick, not latched
+_BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
+_REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
 
 
 class EcuTick(NamedTuple):
@@ -79,8 +80,8 @@ class EcuApp:
         self.omega = math.nan  #: the last wheel speed used [rad/s]
         self.last: EcuTick | None = None
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
-        self._reported = self.codec.counts()
-        self._faults_seen = FaultFlag.NONE
+        self._reported = self.codec.totals()
+        self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
         self._every_status = self.codec.every("EcuStatus")
         self._every_diagnostic = self.codec.every("EcuDiagnostic")
         self.warm_up()  # compiled (or loaded from the cache) now: never inside a timed loop
@@ -137,9 +138,8 @@ class EcuApp:
                 self.sim_tick = self.answer_tick
         out = self._out
         self._tick(self.state, d is not None, omega, dt, wheel_ok, driver_ok, float(self.driver_pb), *self._params, out)
-        mode = BrakeMode(int(out[fwm.O_MODE]))
-        faults = FaultFlag(int(out[fwm.O_FAULTS]))
-        pb_cmd = float(out[fwm.O_PB_CMD])
+        # mode and faults as plain ints on the tick's path (an IntFlag operation costs a microsecond)
+        mode, faults, pb_cmd = int(out[fwm.O_MODE]), int(out[fwm.O_FAULTS]), float(out[fwm.O_PB_CMD])
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
         self._faults_seen |= faults
@@ -149,36 +149,38 @@ class EcuApp:
             frames.append(self._status())
         if self.k % self._every_diagnostic == 0:
             frames.append(self._diagnostic())
-        frames.append(codec.encode("BrakeCommand", {"BrakeMode": int(mode), "BrakePressureCmd": pb_cmd},
+        frames.append(codec.encode("BrakeCommand", {"BrakeMode": mode, "BrakePressureCmd": pb_cmd},
                                    tick=max(self.answer_tick, 0)))
         self.k += 1
         return frames
 
-    def _note_changes(self, t_ns: int, mode: BrakeMode, faults: FaultFlag) -> None:
+    def _note_changes(self, t_ns: int, mode: int, faults: int) -> None:
         prev = self.last
         if prev is None or prev.mode != mode:
             level = "WARN" if mode == BrakeMode.FAULT else "INFO"
-            self.events.append((t_ns / 1e9, level, f"mode {mode.name}"))
-        if prev is not None and FaultFlag(prev.faults) & ~_REJECTIONS != faults:
+            self.events.append((t_ns / 1e9, level, f"mode {BrakeMode(mode).name}"))
+        if prev is not None and prev.faults & ~_REJECTIONS != faults:
             if faults:
-                self.events.append((t_ns / 1e9, "WARN", f"fault {faults!s}"))
+                self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(faults)!s}"))
             else:
                 self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
 
-    def _rejection_faults(self) -> FaultFlag:
-        """Rejections since the last tick raise their fault bit for that tick."""
-        now = self.codec.counts()
-        f = FaultFlag.NONE
-        if now.crc > self._reported.crc:
-            f |= FaultFlag.BAD_CRC
-        if now.counter > self._reported.counter:
-            f |= FaultFlag.COUNTER_ERROR
-        if now.length > self._reported.length:
-            f |= FaultFlag.WRONG_LENGTH
+    def _rejection_faults(self) -> int:
+        """Rejections since the last tick raise their fault bit for that tick (FaultFlag bits as an int)."""
+        now = self.codec.totals()  # accepted, crc, counter, length, unknown_id, timeouts
+        if now == self._reported:
+            return 0
+        f = 0
+        if now[1] > self._reported[1]:
+            f |= _BAD_CRC
+        if now[2] > self._reported[2]:
+            f |= _COUNTER_ERROR
+        if now[3] > self._reported[3]:
+            f |= _WRONG_LENGTH
         self._reported = now
         return f
 
-    def _record(self, t_ns: int, computed: bool, pb_cmd: float, mode: BrakeMode, faults: FaultFlag) -> EcuTick:
+    def _record(self, t_ns: int, computed: bool, pb_cmd: float, mode: int, faults: int) -> EcuTick:
         t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and self.started else t_ns / 1e9
         if not self.started:
             return EcuTick._make([math.nan] * len(EcuTick._fields))._replace(
@@ -203,7 +205,7 @@ class EcuApp:
 
     def _diagnostic(self) -> can.Message:
         c = self.codec.counts()
-        flags, self._faults_seen = self._faults_seen, FaultFlag.NONE  # faults seen since the last report
+        flags, self._faults_seen = self._faults_seen, 0  # faults seen since the last report
         return self.codec.encode(
             "EcuDiagnostic",
             {

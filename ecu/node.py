@@ -71,15 +71,19 @@ def run(args: argparse.Namespace) -> int:
     app = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
     precise_timers()
+    # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
+    # which runs as fast as it can and would leave the recorders no core)
+    priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"))
+        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority)
     return 0
 
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False)) -> dict:
+          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal") -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
-    ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``."""
+    ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
+    report: the process entry point asks for SCHED_FIFO, a thread of another program never does)."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
@@ -99,11 +103,11 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
 
     signal_ready(out, "ecu")
     freeze_heap()
+    stats["priority"] = priority
     try:
         if mode == "lockstep":
             _lockstep(app, bus, answer, period, running)
         else:
-            stats["priority"] = realtime_priority()
             ticker = Ticker(period)
             _realtime(app, bus, answer, ticker, running, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"

@@ -23,6 +23,9 @@ from tools.closed_loop import LoopConfig, run_loop
 from vehicle_sim.scenario import sim_scenario
 
 DATA = Path(__file__).parent / "data"
+#: the whole default stop (5.2 s simulated) for the tests that stop a run in its middle: the compiled run is
+#: through a 3 s scenario in about 1.5 s, sooner than a busy machine's start-up settles
+MID_STOP = Path(__file__).parents[1] / "tools" / "scenarios" / "paper.toml"
 
 
 def reference(scenario: Path | None):
@@ -101,7 +104,9 @@ def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, defaul
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the killed ECU's .rrd has no end: that is the point
 def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, absim):
-    proc = subprocess.Popen([absim, "run", str(DATA / "three_seconds.toml"), "--out", str(tmp_path)],
+    # the default stop (5.2 s): its traces come through the recorders, which may lag the compiled run by a second
+    # on a busy machine: the kill at 1 s must still find the stop under way
+    proc = subprocess.Popen([absim, "run", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     trace = tmp_path / "sim_trace.csv"
     deadline = time.monotonic() + 120
@@ -140,7 +145,7 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
 
 @pytest.mark.parametrize("victim", ["logger", "sim"])
 def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim):
-    proc = start_run(absim, tmp_path, DATA / "three_seconds.toml")
+    proc = start_run(absim, tmp_path, MID_STOP)
     os.kill(int((tmp_path / f".{victim}.ready").read_text()), signal.SIGKILL)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
@@ -152,7 +157,7 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):
-    proc = start_run(absim, tmp_path, DATA / "three_seconds.toml")
+    proc = start_run(absim, tmp_path, MID_STOP)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130

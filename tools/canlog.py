@@ -92,17 +92,41 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
     ap.add_argument("--log", type=Path, required=True, help="CAN log to write; the suffix picks the format")
     ap.add_argument("--ready-dir", type=Path, default=None, help="folder for the ready signal (absim run)")
+    ap.add_argument("--realtime-priority", action="store_true", help="run under SCHED_FIFO, as a real-time run's nodes")
     add_bus_arguments(ap)
+
+
+def _deep_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> None:
+    """A datagram bus (python-can's udp_multicast) drops what the socket's receive buffer cannot hold while the
+    logger waits for a core: give the logger's socket 8 MB (as root beyond the system's rmem_max). Other
+    buses queue on their own, or in the bus server; then this does nothing."""
+    import socket
+
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if sock is None:
+        return
+    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        try:
+            if option is not None:
+                sock.setsockopt(socket.SOL_SOCKET, option, size)
+                return
+        except OSError:
+            continue
 
 
 def run(args: argparse.Namespace) -> int:
     from dbc.bus import open_bus
 
+    from dbc.clock import realtime_priority
+
     install_stop_handlers()
     die_with_parent()
+    if args.realtime_priority:  # as the nodes: a datagram bus drops what a logger that waits for a core cannot take
+        realtime_priority()
     logger = FlushingLogger(args.log)
     try:
         with open_bus(args) as bus:
+            _deep_receive_buffer(bus)
             signal_ready(args.ready_dir, "logger")
             log_bus(bus, logger)
     finally:

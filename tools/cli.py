@@ -26,8 +26,9 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("paper", "tools.paper", "reproduce the paper's figures 1-8, gains and Proposition 1 (one process, no bus)"),
     ("slip-table", "tools.slip_table", "generate the ECU's optimal-slip table from the tyre model"),
 )
-#: Subcommands that are node processes: they keep asammdf out (dbc.lean) before their module loads python-can.
-NODES = frozenset({"sim", "ecu"})
+#: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf out (dbc.lean) before their
+#: module loads python-can (the nodes, and ``run``, which starts them and reads its own CAN log back).
+NODES = frozenset({"sim", "ecu", "run"})
 
 
 def command_in(argv: Sequence[str]) -> str | None:

@@ -13,18 +13,34 @@ from pathlib import Path
 NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
 
 
-def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]], tick_s: float) -> None:
-    """The run's part of the recording: blueprint, estimation errors aligned by tick, and events."""
-    import numpy as np
+BLUEPRINT = "run_blueprint.rrd"  #: the layout, written while the run runs (``write_blueprint``)
+
+
+def write_blueprint(path: Path, recording_id: str) -> None:
+    """The default blueprint for recording ``recording_id`` into its own file. Building it imports most of the
+    Rerun SDK (a second or so), so ``absim run`` does it on a thread while the nodes run, not after them."""
     import rerun as rr
 
-    from dbc.runtime import read_trace
-    from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
+    from dbc.telemetry import APP_ID
     from tools.blueprint import default_blueprint
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)))
     rec.send_blueprint(default_blueprint())
+    rec.flush()
+    rec.disconnect()
+
+
+def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]], tick_s: float) -> None:
+    """The run's part of the recording: estimation errors aligned by tick, and events."""
+    import numpy as np
+    import rerun as rr
+
+    from dbc.runtime import read_trace
+    from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
+
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.set_sinks(rr.FileSink(str(path)))
     st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
     et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
     if st and et and st["tick"].size and et["sim_tick"].size:
@@ -64,10 +80,12 @@ def merge(inputs: list[Path], output: Path) -> None:
 
 def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]], tick_s: float) -> Path | None:
     """Write DIR/run.rrd; on failure warn and keep the nodes' own files (nothing recorded is lost)."""
-    meta = out / "run_meta.rrd"
+    meta, blueprint = out / "run_meta.rrd", out / BLUEPRINT
     try:
+        if not blueprint.exists():
+            write_blueprint(blueprint, recording_id)
         write_run_meta(meta, recording_id, out, events, tick_s)
-        inputs = [out / n for n in NODE_RECORDINGS if (out / n).exists()] + [meta]
+        inputs = [out / n for n in NODE_RECORDINGS if (out / n).exists()] + [blueprint, meta]
         merge(inputs, out / "run.rrd")
     except Exception as e:  # the run's other results stand without the merged recording
         print(f"absim run: warning: could not write {out / 'run.rrd'} ({e}); the nodes' .rrd files are in {out}",

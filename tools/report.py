@@ -33,8 +33,9 @@ def _stalls(lateness: dict) -> dict:
             "longest_ms": lateness.get("stall_max_ms", 0.0)}
 
 
-def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None) -> dict:
-    """Write out/summary.json from what the nodes left in ``out``; works on what a crash left too."""
+def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None, with_plot: bool = True) -> dict:
+    """Write out/summary.json (and, ``with_plot``, run.png: ``plot_run``) from what the nodes left in ``out``;
+    works on what a crash left too."""
     sim, ecu = _json(out / "sim.json"), _json(out / "ecu.json")
     st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
     et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
@@ -75,9 +76,18 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
     if rt := sim.get("round_trip_ms"):
         summary["round_trip_ms"] = rt
     write_json(out / "summary.json", summary)
-    if st:
+    if st and with_plot:
         plot(out / "run.png", st, et)
     return summary
+
+
+def plot_run(out: Path) -> None:
+    """out/run.png from the run's traces, if the simulator left one."""
+    if (out / "sim_trace.csv").exists():
+        st = read_trace(out / "sim_trace.csv")
+        et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
+        if st:
+            plot(out / "run.png", st, et)
 
 
 def plot(path: Path, st: dict, et: dict) -> None:

@@ -44,7 +44,7 @@ from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
-             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded")
+             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd")
 IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
@@ -80,14 +80,17 @@ def _run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
-    if not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached()):
+    compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
+    if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
         print("absim run: compiling the tick (once for this version of absim; later runs load it from the cache)",
               file=sys.stderr, flush=True)
-    try:  # what each node builds at start-up, so that nothing starts that would fail
-        sim = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)
-        ecu = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
-                     compiled=not args.interpreted)
+    # what each node builds at start-up, so that nothing starts that would fail; compiled only where this
+    # process runs them (in-process) or must fill the cache: the nodes load their own
+    compiled = not args.interpreted and (args.in_process or compile_here)
+    try:
+        sim = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=compiled)
+        ecu = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -101,6 +104,11 @@ def _run(args: argparse.Namespace) -> int:
     bus = IN_PROCESS_BUS if args.in_process else "starting"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
+    # the recording's layout while the nodes' processes run: it costs a second of imports (not in-process, where
+    # it would take that second from the nodes' threads: then recording.finish writes it)
+    layout = threading.Thread(target=_write_blueprint, args=(out, rerun_id), name="blueprint", daemon=True)
+    if not args.in_process:
+        layout.start()
     try:
         if args.in_process:
             run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
@@ -114,12 +122,18 @@ def _run(args: argparse.Namespace) -> int:
                                                     what: True if what == "interrupted" else str(e)})
         recording.finish(out, rerun_id, [(0.0, "WARN" if what == "interrupted" else "ERROR", f"run {what}")], sc.tick)
         raise
-    summary = report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start)})
+    if layout.is_alive():
+        layout.join()
+    summary = report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start)}, with_plot=False)
+    # the plot beside the recording's merge (a process of its own): a second off the command's end
+    plotter = threading.Thread(target=report.plot_run, args=(out,), name="plot")
+    plotter.start()
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
     events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
     recording.finish(out, rerun_id, events, sc.tick)
+    plotter.join()
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
@@ -138,6 +152,14 @@ def _run(args: argparse.Namespace) -> int:
               "the simulator fell back to the driver's pressure", file=sys.stderr)
         return 1
     return 0
+
+
+def _write_blueprint(out: Path, recording_id: str) -> None:
+    try:
+        recording.write_blueprint(out / recording.BLUEPRINT, recording_id)
+    except Exception as e:  # recording.finish tries again, and says so if it cannot
+        (out / recording.BLUEPRINT).unlink(missing_ok=True)
+        print(f"absim run: warning: the recording's layout: {e}", file=sys.stderr)
 
 
 def timing(out: Path, t_start: float) -> dict:
@@ -263,7 +285,7 @@ def free_port() -> int:
 def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str], str]:
     """The default bus: absim's bus server (``tools.bus_server``) on 127.0.0.1, on a free port it picks itself
     and writes to ``out/.bus_server.port`` once it listens (so no other process can take the port first);
-    ``realtime``: under SCHED_FIFO like the nodes, since it relays every frame of every tick."""
+    ``realtime``: under SCHED_FIFO like the nodes (where permitted), since it relays every frame of every tick."""
     port_file = out / ".bus_server.port"
     port_file.unlink(missing_ok=True)
     child = _spawn("bus_server", [sys.executable, "-m", "tools.bus_server", "--port", "0",
@@ -291,17 +313,20 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
             server, bus, bus_desc = start_bus_server(out, realtime=args.mode == "realtime")
             children.append(server)
         # the logger and the ECU start side by side; both must be on the bus before the simulator's first tick
-        logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out), *bus], out)
+        logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out),
+                                   *(["--realtime-priority"] if args.mode == "realtime" else []), *bus], out)
         children.append(logger)
         kernel = ["--interpreted"] if args.interpreted else []
         ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
                              *bus], out)
         children.append(ecu)
-        _wait_ready(logger, out)
-        _wait_ready(ecu, out)
+        # the simulator starts beside them, and waits for both before its first tick
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
+                             "--start-after", str(out / ".logger.ready"), "--start-after", str(out / ".ecu.ready"),
                              *rerun_argv, *bus], out)
         children.append(sim)
+        _wait_ready(logger, out)
+        _wait_ready(ecu, out)
         _wait_ready(sim, out)
         while sim.proc.poll() is None:
             for c in children:
@@ -309,7 +334,6 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
                     raise NodeError(f"{c.name} died (exit {c.proc.returncode}) during the run: {c.tail()}")
             if ecu.proc.poll() is not None and "ecu_exit" not in extra:
                 extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
-                extra["ecu_died_at_s"] = _sim_time(out)
             time.sleep(0.02)
         if sim.proc.returncode != 0:
             raise NodeError(f"the simulator failed (exit {sim.proc.returncode}): {sim.tail()}")
@@ -321,6 +345,8 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         for c in sorted(children, key=lambda c: order[c.name]):
             c.stop()
         wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read
+    if "ecu_exit" in extra:
+        extra["ecu_died_at_s"] = _last_time(out / "ecu_trace.csv")  # the last tick it answered, its trace complete
     return bus_desc
 
 
@@ -328,10 +354,10 @@ def _exit_text(rc: int) -> str:
     return f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}"
 
 
-def _sim_time(out: Path) -> float | None:
-    """The simulated time the simulator's trace has reached [s]."""
+def _last_time(trace: Path) -> float | None:
+    """The simulated time of a trace's last row (its first column) [s]."""
     try:
-        last = (out / "sim_trace.csv").read_text().strip().splitlines()[-1]
+        last = trace.read_text().strip().splitlines()[-1]
         return float(last.split(",")[0])
     except (OSError, IndexError, ValueError):
         return None

@@ -50,6 +50,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=None, help="folder for sim_trace.csv and sim.json")
     ap.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
                     help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
+    ap.add_argument("--start-after", type=Path, action="append", default=[], metavar="FILE",
+                    help="wait until FILE exists before the first tick (absim run: the other nodes' ready files)")
     ap.add_argument("--interpreted", action="store_true",
                     help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -64,14 +66,21 @@ def run(args: argparse.Namespace) -> int:
     sc = sim_scenario(doc, origin)
     app = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)  # compiles before ready
     precise_timers()
+    # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
+    # which runs as fast as it can and would leave the recorders no core)
+    priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"))
+        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"),
+              start_after=args.start_after, priority=priority)
     return 0
 
 
 def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float = 2.0, bus_desc: str = "",
-          rerun: RerunOptions = RerunOptions(enabled=False)) -> dict:
-    """Run the simulation on ``bus`` to its end; write sim_trace.csv, sim.json (and sim.rrd) into ``out``."""
+          rerun: RerunOptions = RerunOptions(enabled=False), start_after: list[Path] = (), priority: str = "normal"
+          ) -> dict:
+    """Run the simulation on ``bus`` to its end; write sim_trace.csv, sim.json (and sim.rrd) into ``out``.
+    The first tick waits until every file of ``start_after`` exists (or a stop). ``priority`` says how the
+    process is scheduled (the process entry point asks for SCHED_FIFO; a thread of another program never does)."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
@@ -81,14 +90,16 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     signal_ready(out, "sim")
+    while not all(Path(f).exists() for f in start_after) and not STOP.is_set():
+        time.sleep(0.005)
     freeze_heap()
+    stats["priority"] = priority
     stats["start_unix"] = time.time()  #: when the simulated part began: what came before is start-up
     t_start = time.perf_counter()
     try:
         if mode == "lockstep":
             stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
         else:
-            stats["priority"] = realtime_priority()
             stats.update(_realtime(app, bus, record, tx))
     finally:
         reason = "end" if app.done() else stop_reason()
