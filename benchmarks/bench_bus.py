@@ -163,9 +163,10 @@ def timed(argv: list[str], n: int) -> float:
 
 
 def realtime_scenario(seconds: float, folder: Path) -> Path:
-    """The default stop run for ``seconds`` of simulated time: the car stops and stands until then."""
+    """A stop on ice from 40 m/s, ABS working throughout, cut at ``seconds`` of simulated time (it lasts ~10 s)."""
     path = folder / "realtime.toml"
-    path.write_text(f'name = "realtime bench"\ntick = 0.001\n[end]\nt_max = {seconds}\nv_stop = 0.0\n')
+    path.write_text(f'name = "realtime bench"\ntick = 0.001\n[vehicle]\nv0 = 40.0\n[road]\ntheta = "0:4"\n'
+                    f'[end]\nt_max = {seconds}\n')
     return path
 
 
