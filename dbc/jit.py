@@ -101,6 +101,19 @@ def _compile(fn: Callable, fma: bool, numba) -> Callable:
     return jitted
 
 
+def bisect_right(a, x: float) -> int:
+    """How many of the sorted values a[0], a[1], ... are <= x (``bisect.bisect_right``) as plain scalar code that
+    kernels call: ``a`` a float64 array in compiled code, an array or a tuple interpreted."""
+    lo, hi = 0, len(a)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 def kernel(fn: Callable, compile: bool = True) -> Callable:
     """``compiled(fn)`` or, for debugging, ``fn`` itself: the interpreted path runs the same source."""
     return compiled(fn) if compile else fn

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
-
 import numpy as np
 
 from ecu.calibration import Calibration
@@ -103,19 +101,6 @@ def quantize(value: float, step: float) -> float:
     return np.rint(value / step) * step
 
 
-class TickResult(NamedTuple):
-    """``Firmware.step``'s outputs by name."""
-
-    control: ControlOutput
-    e_y: float  #: observer output error [rad/s]
-    nu: float  #: injection [m/s]
-    dv_hat: float  #: v_hat' [m/s^2]
-    dtheta_hat: float  #: theta_hat' [1/s]
-    s_hat: float  #: target slip from the table [-]
-    ds_hat_dt: float  #: its time derivative [1/s]
-    slip_hat: float  #: estimated slip -x3_hat / x2_hat [-]
-
-
 @dataclass(frozen=True)
 class Firmware:
     """The flashed firmware: calibration, slip table and what is derived from them once (the observer design,
@@ -145,21 +130,6 @@ class Firmware:
         st = np.zeros(len(STATE))
         st[S_PB_CMD] = math.nan  # no command sent yet
         return st
-
-    def start(self, x_hat0: tuple[float, float, float], y0: float) -> np.ndarray:
-        """A state vector powered up at x_hat0 = (z [m], v [m/s], r omega - v [m/s]) and wheel speed y0 [rad/s]."""
-        st = self.new_state()
-        power_up(st, y0, self.calibration.model.r, self.calibration.observer.theta_init)
-        st[S_Z], st[S_V], st[S_X3] = x_hat0
-        return st
-
-    def step(self, st: np.ndarray, omega: float, dt: float, out: np.ndarray | None = None) -> TickResult:
-        """``firmware_tick`` interpreted, on a state from ``start``, with its outputs by name (tests, replay)."""
-        out = np.zeros(len(OUT)) if out is None else out
-        p_obs, p_ctl, _, v, th, padded = self.params()
-        firmware_tick(st, float(omega), float(dt), p_obs, p_ctl, v, th, padded, out)
-        ctl = ControlOutput(float(out[O_PB_CONTROL]), float(out[O_PB_UNLIMITED]), float(out[O_SIGMA]))
-        return TickResult(ctl, *(float(out[i]) for i in (O_E_Y, O_NU, O_DV, O_DTHETA, O_S_HAT, O_DS_DT, O_SLIP_HAT)))
 
 
 def firmware_control(z: float, v: float, x3: float, theta: float, dv: float, dtheta: float,

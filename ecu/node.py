@@ -4,8 +4,9 @@ Lockstep (the default): the ECU computes on arrival. It collects the simulator's
 when WheelSpeedFront closes it, decodes the batch at that tick's time (tick x period), runs one tick and
 answers with the same tick; BrakeCommand is the last frame of its answer.
 
-Real-time: a tick every period of the wall clock with absolute deadlines; each tick takes the newest
-valid wheel speed. At the end it reports how late ticks started (p50, p99, max) and the deadline misses.
+Real-time: a tick every period of the wall clock with absolute deadlines, aligned to the simulator's
+wheel-speed frames; each tick takes the newest valid wheel speed. At the end it reports how late ordinary
+ticks started (p50, p99, max), the deadline misses and the host stalls apart.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from dbc.errors import ConfigError
+from dbc.jit import bisect_right
 
 DEFAULT_TABLE = "slip_table.json"
 
@@ -35,14 +36,7 @@ def hermite_weights(grid, x: float) -> tuple:
     grid, so that the ECU's compiled tick runs it too. Returns (i, w0, w1, w2, w3, d0, d1, d2, d3)."""
     n = grid.shape[0]
     xc = min(max(x, grid[0]), grid[n - 1])
-    lo, hi = 0, n  # bisect_right: the first node above xc
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if xc < grid[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    i = min(max(lo - 1, 0), n - 2)
+    i = min(max(bisect_right(grid, xc) - 1, 0), n - 2)
     h = grid[i + 1] - grid[i]
     t = (xc - grid[i]) / h
     t2, t3 = t * t, t * t * t

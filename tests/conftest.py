@@ -112,3 +112,32 @@ def no_process_left_behind():
     while (left := _absim_processes() - before) and time.monotonic() < deadline:
         time.sleep(0.1)  # give a teardown in progress a moment
     assert not left, f"processes left running: {sorted(left)}"
+
+
+@pytest.fixture
+def ecu_on_bus(tmp_path):
+    """A real ECU process (``python -m ecu``) on the default bus (absim's bus server), and a python-can bus of the
+    test's own on it: yields (bus, run folder, the ECU's Popen)."""
+    import time
+
+    import can
+
+    from dbc.recorder import wait_recorded
+    from tools.run import start_bus_server
+
+    server, bus_args, _ = start_bus_server(tmp_path)
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), *bus_args],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (tmp_path / ".ecu.ready").exists():
+            assert ecu.poll() is None and time.monotonic() < deadline, ecu.stdout.read() if ecu.poll() is not None else "timeout"
+            time.sleep(0.02)
+        with can.Bus(interface="remote", channel=bus_args[-1]) as bus:
+            yield bus, tmp_path, ecu
+    finally:
+        if ecu.poll() is None:  # the test stops the ECU itself; this is for a test that failed first
+            ecu.kill()
+        ecu.wait(10)
+        wait_recorded(tmp_path)
+        server.stop()

@@ -103,3 +103,20 @@ def rrd_texts(path: Path) -> list[tuple[str, str, str]]:
             for level, text in zip(rb.column("TextLog:level").to_pylist(), rb.column("TextLog:text").to_pylist()):
                 out.append((chunk.entity_path, level[0] if level else None, text[0]))
     return out
+
+
+def exchange(bus, tx: Codec, k: int) -> dict:
+    """Send tick k on ``bus`` as the simulator does and wait for the ECU's BrakeCommand answering it (decoded)."""
+    import time
+
+    if k % 10 == 0:
+        bus.send(tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}))
+    bus.send(tx.encode("WheelSpeedFront", {"WheelSpeedFL": 92.0 - 0.02 * k, "WheelSpeedFR": 92.0}, tick=k))
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        m = bus.recv(1.0)
+        if m is not None and m.arbitration_id == 0x110:
+            d = tx.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+            if d["Tick"] == k:
+                return d
+    raise AssertionError(f"no answer to tick {k}")

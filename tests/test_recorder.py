@@ -12,12 +12,9 @@ import sys
 import threading
 import time
 import warnings
-from pathlib import Path
 from typing import NamedTuple
 
-import can
 import numpy as np
-import pytest
 from rerun.chunk import RrdReader
 
 from dbc.codec import Codec
@@ -27,8 +24,7 @@ from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmware import Firmware
 from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
-from tests.runs import rrd_series, rrd_texts
-from tools.run import start_bus_server
+from tests.runs import exchange, rrd_series, rrd_texts
 
 MS = 1_000_000
 
@@ -142,45 +138,11 @@ def test_a_stalled_recorder_never_makes_the_node_wait(tmp_path):
 # --- a real node: the ECU process on the default bus ---------------------------------------------------
 
 
-@pytest.fixture
-def ecu_on_bus(tmp_path):
-    server, bus_args, _ = start_bus_server(tmp_path)
-    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), *bus_args],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while not (tmp_path / ".ecu.ready").exists():
-            assert ecu.poll() is None and time.monotonic() < deadline, "the ECU did not start"
-            time.sleep(0.02)
-        with can.Bus(interface="remote", channel=bus_args[-1]) as bus:
-            yield bus, tmp_path, ecu
-    finally:
-        if ecu.poll() is None:
-            ecu.kill()
-        ecu.wait(10)
-        wait_recorded(tmp_path)
-        server.stop()
-
-
-def answer(bus, tx: Codec, k: int) -> None:
-    """Send tick k as the simulator does and wait for the ECU's BrakeCommand for it."""
-    if k % 10 == 0:
-        bus.send(tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}))
-    bus.send(tx.encode("WheelSpeedFront", {"WheelSpeedFL": 92.0 - 0.02 * k, "WheelSpeedFR": 92.0}, tick=k))
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        m = bus.recv(1.0)
-        if m is not None and m.arbitration_id == 0x110:
-            if tx.db.decode_message(m.arbitration_id, m.data, decode_choices=False)["Tick"] == k:
-                return
-    raise AssertionError(f"no answer to tick {k}")
-
-
 def test_a_node_killed_with_sigkill_leaves_a_readable_trace_and_rrd(ecu_on_bus):
     bus, out, ecu = ecu_on_bus
     tx = Codec.from_file()
     for k in range(300):
-        answer(bus, tx, k)
+        exchange(bus, tx, k)
     ecu.kill()
     ecu.wait(10)
     assert wait_recorded(out) == []  # the recorder outlived the node and finished the files
@@ -203,10 +165,10 @@ def test_a_dead_recorder_does_not_stop_the_node(ecu_on_bus):
     bus, out, ecu = ecu_on_bus
     tx = Codec.from_file()
     for k in range(50):
-        answer(bus, tx, k)
+        exchange(bus, tx, k)
     os.kill(int((out / ".ecu.recorder").read_text()), signal.SIGKILL)
     for k in range(50, 300):  # every tick still answered
-        answer(bus, tx, k)
+        exchange(bus, tx, k)
     ecu.send_signal(signal.SIGTERM)
     assert ecu.wait(10) == 0  # and a clean stop
     said = ecu.stdout.read()

@@ -1,8 +1,8 @@
 """``absim run``: a braking run end to end, each node a process of its own on a real CAN bus.
 
-With no bus flags the bus is a python-can-remote server bound to 127.0.0.1 on a free port with a virtual
-bus behind it (reliable and ordered, like a CAN segment; no root, no kernel CAN), which the run starts and
-stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i udp_multicast -c 239.74.163.2``, ...) the
+With no bus flags the bus is absim's bus server (``tools.bus_server``) bound to 127.0.0.1 on a free port,
+which relays python-can-remote's frames between the nodes (reliable and ordered, like a CAN segment; no root,
+no kernel CAN), and which the run starts and stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i udp_multicast -c 239.74.163.2``, ...) the
 nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the logger as threads of one
 process on an in-process CAN segment (``dbc.bus.LocalBus``), frames still packed and checked by the DBC codec.
 
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -273,13 +272,6 @@ def _wait_ready(child: Child, out: Path) -> None:
         if time.monotonic() > deadline:
             raise NodeError(f"{child.name} was not ready within {READY_TIMEOUT_S:.0f} s: {child.tail()}")
         time.sleep(0.02)
-
-
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1 (the server binds it right after; a clash makes its start fail loudly)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str], str]:

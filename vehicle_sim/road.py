@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dbc.errors import ConfigError
+from dbc.jit import bisect_right
 
 
 @dataclass(frozen=True)
@@ -92,22 +93,10 @@ class PressureProfile(Profile):
     quantity: str = "pressure"
 
 
-def _segment(t: float, times) -> int:
-    """bisect_right: how many knots are at or before t (equal times make a jump to the later value)."""
-    lo, hi = 0, len(times)
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if t < times[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
 def profile_value(t: float, times, values) -> float:
     """The piecewise-linear profile through knots (times [s], values) at t [s], held before the first and after
     the last knot. Plain scalar code: the plant's compiled step samples the road with it."""
-    i = _segment(t, times)
+    i = bisect_right(times, t)  # knots at or before t: equal times make a jump to the later value
     if i == 0:
         return values[0]
     if i == len(times):
@@ -118,7 +107,7 @@ def profile_value(t: float, times, values) -> float:
 
 def profile_slope(t: float, times, values) -> float:
     """d(profile)/dt at t [s]: 0 outside the knots and on flat segments."""
-    i = _segment(t, times)
+    i = bisect_right(times, t)
     if i == 0 or i == len(times):
         return 0.0
     return (values[i] - values[i - 1]) / (times[i] - times[i - 1])
