@@ -162,6 +162,15 @@ def timed(argv: list[str], n: int) -> float:
     return best
 
 
+def steal_s() -> float:
+    """CPU seconds the hypervisor has taken from this machine so far (/proc/stat's steal), nan where unknown."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def realtime_scenario(seconds: float, folder: Path) -> Path:
     """A stop on ice from 40 m/s, ABS working throughout, cut at ``seconds`` of simulated time (it lasts ~10 s)."""
     path = folder / "realtime.toml"
@@ -235,7 +244,12 @@ def main() -> int:
 
     rt_out = root / "realtime"
     try:
+        steal0 = steal_s()
         wall, s = run(buses()[0].argv(realtime_scenario(args.realtime_s, root), rt_out, "realtime"), rt_out)
+        stolen = steal_s() - steal0
+        row("real time: CPU time the hypervisor took from this machine during the run (/proc/stat steal)",
+            f"{stolen:.1f} s of {wall * (os.cpu_count() or 1):.1f} s of CPU ({100 * stolen / (wall * (os.cpu_count() or 1)):.0f} %)"
+            if stolen == stolen else "not reported by this kernel")
         ecu_l = json.loads((rt_out / "ecu.json").read_text())["lateness"]
         sim_j = json.loads((rt_out / "sim.json").read_text())
         for who, lat in (("ECU", ecu_l), ("simulator", sim_j["lateness"])):
