@@ -290,7 +290,7 @@ def main() -> int:
 
     if args.write:
         stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-        lines = [f"# Speed (written by `benchmarks/bench_bus.py`)", "",
+        lines = ["# Speed (written by `benchmarks/bench_bus.py`)", "",
                  f"Measured {stamp} on {platform.node() or 'this machine'}: {head}.", "",
                  f"Command: `.venv/bin/python benchmarks/bench_bus.py {' '.join(sys.argv[1:])}`", "",
                  "| figure | measured |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows), ""]

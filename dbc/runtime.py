@@ -13,7 +13,6 @@ import signal
 import threading
 import zlib
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 

@@ -21,7 +21,7 @@ from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
 from ecu.firmware import Firmware
-from tests.runs import DATA, absim_run, rrd_series, rrd_texts
+from tests.runs import DATA, rrd_series, rrd_texts
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
 from tools.replay import Replay, ReplayOptions
