@@ -3,6 +3,7 @@ the estimation errors (figure 7, which needs truth and estimate together) and th
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,11 +70,24 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
     rec.disconnect()
 
 
+def rerun_cli() -> list[str]:
+    """The command of the rerun CLI that rerun-sdk bundles: its binary itself where it is found (``python -m
+    rerun`` would first import the whole SDK, most of a second, to start the very same binary)."""
+    from importlib.util import find_spec
+
+    spec = find_spec("rerun_cli")
+    if spec is not None and spec.origin is not None:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.is_file() and os.access(binary, os.X_OK):
+            return [str(binary)]
+    return [sys.executable, "-m", "rerun"]
+
+
 def merge(inputs: list[Path], output: Path) -> None:
     """``rerun rrd merge`` from the bundled CLI; RuntimeError with its message if it fails. A node killed
     mid-write leaves a file without its end: the CLI keeps everything before that."""
-    res = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", "--continue-on-error", *map(str, inputs),
-                          "-o", str(output)], capture_output=True, text=True)
+    res = subprocess.run([*rerun_cli(), "rrd", "merge", "--continue-on-error", *map(str, inputs), "-o", str(output)],
+                         capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
 

@@ -90,11 +90,19 @@ def plot_run(out: Path) -> None:
             plot(out / "run.png", st, et)
 
 
-def plot(path: Path, st: dict, et: dict) -> None:
+def plotting():
+    """matplotlib's pyplot on the Agg backend: imported on first use (most of a second), so that ``absim run``
+    can import it while the nodes run, before it has anything to plot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot(path: Path, st: dict, et: dict) -> None:
+    plt = plotting()
 
     fig, axs = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     a = axs[0, 0]

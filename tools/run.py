@@ -27,7 +27,7 @@ from pathlib import Path
 
 
 from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
-from dbc.codec import Codec
+from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
 from dbc.recorder import wait_recorded
@@ -88,8 +88,9 @@ def _run(args: argparse.Namespace) -> int:
     # process runs them (in-process) or must fill the cache: the nodes load their own
     compiled = not args.interpreted and (args.in_process or compile_here)
     try:
-        sim = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=compiled)
-        ecu = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick), compiled=compiled)
+        db = load_file()  # parsed once for both (each node has its own codec state)
+        sim = SimApp(sc, Codec(db, tick_s=sc.tick), compiled=compiled)
+        ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -103,9 +104,9 @@ def _run(args: argparse.Namespace) -> int:
     bus = IN_PROCESS_BUS if args.in_process else "starting"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
-    # the recording's layout while the nodes' processes run: it costs a second of imports (not in-process, where
-    # it would take that second from the nodes' threads: then recording.finish writes it)
-    layout = threading.Thread(target=_write_blueprint, args=(out, rerun_id), name="blueprint", daemon=True)
+    # the recording's layout and the plot's imports while the nodes' processes run: seconds of imports (not
+    # in-process, where they would take that time from the nodes' threads: then the end does them)
+    layout = threading.Thread(target=_prepare_outputs, args=(out, rerun_id), name="prepare", daemon=True)
     if not args.in_process:
         layout.start()
     try:
@@ -117,6 +118,8 @@ def _run(args: argparse.Namespace) -> int:
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
         what = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+        if layout.is_alive():  # it may be writing the layout that recording.finish needs
+            layout.join(READY_TIMEOUT_S)
         report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start),
                                                     what: True if what == "interrupted" else str(e)})
         recording.finish(out, rerun_id, [(0.0, "WARN" if what == "interrupted" else "ERROR", f"run {what}")], sc.tick)
@@ -153,12 +156,19 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_blueprint(out: Path, recording_id: str) -> None:
+def _prepare_outputs(out: Path, recording_id: str) -> None:
+    """What the run's end needs and can be done while the nodes run: the recording's layout, and matplotlib
+    imported for the plot (a second each, off the command's end). It runs beside the nodes' start-up, which
+    is busy importing anyway: a lockstep exchange, waiting on wake-ups, suffers more from a busy core."""
     try:
         recording.write_blueprint(out / recording.BLUEPRINT, recording_id)
     except Exception as e:  # recording.finish tries again, and says so if it cannot
         (out / recording.BLUEPRINT).unlink(missing_ok=True)
         print(f"absim run: warning: the recording's layout: {e}", file=sys.stderr)
+    try:
+        report.plotting()
+    except Exception:  # the plot itself reports what is wrong, at the end
+        pass
 
 
 def timing(out: Path, t_start: float) -> dict:
