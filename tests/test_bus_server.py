@@ -313,14 +313,7 @@ def test_a_client_too_slow_to_read_is_disconnected_and_logged_and_the_bus_goes_o
         flood = None
         server.wait_log("#2 127.0.0.1")
         server.wait_log("disconnected without a close frame")
-        a, b = server.bus(), server.bus()
-        try:
-            m = frames(1)[0]
-            t0 = time.time()
-            a.send(m)
-            assert_stream(receive(b, 1), [m], t0, time.time())
-        finally:
-            shut(a, b)
+        assert_still_relays(server)
     finally:
         for s in (slow, flood):
             if s is not None:
@@ -384,13 +377,8 @@ def test_no_file_is_ever_served(server, path):
     assert "refused #" in server.wait_log("(404)")
 
 
-def test_other_requests_are_refused_and_the_server_goes_on(server):
-    assert http(server.port, b"POST / HTTP/1.1\r\nContent-Length: 0\r\n\r\n").startswith(b"HTTP/1.1 404 ")
-    assert http(server.port, b"not http at all\r\n\r\n").startswith(b"HTTP/1.1 400 ")
-    # a web page's upgrade (a browser always sends Origin)
-    answer = http(server.port, b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: http://example.com\r\n\r\n")
-    assert answer.startswith(b"HTTP/1.1 403 ") and answer.endswith(b"\r\n\r\n")
+def assert_still_relays(server) -> None:
+    """Two new clients: a frame from one reaches the other, intact and freshly stamped."""
     a, b = server.bus(), server.bus()
     try:
         m = frames(1)[0]
@@ -399,6 +387,16 @@ def test_other_requests_are_refused_and_the_server_goes_on(server):
         assert_stream(receive(b, 1), [m], t0, time.time())
     finally:
         shut(a, b)
+
+
+def test_other_requests_are_refused_and_the_server_goes_on(server):
+    assert http(server.port, b"POST / HTTP/1.1\r\nContent-Length: 0\r\n\r\n").startswith(b"HTTP/1.1 404 ")
+    assert http(server.port, b"not http at all\r\n\r\n").startswith(b"HTTP/1.1 400 ")
+    # a web page's upgrade (a browser always sends Origin)
+    answer = http(server.port, b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: http://example.com\r\n\r\n")
+    assert answer.startswith(b"HTTP/1.1 403 ") and answer.endswith(b"\r\n\r\n")
+    assert_still_relays(server)
     log = server.err()
     assert log.count("refused #") == 3
 

@@ -89,9 +89,9 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     rec.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
     record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
-    signal_ready(out, "sim")
     while not all(Path(f).exists() for f in start_after) and not STOP.is_set():
         time.sleep(0.005)
+    signal_ready(out, "sim")  # ready means running: the first tick follows at once
     freeze_heap()
     stats["priority"] = priority
     stats["start_unix"] = time.time()  #: when the simulated part began: what came before is start-up
