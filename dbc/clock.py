@@ -75,16 +75,12 @@ class Ticker:
         """When the next tick is due [ns, perf_counter]."""
         return self.start_ns + self.k * self.period_ns
 
-    def wait(self, bus=None, handle: Callable | None = None, own: frozenset[int] = frozenset()) -> int:
+    def wait(self, bus, handle: Callable, own: frozenset[int] = frozenset()) -> int:
         """Wait until the next tick is due, handing every frame that arrives on ``bus`` meanwhile (but those of
         the ids in ``own``: udp_multicast echoes a node's own frames) to ``handle``; return how late the tick
         starts [ns]."""
         due = self.due_ns()
         while (left := due - time.perf_counter_ns()) > 0:
-            if bus is None:
-                if left > SPIN_NS:
-                    time.sleep((left - SPIN_NS) / 1e9)
-                continue
             msg = bus.recv((left - SPIN_NS) / 1e9 if left > SPIN_NS else 0.0)
             if msg is not None and msg.arbitration_id not in own:
                 handle(msg)

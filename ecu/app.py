@@ -4,7 +4,6 @@ and frames out. No clock and no bus: the node (``ecu.node``) passes time in as i
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -17,7 +16,6 @@ from dbc.jit import is_cached, kernel, mark_cached
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
 from ecu import firmware as fwm
 from ecu.firmware import OUT, STATE, Firmware, ecu_tick
-from ecu.supervisor import SupervisorLimits
 
 _BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
@@ -61,12 +59,9 @@ class EcuApp:
 
     fw: Firmware
     codec: Codec
-    limits: SupervisorLimits | None = None  #: overrides the firmware's supervisor limits
     compiled: bool = True
 
     def __post_init__(self) -> None:
-        if self.limits is not None and self.limits != self.fw.limits:
-            self.fw = dataclasses.replace(self.fw, limits=self.limits)
         self.state = self.fw.new_state()  #: the firmware's state vector (``ecu.firmware.STATE``)
         self._out = np.full(len(OUT), math.nan)  #: the last tick's outputs (``ecu.firmware.OUT``)
         self._tick = kernel(ecu_tick, self.compiled)

@@ -1,0 +1,40 @@
+"""dbc.clock's figures: ordinary lateness and host stalls kept apart, on lateness series made up in ns."""
+
+from __future__ import annotations
+
+import pytest
+
+from dbc.clock import STALL_NS, Lateness, percentiles_ms
+
+MS = 1_000_000
+
+
+def test_a_stall_and_its_catch_up_are_counted_apart_from_ordinary_ticks():
+    # 1 ms ticks: 200 on time, a 60 ms stall, the catch-up (59, 58, ... 1 ms late), then on time again
+    ordinary = [20_000] * 200
+    stall = [60 * MS - k * MS for k in range(60)]  # 60 ms down to 1 ms: every one a period or more late
+    after = [30_000] * 100
+    lat = Lateness.of([*ordinary, *stall, *after], MS)
+    assert lat.ticks == 360 and lat.stalls == 1 and lat.stall_ticks == 60
+    assert lat.stall_max_ms == pytest.approx(60.0)
+    assert lat.deadline_misses == 0 and lat.max_ms == pytest.approx(0.03)  # the ordinary ticks' own figures
+
+
+def test_late_ticks_short_of_a_stall_are_deadline_misses():
+    series = [10_000] * 97 + [2 * MS, 5 * MS, STALL_NS]  # 20 ms exactly is not yet a stall
+    lat = Lateness.of(series, MS)
+    assert lat.stalls == 0 and lat.deadline_misses == 3 and lat.max_ms == pytest.approx(20.0)
+
+
+def test_two_stalls_and_no_ticks():
+    series = [0] * 10 + [30 * MS, 0] + [0] * 10 + [50 * MS, 40 * MS, 0]
+    lat = Lateness.of(series, MS)
+    assert (lat.stalls, lat.stall_ticks, lat.stall_max_ms) == (2, 3, pytest.approx(50.0))
+    assert Lateness.of([], MS) == Lateness(0.0, 0.0, 0.0, 0, 0, 0, 0, 0.0)
+
+
+def test_round_trip_percentiles():
+    rt = percentiles_ms([k * 10_000 for k in range(1, 101)])  # 0.01 .. 1.00 ms
+    assert rt["count"] == 100 and rt["max_ms"] == pytest.approx(1.0)
+    assert rt["p50_ms"] == pytest.approx(0.505) and rt["p99_ms"] == pytest.approx(0.9901)
+    assert percentiles_ms([]) == {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
