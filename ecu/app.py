@@ -4,76 +4,66 @@ and frames out. No clock and no bus: the node (``ecu.node``) passes time in as i
 
 from __future__ import annotations
 
+import functools
 import math
+from collections import namedtuple
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import can
-import numpy as np
 
 from dbc.codec import Codec, Decoded
-from dbc.jit import is_cached, kernel, mark_cached
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
-from ecu import firmware as fwm
-from ecu.firmware import OUT, STATE, Firmware, ecu_tick
+from ecu import firmware as ek
+from ecu.firmware import ES_STARTED, FirmwareKernel, ecu_tick
+from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_TICK, Firmware
 
 _BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
 
-
-class EcuTick(NamedTuple):
-    """What one tick computed: the trace row and, where the node streams it, the telemetry."""
-
-    t: float  #: simulated time of the tick this tick answers [s] (the ECU's own clock before the first)
-    ecu_t: float  #: the ECU's own clock [s]: equal to t in lockstep, the wall clock in real time
-    sim_tick: int  #: the simulator tick this tick answers (-1: none yet)
-    omega: float  #: measured wheel speed [rad/s]
-    z_hat: float
-    v_hat: float
-    x3_hat: float
-    theta_hat: float
-    theta_raw: float
-    e_y: float
-    nu: float
-    nu_eq: float
-    s_hat: float
-    slip_hat: float
-    sigma: float
-    pb_control: float  #: eq 30 after its limits [Pa]
-    pb_cmd: float  #: the command sent [Pa]
-    mode: int
-    faults: int
+#: A tick's record around the firmware's signals: before them ...
+HEAD = ("t", "ecu_t", "sim_tick", "omega")
+#: ... and after them. t: simulated time of the tick this tick answers [s] (the ECU's own clock before the
+#: first); ecu_t: the ECU's own clock [s] (t in lockstep, the wall clock in real time); sim_tick: the simulator
+#: tick it answers (-1: none yet); omega: measured wheel speed [rad/s]; pb_control: the firmware's command
+#: (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa]; mode, faults.
+TAIL = ("pb_control", "pb_cmd", "mode", "faults")
+#: EcuStatus's signals and the firmware signal each carries (0 where the firmware has none)
+STATUS = {"VehicleSpeedEst": "v_hat", "RoadConditionEst": "theta_hat", "TargetSlip": "s_hat", "SlipEst": "slip_hat",
+          "SlidingSurface": "sigma"}
 
 
-#: Where each EcuTick field comes from, by name: the firmware's state vector, its tick outputs (the last computed
-#: ones, when a tick had no new sample) or the app (``_record``'s ``own``); resolved once, to indices.
-_OWN = ("t", "ecu_t", "sim_tick", "omega", "pb_control", "pb_cmd", "mode", "faults")
-_PLAN = tuple((0, STATE.index(f)) if f in STATE and f not in _OWN else (1, OUT.index(f)) if f in OUT and f not in _OWN
-              else (2, _OWN.index(f)) for f in EcuTick._fields)
+@functools.cache
+def tick_record(signals: tuple[str, ...]) -> type:
+    """The record of one tick of a firmware with these signals: ``HEAD``, the signals, ``TAIL``."""
+    return namedtuple("EcuTick", (*HEAD, *signals, *TAIL))
 
 
 @dataclass
 class EcuApp:
-    """The ECU between frames. ``compiled`` runs the numba-compiled tick (the default), False the same
-    source interpreted, for debugging."""
+    """The ECU between frames, running any firmware (``ecu.interface``). ``compiled`` runs the tick compiled
+    with the firmware bound into it (the default), False the same source interpreted, for debugging."""
 
     fw: Firmware
     codec: Codec
     compiled: bool = True
 
     def __post_init__(self) -> None:
-        self.state = self.fw.new_state()  #: the firmware's state vector (``ecu.firmware.STATE``)
-        self._out = np.full(len(OUT), math.nan)  #: the last tick's outputs (``ecu.firmware.OUT``)
-        self._tick = kernel(ecu_tick, self.compiled)
         pb_step = self.codec.db.get_message_by_name("BrakeCommand").get_signal_by_name("BrakePressureCmd").scale
-        self._params = self.fw.params(pb_step=float(pb_step))
+        self.kernel = FirmwareKernel(self.fw, self.compiled, pb_step=float(pb_step))
+        self._tick = self.kernel.of(ecu_tick)
+        #: the firmware's state vector (its ``STATE``), the tick's own (``ecu.firmware.ECU_STATE``), the inputs,
+        #: the firmware's signals (the last computed ones, when a tick had no new sample), the tick's results
+        self.state, self._es, self._inp, self._sig, self._eo = self.kernel.new_state()
+        self.Record = tick_record(self.fw.SIGNALS)
+        self._status_of = {msg: self.Record._fields.index(sig) for msg, sig in STATUS.items()
+                           if sig in self.fw.SIGNALS}
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
         self.k = 0  #: ECU ticks run
         self.sim_tick = -1  #: unwrapped simulator tick of the last measurement used
         self.answer_tick = -1  #: unwrapped tick of the newest wheel-speed frame: BrakeCommand echoes it
         self.omega = math.nan  #: the last wheel speed used [rad/s]
-        self.last: EcuTick | None = None
+        self.last = None  #: the last tick's record (``tick_record``)
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
         self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
@@ -87,24 +77,24 @@ class EcuApp:
 
     @property
     def started(self) -> bool:
-        """Whether the observer has powered up (from the first valid wheel speed)."""
-        return self.state[fwm.S_STARTED] != 0.0
+        """Whether the firmware has started (from the first valid wheel speed)."""
+        return self._es[ES_STARTED] != 0.0
 
     @property
-    def observer_state(self) -> tuple[float, ...]:
-        """The observer's part of the state (estimates, filters, last sample), as a snapshot."""
-        return tuple(float(v) for v in self.state[: fwm.S_PB])
+    def firmware_state(self) -> tuple[float, ...]:
+        """The firmware's state, as a snapshot."""
+        return tuple(float(v) for v in self.state)
 
     def warm_up(self) -> None:
         """Compile the tick (or load it from the cache) now, on a scratch state: never inside the timed loop."""
-        self._tick(self.fw.new_state(), True, 90.0, 0.0, True, True, 0.0, *self._params, np.zeros(len(OUT)))
-        if self.compiled:
-            mark_cached(ecu_tick)
+        st, es, inp, sig, eo = self.kernel.new_state()
+        inp[I_OMEGA] = 90.0
+        self._tick(st, es, inp, True, True, True, self.kernel.p_ecu, self.kernel.p, sig, eo)
+        self.kernel.mark_cached(ecu_tick)
 
-    @staticmethod
-    def is_cached() -> bool:
-        """Whether the compiled tick is in the on-disk cache already."""
-        return is_cached(ecu_tick)
+    def is_cached(self) -> bool:
+        """Whether the compiled tick of this firmware is in the on-disk cache already."""
+        return self.kernel.is_cached(ecu_tick)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Take one received frame at t_ns [ns]; rejected frames are counted by the codec and ignored."""
@@ -131,14 +121,16 @@ class EcuApp:
             if wheel_ok:
                 dt = (self.answer_tick - self.sim_tick) * self.tick_s
                 self.sim_tick = self.answer_tick
-        out = self._out
-        self._tick(self.state, d is not None, omega, dt, wheel_ok, driver_ok, float(self.driver_pb), *self._params, out)
+        inp, eo = self._inp, self._eo
+        inp[I_TICK], inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB] = self.k, dt, omega, float(self.driver_pb)
+        self._tick(self.state, self._es, inp, d is not None, wheel_ok, driver_ok, self.kernel.p_ecu, self.kernel.p,
+                   self._sig, eo)
         # mode and faults as plain ints on the tick's path (an IntFlag operation costs a microsecond)
-        mode, faults, pb_cmd = int(out[fwm.O_MODE]), int(out[fwm.O_FAULTS]), float(out[fwm.O_PB_CMD])
+        mode, faults, pb_cmd = int(eo[ek.EO_MODE]), int(eo[ek.EO_FAULTS]), float(eo[ek.EO_PB_CMD])
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
         self._faults_seen |= faults
-        self.last = self._record(t_ns, out[fwm.O_COMPUTED] != 0.0, pb_cmd, mode, faults)
+        self.last = self._record(t_ns, float(eo[ek.EO_PB_CONTROL]), pb_cmd, mode, faults)
         frames = []
         if self.k % self._every_status == 0:
             frames.append(self._status())
@@ -175,27 +167,18 @@ class EcuApp:
         self._reported = now
         return f
 
-    def _record(self, t_ns: int, computed: bool, pb_cmd: float, mode: int, faults: int) -> EcuTick:
+    def _record(self, t_ns: int, pb_control: float, pb_cmd: float, mode: int, faults: int):
         t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and self.started else t_ns / 1e9
         if not self.started:
-            return EcuTick._make([math.nan] * len(EcuTick._fields))._replace(
-                t=t, ecu_t=t_ns / 1e9, sim_tick=self.answer_tick, pb_control=0.0, pb_cmd=pb_cmd, mode=int(mode),
-                faults=int(faults))
-        pb_control = float(self._out[fwm.O_PB_CONTROL]) if computed else 0.0
-        sources = (self.state.tolist(), self._out.tolist(),
-                   (t, t_ns / 1e9, self.answer_tick, self.omega, pb_control, pb_cmd, int(mode), int(faults)))
-        return EcuTick._make([sources[src][i] for src, i in _PLAN])
+            signals = [math.nan] * len(self.fw.SIGNALS)
+            return self.Record(t, t_ns / 1e9, self.answer_tick, math.nan, *signals, 0.0, pb_cmd, int(mode), int(faults))
+        return self.Record(t, t_ns / 1e9, self.answer_tick, self.omega, *self._sig.tolist()[: len(self.fw.SIGNALS)],
+                           pb_control, pb_cmd, int(mode), int(faults))
 
     def _status(self) -> can.Message:
         p = self.last
-        vals = {
-            "VehicleSpeedEst": p.v_hat,
-            "RoadConditionEst": p.theta_hat,
-            "TargetSlip": p.s_hat,
-            "SlipEst": p.slip_hat,
-            "SlidingSurface": p.sigma,
-        }
-        vals = {k: (0.0 if not math.isfinite(v) else v) for k, v in vals.items()}
+        vals = {msg: p[i] for msg, i in self._status_of.items()}
+        vals = {msg: (vals.get(msg, 0.0) if math.isfinite(vals.get(msg, 0.0)) else 0.0) for msg in STATUS}
         return self.codec.encode("EcuStatus", vals, saturate=True)
 
     def _diagnostic(self) -> can.Message:

@@ -5,6 +5,8 @@ supervisor's limits ([ecu.supervisor]); the top-level ``tick`` is the ECU tick.
     [ecu.observer]    k = 50.0, gamma = -1.0, theta_init = 2.5 ...
     [ecu.controller]  m1 = 10.0, m2 = 10.0, pb_max = 2e7 ...
     [ecu.supervisor]  driver_threshold = 50.0, v_min = 0.3
+    [ecu]             firmware = "package.module:Name" | "path/to/file.py:Name" | a built-in name
+    [ecu.tuning]      the firmware's own tuning (the fields of its ``Tuning``)
 """
 
 from __future__ import annotations
@@ -14,17 +16,31 @@ from typing import Any
 from dbc.config import build, table, tick_of
 from dbc.errors import ConfigError
 from ecu.calibration import Calibration, ControllerCalibration, ModelCalibration, ObserverCalibration
+from ecu.interface import Firmware, load_firmware
 from ecu.supervisor import SupervisorLimits
 
 
 def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, SupervisorLimits]:
     """Calibration and supervisor limits from a loaded scenario (``dbc.config.load_scenario``)."""
     ecu = table(doc, "ecu", origin)
-    if extra := set(ecu) - {"model", "observer", "controller", "supervisor"}:
+    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "firmware", "tuning"}:
         raise ConfigError(f"{origin} [ecu]: unknown key {', '.join(sorted(extra))}")
+    if "firmware" in ecu and not isinstance(ecu["firmware"], str):
+        raise ConfigError(f"{origin} [ecu] firmware: firmware must be a string (package.module:Name, "
+                          f"path/to/file.py:Name or a built-in name), got {ecu['firmware']!r}")
     where = lambda t: f"{origin} [ecu.{t}]"  # noqa: E731
     model = build(ModelCalibration, table(ecu, "model", origin), where("model"))
     observer = build(ObserverCalibration, table(ecu, "observer", origin), where("observer"))
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
     return Calibration(model=model, observer=observer, controller=controller), limits
+
+
+def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:
+    """The firmware a scenario flashes (``[ecu] firmware``, or ``spec``, which overrides it: ``--firmware``),
+    with its calibration, limits and ``[ecu.tuning]``."""
+    cal, limits = ecu_config(doc, origin)
+    ecu = table(doc, "ecu", origin)
+    name = spec if spec is not None else ecu.get("firmware")
+    where = "--firmware" if spec is not None else f"{origin} [ecu] firmware"
+    return load_firmware(name, cal, limits, table(ecu, "tuning", origin), where)

@@ -1,98 +1,95 @@
-"""One ECU tick: observer, optimal-slip target, sliding-mode controller and supervisor, as plain scalar code.
+"""The ECU's tick around any firmware (``ecu.interface``): power-up, the firmware's step and the supervisor,
+as plain scalar code.
 
-``ecu_tick`` is the whole tick the ECU runs (``ecu.app``), and ``firmware_tick`` its pure maths (one observer
-step to the new wheel speed, the table's target, eq 30). Both are functions of floats and float64 arrays,
-so one source serves two paths: numba compiles them (``dbc.jit``: the default in the ECU process, the
-closed loop and the campaigns) and the interpreted path runs the very same code, for debugging. The state
-lives in a float64 vector (``STATE``) that the tick updates in place; what the tick computed goes into
-another (``OUT``). Both are declared once, here, by name.
+``ecu_tick`` is the whole tick the ECU runs (``ecu.app``), the closed loop runs (``tools.closed_loop``) and
+replay's shadow runs (``tools.replay``). It calls the firmware by two bare names, ``fw_start`` and
+``fw_step``, that ``dbc.jit`` binds to the firmware's ``start`` and ``step`` (``FirmwareKernel``): compiled,
+the firmware is compiled into the tick; interpreted, the same source runs. The firmware's state lives in a
+float64 vector the tick updates in place (its ``STATE``), its recorded signals in another (its ``SIGNALS``);
+the tick's own state (``ECU_STATE``) and results (``ECU_OUT``) are declared once, here, by name.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+
 import numpy as np
 
-from ecu.calibration import Calibration
-from ecu.controller import ControlOutput, control_law, control_params
-from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
-                          substep_matrices)
-from ecu.slip_table import SlipTable, slip_lookup
-from ecu.supervisor import ABS_ACTIVE, SupervisorLimits, supervise_code
+from dbc.jit import is_cached, kernel, mark_cached
+from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_PB_APPLIED, INPUTS, Firmware
+from ecu.supervisor import ABS_ACTIVE, supervise_code
 
-#: The firmware's state vector: the observer's (eqs 35, 48, 49), the command in force, the last command sent,
-#: and whether the observer has powered up.
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "pb", "pb_cmd", "started")
-S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_PB, S_PB_CMD, S_STARTED = range(len(STATE))
+#: The tick's own state: whether the firmware has started, and the last command sent [Pa].
+ECU_STATE = ("started", "pb_cmd")
+ES_STARTED, ES_PB_CMD = range(len(ECU_STATE))
 
-#: What a tick computed. The maths' part (e_y .. pb_unlimited) holds the last computed values when a tick
-#: had no new wheel speed; ``computed`` says whether this one had.
-OUT = ("e_y", "nu", "dv_hat", "dtheta_hat", "s_hat", "ds_hat_dt", "slip_hat", "sigma", "pb_control", "pb_unlimited",
-       "mode", "faults", "pb_cmd", "computed")
-(O_E_Y, O_NU, O_DV, O_DTHETA, O_S_HAT, O_DS_DT, O_SLIP_HAT, O_SIGMA, O_PB_CONTROL, O_PB_UNLIMITED, O_MODE, O_FAULTS,
- O_PB_CMD, O_COMPUTED) = range(len(OUT))
+#: What the tick decided: the mode, the faults, the command sent [Pa], the command before the frame's
+#: quantization [Pa], the firmware's own command (0 on a tick that computed nothing), and whether it computed.
+ECU_OUT = ("mode", "faults", "pb_cmd", "pb_limited", "pb_control", "computed")
+EO_MODE, EO_FAULTS, EO_PB_CMD, EO_PB_LIMITED, EO_PB_CONTROL, EO_COMPUTED = range(len(ECU_OUT))
 
-#: The supervisor's and the power-up's numbers, and the resolution the command goes out with (``Firmware.params``).
-E_R, E_THETA_INIT, E_DRIVER_THRESHOLD, E_V_MIN, E_PB_STEP = range(5)
+#: The tick's numbers (``FirmwareKernel.p_ecu``): the radius for the fallback speed, which signal is the speed
+#: estimate (-1: none), the supervisor's limits (or none: the closed loop without a driver), the command's
+#: resolution on its frame (0: not quantized).
+E_R, E_V_REF, E_SUPERVISE, E_DRIVER_THRESHOLD, E_V_MIN, E_PB_STEP = range(6)
+E_SIZE = 6
 
 
-def power_up(st, omega: float, r: float, theta_init: float) -> None:
-    """The observer's start, as the ECU powers up (or restarts a diverged observer): the rolling wheel,
-    z = 0, no slip, theta_init; no command yet."""
-    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ] = 0.0, omega * r, 0.0, 0.0
-    st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], st[S_PB] = theta_init, theta_init, omega, 0.0
-    st[S_STARTED] = 1.0
+def fw_start(st, inp, p) -> None:
+    """The firmware's ``start``, bound by ``dbc.jit`` (``FirmwareKernel``)."""
+    raise NotImplementedError("ecu_tick runs through FirmwareKernel, which binds the firmware")
 
 
-def firmware_tick(st, omega: float, dt: float, p_obs, p_ctl, v_grid, theta_grid, padded, out) -> None:
-    """The firmware's maths for one tick: advance the observer by dt [s] to the wheel speed omega [rad/s] under
-    the command in force (eq 35 in implicit substeps, eqs 48-49), look up the optimal slip and its gradient
-    (figure 3), and compute the next command (eq 30). dt = 0 (the first tick) runs the controller on the
-    initial estimate. Updates ``st`` (``STATE``) and ``out`` (``OUT``'s maths part) in place."""
-    n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
-    h = dt / n
-    u = st[S_PB]
-    x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u, n, h,
-        substep_matrices(h, p_obs), p_obs)
-    dv = observer_rates(x0, x1, x2, u, e, nu, p_obs)[1]
-    dth = (th_raw - th) / p_obs[P_TAU_THETA]
-    s, ds_dv, ds_dth = slip_lookup(x1, th, v_grid, theta_grid, padded)
-    ds_dt = ds_dv * dv + ds_dth * dth  # chain rule for eq 28
-    pb, pb_unlimited, sigma = control_law(x0, x1, x2, th, s, ds_dt, p_ctl)
-    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = x0, x1, x2, nu_eq, th_raw, th, omega
-    st[S_PB] = pb
-    out[O_E_Y], out[O_NU], out[O_DV], out[O_DTHETA] = e, nu, dv, dth
-    out[O_S_HAT], out[O_DS_DT], out[O_SLIP_HAT], out[O_SIGMA] = s, ds_dt, -x2 / x1 if x1 > 0.0 else 0.0, sigma
-    out[O_PB_CONTROL], out[O_PB_UNLIMITED] = pb, pb_unlimited
+def fw_step(st, inp, p, out) -> float:
+    """The firmware's ``step``, bound by ``dbc.jit`` (``FirmwareKernel``)."""
+    raise NotImplementedError("ecu_tick runs through FirmwareKernel, which binds the firmware")
 
 
-def ecu_tick(st, have_sample: bool, omega: float, dt: float, wheel_ok: bool, driver_ok: bool, driver_pb: float,
-             p_obs, p_ctl, p_ecu, v_grid, theta_grid, padded, out) -> None:
-    """The ECU's whole tick: the firmware's maths on a new valid wheel speed omega [rad/s] (dt [s] since the one
-    before; power-up on the first, or when the estimates are not finite), then the supervisor on the driver's
-    demand driver_pb [Pa] and the receive state. In ABS_ACTIVE without a new sample (real-time jitter) the
-    last command is held, under the demand. The command sent is also the observer's next input."""
+def all_finite(a) -> bool:
+    """Whether every value of the float64 vector a is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+def ecu_tick(st, es, inp, have_sample: bool, wheel_ok: bool, driver_ok: bool, p_ecu, p, sig, eo) -> None:
+    """The ECU's whole tick: on a new valid wheel speed the firmware's step (its start first, on the first
+    sample or when its state is not finite: then dt = 0 and no command in force), then the supervisor on the
+    driver's demand and the receive state. In ABS_ACTIVE without a new sample (real-time jitter) the last
+    command is held, under the demand. ``inp`` (``ecu.interface.INPUTS``) is filled by the caller but for the
+    command in force, which is the last one sent. Updates ``st``, ``es`` (``ECU_STATE``), ``sig`` (the
+    firmware's signals) and ``eo`` (``ECU_OUT``) in place."""
     computed = have_sample and wheel_ok
+    inp[I_PB_APPLIED] = es[ES_PB_CMD] if math.isfinite(es[ES_PB_CMD]) else 0.0
+    pb_control = 0.0
     if computed:
-        if st[S_STARTED] == 0.0 or not math.isfinite(st[S_Z] + st[S_V] + st[S_X3]):
-            power_up(st, omega, p_ecu[E_R], p_ecu[E_THETA_INIT])
-            dt = 0.0
-        firmware_tick(st, omega, dt, p_obs, p_ctl, v_grid, theta_grid, padded, out)
-    started = st[S_STARTED] != 0.0
-    v_hat = st[S_V] if started else 0.0
-    pb_control = out[O_PB_CONTROL] if computed else 0.0
-    mode, pb, faults = supervise_code(wheel_ok, driver_ok, driver_pb, v_hat, pb_control, p_ecu[E_DRIVER_THRESHOLD],
-                                      p_ecu[E_V_MIN])
-    if not computed and mode == ABS_ACTIVE and math.isfinite(st[S_PB_CMD]):
-        pb = min(st[S_PB_CMD], driver_pb)
+        if es[ES_STARTED] == 0.0 or not all_finite(st):
+            inp[I_DT], inp[I_PB_APPLIED] = 0.0, 0.0
+            fw_start(st, inp, p)
+            es[ES_STARTED] = 1.0
+        pb_control = fw_step(st, inp, p, sig)
+    started = es[ES_STARTED] != 0.0
+    v_ref = int(p_ecu[E_V_REF])
+    v_hat = 0.0
+    if started:
+        v_hat = sig[v_ref] if v_ref >= 0 else inp[I_OMEGA] * p_ecu[E_R]
+    driver_pb = inp[I_DRIVER_PB]
+    if p_ecu[E_SUPERVISE] != 0.0:
+        mode, pb, faults = supervise_code(wheel_ok, driver_ok, driver_pb, v_hat, pb_control,
+                                          p_ecu[E_DRIVER_THRESHOLD], p_ecu[E_V_MIN])
+        if not computed and mode == ABS_ACTIVE and math.isfinite(es[ES_PB_CMD]):
+            pb = min(es[ES_PB_CMD], driver_pb)
+    else:
+        mode, pb, faults = ABS_ACTIVE, pb_control, 0
+    eo[EO_PB_LIMITED] = pb
     if p_ecu[E_PB_STEP] > 0.0:
         pb = quantize(pb, p_ecu[E_PB_STEP])  # the command as its frame carries it
-    if started:
-        st[S_PB] = pb  # the observer's input is what the wheel gets
-    st[S_PB_CMD] = pb
-    out[O_MODE], out[O_FAULTS], out[O_PB_CMD], out[O_COMPUTED] = mode, faults, pb, 1.0 if computed else 0.0
+    es[ES_PB_CMD] = pb  # the firmware's next command in force is what the wheel gets
+    eo[EO_MODE], eo[EO_FAULTS], eo[EO_PB_CMD] = mode, faults, pb
+    eo[EO_PB_CONTROL], eo[EO_COMPUTED] = pb_control, 1.0 if computed else 0.0
 
 
 def quantize(value: float, step: float) -> float:
@@ -101,45 +98,47 @@ def quantize(value: float, step: float) -> float:
     return np.rint(value / step) * step
 
 
-@dataclass(frozen=True)
-class Firmware:
-    """The flashed firmware: calibration, slip table and what is derived from them once (the observer design,
-    the flat parameter vectors the tick takes)."""
+@dataclass
+class FirmwareKernel:
+    """A firmware bound into the ECU's tick: the tick (compiled or not), the arrays it takes, fresh state.
 
-    calibration: Calibration = field(default_factory=Calibration)
-    table: SlipTable = field(default_factory=SlipTable.load)
-    limits: SupervisorLimits = field(default_factory=SupervisorLimits)
-    design: ObserverDesign = field(init=False)
-    p_ctl: np.ndarray = field(init=False, repr=False)  #: ``controller.control_params``
+    ``supervise`` False leaves the command unsupervised (the closed loop without a driver demand);
+    pb_step [Pa] is the resolution of the frame the command goes out in (0: not quantized)."""
+
+    fw: Firmware
+    compiled: bool = True
+    supervise: bool = True
+    pb_step: float = 0.0
+    p: tuple = field(init=False, repr=False)
+    p_ecu: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        c = self.calibration
-        object.__setattr__(self, "design", ObserverDesign(c.model, c.observer))
-        object.__setattr__(self, "p_ctl", control_params(c.model, c.controller))
+        fw = self.fw
+        self.p = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in fw.params())
+        v_ref = fw.SIGNALS.index(fw.V_REF) if fw.V_REF is not None else -1
+        lim = fw.limits
+        self.p_ecu = np.array([fw.calibration.model.r, v_ref, 1.0 if self.supervise else 0.0, lim.driver_threshold,
+                               lim.v_min, self.pb_step])
+        self.p_ecu.setflags(write=False)
 
-    def params(self, pb_step: float = 0.0) -> tuple:
-        """The arguments ``ecu_tick`` takes after ``driver_pb``, up to ``out``; pb_step [Pa] is the resolution of
-        the frame the command goes out in (0: not quantized)."""
-        c, t = self.calibration, self.table
-        p_ecu = np.array([c.model.r, c.observer.theta_init, self.limits.driver_threshold, self.limits.v_min, pb_step])
-        p_ecu.setflags(write=False)
-        return self.design.p, self.p_ctl, p_ecu, t.v, t.theta, t.padded
+    @property
+    def bind(self) -> dict[str, Callable]:
+        return {"fw_start": type(self.fw).start, "fw_step": type(self.fw).step}
 
-    def new_state(self) -> np.ndarray:
-        """The state vector before power-up."""
-        st = np.zeros(len(STATE))
-        st[S_PB_CMD] = math.nan  # no command sent yet
-        return st
+    def of(self, fn: Callable) -> Callable:
+        """Kernel ``fn`` (``ecu_tick`` or a loop that calls it) with this firmware bound into it."""
+        return kernel(fn, self.compiled, self.bind)
 
+    def mark_cached(self, fn: Callable) -> None:
+        if self.compiled:
+            mark_cached(fn, self.bind)
 
-def firmware_control(z: float, v: float, x3: float, theta: float, dv: float, dtheta: float,
-                     fw: Firmware) -> tuple[ControlOutput, float, float, float]:
-    """The controller's half of a tick on the observer's estimates x_hat = (z [m], v [m/s], x3 [m/s]),
-    theta_hat and their rates dv [m/s^2] and dtheta [1/s]: (eq 30's command, target slip s_hat, its
-    derivative [1/s], estimated slip). Replay's shadow mode calls it on replayed estimates."""
-    t = fw.table
-    s, ds_dv, ds_dth = slip_lookup(float(v), float(theta), t.v, t.theta, t.padded)
-    ds_dt = ds_dv * dv + ds_dth * dtheta  # chain rule for eq 28
-    pb, pb_unlimited, sigma = control_law(float(z), float(v), float(x3), float(theta), s, ds_dt, fw.p_ctl)
-    slip_hat = -x3 / v if v > 0.0 else 0.0
-    return ControlOutput(float(pb), float(pb_unlimited), float(sigma)), float(s), float(ds_dt), float(slip_hat)
+    def is_cached(self, fn: Callable) -> bool:
+        return is_cached(fn, self.bind)
+
+    def new_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(firmware state, ECU state, inputs, signals, ECU outputs) before power-up."""
+        es = np.zeros(len(ECU_STATE))
+        es[ES_PB_CMD] = math.nan  # no command sent yet
+        return (self.fw.new_state(), es, np.zeros(len(INPUTS)), np.full(max(len(self.fw.SIGNALS), 1), math.nan),
+                np.zeros(len(ECU_OUT)))

@@ -21,6 +21,7 @@ from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.errors import ConfigError
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
@@ -34,9 +35,9 @@ from dbc.runtime import (
 )
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
-from ecu.app import EcuApp, EcuTick
-from ecu.config import ecu_config
-from ecu.firmware import Firmware
+from ecu.app import HEAD, TAIL, EcuApp
+from ecu.config import ecu_firmware
+from ecu.interface import Firmware
 
 NODE = "ECU"
 #: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
@@ -44,17 +45,23 @@ ALIGN_PHASE = 0.1
 ALIGN_FRAMES = 200  #: wheel-speed frames between two adjustments of the tick's phase
 
 
-#: ecu_trace.csv's columns: a tick's row, what the recorder gets
-TRACE_COLUMNS = (*EcuTick._fields, "late_ms")
-#: the Rerun entities /ecu/<signal>, each an expression over the row's columns (computed by the recorder)
-SIGNALS = {"omega_meas": "omega", "z_hat": "z_hat", "v_hat": "v_hat", "x3_hat": "x3_hat", "vr_hat": "-x3_hat",
-           "theta_hat": "theta_hat", "theta_raw": "theta_raw", "e_y": "e_y", "nu": "nu", "nu_eq": "nu_eq",
-           "s_hat": "s_hat", "slip_hat": "slip_hat", "sigma": "sigma", "pb_control": "pb_control", "pb_cmd": "pb_cmd",
-           "mode": "mode", "faults": "faults", "late_ms": "late_ms"}
+def trace_columns(fw: Firmware) -> tuple[str, ...]:
+    """ecu_trace.csv's columns: a tick's row (``ecu.app.tick_record``), what the recorder gets."""
+    return (*HEAD, *fw.SIGNALS, *TAIL, "late_ms")
+
+
+def signals(fw: Firmware) -> dict[str, str]:
+    """The Rerun entities /ecu/<name>, each an expression over the row's columns (computed by the recorder):
+    the measured wheel speed, the firmware's signals and its further entities, the commands, mode and faults."""
+    return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES,
+            **{s: s for s in (*TAIL, "late_ms")}}
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
+    ap.add_argument("--firmware", default=None, metavar="SPEC",
+                    help="the firmware to run: package.module:Name, path/to/file.py:Name or a built-in name "
+                         "(observer-smc, the paper's, by default; overrides the scenario's [ecu] firmware)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     ap.add_argument("--interpreted", action="store_true",
@@ -68,8 +75,11 @@ def run(args: argparse.Namespace) -> int:
     install_stop_handlers()
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
-    cal, limits = ecu_config(doc, origin)
-    app = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
+    fw = ecu_firmware(doc, origin, args.firmware)
+    if fw.TRUTH:
+        raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
+                          f"closed loop (absim bench control), not on a bus")
+    app = EcuApp(fw, Codec.from_file(tick_s=fw.calibration.controller.tick),
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
@@ -89,13 +99,13 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
     period = round(app.tick_s * 1e9)
-    stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
+    stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "firmware": app.fw.name, "end": "stopped"}
     stop = STOP if stop is None else stop
     running = lambda: not stop.is_set()  # noqa: E731
     ticker = None
-    rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, TRACE_COLUMNS, rerun, app.codec, NODE,
-                   mode == "realtime", signals=SIGNALS, events=app.events)
-    rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
+    rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, trace_columns(app.fw), rerun, app.codec, NODE,
+                   mode == "realtime", signals=signals(app.fw), events=app.events)
+    rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         tx.send(bus, app.step(t_ns))

@@ -33,7 +33,7 @@ def test_firmware_maths_imports_no_io(name):
 
 def test_loading_the_firmware_loads_no_world_and_no_bus():
     code = (
-        "import sys, ecu.firmware as f; f.Firmware(); "
+        "import sys, ecu.firmwares.observer_smc as f; f.ObserverSmc(); "
         "bad = [m for m in sys.modules if m.split('.')[0] in ('vehicle_sim', 'can', 'rerun', 'tools')]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )

@@ -9,7 +9,7 @@ import pytest
 from dbc.codec import Codec
 from ecu.app import EcuApp
 from ecu.calibration import Calibration
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tests.runs import CODEC, DATA, absim_run, read_log
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.plant import Plant
@@ -46,7 +46,7 @@ def test_the_plant_step_compiled_and_interpreted_agree():
 
 def test_the_ecu_app_compiled_and_interpreted_send_the_same_frames():
     tx = Codec.from_file()
-    apps = [EcuApp(Firmware(), Codec.from_file(tick_s=1e-3), compiled=c) for c in (True, False)]
+    apps = [EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3), compiled=c) for c in (True, False)]
     for k in range(300):
         omega = 92.0 - 0.05 * k
         batch = [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []

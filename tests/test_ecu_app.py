@@ -8,11 +8,11 @@ import pytest
 from dbc.codec import Codec
 from dbc.messages import BrakeMode, FaultFlag
 from ecu.app import EcuApp
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.supervisor import SupervisorLimits, supervise
 
 MS = 1_000_000
-FW = Firmware()
+FW = ObserverSmc()
 
 
 class Bench:
@@ -60,11 +60,11 @@ def test_a_bad_crc_is_rejected_counted_and_never_used():
     good = b.frames(10, omega=80.0)
     bad = can.Message(arbitration_id=good[-1].arbitration_id, data=bytearray(good[-1].data), is_extended_id=False)
     bad.data[4] ^= 0x40  # a flipped bit in the wheel speed
-    before = b.ecu.observer_state
+    before = b.ecu.firmware_state
     b.tick(10, good[:-1] + [bad])
     assert b.ecu.codec.counts().crc == 1
     assert b.ecu.last.omega == pytest.approx(90.0, abs=0.01)  # the corrupt 80-ish value was never used
-    assert b.ecu.observer_state == before  # no observer step on a rejected measurement
+    assert b.ecu.firmware_state == before  # no observer step on a rejected measurement
     assert b.ecu.last.faults & FaultFlag.BAD_CRC
     b.tick(11)
     assert not b.ecu.last.faults & FaultFlag.BAD_CRC  # reported for the tick it happened in ...
@@ -134,7 +134,7 @@ def test_a_held_command_stays_under_the_driver_demand():
 
 def test_a_long_tick_keeps_the_10ms_messages_fresh():
     """At a 10 ms tick the driver's demand goes out every tick, and timeouts count in ticks."""
-    tx, ecu = Codec.from_file(tick_s=0.01), EcuApp(Firmware(), Codec.from_file(tick_s=0.01))
+    tx, ecu = Codec.from_file(tick_s=0.01), EcuApp(ObserverSmc(), Codec.from_file(tick_s=0.01))
     for k in range(50):
         t = k * 10 * MS
         for f in [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}) if k % tx.every("DriverBrakeDemand") == 0 else None,

@@ -12,7 +12,7 @@ import can
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from ecu.app import EcuApp
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tests.runs import DATA
 from vehicle_sim import node as sim_node
 from vehicle_sim.app import SimApp
@@ -21,7 +21,7 @@ from vehicle_sim.scenario import sim_scenario
 
 def slow_once_ecu(bus: can.BusABC, stop: threading.Event, stall_at: int, stall_s: float, answered: list[int]) -> None:
     """The ECU application on the bus, answering every tick, except that it stalls once before tick stall_at."""
-    ecu = EcuApp(Firmware(), Codec.from_file(tick_s=1e-3))
+    ecu = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3))
     own = ecu.codec.ids_sent_by("ECU")
     while not stop.is_set():
         msg = bus.recv(0.05)

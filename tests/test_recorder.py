@@ -22,8 +22,8 @@ from dbc.recorder import Recorder, _alive, wait_recorded
 from dbc.runtime import TxLog, read_trace
 from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
-from ecu.firmware import Firmware
-from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
+from ecu.firmwares.observer_smc import ObserverSmc
+from ecu.node import NODE, signals, trace_columns
 from tests.runs import exchange, rrd_series, rrd_texts
 
 MS = 1_000_000
@@ -85,9 +85,9 @@ def test_a_trace_and_an_rrd_that_read_back(tmp_path):
 
 
 def test_the_bus_health_and_its_rejections(tmp_path):
-    sim, app, tx = Codec.from_file(), EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
-    rec = Recorder("ecu", None, TRACE_COLUMNS, RerunOptions("absim-test", tmp_path / "ecu.rrd"), app.codec, NODE,
-                   signals=SIGNALS, events=app.events)
+    sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
+    rec = Recorder("ecu", None, trace_columns(app.fw), RerunOptions("absim-test", tmp_path / "ecu.rrd"), app.codec, NODE,
+                   signals=signals(app.fw), events=app.events)
     for k in range(200):
         frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
         frames.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k))

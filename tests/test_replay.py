@@ -20,7 +20,7 @@ from dbc.codec import Codec, load_file
 from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tests.runs import DATA, rrd_series, rrd_texts
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
@@ -120,7 +120,7 @@ def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tm
 
 
 def _fast(log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions(), chunk: int = 997) -> dict[str, np.ndarray]:
-    rp = Replay(Firmware(), smap, LogFile(log), Problems(), opts, db, absim)
+    rp = Replay(ObserverSmc(), smap, LogFile(log), Problems(), opts, db, absim)
     cols = [rp.feed(c)[0] for c in LogFile(log).chunks(chunk)]  # small chunks: state carried across many
     return {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
 
@@ -130,7 +130,7 @@ def test_fast_and_naive_paths_agree_on_an_absim_log(tmp_path):
     write_log(str(log), drive_frames(3000))
     db = load_file()
     fast = _fast(log, absim_map(db), db, True)
-    naive = replay_reference(str(log), Firmware(), absim_map(db), use_tick=True)
+    naive = replay_reference(str(log), ObserverSmc(), absim_map(db), use_tick=True)
     assert fast["v_hat"].size == naive["v_hat"].size == 3000
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
         np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding
@@ -191,7 +191,7 @@ def test_fast_and_naive_paths_agree_on_a_car_log(car_drive, tmp_path):
     db = cantools.database.load_file(CAR_DBC)
     smap = load_signal_map(CAR_MAP, db)
     fast = _fast(log, smap, db, False)
-    naive = replay_reference(str(log), Firmware(), smap, use_tick=False)
+    naive = replay_reference(str(log), ObserverSmc(), smap, use_tick=False)
     assert fast["v_hat"].size == naive["v_hat"].size > 90
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
         np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding

@@ -16,8 +16,10 @@ Decisions (README, "Replay"):
 - A silence of wheel speed longer than ``max_gap`` powers the observer up again from the wheel speed, as
   the ECU does; shorter gaps are integrated through (implicit Euler is stable at any step) and reported
   when longer than three cycle times.
-- The shadow controller is the firmware's ``firmware_control`` and the supervisor, per sample in Python: on
-  a foreign log the measured brake pressure stands in for the driver's demand, which caps the command.
+- The shadow is the chosen firmware's whole ECU tick (``ecu.firmware.ecu_tick``, compiled with the firmware
+  bound into it) per sample, on the sample's wheel speed and dt, with the logged brake pressure as the command
+  in force: on a foreign log the measured brake pressure also stands in for the driver's demand, which caps
+  the command. The paper's firmware runs its own observer in it, without fused multiply-adds, as the ECU.
 """
 
 from __future__ import annotations
@@ -34,8 +36,10 @@ from cantools.database.can import Database
 from dbc import bulk
 from dbc.errors import ConfigError, LogError
 from dbc.messages import MESSAGES, TICK_MODULUS
-from ecu.firmware import Firmware, firmware_control
-from ecu.supervisor import SupervisorLimits, supervise
+from ecu.firmware import EO_MODE, EO_PB_CMD, EO_PB_CONTROL, ES_PB_CMD, ES_STARTED, FirmwareKernel, ecu_tick
+from ecu.firmwares.observer_smc import ObserverSmc
+from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_TICK, Firmware
+from ecu.supervisor import SupervisorLimits
 from tools.logfile import EXTENDED, Frames, LogFile, Problems, can_id_of
 from tools.replay_kernel import COLUMNS, run_observer
 from tools.signalmap import Channel, SignalMap
@@ -43,7 +47,30 @@ from tools.signalmap import Channel, SignalMap
 TIME_BASES = ("auto", "tick", "stamps")
 #: per-sample columns of a replay, in the table's order
 SAMPLE_COLUMNS = ("t", "log_time", "loc", "omega_meas", "pb", *COLUMNS)
-SHADOW_COLUMNS = ("s_hat", "slip_hat", "sigma", "pb_control", "pb_shadow", "mode_shadow")
+#: the shadow's columns beside the firmware's signals that the observer's columns do not already hold
+SHADOW_TAIL = ("pb_control", "pb_shadow", "mode_shadow")
+
+
+def shadow_columns(fw: Firmware) -> tuple[str, ...]:
+    """The columns the shadow of firmware ``fw`` adds to a replay."""
+    return (*(s for s in fw.SIGNALS if s not in COLUMNS), *SHADOW_TAIL)
+
+
+def shadow_loop(st, es, inp, dt, omega, restart, driver, u, p_ecu, p, sig, eo, sig_rows, tail) -> None:
+    """The ECU's tick per sample (``ecu_tick``, the firmware bound into it): dt [s], wheel speed omega [rad/s],
+    restart (power up again), the driver's demand [Pa] and the logged pressure u [Pa] in force over the interval
+    before each sample. The firmware's signals go into ``sig_rows`` (signal, sample), its command, the command
+    sent and the mode into ``tail`` (3, sample)."""
+    n_sig = sig.shape[0]
+    for k in range(omega.shape[0]):
+        if restart[k]:
+            es[ES_STARTED] = 0.0
+        inp[I_TICK], inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB] = k, dt[k], omega[k], driver[k]
+        es[ES_PB_CMD] = u[k]
+        ecu_tick(st, es, inp, True, True, True, p_ecu, p, sig, eo)
+        for i in range(n_sig):
+            sig_rows[i, k] = sig[i]
+        tail[0, k], tail[1, k], tail[2, k] = eo[EO_PB_CONTROL], eo[EO_PB_CMD], eo[EO_MODE]
 #: the ECU's logged status (absim DBC) next to the replayed estimate at the same sample
 STATUS_SIGNALS = {"VehicleSpeedEst": "v_hat", "RoadConditionEst": "theta_hat", "TargetSlip": "s_hat",
                   "SlipEst": "slip_hat", "SlidingSurface": "sigma"}
@@ -102,11 +129,21 @@ class StatusComparison:
 
 class Replay:
     """One log's replay. ``feed`` each chunk of frames in order; it returns that chunk's samples as columns
-    (``SAMPLE_COLUMNS``, plus ``SHADOW_COLUMNS`` in shadow mode) and, on the absim DBC, the logged status."""
+    (``SAMPLE_COLUMNS``, plus ``shadow_columns`` in shadow mode) and, on the absim DBC, the logged status.
+    ``fw`` is the paper's firmware, whose observer it replays; ``shadow`` the firmware the shadow runs (by
+    default ``fw``)."""
 
-    def __init__(self, fw: Firmware, smap: SignalMap, log: LogFile, problems: Problems, opts: ReplayOptions,
-                 db: Database, absim: bool) -> None:
+    def __init__(self, fw: ObserverSmc, smap: SignalMap, log: LogFile, problems: Problems, opts: ReplayOptions,
+                 db: Database, absim: bool, shadow: Firmware | None = None) -> None:
         self.fw, self.smap, self.log, self.problems, self.opts = fw, smap, log, problems, opts
+        self.shadow_fw = shadow if shadow is not None else fw
+        if opts.shadow:
+            if self.shadow_fw.TRUTH:
+                raise ConfigError(f"firmware {self.shadow_fw.name} reads the plant's true state, which a log does not "
+                                  f"carry: it cannot shadow a replay")
+            self._shadow_kernel = FirmwareKernel(self.shadow_fw)
+            self._shadow_run = self._shadow_kernel.of(shadow_loop)
+            self._shadow_state = self._shadow_kernel.new_state()
         self.absim = absim
         check_time_base(opts.time_base, absim)
         self.use_tick = absim and opts.time_base != "stamps"
@@ -145,7 +182,7 @@ class Replay:
     def columns(self) -> tuple[str, ...]:
         """The columns ``feed`` returns, in the table's order."""
         return (*SAMPLE_COLUMNS[:3], *(("tick",) if self.use_tick else ()), *SAMPLE_COLUMNS[3:],
-                *(SHADOW_COLUMNS if self.opts.shadow else ()))
+                *(shadow_columns(self.shadow_fw) if self.opts.shadow else ()))
 
     # -- frames -> samples ------------------------------------------------------------------------------
 
@@ -282,7 +319,7 @@ class Replay:
         if self.use_tick:
             out["tick"] = prep.ticks
         if self.opts.shadow:
-            out.update(self._shadow(out, frames, w_rows))
+            out.update(self._shadow(out, prep))
         status = self._compare(frames, w_rows, out) if self.absim else None
         if n:
             self.last_row = {k: float(v[-1]) for k, v in out.items()}
@@ -377,20 +414,22 @@ class Replay:
         self.driver = float(values[-1])
         return driver
 
-    def _shadow(self, out: dict[str, np.ndarray], frames: Frames, w_rows: np.ndarray) -> dict[str, np.ndarray]:
+    def _shadow(self, out: dict[str, np.ndarray], prep: _Prepared) -> dict[str, np.ndarray]:
+        frames, w_rows = prep.frames, prep.w_rows
         n = w_rows.size
         if self.absim:
             driver = self._driver(frames, w_rows)
         else:
             driver = out["pb"]  # a foreign log: the measured pressure is the most the modulator may apply
-        cols = {name: np.empty(n) for name in SHADOW_COLUMNS}
-        z, v, x3, th, dv, dth = (out[k] for k in ("z_hat", "v_hat", "x3_hat", "theta_hat", "dv_hat", "dtheta_hat"))
-        lim, fw = self.opts.limits, self.fw
-        for k in range(n):
-            ctl, s_hat, _, slip_hat = firmware_control(z[k], v[k], x3[k], th[k], dv[k], dth[k], fw)
-            dec = supervise(True, True, float(driver[k]), float(v[k]), ctl.pb, lim)
-            cols["s_hat"][k], cols["slip_hat"][k], cols["sigma"][k] = s_hat, slip_hat, ctl.sigma
-            cols["pb_control"][k], cols["pb_shadow"][k], cols["mode_shadow"][k] = ctl.pb, dec.pb, int(dec.mode)
+        fk, fw = self._shadow_kernel, self.shadow_fw
+        st, es, inp, sig, eo = self._shadow_state
+        sig_rows, tail = np.empty((max(len(fw.SIGNALS), 1), n)), np.empty((3, n))
+        if n:
+            f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+            self._shadow_run(st, es, inp, f64(prep.dt), f64(prep.omega), np.ascontiguousarray(prep.restart, dtype=np.bool_),
+                             f64(driver), f64(prep.u), fk.p_ecu, fk.p, sig, eo, sig_rows, tail)
+        cols = {name: sig_rows[i] for i, name in enumerate(fw.SIGNALS) if name not in COLUMNS}
+        cols.update(pb_control=tail[0], pb_shadow=tail[1], mode_shadow=tail[2])
         return cols
 
     def _compare(self, frames: Frames, w_rows: np.ndarray, out: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:

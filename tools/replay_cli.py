@@ -25,8 +25,9 @@ from dbc.config import load_scenario
 from dbc.errors import ConfigError, LogError
 from dbc.messages import MESSAGES
 from dbc.runtime import STOP, install_stop_handlers, write_json
-from ecu.config import ecu_config
-from ecu.firmware import Firmware
+from ecu.config import ecu_config, ecu_firmware
+from ecu.firmwares.observer_smc import ObserverSmc
+from ecu.interface import Firmware
 from tools import player
 from tools.logfile import EXTENDED, KINDS, LogFile, Problem, Problems, can_id_of
 from tools.replay import TIME_BASES, Replay, ReplayOptions, check_time_base
@@ -48,6 +49,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     help="scenario whose [ecu] calibration the observer uses (default: the firmware's defaults)")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/replay/<log name>)")
     ap.add_argument("--shadow", action="store_true", help="also run the controller: what the ECU would have commanded")
+    ap.add_argument("--firmware", default=None, metavar="SPEC",
+                    help="the firmware --shadow runs: package.module:Name, path/to/file.py:Name or a built-in name "
+                         "(default: the scenario's [ecu] firmware, else the paper's)")
     ap.add_argument("--table", choices=("parquet", "csv"), default="parquet",
                     help="format of the estimates (default: parquet, typed and four times faster to write than csv)")
     ap.add_argument("--time-base", choices=TIME_BASES, default="auto",
@@ -81,8 +85,9 @@ def _run(args: argparse.Namespace) -> int:
     check_time_base(opts.time_base, absim)  # before anything is written
     out = args.out if args.out is not None else Path("runs/replay") / args.log.name.split(".")[0]
     out.mkdir(parents=True, exist_ok=True)
-    summary = replay_log(log, Firmware(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
-                         progress=not args.quiet and sys.stderr.isatty())
+    shadow = ecu_firmware(doc, origin, args.firmware) if args.shadow else None
+    summary = replay_log(log, ObserverSmc(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
+                         progress=not args.quiet and sys.stderr.isatty(), shadow=shadow)
     if not args.quiet:
         print(_headline(summary))
     if summary["stopped"]:
@@ -124,14 +129,16 @@ def _signal_map(args: argparse.Namespace, db, absim: bool) -> SignalMap:
     return absim_map(db)
 
 
-def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
-               table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
-    """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too)."""
+def replay_log(log: LogFile, fw: ObserverSmc, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
+               table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16,
+               shadow: Firmware | None = None) -> dict:
+    """Replay ``log`` into ``out`` through the observer of ``fw`` (and, with ``opts.shadow``, the firmware
+    ``shadow``, by default ``fw``); returns the summary (also written to out/summary.json, on failure too)."""
     # pyarrow and rerun only here: `absim replay --help` and `--to-bus` need neither
     from tools.replay_output import RecordingSink, TableSink
 
     start = time.perf_counter()
-    rp = Replay(fw, smap, log, log.problems, opts, db, absim)
+    rp = Replay(fw, smap, log, log.problems, opts, db, absim, shadow=shadow)
     rec = RecordingSink(out / "replay.rrd") if rerun else None
     tab = TableSink(out / f"estimates.{table}", log.unit, rp.columns())
     for stale in ("replay.rrd", "estimates.csv", "estimates.parquet"):
@@ -269,6 +276,7 @@ def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: Repla
                      "kinds": {k: KINDS[k] for k in log.problems.counts}},
         "final": {k: last[k] for k in ("v_hat", "theta_hat", "z_hat", "x3_hat") if k in last},
         "shadow": opts.shadow,
+        "shadow_firmware": rp.shadow_fw.name if opts.shadow else None,
         "elapsed_s": round(elapsed, 3),
         "samples_per_s": round(rp.samples / elapsed) if elapsed > 0 else None,
         "outputs": {"table": str(table), "recording": str(rrd) if rrd else None},

@@ -12,7 +12,7 @@ import can
 import numpy as np
 
 from dbc.messages import unwrap_tick
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.observer import observer_init, observer_step
 from tools.logfile import reader_options
 from tools.signalmap import SignalMap
@@ -20,7 +20,7 @@ from tools.signalmap import SignalMap
 COLUMNS = ("t", "omega_meas", "pb", "z_hat", "v_hat", "x3_hat", "theta_hat")
 
 
-def replay_reference(path: str, fw: Firmware, smap: SignalMap, use_tick: bool, max_gap: float = 0.2) -> dict[str, np.ndarray]:
+def replay_reference(path: str, fw: ObserverSmc, smap: SignalMap, use_tick: bool, max_gap: float = 0.2) -> dict[str, np.ndarray]:
     """The estimates at every wheel-speed frame of the log at ``path``; on the tick time base the absim
     DBC's Tick signal places the samples, otherwise the timestamps. After a silence longer than max_gap [s]
     the observer powers up again, as in replay."""

@@ -33,8 +33,8 @@ from dbc.errors import AbsimError, ConfigError, NodeError
 from dbc.recorder import wait_recorded
 from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
-from ecu.config import ecu_config
-from ecu.firmware import Firmware
+from ecu.config import ecu_firmware
+from ecu.firmware import FirmwareKernel, ecu_tick
 from dbc.telemetry import RerunOptions
 from tools import recording, report
 from vehicle_sim.app import SimApp
@@ -59,6 +59,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("scenario", nargs="?", type=Path, default=None, metavar="SCENARIO",
                     help="scenario file (TOML); default: the built-in scenario (the paper's observer run)")
     ap.add_argument("--out", type=Path, default=Path("runs/default"), help="run folder (default: runs/default)")
+    ap.add_argument("--firmware", default=None, metavar="SPEC",
+                    help="the ECU's firmware: package.module:Name, path/to/file.py:Name or a built-in name "
+                         "(overrides the scenario's [ecu] firmware; default: the paper's, observer-smc)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
@@ -78,8 +81,11 @@ def _run(args: argparse.Namespace) -> int:
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
-    cal, limits = ecu_config(doc, origin)
-    compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
+    fw = ecu_firmware(doc, origin, args.firmware)
+    if fw.TRUTH:
+        raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
+                          f"closed loop (absim bench control), not on a bus")
+    compile_here = not args.interpreted and not (Plant.is_cached() and FirmwareKernel(fw).is_cached(ecu_tick))
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
         print("absim run: compiling the tick (once for this version of absim; later runs load it from the cache)",
@@ -90,7 +96,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
         sim = SimApp(sc, Codec(db, tick_s=sc.tick), compiled=compiled)
-        ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick), compiled=compiled)
+        ecu = EcuApp(fw, Codec(db, tick_s=fw.calibration.controller.tick), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -308,6 +314,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
     bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
+    firmware = ["--firmware", args.firmware] if args.firmware else []
     try:
         if bus_given(args):
             bus, bus_desc = bus_argv(args), describe(args)
@@ -319,7 +326,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
                                    *(["--realtime-priority"] if args.mode == "realtime" else []), *bus], out)
         children.append(logger)
         kernel = ["--interpreted"] if args.interpreted else []
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *firmware, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
                              *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick

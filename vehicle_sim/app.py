@@ -10,12 +10,15 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import can
+import numpy as np
 
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
+from vehicle_sim.actuator import actuator_apply, actuator_state
 from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
+from vehicle_sim.sensor import sensor_measure, sensor_state
 
 
 
@@ -62,6 +65,9 @@ class SimApp:
         self.source = BrakeSource.ECU
         self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
         self.last: SimTick | None = None
+        self._actuator, self._actuator_p = actuator_state(sc.actuator, sc.tick)  # the brake's hydraulics
+        self._sensor, self._omega_before = sensor_state(), self.omega_of(self.x)  # the wheel-speed sensor
+        self._noise = np.random.default_rng(sc.sensor.seed) if sc.sensor.noise else None
 
     @property
     def t(self) -> float:
@@ -76,7 +82,7 @@ class SimApp:
     def frames(self) -> list[can.Message]:
         """The frames of tick k: periodic ones first, WheelSpeedFront last."""
         out = []
-        w = max(self.omega_of(self.x), 0.0)
+        w = self._measured()
         if self.k % self._every_driver == 0:  # and SimStatus: both on a 10 ms cycle
             out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
             pb = self.last.pb_applied if self.last is not None else 0.0
@@ -85,6 +91,17 @@ class SimApp:
         out.append(self.codec.encode("WheelSpeedRear", {"WheelSpeedRL": w, "WheelSpeedRR": w}, tick=self.k))
         out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": w, "WheelSpeedFR": w}, tick=self.k))
         return out
+
+    def _measured(self) -> float:
+        """The wheel speed the sensor reports at tick k [rad/s] (``vehicle_sim.sensor``; as the closed loop's)."""
+        omega, sn = self.omega_of(self.x), self.scenario.sensor
+        if sn.teeth:
+            before, self._omega_before = self._omega_before, omega
+            omega = sensor_measure(self._sensor, 0.5 * (omega + before) if self.k else omega,
+                                   self.scenario.tick if self.k else 0.0, float(sn.teeth))
+        if self._noise is not None:
+            omega += self._noise.normal(0.0, sn.noise)
+        return max(omega, 0.0)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         d = self.codec.decode(msg, t_ns)
@@ -114,6 +131,8 @@ class SimApp:
             else:
                 self.events.append((t, "INFO", "valid brake commands again: the ECU has the brake"))
             self.source = source
+        if self._actuator_p[0] != 0.0:
+            pb = actuator_apply(self._actuator, pb, sc.tick, self._actuator_p)  # the modulator's pressure
         z, v, x3, d = self.x.tolist()
         self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
         rec = SimTick(t=t, tick=self.k, z=z, v=v, x3=x3, distance=d, omega=(v + x3) / self._r,

@@ -5,6 +5,8 @@
     [road]     theta = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"   (time:theta knots)
     [driver]   pressure = "0:5000"                       (time:Pa knots, the driver's brake demand)
     [end]      t_max = 10.0 (s), v_stop = 0.5 (m/s)
+    [actuator] dead_time = 0.0 (s), tau = 0.0 (s), build_rate = inf, dump_rate = inf (Pa/s)  (``actuator``)
+    [sensor]   teeth = 0, noise = 0.0 (rad/s), seed = 0                                 (``sensor``)
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ from typing import Any
 
 from dbc.config import build, check_ranges, number, table, tick_of
 from dbc.errors import ConfigError
+from vehicle_sim.actuator import ActuatorParams
 from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
+from vehicle_sim.sensor import SensorParams
 
 DEFAULT_THETA = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"
 
@@ -30,6 +34,8 @@ class SimScenario:
     t_max: float = 10.0  #: the run ends at this simulated time [s] ...
     v_stop: float = 0.5  #: ... or when the vehicle is slower than this [m/s]
     tick: float = 1e-3  #: simulation step between exchanges with the ECU [s]
+    actuator: ActuatorParams = ActuatorParams()  #: the brake's hydraulics (off by default)
+    sensor: SensorParams = SensorParams()  #: the wheel-speed sensor (off by default)
 
 
 def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
@@ -59,6 +65,8 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
         pressure = PressureProfile.parse(str(driver.get("pressure", "0:5000")))
     except ConfigError as e:
         raise ConfigError(f"{origin}: {e}") from None
+    actuator = build(ActuatorParams, dict(table(doc, "actuator", origin)), f"{origin} [actuator]")
+    sensor = build(SensorParams, dict(table(doc, "sensor", origin)), f"{origin} [sensor]")
     sc = build(
         SimScenario,
         {k: number(end[k], k, f"{origin} [end]") for k in ("t_max", "v_stop") if k in end},
@@ -69,6 +77,8 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
         theta=theta,
         driver=pressure,
         tick=tick_of(doc, origin),
+        actuator=actuator,
+        sensor=sensor,
     )
     try:
         check_ranges(sc, positive=("t_max",), nonnegative=("v_stop",))
