@@ -6,6 +6,7 @@ tables A1 and A2, and a user may set them wrong on purpose to test a mis-calibra
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from dbc.config import check_ranges
@@ -88,9 +89,28 @@ class ObserverCalibration:
 
 
 @dataclass(frozen=True)
+class ActuatorCalibration:
+    """The firmware's model of its hydraulic modulator (the plant's ``[actuator]``; defaults: none, the
+    pressure as commanded). The paper's firmware ignores it; ``peak_seeking`` predicts the applied pressure."""
+
+    dead_time: float = 0.0  #: valve switching delay [s]
+    tau: float = 0.0  #: first-order lag [s]
+    build_rate: float = math.inf  #: the fastest rise [Pa/s]
+    dump_rate: float = math.inf  #: the fastest fall [Pa/s]
+
+    def __post_init__(self) -> None:
+        check_ranges(self, nonnegative=("dead_time", "tau"))
+        for name in ("build_rate", "dump_rate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ConfigError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
+
+
+@dataclass(frozen=True)
 class Calibration:
     """Everything the firmware is flashed with."""
 
     model: ModelCalibration = field(default_factory=ModelCalibration)
     observer: ObserverCalibration = field(default_factory=ObserverCalibration)
     controller: ControllerCalibration = field(default_factory=ControllerCalibration)
+    actuator: ActuatorCalibration = field(default_factory=ActuatorCalibration)

@@ -5,6 +5,7 @@ supervisor's limits ([ecu.supervisor]); the top-level ``tick`` is the ECU tick.
     [ecu.observer]    k = 50.0, gamma = -1.0, theta_init = 2.5 ...
     [ecu.controller]  m1 = 10.0, m2 = 10.0, pb_max = 2e7 ...
     [ecu.supervisor]  driver_threshold = 50.0, v_min = 0.3
+    [ecu.actuator]    dead_time, tau, build_rate, dump_rate: the firmware's model of its modulator
     [ecu]             firmware = "package.module:Name" | "path/to/file.py:Name" | a built-in name
     [ecu.tuning]      the firmware's own tuning (the fields of its ``Tuning``)
 """
@@ -15,7 +16,8 @@ from typing import Any
 
 from dbc.config import build, table, tick_of
 from dbc.errors import ConfigError
-from ecu.calibration import Calibration, ControllerCalibration, ModelCalibration, ObserverCalibration
+from ecu.calibration import (ActuatorCalibration, Calibration, ControllerCalibration, ModelCalibration,
+                             ObserverCalibration)
 from ecu.interface import Firmware, load_firmware
 from ecu.supervisor import SupervisorLimits
 
@@ -23,7 +25,7 @@ from ecu.supervisor import SupervisorLimits
 def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, SupervisorLimits]:
     """Calibration and supervisor limits from a loaded scenario (``dbc.config.load_scenario``)."""
     ecu = table(doc, "ecu", origin)
-    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "firmware", "tuning"}:
+    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "actuator", "firmware", "tuning"}:
         raise ConfigError(f"{origin} [ecu]: unknown key {', '.join(sorted(extra))}")
     if "firmware" in ecu and not isinstance(ecu["firmware"], str):
         raise ConfigError(f"{origin} [ecu] firmware: firmware must be a string (package.module:Name, "
@@ -33,7 +35,8 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     observer = build(ObserverCalibration, table(ecu, "observer", origin), where("observer"))
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
-    return Calibration(model=model, observer=observer, controller=controller), limits
+    actuator = build(ActuatorCalibration, table(ecu, "actuator", origin), where("actuator"))
+    return Calibration(model=model, observer=observer, controller=controller, actuator=actuator), limits
 
 
 def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:

@@ -1,6 +1,6 @@
 """``absim bench control``: every firmware on every scenario of the library, against the physical limit and
 the oracle (``tools.scoreboard``). It writes scoreboard.json, scoreboard.csv, scoreboard.md and scoreboard.png
-into --out; ``--docs`` also writes the table and the chart into docs/figures/ and the table into README.
+into --out; ``--docs`` also writes the table into docs/scoreboard.md and README.md and the chart into docs/figures/.
 ``--bus SCENARIO:FIRMWARE`` runs that row through ``absim run`` (the default bus, lockstep) and checks that it
 stops where the closed loop does.
 """
@@ -33,7 +33,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated firmwares: built-in names or package.module:Name (default: the built-ins)")
     c.add_argument("--bus", default=None, metavar="SCENARIO:FIRMWARE",
                    help="run this row through `absim run` as well and check that it matches the closed loop")
-    c.add_argument("--docs", action="store_true", help="also write docs/figures/scoreboard.{md,png} and README's table")
+    c.add_argument("--docs", action="store_true", help="also write the table into docs/scoreboard.md and README.md, the chart into docs/figures/")
     c.set_defaults(handler=_control)
 
 
@@ -65,22 +65,27 @@ def _control(args: argparse.Namespace) -> int:
     return 0
 
 
+MARKERS = ("<!-- scoreboard: written by absim bench control --docs -->", "<!-- /scoreboard -->")
+
+
 def _docs(board: dict) -> list[Path]:
-    """docs/figures/scoreboard.md and .png, and the table between README's scoreboard markers."""
+    """The table between the scoreboard markers of docs/scoreboard.md and README.md, and the chart
+    docs/figures/scoreboard.png."""
     from tools import scoreboard as sb
 
     fig = ROOT / "docs" / "figures"
     fig.mkdir(parents=True, exist_ok=True)
-    table = sb.to_markdown(board)
-    (fig / "scoreboard.md").write_text("# The scoreboard, as `absim bench control --docs` measured it\n\n" + table)
     sb.to_png(board, fig / "scoreboard.png")
-    readme = ROOT / "README.md"
-    text = readme.read_text()
-    start, end = "<!-- scoreboard: written by absim bench control --docs -->", "<!-- /scoreboard -->"
-    if start in text and end in text:
-        head, rest = text.split(start, 1)
-        readme.write_text(head + start + "\n" + table + rest[rest.index(end):])
-    return [fig / "scoreboard.md", fig / "scoreboard.png", readme]
+    table = sb.to_markdown(board)
+    written = [fig / "scoreboard.png"]
+    for path in (ROOT / "docs" / "scoreboard.md", ROOT / "README.md"):
+        text = path.read_text()
+        start, end = MARKERS
+        if start in text and end in text:
+            head, rest = text.split(start, 1)
+            path.write_text(head + start + "\n" + table + rest[rest.index(end):])
+            written.append(path)
+    return written
 
 
 def _bus_check(row: str, out: Path) -> int:

@@ -119,7 +119,7 @@ def closed_loop(x, st, es, inp, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, act
     driver_every = int(s[L_DRIVER_EVERY])
     teeth = s[L_TEETH]
     driver = 0.0
-    n_sig = sig.shape[0]
+    n_sig = rows.shape[1] - C_PB_APPLIED - 1  # the firmware's signals (sig has one entry at least)
     omega_before = (x[1] + x[2]) / s[L_R]
     for k in range(n_max):
         t = k * dt

@@ -54,12 +54,13 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
         if idx.size:
             tick = sim_ticks[keep]
             indexes = [rr.TimeColumn("sim_time", duration=sim_time_ns(st["t"][keep])), rr.TimeColumn("tick", sequence=tick)]
-            errors = {
-                "z": st["z"][keep] - et["z_hat"][idx],
-                "v": st["v"][keep] - et["v_hat"][idx],
-                "vr": -(st["x3"][keep] - et["x3_hat"][idx]),
-                "theta_rel": (st["theta"][keep] - et["theta_hat"][idx]) / st["theta"][keep],
-            }
+            # figure 7's errors, where the firmware estimates the state
+            errors = {name: error() for name, column, error in (
+                ("z", "z_hat", lambda: st["z"][keep] - et["z_hat"][idx]),
+                ("v", "v_hat", lambda: st["v"][keep] - et["v_hat"][idx]),
+                ("vr", "x3_hat", lambda: -(st["x3"][keep] - et["x3_hat"][idx])),
+                ("theta_rel", "theta_hat", lambda: (st["theta"][keep] - et["theta_hat"][idx]) / st["theta"][keep]),
+            ) if column in et}
             for name, values in errors.items():
                 rec.send_columns(f"/analysis/error/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values))
     for t, level, text in events:

@@ -50,8 +50,10 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         "stop_distance_m": sim.get("distance_m"),
         "stop_time_s": sim.get("t_end_s"),
         "v_final": sim.get("v_final"),
-        "time_to_sliding_s": metrics.time_to_sliding(et["t"][active], et["sigma"][active]) if active.any() else None,
-        "theta_hat_final": float(et["theta_hat"][active][-1]) if active.any() else None,
+        # a firmware without a sliding surface or a road estimate has neither figure
+        "time_to_sliding_s": metrics.time_to_sliding(et["t"][active], et["sigma"][active])
+        if active.any() and "sigma" in et else None,
+        "theta_hat_final": float(et["theta_hat"][active][-1]) if active.any() and "theta_hat" in et else None,
         "theta_final": float(st["theta"][-1]) if st.get("theta", np.array([])).size else None,
         "ticks": sim.get("ticks"),
         "ecu_ticks": ecu.get("ticks"),
@@ -108,14 +110,15 @@ def plot(path: Path, st: dict, et: dict) -> None:
     a = axs[0, 0]
     a.plot(st["t"], st["v"], label="v")
     a.plot(st["t"], st["v"] + st["x3"], label="r omega")
-    if et:
+    if "v_hat" in et:  # the ECU's signals where its firmware has them
         a.plot(et["t"], et["v_hat"], "--", label="v_hat (ECU)")
     a.set(title="speeds (m/s)")
     a.legend()
     a = axs[0, 1]
     a.plot(st["t"], st["slip"], label="slip")
-    if et:
+    if "s_hat" in et:
         a.plot(et["t"], et["s_hat"], "--", label="target s_hat")
+    if "slip_hat" in et:
         a.plot(et["t"], et["slip_hat"], ":", label="slip estimate")
     a.set(title="slip", ylim=(-0.05, 1.05))
     a.legend()
@@ -126,7 +129,7 @@ def plot(path: Path, st: dict, et: dict) -> None:
     a.legend()
     a = axs[1, 1]
     a.plot(st["t"], st["theta"], label="theta")
-    if et:
+    if "theta_hat" in et:
         a.plot(et["t"], et["theta_hat"], "--", label="theta_hat (ECU)")
     a.set(title="road condition", xlabel="time (s)")
     a.legend()

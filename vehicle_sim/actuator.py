@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dbc.config import check_ranges
+from dbc.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class ActuatorParams:
         for name in ("build_rate", "dump_rate"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ValueError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
+                raise ConfigError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
 
     @property
     def enabled(self) -> bool:

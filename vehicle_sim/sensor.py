@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dbc.config import check_ranges
+from dbc.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -30,7 +31,7 @@ class SensorParams:
     def __post_init__(self) -> None:
         check_ranges(self, nonnegative=("noise",))
         if not isinstance(self.teeth, int) or isinstance(self.teeth, bool) or self.teeth < 0:
-            raise ValueError(f"teeth must be a non-negative whole number, got {self.teeth!r}")
+            raise ConfigError(f"teeth must be a non-negative whole number, got {self.teeth!r}")
 
     def noise_samples(self, n: int) -> np.ndarray:
         """The noise of n ticks [rad/s] (one zero when there is none)."""

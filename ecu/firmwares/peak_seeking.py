@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecu.actuator_model import actuator_params, actuator_size, modelled_pressure
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
 from ecu.firmwares.observer_smc import observer_smc_start
@@ -37,8 +38,10 @@ from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_r
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "t", "delta", "j_low", "slope")
-S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE = range(len(STATE))
+#: the observer's, the search's, then the modulator model's pressure, position and delay line (``actuator_model``)
+STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "t", "delta", "j_low", "slope",
+         "pb_model", "delay_at")
+S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE, S_ACT = range(len(STATE) - 1)
 SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat", "slip_hat", "sigma",
            "mu_hat", "delta", "slope")
 (G_Z, G_V, G_X3, G_THETA, G_THETA_RAW, G_E_Y, G_NU, G_NU_EQ, G_S_HAT, G_SLIP_HAT, G_SIGMA, G_MU, G_DELTA,
@@ -55,7 +58,7 @@ class PeakSeekingTuning:
     frequency: float = 12.0  #: the dither's frequency [Hz]
     tau_highpass: float = 0.04  #: the high-pass on J [s]
     tau_slope: float = 0.08  #: the low-pass on the demodulated slope [s]
-    gain: float = 150.0  #: delta' per unit slope [1/s]
+    gain: float = 60.0  #: delta' per unit slope [1/s]
     delta_min: float = -0.7  #: the search's range of log(s* / s_table) [-]
     delta_max: float = 0.9
     delta_start: float = 0.3  #: where the search starts [-]
@@ -67,11 +70,14 @@ def peak_seeking_start(st, inp, p) -> None:
     observer_smc_start(st, inp, p)
     q = p[2]
     st[S_T], st[S_DELTA], st[S_J_LOW], st[S_SLOPE] = 0.0, q[Q_DELTA0], 0.0, 0.0
+    for i in range(S_ACT, st.shape[0]):
+        st[i] = 0.0
 
 
 def peak_seeking_step(st, inp, p, out) -> float:
-    p_obs, p_ctl, q, v_grid, theta_grid, padded = p[0], p[1], p[2], p[3], p[4], p[5]
-    omega, dt, u = inp[I_OMEGA], inp[I_DT], inp[I_PB_APPLIED]
+    p_obs, p_ctl, q, v_grid, theta_grid, padded, m = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    omega, dt = inp[I_OMEGA], inp[I_DT]
+    u = modelled_pressure(st, S_ACT, inp[I_PB_APPLIED], m)  # what the wheel got over the last tick
     n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
     h = dt / n
     x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
@@ -129,4 +135,9 @@ class PeakSeekingSmc(Firmware):
         c, t, table = self.calibration, self.tuning, SlipTable.load()
         q = np.array([c.model.r, c.observer.theta_init, 0.0, t.dither, t.frequency, t.tau_highpass, t.tau_slope,
                       t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start])
-        return self.design.p, self.p_ctl, q, table.v, table.theta, table.padded
+        return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
+                actuator_params(c.actuator, c.controller.tick))
+
+    def new_state(self) -> np.ndarray:
+        c = self.calibration
+        return np.zeros(len(STATE) - 2 + actuator_size(c.actuator, c.controller.tick))

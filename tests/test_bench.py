@@ -1,0 +1,83 @@
+"""The physical limit, the oracle and ``absim bench control``: the files it writes, read back, and a row on the bus."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+
+import numpy as np
+import pytest
+
+from tools.limits import limit_distance, peak_table
+from tools.scoreboard import ROW_FIELDS, case, row_figures, run_row, score_case
+from tools.slip_study import stopping_distance
+from vehicle_sim.params import PlantParams
+
+
+def test_the_limit_is_the_peak_at_every_instant_and_bounds_every_firmware():
+    """On a constant road the limit is ideal slip control at the peak slip of each speed: below ``slip_study``'s
+    ideal slip control at the oracle's constant slip and within 1.5 % of it (the peak moves a little with v);
+    the oracle and every firmware stop longer than the limit."""
+    c = case("wet", "average")
+    rows = {r["firmware"]: r for r in score_case(c, ("observer-smc", "peak-seeking"))}
+    limit = rows["peak-seeking"]["limit_distance_m"]
+    ideal = stopping_distance(lambda v: rows["peak-seeking"]["oracle_slip"], 2.5, c.cfg.plant, v0=30.0, v_end=0.5)
+    assert limit <= ideal and limit == pytest.approx(ideal, rel=1.5e-2)
+    assert limit < rows["peak-seeking"]["oracle_distance_m"] < rows["observer-smc"]["stop_distance_m"]
+    assert rows["peak-seeking"]["stop_distance_m"] > limit
+    assert 0.2 < rows["peak-seeking"]["oracle_slip"] < 0.4  # the average-lumped plant's wet peak (README)
+
+
+def test_the_peak_table_is_the_plants_steady_peak():
+    lumped, avg = peak_table(PlantParams()), peak_table(PlantParams(variant="average"))
+    # the lumped plant's steady mu falls with slip: its peak is the static friction mu_s / theta at s -> 0
+    assert lumped[60, 0] == pytest.approx(1.55 / 0.5, rel=3e-3)
+    assert np.all(avg < lumped)
+
+
+def test_bench_control_writes_the_scoreboard(tmp_path, absim):
+    res = subprocess.run([absim, "bench", "control", "--scenarios", "dry", "--firmwares", "rule-based,peak-seeking",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    board = json.loads((tmp_path / "scoreboard.json").read_text())
+    rows = board["rows"]
+    assert [(r["scenario"], r["variant"], r["firmware"]) for r in rows] == [
+        ("dry", "average", "rule-based"), ("dry", "average", "peak-seeking"),
+        ("dry", "lumped", "rule-based"), ("dry", "lumped", "peak-seeking")]
+    for r in rows:
+        assert set(r) == set(ROW_FIELDS)
+        assert r["ratio_to_limit"] == pytest.approx(r["stop_distance_m"] / r["limit_distance_m"])
+    with open(tmp_path / "scoreboard.csv") as f:
+        back = list(csv.DictReader(f))
+    assert [float(r["stop_distance_m"]) for r in back] == [r["stop_distance_m"] for r in rows]
+    md = (tmp_path / "scoreboard.md").read_text()
+    assert "| dry | average |" in md and "rule-based" in md
+    assert (tmp_path / "scoreboard.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    by = {(r["variant"], r["firmware"]): r for r in rows}
+    assert by["average", "peak-seeking"]["lock_time_s"] == 0.0
+    assert by["average", "peak-seeking"]["stop_distance_m"] < by["average", "rule-based"]["stop_distance_m"]
+    assert board["summary"]["ours_vs_rule_based_max"] < 1.0
+
+
+def test_bench_control_checks_a_row_on_the_bus(tmp_path, absim):
+    """The rule-based ABS through ``absim run`` (processes, the default bus) stops where the closed loop does."""
+    res = subprocess.run([absim, "bench", "control", "--bus", "start-15:rule-based", "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "(match" in res.stdout
+    summary = json.loads(next(tmp_path.glob("bus-start-15-rule-based/summary.json")).read_text())
+    loop = row_figures(run_row(case("start-15", "average"), "rule-based"), 1e-3, 0.5)
+    assert summary["stop_distance_m"] == pytest.approx(loop["stop_distance_m"], rel=1e-6)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--scenarios", "dry,nowhere"], "--scenarios: unknown nowhere"),
+    (["--bus", "dry"], "--bus: expected SCENARIO:FIRMWARE"),
+    (["--firmwares", "nothing"], "'nothing' is not a firmware"),
+])
+def test_bench_control_names_a_bad_argument(tmp_path, absim, args, match):
+    res = subprocess.run([absim, "bench", "control", "--out", str(tmp_path), *args], capture_output=True, text=True)
+    assert res.returncode == 1
+    assert res.stderr.startswith("absim bench: error:") and match in res.stderr
