@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-MATHS = ["calibration", "model", "slip_table", "observer", "controller", "firmware", "supervisor"]
+MATHS = ["calibration", "model", "slip_table", "observer", "controller", "firmware", "supervisor", "interface",
+         "actuator_model", *(f"firmwares/{p.stem}" for p in sorted((ROOT / "ecu" / "firmwares").glob("*.py")))]
 
 
 def imported_modules(path: Path) -> set[str]:

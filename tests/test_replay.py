@@ -464,3 +464,16 @@ def test_a_silence_of_the_brake_pressure_is_reported(tmp_path, absim):
     assert (f"bad.log line {line}: BrakeCommand: 0.051 s since the frame before (cycle 0.001 s); the pressure before "
             f"it was held meanwhile") in res.stderr
     assert summary(out)["problems"]["counts"] == {"gap": 1}
+
+
+def test_the_shadow_runs_any_firmware(tmp_path, absim, default_run):
+    """``--shadow --firmware rule-based`` on the default run's log: the rule-based ABS's own signals beside the
+    observer's, its command under the driver's demand, and the shadow's firmware named in the summary."""
+    run, _ = default_run
+    res = replay(absim, run / "can.log", tmp_path, "--shadow", "--firmware", "rule-based")
+    assert res.returncode == 0, res.stderr
+    est = estimates(tmp_path)
+    assert {"phase", "a_w", "pb_shadow", "mode_shadow"} <= set(est)
+    assert set(np.unique(est["phase"])) >= {1, 2, 3}  # it builds, holds and dumps on the logged wheel speed
+    assert np.all(est["pb_shadow"] <= 5000.0 + 1e-9) and est["pb_shadow"].max() > 500.0
+    assert summary(tmp_path)["shadow_firmware"] == "RuleBasedAbs"
