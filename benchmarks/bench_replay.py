@@ -30,7 +30,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from dbc.codec import load_file
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tools.logfile import LogFile, Problems, reader_options
 from tools.replay import Replay, ReplayOptions
 from tools.replay_cli import replay_log
@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=200_000, help="wheel-speed samples in the drive (default 200000)")
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs of each (default 3)")
     args = ap.parse_args()
-    fw, db = Firmware(), load_file()
+    fw, db = ObserverSmc(), load_file()
     smap = absim_map(db)
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)

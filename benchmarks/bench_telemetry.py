@@ -23,7 +23,7 @@ from dbc.recorder import Recorder
 from dbc.runtime import TxLog
 from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
 
 MS = 1_000_000
@@ -55,7 +55,7 @@ def frames(ticks: int) -> list[list]:
 def run(batches: list[list], out: Path | None) -> tuple[float, float]:
     """Mean wall time and CPU time of this process of one ECU tick [us], recording into ``out`` (None: no
     recording)."""
-    app, tx = EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
+    app, tx = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     app.warm_up()
     rec = recorder(out, app) if out else None
     t0, c0 = time.perf_counter(), time.process_time()
@@ -75,7 +75,7 @@ def run(batches: list[list], out: Path | None) -> tuple[float, float]:
 
 def recorder_alone(rows: int, out: Path) -> float:
     """Mean cost of ``Recorder.tick`` [us] on ECU-sized rows, with nothing else in the loop."""
-    app, tx = EcuApp(Firmware(), Codec.from_file(tick_s=1e-3)), TxLog()
+    app, tx = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     for f in app.step(0):
         tx.add(f)
     p = app.last

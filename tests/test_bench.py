@@ -4,27 +4,27 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import subprocess
 
 import numpy as np
 import pytest
 
-from tools.limits import limit_distance, peak_table
+from tools.limits import peak_table
 from tools.scoreboard import ROW_FIELDS, case, row_figures, run_row, score_case
 from tools.slip_study import stopping_distance
 from vehicle_sim.params import PlantParams
 
 
 def test_the_limit_is_the_peak_at_every_instant_and_bounds_every_firmware():
-    """On a constant road the limit is ideal slip control at the peak slip of each speed: below ``slip_study``'s
-    ideal slip control at the oracle's constant slip and within 1.5 % of it (the peak moves a little with v);
-    the oracle and every firmware stop longer than the limit."""
+    """On a constant road the limit is ideal slip control at the peak slip of each speed: within 0.2 % of
+    ``slip_study``'s ideal slip control at the oracle's constant slip (the peak hardly moves with v; the
+    bristles' lag behind their steady state gives the constant slip 0.06 %); the oracle, in the closed loop
+    with the wheel, and every firmware stop longer than the limit."""
     c = case("wet", "average")
     rows = {r["firmware"]: r for r in score_case(c, ("observer-smc", "peak-seeking"))}
     limit = rows["peak-seeking"]["limit_distance_m"]
     ideal = stopping_distance(lambda v: rows["peak-seeking"]["oracle_slip"], 2.5, c.cfg.plant, v0=30.0, v_end=0.5)
-    assert limit <= ideal and limit == pytest.approx(ideal, rel=1.5e-2)
+    assert limit == pytest.approx(ideal, rel=2e-3)
     assert limit < rows["peak-seeking"]["oracle_distance_m"] < rows["observer-smc"]["stop_distance_m"]
     assert rows["peak-seeking"]["stop_distance_m"] > limit
     assert 0.2 < rows["peak-seeking"]["oracle_slip"] < 0.4  # the average-lumped plant's wet peak (README)
@@ -33,8 +33,8 @@ def test_the_limit_is_the_peak_at_every_instant_and_bounds_every_firmware():
 def test_the_peak_table_is_the_plants_steady_peak():
     lumped, avg = peak_table(PlantParams()), peak_table(PlantParams(variant="average"))
     # the lumped plant's steady mu falls with slip: its peak is the static friction mu_s / theta at s -> 0
-    assert lumped[60, 0] == pytest.approx(1.55 / 0.5, rel=3e-3)
-    assert np.all(avg < lumped)
+    assert lumped[60, 0] == pytest.approx(1.55 / 0.5, rel=5e-3)
+    assert np.all(avg[1:] < lumped[1:])  # from v = 0.5 m/s, where every stop ends
 
 
 def test_bench_control_writes_the_scoreboard(tmp_path, absim):

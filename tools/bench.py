@@ -35,6 +35,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="run this row through `absim run` as well and check that it matches the closed loop")
     c.add_argument("--docs", action="store_true", help="also write the table into docs/scoreboard.md and README.md, the chart into docs/figures/")
     c.set_defaults(handler=_control)
+    ap.set_defaults(handler=_control)  # never reached without BENCH (required); the table's test asks for one
 
 
 def _control(args: argparse.Namespace) -> int:

@@ -4,12 +4,14 @@
   decelerates with the plant's own steady-state peak friction mu*(v, theta(t)) = max over s of the plant's
   steady-state mu(s, v, theta) (``vehicle_sim.tyre.plant_steady_mu``: z' = 0 at constant slip, for the
   lumped or the average-lumped LuGre plant), so v' = -g mu*(v, theta(t)) - sigma_v g v (eq 10), integrated
-  from v0 until v < v_stop. No wheel, no brake, no actuator: a bound no controller reaches, for any
-  controller. mu* is tabulated once per tyre (a grid of v and theta, the slip searched on a fine log grid and
+  from v0 until v < v_stop. No wheel, no brake, no actuator: a bound no controller reaches, to within the
+  dynamics of the bristles (as v falls, z lags its steady state, which a stop at constant slip gains from: on
+  the wet road it stops 0.06 % shorter than the limit, ``tests/test_bench.py``). mu* is tabulated once per tyre (a grid of v and theta, the slip searched on a fine log grid and
   refined by a parabola through the best three points) and interpolated bilinearly.
 - **The oracle.** The best constant slip for the whole stop, held by the SMC on the plant's true states
-  (``ecu.firmwares.full_state_smc`` with a constant target) in the same closed loop as the firmware under
-  test: the same plant, driver, actuator, sensor and tick. The slip is searched on a log grid and refined by
+  (``ecu.firmwares.full_state_smc`` with a constant target and reaching gains m1 = m2 = 100, which hold the
+  slip on either plant) in the same closed loop as the firmware under test: the same plant, driver,
+  actuator, sensor and tick. The slip is searched on a log grid and refined by
   golden-section search; its stop is the oracle's distance.
 """
 
@@ -40,7 +42,9 @@ def peak_table(plant: PlantParams) -> np.ndarray:
     i = np.clip(mu.argmax(axis=2), 1, SLIPS.size - 2)
     a, b, c = (np.take_along_axis(mu, (i + d)[..., None], axis=2)[..., 0] for d in (-1, 0, 1))
     denom = a - 2 * b + c
-    refine = np.where(denom < 0, b - 0.125 * (a - c) ** 2 / np.where(denom < 0, denom, -1.0), b)
+    safe = np.where(denom < 0, denom, -1.0)
+    offset = 0.5 * (a - c) / safe  # the parabola's vertex, in grid steps from the best point
+    refine = np.where((denom < 0) & (np.abs(offset) <= 1.0), b - 0.125 * (a - c) ** 2 / safe, b)
     return np.maximum(refine, mu.max(axis=2))
 
 

@@ -32,7 +32,7 @@ from dbc.codec import Codec
 from dbc.config import load_scenario
 from ecu.config import ecu_config
 from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
-from ecu.interface import BUILTIN, load_firmware
+from ecu.interface import load_firmware
 from tools.closed_loop import LoopConfig, LoopResult, run_loop
 from tools.limits import limit_distance, oracle
 from vehicle_sim.scenario import sim_scenario
@@ -49,6 +49,7 @@ FIRMWARES = ("no-abs", "rule-based", "slip-pi", "full-state-smc", "observer-smc"
 ROW_FIELDS = ("scenario", "firmware", "variant", "stop_distance_m", "limit_distance_m", "oracle_distance_m",
               "oracle_slip", "ratio_to_limit", "lock_time_s", "max_slip_after_sliding", "pb_total_variation",
               "v_hat_rmse", "theta_hat_rmse")
+ORACLE_GAIN = 100.0  #: m1 = m2 of the SMC that holds the oracle's slip [1/s, m/s^2]
 LOCK_SLIP, LOCK_V = 0.5, 3.0  #: a wheel counts as locking above this slip, while faster than this [m/s]
 
 
@@ -116,7 +117,9 @@ def score_case(c: Case, firmwares: Sequence[str] = FIRMWARES) -> list[dict]:
     """Every firmware's row on case ``c``, with its limit and oracle."""
     limit = limit_distance(c.cfg)
     cal, limits = c.cfg.calibration, c.cfg.limits
-    slip, best = oracle(c.cfg, lambda s: FullStateSmc(cal, limits, FullStateTuning(constant_slip=s)))
+    # reaching gains that hold the slip on either plant (the paper's 5 or 10 do not on the average-lumped one)
+    held = dataclasses.replace(cal, controller=dataclasses.replace(cal.controller, m1=ORACLE_GAIN, m2=ORACLE_GAIN))
+    slip, best = oracle(c.cfg, lambda s: FullStateSmc(held, limits, FullStateTuning(constant_slip=s)))
     rows = []
     for fw in firmwares:
         r = run_row(c, fw)
