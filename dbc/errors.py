@@ -33,3 +33,7 @@ class SimulationError(AbsimError, ArithmeticError):
 
 class LogError(AbsimError, ValueError):
     """A CAN log cannot be read or replayed; the text names the file and the line or frame."""
+
+
+class ViewerError(AbsimError, RuntimeError):
+    """The Rerun viewer cannot render here (the text names the package to install) or failed to."""

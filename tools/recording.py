@@ -1,5 +1,6 @@
 """A run's Rerun recording: the nodes' .rrd files merged into DIR/run.rrd with the default blueprint,
-the estimation errors (figure 7, which needs truth and estimate together) and the run's own events."""
+the estimation errors (figure 7, which needs truth and estimate together) and the run's own events, compacted
+into few chunks in the same pass (``rerun rrd optimize``). The nodes' own files stay as they were written."""
 
 from __future__ import annotations
 
@@ -28,6 +29,23 @@ def write_blueprint(path: Path, recording_id: str) -> None:
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(path)))
     rec.send_blueprint(default_blueprint())
+    rec.flush()
+    rec.disconnect()
+
+
+def send_live_blueprint(url: str, recording_id: str) -> None:
+    """The live layout (it follows the newest data) to the viewer at ``url`` that the nodes stream
+    ``recording_id`` to; nothing where no viewer listens there (the nodes warn about that themselves)."""
+    import rerun as rr
+
+    from dbc.telemetry import APP_ID, viewer_reachable
+    from tools.blueprint import default_blueprint
+
+    if not viewer_reachable(url):
+        return
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.set_sinks(rr.GrpcSink(url))
+    rec.send_blueprint(default_blueprint(live=True))
     rec.flush()
     rec.disconnect()
 
@@ -84,12 +102,18 @@ def rerun_cli() -> list[str]:
 
 
 def merge(inputs: list[Path], output: Path) -> None:
-    """``rerun rrd merge`` from the bundled CLI; RuntimeError with its message if it fails. A node killed
-    mid-write leaves a file without its end: the CLI keeps everything before that."""
-    res = subprocess.run([*rerun_cli(), "rrd", "merge", "--continue-on-error", *map(str, inputs), "-o", str(output)],
+    """``inputs`` merged into ``output`` and compacted in one pass, by ``rerun rrd optimize`` of the bundled CLI
+    (its default profile: chunks of up to a few MB, so one per entity and timeline in a default run; it costs
+    about 30 ms more than ``rrd merge`` alone, benchmarks/bench_telemetry.py). Written under a temporary name
+    and renamed, so ``output`` is whole or absent; RuntimeError with the CLI's message if it fails. A node
+    killed mid-write leaves a file without its end: the CLI keeps everything before that."""
+    part = output.with_name(output.name + ".part")
+    res = subprocess.run([*rerun_cli(), "rrd", "optimize", "--continue-on-error", *map(str, inputs), "-o", str(part)],
                          capture_output=True, text=True)
     if res.returncode != 0:
+        part.unlink(missing_ok=True)
         raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
+    os.replace(part, output)
 
 
 def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]], tick_s: float) -> Path | None:

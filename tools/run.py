@@ -42,7 +42,7 @@ from vehicle_sim.plant import Plant
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
-             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
+             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", "run.rrd.part", ".sim.ready", ".ecu.ready", ".logger.ready",
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd")
 IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
@@ -106,9 +106,11 @@ def _run(args: argparse.Namespace) -> int:
     connect = _viewer(args)
     # the recording's layout and the plot's imports while the nodes' processes run: seconds of imports (not
     # in-process, where they would take that time from the nodes' threads: then the end does them)
-    layout = threading.Thread(target=_prepare_outputs, args=(out, rerun_id), name="prepare", daemon=True)
+    layout = threading.Thread(target=_prepare_outputs, args=(out, rerun_id, connect), name="prepare", daemon=True)
     if not args.in_process:
         layout.start()
+    elif connect:  # the live viewer's layout before its first data (imports the SDK here, only with a viewer)
+        _send_live_layout(connect, rerun_id)
     try:
         if args.in_process:
             run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
@@ -156,19 +158,29 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _prepare_outputs(out: Path, recording_id: str) -> None:
-    """What the run's end needs and can be done while the nodes run: the recording's layout, and matplotlib
-    imported for the plot (a second each, off the command's end). It runs beside the nodes' start-up, which
-    is busy importing anyway: a lockstep exchange, waiting on wake-ups, suffers more from a busy core."""
+def _prepare_outputs(out: Path, recording_id: str, connect: str | None) -> None:
+    """What the run's end needs and can be done while the nodes run: the recording's layout (and the live
+    viewer's, with --rerun-connect), and matplotlib imported for the plot (a second each, off the command's
+    end). It runs beside the nodes' start-up, which is busy importing anyway: a lockstep exchange, waiting on
+    wake-ups, suffers more from a busy core."""
     try:
         recording.write_blueprint(out / recording.BLUEPRINT, recording_id)
     except Exception as e:  # recording.finish tries again, and says so if it cannot
         (out / recording.BLUEPRINT).unlink(missing_ok=True)
         print(f"absim run: warning: the recording's layout: {e}", file=sys.stderr)
+    if connect:
+        _send_live_layout(connect, recording_id)
     try:
         report.plotting()
     except Exception:  # the plot itself reports what is wrong, at the end
         pass
+
+
+def _send_live_layout(connect: str, recording_id: str) -> None:
+    try:
+        recording.send_live_blueprint(connect, recording_id)
+    except Exception as e:  # the viewer shows the data in its own layout then
+        print(f"absim run: warning: the live viewer's layout: {e}", file=sys.stderr)
 
 
 def timing(out: Path, t_start: float) -> dict:
