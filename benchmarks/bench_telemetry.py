@@ -9,11 +9,19 @@ start and its finishing the files are outside the timing; its work runs beside t
 Off and on alternate, best of R each, as wall time and as this process's CPU time (the node's cost: the
 recorder process's work is not in it, the price of a core of its own on a busy machine is in the wall
 time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows.
+
+First, the recording file a run leaves: one default ``absim run``, then the files its end merges into
+run.rrd (the nodes' .rrd, the layout, the run's own part) merged by ``rerun rrd merge`` alone and by
+``tools.recording.merge`` (``rerun rrd optimize``: merged and compacted in one pass, what ``absim run``
+does), alternated, best of R: the time each takes (what compacting adds to ``absim run``), the file's size
+and its chunks (the recording's, read back with rerun's RrdReader, and the layout's).
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +33,7 @@ from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmware import Firmware
 from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
+from tools import recording
 
 MS = 1_000_000
 
@@ -89,11 +98,53 @@ def recorder_alone(rows: int, out: Path) -> float:
     return elapsed / rows * 1e6
 
 
+def chunks(rrd: Path) -> tuple[int, int, int]:
+    """(the recording's chunks, its entities, the layout's chunks) of a .rrd, read back with RrdReader."""
+    from rerun.chunk import RrdReader
+
+    r = RrdReader(rrd)
+    rec = list(r.stream())
+    return len(rec), len({c.entity_path for c in rec}), sum(sum(1 for _ in r.stream(store=b)) for b in r.blueprints())
+
+
+def run_file(repeat: int) -> None:
+    """The default run's run.rrd: merged only against merged and compacted (``recording.merge``)."""
+    absim = Path(sys.executable).with_name("absim")
+    with tempfile.TemporaryDirectory() as d:
+        run = Path(d) / "run"
+        res = subprocess.run([str(absim), "run", "--out", str(run)], capture_output=True, text=True)
+        if res.returncode != 0:
+            raise SystemExit(f"absim run failed: {res.stderr.strip()[-300:]}")
+        inputs = [run / n for n in (*recording.NODE_RECORDINGS, recording.BLUEPRINT, "run_meta.rrd")]
+        merged, compact = Path(d) / "merged.rrd", Path(d) / "compact.rrd"
+        t_merge, t_opt = [], []
+        for _ in range(repeat):  # alternated
+            t = time.perf_counter()
+            subprocess.run([*recording.rerun_cli(), "rrd", "merge", *map(str, inputs), "-o", str(merged)],
+                           check=True, capture_output=True)
+            t_merge.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            recording.merge(inputs, compact)
+            t_opt.append(time.perf_counter() - t)
+        print(f"run.rrd of the default stop ({sum(p.stat().st_size for p in inputs) / 1e6:.1f} MB in "
+              f"{len(inputs)} files), best of {repeat}:")
+        for name, path, t in (("rrd merge alone", merged, min(t_merge)),
+                              ("merge + optimize (absim run)", compact, min(t_opt))):
+            n, entities, layout = chunks(path)
+            print(f"  {name:28} {t * 1e3:6.0f} ms  {path.stat().st_size / 1e6:5.2f} MB  {n:5d} chunks of "
+                  f"{entities} entities (+ {layout} of the layout)")
+        print(f"  compacting adds {(min(t_opt) - min(t_merge)) * 1e3:+.0f} ms to absim run's end "
+              f"(goal: <= 8 MB and <= 200 chunks)\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=5, help="alternate off and on this many times; best of each")
+    ap.add_argument("--no-run-file", action="store_true", help="skip the run.rrd figures (and their absim run)")
     args = ap.parse_args()
+    if not args.no_run_file:
+        run_file(args.repeat)
     batches = frames(args.ticks)
     with tempfile.TemporaryDirectory() as d:
         run(batches[:200], None)  # warm up imports and caches

@@ -92,6 +92,19 @@ def rrd_series(path: Path, entity: str) -> tuple:
     return np.array(ticks)[order], np.array(times)[order], np.array(values, dtype=float)[order]
 
 
+def blueprint_rows(rrd: Path) -> dict[str, dict]:
+    """Every entity of a .rrd's (one) blueprint: its path -> {component: pyarrow column}, read with RrdReader."""
+    from rerun.chunk import RrdReader
+
+    r = RrdReader(rrd)
+    (bp,) = r.blueprints()
+    rows: dict[str, dict] = {}
+    for chunk in r.stream(store=bp):
+        rb = chunk.to_record_batch()
+        rows.setdefault(chunk.entity_path, {}).update({n: rb.column(n) for n in rb.schema.names if ":" in n})
+    return rows
+
+
 def rrd_texts(path: Path) -> list[tuple[str, str, str]]:
     """(entity, level, text) of every text log entry in a .rrd."""
     from rerun.chunk import RrdReader

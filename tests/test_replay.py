@@ -15,13 +15,15 @@ import numpy as np
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
+from rerun.chunk import RrdReader
 
 from dbc.codec import Codec, load_file
 from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
 from ecu.firmware import Firmware
-from tests.runs import DATA, rrd_series, rrd_texts
+from tests.runs import DATA, blueprint_rows, rrd_series, rrd_texts
+from tools.blueprint import OPEN_SPEED
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
 from tools.replay import Replay, ReplayOptions
@@ -104,6 +106,17 @@ def test_the_replay_recording_holds_the_estimates(replayed_run):
         np.testing.assert_allclose(times, est["t"], atol=1e-9)
         np.testing.assert_array_equal(values, est[column])
     subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
+
+
+def test_the_replay_recording_opens_like_a_runs(replayed_run):
+    """replay.rrd's layout on sim_time, run to its end by the viewer (tests/test_view.py has run.rrd's), and its
+    columns already in few chunks: one per entity for the default run's log."""
+    _, out, _ = replayed_run
+    panel = blueprint_rows(out / "replay.rrd")["/time_panel"]
+    assert panel["TimePanelBlueprint:timeline"].to_pylist() == [["sim_time"]]
+    assert panel["TimePanelBlueprint:playback_speed"].to_pylist() == [[OPEN_SPEED]]
+    chunks = list(RrdReader(out / "replay.rrd").stream())
+    assert len(chunks) == len({c.entity_path for c in chunks})
 
 
 def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tmp_path):

@@ -5,6 +5,7 @@ checked for plotted lines in every view of the open tab."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -15,23 +16,13 @@ import pytest
 from rerun.chunk import RrdReader
 
 from dbc.errors import ConfigError
+from tests.runs import blueprint_rows
 from tools import screenshot
 from tools.blueprint import OPEN_SPEED, TAB_NAMES, TIMELINE
 from tools.view import tab_index
 
 INFINITE = 3  # the type code of TimeRangeBoundary's Infinite in the blueprint's arrow union
 PLAYING, LOOP_OFF = 2, 1  # PlayState and LoopMode as the blueprint stores them (1-based enum values)
-
-
-def blueprint_rows(rrd: Path) -> dict[str, dict]:
-    """Every blueprint entity of the file's (one) blueprint: its path -> {component: pyarrow column}."""
-    r = RrdReader(rrd)
-    (bp,) = r.blueprints()
-    rows: dict[str, dict] = {}
-    for chunk in r.stream(store=bp):
-        rb = chunk.to_record_batch()
-        rows.setdefault(chunk.entity_path, {}).update({n: rb.column(n) for n in rb.schema.names if ":" in n})
-    return rows
 
 
 def test_the_layout_opens_on_sim_time_over_the_whole_run_at_its_end(default_run):
@@ -63,6 +54,55 @@ def test_the_run_recording_is_compact(default_run):
     entities = {c.entity_path for c in r.stream()}
     assert chunks <= 2 * len(entities) <= 200, (chunks, len(entities))
     assert rrd.stat().st_size <= 8e6
+
+
+def test_the_viewer_opens_the_run_at_its_end_paused(default_run, tmp_path):
+    """Rerun's own viewer (headless: no window, Mesa's software Vulkan) on run.rrd: sim_time at the stop's end,
+    and the time panel paused there by the viewer itself (it reached the end of the data)."""
+    if not (screenshot.has_display() or screenshot.vulkan_drivers()):
+        pytest.skip("no Vulkan driver for a headless viewer (Debian's mesa-vulkan-drivers)")
+    import socket
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    from dbc.telemetry import viewer_reachable
+    from tools.recording import rerun_cli
+
+    rrd = default_run[0] / "run.rrd"
+    recording_id = RrdReader(rrd).recordings()[0].recording_id
+    end_ns = round(1e9 * json.loads((default_run[0] / "summary.json").read_text())["stop_time_s"])
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    with open(tmp_path / "viewer.out", "w") as log:
+        viewer = subprocess.Popen([*rerun_cli(), "--headless", "--bind", "127.0.0.1", "--port", str(port)],
+                                  env={**os.environ, "RUST_LOG": "error"}, stdout=log, stderr=log)
+    try:
+        deadline = time.monotonic() + 60
+        while not viewer_reachable(url) and time.monotonic() < deadline:
+            assert viewer.poll() is None, (tmp_path / "viewer.out").read_text()
+            time.sleep(0.2)
+        client = ViewerClient.connect(url)
+        client.open(str(rrd))
+        state = panel = None
+        while time.monotonic() < deadline:
+            ours = [r for r in client.get_state().recordings if r.store_id.endswith(recording_id)]
+            if ours:
+                state = ours[0]
+                panel = client.get_blueprint(store_id=state.store_id).blueprint.get("/time_panel", {})
+                if panel.get("TimePanelBlueprint", {}).get("play_state") == "Paused":
+                    break
+            time.sleep(0.2)
+        assert state is not None and state.current_timeline == TIMELINE
+        sim_time = next(t for t in state.timelines if t.name == TIMELINE)
+        assert (sim_time.start, sim_time.end) == (0, end_ns)
+        assert state.current_time == end_ns, "the cursor at the stop's end"
+        assert panel["TimePanelBlueprint"]["play_state"] == "Paused"
+    finally:
+        viewer.terminate()
+        viewer.wait(10)
 
 
 def colored(img: np.ndarray) -> np.ndarray:
