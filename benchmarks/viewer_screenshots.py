@@ -1,0 +1,60 @@
+"""The pictures of docs/viewer.md: one default ``absim run``, then ``absim view --screenshot --tab`` of each tab
+of its layout (Rerun's own viewer, on an Xvfb of its own where there is no display), into docs/viewer/.
+
+    .venv/bin/python benchmarks/viewer_screenshots.py [--run DIR] [--out docs/viewer]
+
+``--run DIR`` takes an existing run folder instead of running one. The viewer renders at twice its window's
+size (2560 x 1600 for 1280 x 800); the docs keep them at half that, in a palette of 256 colours (a tenth of
+the bytes), which is how the pictures look on a screen of ordinary density.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from PIL import Image
+
+from tools.blueprint import TAB_NAMES
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def slug(tab: str) -> str:
+    """'Brake pressure (figure 5)' -> 'brake-pressure'"""
+    return re.sub(r"[^a-z0-9]+", "-", tab.split("(")[0].lower()).strip("-")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, default=None, metavar="DIR", help="an existing run folder (default: run one)")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "viewer", metavar="DIR")
+    args = ap.parse_args()
+    absim = str(Path(sys.executable).with_name("absim"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as d:
+        run = args.run
+        if run is None:
+            run = Path(d) / "default"
+            subprocess.run([absim, "run", "--out", str(run)], check=True, capture_output=True)
+        for tab in TAB_NAMES:
+            full, small = Path(d) / f"{slug(tab)}.png", args.out / f"{slug(tab)}.png"
+            t = time.perf_counter()
+            res = subprocess.run([absim, "view", str(run), "--screenshot", str(full), "--tab", tab],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise SystemExit(res.stderr.strip())
+            img = Image.open(full).convert("RGB")
+            img = img.resize((img.width // 2, img.height // 2), Image.LANCZOS).quantize(256, dither=Image.NONE)
+            img.save(small, optimize=True)
+            print(f"{small.relative_to(ROOT) if small.is_relative_to(ROOT) else small}: {tab!r}, "
+                  f"{img.width} x {img.height}, {small.stat().st_size / 1e3:.0f} kB ({time.perf_counter() - t:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()
