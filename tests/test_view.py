@@ -129,7 +129,7 @@ def test_absim_view_screenshot_draws_every_view_of_the_open_tab(default_run, abs
     top, bottom, right = int(0.085 * h), int(0.96 * h), int(0.795 * w)
     counts = [int(lines[top + (bottom - top) * r // 2: top + (bottom - top) * (r + 1) // 2,
                         right * c // 3: right * (c + 1) // 3].sum()) for r in range(2) for c in range(3)]
-    # a line across a view is about 2000 pixels at this size; a view still loading has none
+    # a line across a view is 1700 to 2800 pixels at this size (measured); a view still loading has none
     assert min(counts) > 1000, counts
 
 
@@ -142,7 +142,8 @@ def test_a_missing_renderer_is_named(default_run, absim, tmp_path):
     assert res.stderr.startswith("absim view: error: no display and no Xvfb") and "install Debian's xvfb" in res.stderr
     if screenshot.unavailable() is None and not screenshot.has_display():
         res = subprocess.run([absim, "view", str(default_run[0]), "--screenshot", str(tmp_path / "x.png")],
-                             env={**env, "VK_DRIVER_FILES": str(tmp_path / "none.json")}, capture_output=True, text=True)
+                             env={**env, "VK_DRIVER_FILES": str(tmp_path / "none.json")}, capture_output=True,
+                             text=True)
         assert res.returncode == 1 and "install Debian's mesa-vulkan-drivers" in res.stderr, res.stderr
     assert not (tmp_path / "x.png").exists()
 

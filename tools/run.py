@@ -42,8 +42,9 @@ from vehicle_sim.plant import Plant
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
-             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", "run.rrd.part", ".sim.ready", ".ecu.ready", ".logger.ready",
-             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd")
+             "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", "run.rrd.part", ".sim.ready", ".ecu.ready",
+             ".logger.ready", ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port",
+             "run_blueprint.rrd")
 IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0

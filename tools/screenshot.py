@@ -78,7 +78,8 @@ def screenshot(rrd: Path, out: Path, blueprint: Path | None = None, window: Wind
             try:
                 res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s)
             except subprocess.TimeoutExpired:
-                raise ViewerError(f"the Rerun viewer did not finish the picture of {rrd} in {timeout_s:.0f} s") from None
+                raise ViewerError(f"the Rerun viewer did not finish the picture of {rrd} "
+                                  f"in {timeout_s:.0f} s") from None
             if res.returncode != 0 or not part.is_file():
                 lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
                 raise ViewerError(f"the Rerun viewer could not render {rrd}: "
