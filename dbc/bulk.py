@@ -137,7 +137,7 @@ def decode_message(data: np.ndarray, message: Message, signals: Iterable[str] | 
 def e2e_crc(data: np.ndarray, data_ids: Sequence[int]) -> np.ndarray:
     """The E2E profile 2 CRC (uint8) of every row of ``data`` ((N, L) uint8, L >= 2), as ``dbc.e2e.crc``.
 
-    CRC-8H2F over bytes 1..L-1 and then the one of the 16 ``data_ids`` that the row's alive counter
+    CRC-8H2F over bytes 1..min(L, 8)-1 (the PDU, not a SecOC trailer) and then the one of the 16 ``data_ids`` that the row's alive counter
     (low nibble of byte 1) selects; byte 0, where the CRC goes, is ignored.
     """
     if data.ndim != 2 or data.dtype != np.uint8 or data.shape[1] < 2:
@@ -148,6 +148,6 @@ def e2e_crc(data: np.ndarray, data_ids: Sequence[int]) -> np.ndarray:
     ids = ids.astype(np.uint8)
     value = np.full(data.shape[0], 0xFF, dtype=np.uint8)
     # one table lookup per byte column, for all rows at once: the scalar loop turned sideways
-    for column in range(1, data.shape[1]):
+    for column in range(1, min(data.shape[1], e2e.PDU_BYTES)):
         value = _CRC_TABLE[value ^ data[:, column]]
     return _CRC_TABLE[value ^ ids[data[:, 1] & 0x0F]] ^ np.uint8(0xFF)

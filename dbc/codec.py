@@ -5,9 +5,13 @@ As opendbc's CANPacker and CANParser do, the codec is built once from the DBC an
 
 * ``encode`` checks the values against the DBC range, fills the lockstep tick and the alive counter
   (+1 mod 16 per message) and seals the finished frame with its E2E profile 2 CRC.
+* ``encode`` then authenticates a secured message (``dbc.secoc``: its freshness value and truncated
+  AES-CMAC behind the PDU) when the codec has keys.
 * ``decode`` takes the receive time in integer nanoseconds (it never reads a clock) and rejects, counts
-  and never returns a frame with an unknown id, a wrong length, a bad CRC, or an alive counter other
-  than the previous one + 1 mod 16. The first frame of a message, and the first after it went stale, is
+  and never returns a frame with an unknown id, a wrong length, a bad MAC or stale freshness (secured
+  messages, checked first, so that a forgery cannot disturb the E2E state), a bad CRC, or an alive counter
+  other than the previous one + 1 mod 16. Rejections for authentication also count in a sliding window:
+  ``auth_alarm`` says when they reach a threshold (the nodes' ``AUTH_FAILURES`` diagnostic). The first frame of a message, and the first after it went stale, is
   accepted whatever its counter. Rejections never raise.
 * A message is valid from its first accepted frame (power-up) and stays valid until no frame was accepted
   for ``timeout_cycles`` cycle times; after such a timeout it is valid again once ``debounce``
@@ -51,7 +55,7 @@ from cantools.database.conversion import (
 )
 from cantools.errors import Error as CantoolsError
 
-from dbc import e2e
+from dbc import e2e, secoc
 from dbc.errors import ConfigError, DbcError, DecodeError
 from dbc.messages import E2E, MESSAGES, MessageSpec
 
@@ -92,6 +96,8 @@ class RxCounts:
     length: int = 0  #: frames rejected for a DLC or data length other than the DBC's
     unknown_id: int = 0  #: frames whose id the DBC does not define (codec-wide totals only)
     timeouts: int = 0  #: times a message went stale
+    auth: int = 0  #: secured frames rejected for a MAC that does not verify
+    freshness: int = 0  #: secured frames rejected for a freshness value not above the last accepted one
 
 
 _new = object.__new__
@@ -124,6 +130,25 @@ _Bounds = tuple[str, float, float, _Range]
 
 
 @dataclass(slots=True, eq=False)
+class _Auth:
+    """A secured message's SecOC layout (from the DBC's SecOC* attributes) and its freshness state."""
+
+    data_id: int  #: SecOC Data ID, 16 bits
+    pdu: int  #: [byte] the authentic PDU before the trailer
+    fresh_bits: int  #: full freshness value
+    tx_bits: int  #: freshness bits sent
+    mac_bytes: int  #: truncated MAC sent
+    cmac: secoc.Cmac | None = None  #: None: the codec has no keys; frames go out with a zero trailer, unchecked
+    tx_fresh: int = 0  #: freshness of the next frame sent
+    rx_fresh: int = -1  #: freshness of the last frame accepted (-1: none yet)
+
+    def auth_data(self, data: bytes | bytearray, fresh: int) -> bytes:
+        """What the MAC covers, as cantools.autosar.secoc builds it: Data ID, PDU, full freshness (big-endian)."""
+        return (self.data_id.to_bytes(2, "big") + bytes(data[: self.pdu])
+                + fresh.to_bytes(self.fresh_bits // 8, "big"))
+
+
+@dataclass(slots=True, eq=False)
 class _Slot:
     """One message, compiled once: what encode and decode look up, and its transmit and receive state."""
 
@@ -134,6 +159,7 @@ class _Slot:
     frame_id: int
     length: int  #: [byte]
     e2e: E2E | None
+    auth: _Auth | None  #: SecOC, for a secured message
     payload: tuple[_Range, ...]  #: the signals callers pass, in DBC order
     payload_names: frozenset[str]
     protocol: tuple[str, ...]  #: the signals the codec fills: CRC, counter, tick
@@ -157,9 +183,12 @@ class _Slot:
     counter_errors: int = 0
     length_errors: int = 0
     timeouts: int = 0
+    auth_errors: int = 0
+    freshness_errors: int = 0
 
     def counts(self) -> RxCounts:
-        return RxCounts(self.accepted, self.crc_errors, self.counter_errors, self.length_errors, 0, self.timeouts)
+        return RxCounts(self.accepted, self.crc_errors, self.counter_errors, self.length_errors, 0, self.timeouts,
+                        self.auth_errors, self.freshness_errors)
 
 
 class Codec:
@@ -173,8 +202,17 @@ class Codec:
         timeout_cycles: Mapping[str, int] | None = None,
         raise_unknown: bool = False,
         tick_s: float = 0.0,
+        keys: secoc.Keys | None = None,
+        auth_threshold: int = 5,
+        auth_window_s: float = 1.0,
     ) -> None:
         """Compile ``db`` against ``dbc.messages.MESSAGES``.
+
+        keys: the SecOC keys of the secured messages. None: frames of secured messages go out with a zero
+        trailer and their trailers are not checked (offline decoding and the codec's own tests; every node
+        on a bus runs with keys).
+        auth_threshold, auth_window_s: ``auth_alarm`` is raised while at least this many authentication
+        rejections (bad MAC or stale freshness) fell within the last ``auth_window_s`` seconds.
 
         tick_s: the node's tick [s]. A message cannot go out faster than once a tick, so its period is its
         DBC cycle time or the tick, whichever is longer; timeouts count in such periods.
@@ -199,11 +237,19 @@ class Codec:
         self._debounce = debounce
         self._raise_unknown = raise_unknown
         self._unknown = 0
-        self._totals = [0, 0, 0, 0, 0]  #: accepted, crc, counter, length, timeouts over all messages
+        if not isinstance(auth_threshold, int) or auth_threshold < 1 or not auth_window_s > 0:
+            raise ConfigError(f"auth_threshold must be an integer >= 1 and auth_window_s > 0, got "
+                              f"{auth_threshold!r}, {auth_window_s!r}")
+        #: accepted, crc, counter, length, timeouts, auth, freshness over all messages
+        self._totals = [0, 0, 0, 0, 0, 0, 0]
         self._tick_ms = tick_s * 1e3
         self._by_name = {
-            m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name), self._tick_ms) for m in db.messages
+            m.name: _compile(m, MESSAGES[m.name], overrides.get(m.name), self._tick_ms, keys) for m in db.messages
         }
+        self.authenticated = keys is not None  #: whether secured messages are signed and checked
+        self._auth_threshold = auth_threshold
+        self._auth_window_ns = round(auth_window_s * 1e9)
+        self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
@@ -217,10 +263,15 @@ class Codec:
         timeout_cycles: Mapping[str, int] | None = None,
         raise_unknown: bool = False,
         tick_s: float = 0.0,
+        keys: secoc.Keys | None = None,
     ) -> Codec:
         """Build from the DBC at ``path``, or the packaged ``dbc/absim.dbc`` if None."""
         return cls(load_file(path), debounce=debounce, timeout_cycles=timeout_cycles, raise_unknown=raise_unknown,
-                   tick_s=tick_s)
+                   tick_s=tick_s, keys=keys)
+
+    def secured(self) -> tuple[str, ...]:
+        """Names of the messages SecOC authenticates."""
+        return tuple(name for name, slot in self._by_name.items() if slot.auth is not None)
 
     def every(self, name: str) -> int:
         """Send message ``name`` every this many ticks: its DBC cycle time in ticks (at least one)."""
@@ -276,9 +327,27 @@ class Codec:
         if protection is not None:
             data[0] = e2e.crc(data, protection.data_ids)
             slot.tx_counter = (counter + 1) % e2e.COUNTER_MODULUS
-        # positional: python-can's keyword parsing costs a third of the constructor
-        # (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data)
-        return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data)
+        auth = slot.auth
+        if auth is None:
+            # positional: python-can's keyword parsing costs a third of the constructor
+            # (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data)
+            return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data)
+        if auth.cmac is not None:
+            _seal(auth, data)
+        # (..., dlc, data, is_fd): CAN FD without bit-rate switch
+        return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
+
+    def authenticate(self, msg: can.Message) -> can.Message:
+        """``msg`` with a SecOC trailer of this codec's own (its next freshness value and MAC) if it is a frame of
+        a secured message, as a frame of the DBC's length (a PDU recorded without a trailer is extended); any
+        other frame as it is. For a tester that plays recorded frames to a node checking them (``--to-bus``)."""
+        slot = None if msg.is_extended_id else self._by_id.get(msg.arbitration_id)
+        auth = slot.auth if slot is not None else None
+        if auth is None or auth.cmac is None or len(msg.data) < auth.pdu:
+            return msg
+        data = bytearray(msg.data[: auth.pdu]).ljust(slot.length, b"\0")
+        _seal(auth, data)
+        return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
     def decode(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Check and unpack a received frame at receive time ``t_ns`` [ns]; None if it is rejected."""
@@ -296,6 +365,10 @@ class Codec:
         if msg.dlc != length or len(data) != length:
             slot.length_errors += 1
             self._totals[3] += 1
+            slot.streak = 0
+            return None
+        auth = slot.auth
+        if auth is not None and auth.cmac is not None and not self._authentic(slot, auth, data, t_ns):
             slot.streak = 0
             return None
         protection = slot.e2e
@@ -321,6 +394,39 @@ class Codec:
         if slot.streak >= (self._debounce if slot.recovering else 1):
             slot.valid = True
         return _decoded(slot.name, values, tick, t_ns)
+
+    def _authentic(self, slot: _Slot, auth: _Auth, data: bytes | bytearray, t_ns: int) -> bool:
+        """SecOC: the frame's freshness lies above the last accepted one and its MAC verifies; counts the kind
+        of rejection otherwise."""
+        tx = auth.tx_bits // 8
+        low = int.from_bytes(data[auth.pdu : auth.pdu + tx], "big")
+        if secoc.lies_behind(auth.rx_fresh, low, auth.tx_bits):
+            slot.freshness_errors += 1
+            self._totals[6] += 1
+        else:
+            mac = data[auth.pdu + tx :]
+            fresh = secoc.rebuild_freshness(auth.rx_fresh, low, auth.tx_bits)
+            # before its first frame a receiver does not know the high bits (it may have joined late): it tries
+            # the first JOIN_WRAPS of them
+            for _ in range(1 if auth.rx_fresh >= 0 else secoc.JOIN_WRAPS):
+                if auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes] == mac:
+                    auth.rx_fresh = fresh
+                    return True
+                fresh += 1 << auth.tx_bits
+            slot.auth_errors += 1
+            self._totals[5] += 1
+        times = self._auth_times
+        times.append(t_ns)
+        if len(times) > 4 * self._auth_threshold:  # keep the window's tail, bounded
+            del times[: -self._auth_threshold]
+        return False
+
+    def auth_alarm(self, t_ns: int) -> bool:
+        """Whether at least ``auth_threshold`` authentication rejections fell within the window ending at
+        ``t_ns`` [ns]."""
+        times = self._auth_times
+        n = self._auth_threshold
+        return len(times) >= n and times[-n] > t_ns - self._auth_window_ns
 
     def quantize(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
         """The values a receiver decodes for ``signals`` of message ``name``: the DBC's scaling and rounding,
@@ -359,14 +465,15 @@ class Codec:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
         if name is not None:
             return self._slot(name).counts()
-        accepted, crc, counter, length, timeouts = self._totals  # kept as they happen: this runs every tick
-        return RxCounts(accepted, crc, counter, length, self._unknown, timeouts)
+        # kept as they happen: this runs every tick
+        accepted, crc, counter, length, timeouts, auth, freshness = self._totals
+        return RxCounts(accepted, crc, counter, length, self._unknown, timeouts, auth, freshness)
 
-    def totals(self) -> tuple[int, int, int, int, int, int]:
+    def totals(self) -> tuple[int, int, int, int, int, int, int, int]:
         """The codec-wide totals of ``counts()`` as a plain tuple, in RxCounts' field order (accepted, crc,
-        counter, length, unknown_id, timeouts): for a node that compares them every tick."""
-        accepted, crc, counter, length, timeouts = self._totals
-        return accepted, crc, counter, length, self._unknown, timeouts
+        counter, length, unknown_id, timeouts, auth, freshness): for a node that compares them every tick."""
+        accepted, crc, counter, length, timeouts, auth, freshness = self._totals
+        return accepted, crc, counter, length, self._unknown, timeouts, auth, freshness
 
     def _slot(self, name: str) -> _Slot:
         try:
@@ -388,10 +495,14 @@ class Codec:
         return True
 
 
-def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, tick_ms: float = 0.0) -> _Slot:
+def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, tick_ms: float = 0.0,
+             keys: secoc.Keys | None = None) -> _Slot:
     """Check one DBC message against its declaration and build its slot; DbcError names what is wrong."""
-    if message.is_extended_frame or message.is_fd or message.is_multiplexed() or message.is_container:
-        raise DbcError(f"{message.name}: the codec handles classic CAN frames with 11-bit ids, no multiplexing")
+    if message.is_extended_frame or message.is_multiplexed() or message.is_container:
+        raise DbcError(f"{message.name}: the codec handles frames with 11-bit ids, no multiplexing")
+    if message.is_fd != spec.secoc:
+        raise DbcError(f"{message.name}: a secured message is a CAN FD frame and the others classic CAN frames "
+                       f"(VFrameFormat)")
     if message.cycle_time is None:
         raise DbcError(f"{message.name}: no GenMsgCycleTime attribute")
     cycles = spec.timeout_cycles if timeout_cycles is None else timeout_cycles
@@ -401,6 +512,10 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
     if spec.e2e is not None:
         e2e.check_layout(message, spec.e2e)
         protocol += [spec.e2e.crc, spec.e2e.counter]
+    auth = None
+    if spec.secoc:
+        auth = _secoc_layout(message, keys)
+        protocol += list(_SECOC_SIGNALS)
     tick_modulus = 0
     if spec.tick is not None:
         try:
@@ -425,6 +540,8 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
     if spec.e2e is not None:
         raw[spec.e2e.counter] = "counter"
         zero.append(spec.e2e.crc)
+    if auth is not None:
+        zero += _SECOC_SIGNALS
     # a range whose every value fits its field needs no overflow test per frame; encode checks the range
     unsure = [r.name for r in payload if not packer.fits(r.name, r.minimum, r.maximum)]
     pack, unpack, peek = packer.compile_frame(
@@ -438,6 +555,7 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
         frame_id=message.frame_id,
         length=message.length,
         e2e=spec.e2e,
+        auth=auth,
         payload=tuple(payload),
         payload_names=frozenset(r.name for r in payload),
         protocol=tuple(protocol),
@@ -449,6 +567,55 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
         unpack=unpack,
         peek=peek,
     )
+
+
+#: the trailer's signals as the DBC names them: the freshness value's low bits, then the truncated MAC
+_SECOC_SIGNALS = ("SecOCFreshness", "SecOCMac")
+_SECOC_ATTRIBUTES = ("SecOCDataId", "SecOCPayloadLength", "SecOCFreshnessBits", "SecOCFreshnessTxBits",
+                     "SecOCAuthTxBits")
+
+
+def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
+    """A secured message's SecOC layout from its DBC attributes, checked against its trailer signals. It is
+    also attached to the message as cantools' ``autosar.secoc`` properties (cantools reads them only from
+    ARXML), so that ``cantools.autosar.secoc`` works on the codec's messages."""
+    from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
+    from cantools.database.can.formats.arxml.secoc_properties import AutosarSecOCProperties
+
+    attrs = message.dbc.attributes if message.dbc is not None else {}
+    missing = [a for a in _SECOC_ATTRIBUTES if a not in attrs]
+    if missing:
+        raise DbcError(f"{message.name}: a secured message needs the attributes {', '.join(missing)}")
+    data_id, pdu, fresh_bits, tx_bits, auth_bits = (int(attrs[a].value) for a in _SECOC_ATTRIBUTES)
+    if pdu != e2e.PDU_BYTES or fresh_bits not in (32, 64) or tx_bits not in (8, 16, 24, 32) or auth_bits % 8 \
+            or not 24 <= auth_bits <= 128 or pdu + (tx_bits + auth_bits) // 8 != message.length:
+        raise DbcError(f"{message.name}: SecOC layout (PDU {pdu} bytes, freshness {fresh_bits}/{tx_bits} bits, MAC "
+                       f"{auth_bits} bits) does not fill its {message.length}-byte frame with byte-aligned fields")
+    expected = {"SecOCFreshness": (8 * pdu + 7, tx_bits), "SecOCMac": (8 * (pdu + tx_bits // 8) + 7, auth_bits)}
+    for name, (start, length) in expected.items():
+        try:
+            sig = message.get_signal_by_name(name)
+        except KeyError:
+            raise DbcError(f"{message.name}: a secured message needs a signal {name}") from None
+        if (sig.start, sig.length, sig.byte_order, sig.is_signed) != (start, length, "big_endian", False):
+            raise DbcError(f"{message.name}.{name}: SecOC puts it big-endian at {start}|{length}")
+    specifics = message.autosar or AutosarMessageSpecifics()
+    specifics._secoc = AutosarSecOCProperties(  # noqa: SLF001 - no public setter; ARXML's loader sets it so
+        auth_algorithm_name="AES-128-CMAC", freshness_algorithm_name="absim frame count", payload_length=pdu,
+        data_id=data_id, auth_tx_bit_length=auth_bits, freshness_bit_length=fresh_bits,
+        freshness_tx_bit_length=tx_bits)
+    message.autosar = specifics
+    cmac = secoc.Cmac(keys.key(message.name)) if keys is not None else None
+    return _Auth(data_id=data_id, pdu=pdu, fresh_bits=fresh_bits, tx_bits=tx_bits, mac_bytes=auth_bits // 8, cmac=cmac)
+
+
+def _seal(auth: _Auth, data: bytearray) -> None:
+    """Fill the SecOC trailer of ``data`` (its PDU complete): the next freshness value's low bits and the MAC."""
+    fresh = auth.tx_fresh
+    auth.tx_fresh = fresh + 1
+    tx = auth.tx_bits // 8
+    data[auth.pdu : auth.pdu + tx] = (fresh & ((1 << auth.tx_bits) - 1)).to_bytes(tx, "big")
+    data[auth.pdu + tx :] = auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes]
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:

@@ -20,6 +20,8 @@ from dbc.errors import DbcError
 from dbc.messages import E2E
 
 COUNTER_MODULUS = 16  #: the alive counter is 4 bits
+#: profile 2 protects the 8-byte PDU; a secured frame's SecOC trailer (``dbc.secoc``) follows it, uncovered
+PDU_BYTES = 8
 
 
 def counter(frame: bytes | bytearray) -> int:
@@ -41,9 +43,10 @@ _TABLE = _crc8h2f_table()
 
 
 def crc(frame: bytes | bytearray, data_ids: Sequence[int]) -> int:
-    """The profile-2 CRC of a frame of at least 2 bytes, for the Data ID its counter selects; byte 0 is ignored."""
+    """The profile-2 CRC of a frame of at least 2 bytes, for the Data ID its counter selects: over bytes
+    1..7 (fewer in a shorter frame; byte 0 holds the CRC)."""
     value = 0xFF
-    for byte in frame[1:]:
+    for byte in frame[1:PDU_BYTES]:
         value = _TABLE[value ^ byte]
     return _TABLE[value ^ data_ids[frame[1] & 0x0F]] ^ 0xFF
 

@@ -1,11 +1,12 @@
 """Which message carries which protection: the one table the codec compiles, and the DBC's value tables as enums.
 
-The layout itself lives in ``absim.dbc`` (classic CAN, 8-byte frames, 11-bit ids, Intel signals):
+The layout itself lives in ``absim.dbc`` (11-bit ids; the four secured messages are 16-byte CAN FD frames, the
+8-byte E2E-protected PDU followed by SecOC's freshness and MAC; the rest are classic 8-byte frames):
 
-- 0x100 WheelSpeedFront, VEHICLE_SIM, 1 ms, E2E: Tick, WheelSpeedFL/FR (16 bit, 0.005 rad/s, 0..327.675).
-- 0x101 WheelSpeedRear, VEHICLE_SIM, 1 ms, E2E: Tick, WheelSpeedRL/RR, as the front.
-- 0x110 BrakeCommand, ECU, 1 ms, E2E: BrakeMode, Tick echo, BrakePressureCmd (32 bit, 0.01 Pa, 0..40 MPa).
-- 0x120 DriverBrakeDemand, VEHICLE_SIM, 10 ms, E2E: DriverPressure (as BrakePressureCmd).
+- 0x100 WheelSpeedFront, VEHICLE_SIM, 1 ms, E2E + SecOC: Tick, WheelSpeedFL/FR (16 bit, 0.005 rad/s, 0..327.675).
+- 0x101 WheelSpeedRear, VEHICLE_SIM, 1 ms, E2E + SecOC: Tick, WheelSpeedRL/RR, as the front.
+- 0x110 BrakeCommand, ECU, 1 ms, E2E + SecOC: BrakeMode, Tick echo, BrakePressureCmd (32 bit, 0.01 Pa, 0..40 MPa).
+- 0x120 DriverBrakeDemand, VEHICLE_SIM, 10 ms, E2E + SecOC: DriverPressure (as BrakePressureCmd).
 - 0x200 EcuStatus, ECU, 10 ms: v_hat, theta_hat, target slip s_hat, slip estimate, sigma.
 - 0x210 SimStatus, VEHICLE_SIM, 10 ms: BrakeSource, AppliedPressure.
 - 0x300 EcuDiagnostic, ECU, 100 ms: FaultFlags, rejected-frame counts by reason, timeouts.
@@ -57,6 +58,7 @@ class MessageSpec:
 
     e2e: E2E | None = None  #: profile 2 protection, or None for telemetry that the loop does not use
     tick: str | None = None  #: name of the lockstep tick signal, filled from ``encode(..., tick=)``
+    secoc: bool = False  #: authenticated (``dbc.secoc``), with the layout the DBC's SecOC* attributes give
     timeout_cycles: int = 5  #: stale after this many cycle times without an accepted frame
 
     def __post_init__(self) -> None:
@@ -70,17 +72,21 @@ MESSAGES: Mapping[str, MessageSpec] = MappingProxyType(
         "WheelSpeedFront": MessageSpec(
             E2E((0x9C, 0xD2, 0xC6, 0x57, 0x43, 0xD0, 0x27, 0x5E, 0xB8, 0xC2, 0xDE, 0x5F, 0x56, 0x05, 0x3C, 0xB4)),
             tick="Tick",
+            secoc=True,
         ),
         "WheelSpeedRear": MessageSpec(
             E2E((0xAE, 0x4E, 0xE7, 0x99, 0x20, 0xF5, 0x0D, 0x69, 0x5C, 0xC0, 0x4D, 0xAF, 0x9B, 0x16, 0x2F, 0xEB)),
             tick="Tick",
+            secoc=True,
         ),
         "BrakeCommand": MessageSpec(
             E2E((0x08, 0x34, 0x54, 0x01, 0x3D, 0xE5, 0xEE, 0xD4, 0x6B, 0x67, 0x36, 0xFE, 0x77, 0xA0, 0xB0, 0xBB)),
             tick="Tick",
+            secoc=True,
         ),
         "DriverBrakeDemand": MessageSpec(
             E2E((0xAA, 0x60, 0x6A, 0x40, 0xB6, 0x0F, 0xE6, 0x93, 0xFB, 0xF4, 0x48, 0x61, 0x3B, 0x38, 0x89, 0xF9)),
+            secoc=True,
         ),
         "EcuStatus": MessageSpec(),
         "SimStatus": MessageSpec(),
@@ -114,3 +120,4 @@ class FaultFlag(IntFlag):
     COUNTER_ERROR = 8
     WRONG_LENGTH = 16
     OBSERVER_DIVERGED = 32
+    AUTH_FAILURES = 64  #: SecOC rejections (bad MAC, stale freshness) above the threshold in the window

@@ -57,7 +57,8 @@ EMIT_S = 1.0
 POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
 MARSHAL = 2  #: marshal's format on the pipe
 REASONS = (("crc", "bad CRC"), ("counter", "unexpected alive counter"), ("length", "wrong length"),
-           ("unknown_id", "unknown id"), ("timeouts", "message timeout"))
+           ("unknown_id", "unknown id"), ("timeouts", "message timeout"), ("auth", "bad MAC (SecOC)"),
+           ("freshness", "stale freshness (SecOC)"))
 
 
 def _warn(name: str, text: str) -> None:

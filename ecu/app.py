@@ -19,6 +19,7 @@ from ecu.firmware import OUT, STATE, Firmware, ecu_tick
 
 _BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
+_AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
 
 
 class EcuTick(NamedTuple):
@@ -76,6 +77,7 @@ class EcuApp:
         self.last: EcuTick | None = None
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
+        self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
         self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
         self._every_status = self.codec.every("EcuStatus")
         self._every_diagnostic = self.codec.every("EcuDiagnostic")
@@ -137,6 +139,10 @@ class EcuApp:
         mode, faults, pb_cmd = int(out[fwm.O_MODE]), int(out[fwm.O_FAULTS]), float(out[fwm.O_PB_CMD])
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
+        if codec.auth_alarm(t_ns) != self.auth_alarm:
+            self._note_auth(t_ns)
+        if self.auth_alarm:
+            faults |= _AUTH_FAILURES
         self._faults_seen |= faults
         self.last = self._record(t_ns, out[fwm.O_COMPUTED] != 0.0, pb_cmd, mode, faults)
         frames = []
@@ -159,6 +165,15 @@ class EcuApp:
                 self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(faults)!s}"))
             else:
                 self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
+
+    def _note_auth(self, t_ns: int) -> None:
+        self.auth_alarm = not self.auth_alarm
+        c = self.codec.counts()
+        if self.auth_alarm:
+            self.events.append((t_ns / 1e9, "ERROR", f"fault AUTH_FAILURES: frames failing authentication "
+                                f"({c.auth} bad MAC, {c.freshness} stale freshness so far), ignored"))
+        else:
+            self.events.append((t_ns / 1e9, "INFO", "AUTH_FAILURES cleared"))
 
     def _rejection_faults(self) -> int:
         """Rejections since the last tick raise their fault bit for that tick (FaultFlag bits as an int)."""

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
+from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.messages import unwrap_tick
@@ -57,6 +58,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
+    secoc.add_key_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -69,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
-    app = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
+    codec = Codec.from_file(tick_s=cal.controller.tick, keys=secoc.node_keys(args.key_file))
+    app = EcuApp(Firmware(cal, limits=limits), codec,
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,

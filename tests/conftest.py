@@ -125,15 +125,18 @@ def ecu_on_bus(tmp_path):
     from dbc.recorder import wait_recorded
     from tools.run import start_bus_server
 
+    from tests.runs import bus_client, write_test_keys
+
     server, bus_args, _ = start_bus_server(tmp_path)
-    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), *bus_args],
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), "--key-file",
+                            str(write_test_keys(tmp_path)), *bus_args],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
         while not (tmp_path / ".ecu.ready").exists():
             assert ecu.poll() is None and time.monotonic() < deadline, ecu.stdout.read() if ecu.poll() is not None else "timeout"
             time.sleep(0.02)
-        with can.Bus(interface="remote", channel=bus_args[-1]) as bus:
+        with bus_client(bus_args) as bus:
             yield bus, tmp_path, ecu
     finally:
         if ecu.poll() is None:  # the test stops the ECU itself; this is for a test that failed first

@@ -9,11 +9,30 @@ from pathlib import Path
 
 import can
 
+from dbc import secoc
 from dbc.codec import Codec
+from dbc.messages import MESSAGES
 from dbc.runtime import frame_digest
 
 CODEC = Codec.from_file()
 DATA = Path(__file__).parent / "data"
+#: the SecOC keys of the nodes the tests start by hand (each test session makes its own)
+KEYS = secoc.Keys.generate(name for name, spec in MESSAGES.items() if spec.secoc)
+
+
+def write_test_keys(folder: Path) -> Path:
+    """``KEYS`` as a key file (mode 0600) in ``folder``, for a node's ``--key-file``."""
+    path = folder / "test.key"
+    if not path.exists():
+        secoc.write_keys(path, KEYS)
+    return path
+
+
+def bus_client(bus_args: list[str]) -> can.BusABC:
+    """A python-can bus of the test's own on the bus that ``bus_args`` (``start_bus_server``'s) name."""
+    url = bus_args[bus_args.index("-c") + 1]
+    secret = bus_args[bus_args.index("--bus-kwargs") + 1].split("=", 1)[1]
+    return can.Bus(interface="absim", channel=url, secret_file=secret)
 
 
 def absim_run(absim: str, out: Path, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:

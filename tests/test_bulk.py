@@ -185,7 +185,7 @@ def test_named_signals_only(user_db):
 def test_unknown_signal_is_a_key_error_naming_the_message(absim_db):
     message = absim_db.get_message_by_name("WheelSpeedFront")
     with pytest.raises(KeyError, match=r"WheelSpeedFront has no signal WheelSpeedXX; its signals: Crc, AliveCounter"):
-        bulk.decode_message(np.zeros((3, 8), np.uint8), message, ["WheelSpeedFL", "WheelSpeedXX"])
+        bulk.decode_message(np.zeros((3, message.length), np.uint8), message, ["WheelSpeedFL", "WheelSpeedXX"])
 
 
 def test_multiplexed_message_is_refused():
@@ -225,7 +225,7 @@ def test_e2e_crc_of_codec_frames_is_their_byte_0():
         codec.encode("WheelSpeedFront", {"WheelSpeedFL": rng.uniform(0, 300), "WheelSpeedFR": rng.uniform(0, 300)}, tick=k)
         for k in range(40)
     ]
-    data = bulk.frame_matrix([f.data for f in frames], 8)
+    data = bulk.frame_matrix([f.data for f in frames], 16)
     np.testing.assert_array_equal(data[:, 1] & 0x0F, np.arange(40) % 16)  # the codec's counter went round
     np.testing.assert_array_equal(bulk.e2e_crc(data, MESSAGES["WheelSpeedFront"].e2e.data_ids), data[:, 0])
     ticks = bulk.decode_message(data, codec.db.get_message_by_name("WheelSpeedFront"), ["Tick"])["Tick"]

@@ -20,6 +20,8 @@ from can_remote.client import RemoteClientProtocol
 from can_remote.protocol import RemoteError, RemoteProtocolBase
 from can_remote.websocket import WebSocket, WebsocketClosed
 
+from dbc import bus_secret
+
 START_TIMEOUT_S = 30.0
 
 
@@ -29,8 +31,11 @@ class Server:
     def __init__(self, tmp: Path, *extra: str) -> None:
         self.port_file = tmp / "bus.port"
         self.err_path = tmp / "bus_server.err"
+        self.secret_file = bus_secret.write_secret(tmp / "bus.secret")
+        self.secret = bus_secret.read_secret(self.secret_file)
         with open(self.err_path, "w") as err:
             self.proc = subprocess.Popen([sys.executable, "-m", "tools.bus_server", "--port", "0",
+                                          "--secret-file", str(self.secret_file),
                                           "--port-file", str(self.port_file), *extra],
                                          stdout=subprocess.DEVNULL, stderr=err)
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -53,7 +58,12 @@ class Server:
         return log
 
     def bus(self) -> can.BusABC:
-        return can.Bus(interface="remote", channel=self.url)
+        return can.Bus(interface="absim", channel=self.url, secret_file=str(self.secret_file))
+
+    @property
+    def auth(self) -> dict:
+        """The header that admits a raw websocket client of this run."""
+        return {"Authorization": f"Bearer {self.secret}"}
 
     def stop(self) -> int:
         if self.proc.poll() is None:
@@ -138,7 +148,7 @@ def masked(msg: can.Message) -> bytes:
     return Capture.data
 
 
-def raw_join(port: int, rcvbuf: int | None = None) -> socket.socket:
+def raw_join(port: int, secret: str, rcvbuf: int | None = None) -> socket.socket:
     """A client on a socket of our own (so that its receive buffer can be set before it connects): the
     upgrade, the bus_request, and back once the bus_response is in."""
     s = socket.socket()
@@ -147,7 +157,7 @@ def raw_join(port: int, rcvbuf: int | None = None) -> socket.socket:
     s.connect(("127.0.0.1", port))
     s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-              b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n")
+              b"Sec-WebSocket-Protocol: can.binary+json.v1\r\nAuthorization: Bearer " + secret.encode() + b"\r\n\r\n")
 
     class Capture:
         data = b""
@@ -217,8 +227,10 @@ def test_clients_that_leave_or_break_mid_stream_are_removed_and_the_others_go_on
     graceful = server.bus()
     # a client in a process of its own that never reads, killed mid-stream: its socket breaks, unread data in it
     victim = subprocess.Popen([sys.executable, "-c", ("import can, sys, time\n"
-                                                      "bus = can.Bus(interface='remote', channel=sys.argv[1])\n"
-                                                      "print('ready', flush=True)\ntime.sleep(120)\n"), server.url],
+                                                      "bus = can.Bus(interface='absim', channel=sys.argv[1], "
+                                                      "secret_file=sys.argv[2])\n"
+                                                      "print('ready', flush=True)\ntime.sleep(120)\n"), server.url,
+                               str(server.secret_file)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert victim.stdout is not None and victim.stdout.readline().strip() == "ready"
@@ -258,7 +270,7 @@ def test_clients_that_leave_or_break_mid_stream_are_removed_and_the_others_go_on
 
 def test_frames_split_over_many_reads_and_pings_are_handled(server):
     """A frame that comes a few bytes at a time is relayed once whole; a ping is answered with a pong."""
-    raw = raw_join(server.port)
+    raw = raw_join(server.port, server.secret)
     raw.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     b = server.bus()
     try:
@@ -281,7 +293,7 @@ def test_frames_split_over_many_reads_and_pings_are_handled(server):
 
 
 def test_an_oversized_message_or_header_is_refused(server):
-    raw = raw_join(server.port)
+    raw = raw_join(server.port, server.secret)
     try:
         raw.sendall(bytes((0x82, 0x80 | 127)) + (1 << 40).to_bytes(8, "big") + b"\0\0\0\0")  # a terabyte, announced
         answer = b""
@@ -301,8 +313,8 @@ def test_a_client_too_slow_to_read_is_disconnected_and_logged_and_the_bus_goes_o
     server = Server(tmp_path, "--max-buffer", "65536")
     slow = flood = None
     try:
-        slow = raw_join(server.port, rcvbuf=4096)  # never reads again
-        flood = raw_join(server.port)
+        slow = raw_join(server.port, server.secret, rcvbuf=4096)  # never reads again
+        flood = raw_join(server.port, server.secret)
         batch = masked(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False)) * 2000
         deadline = time.monotonic() + 120
         while "too slow" not in server.err():
@@ -325,7 +337,7 @@ def test_a_client_too_slow_to_read_is_disconnected_and_logged_and_the_bus_goes_o
 
 
 def test_a_json_client_sends_and_receives_as_a_binary_one_does(server):
-    ws = WebSocket(server.url, ["can.json.v1"])
+    ws = WebSocket(server.url, ["can.json.v1"], headers=server.auth)
     proto = RemoteClientProtocol({}, ws)
     assert ws.protocol == "can.json.v1"
     b = server.bus()
@@ -369,11 +381,13 @@ def test_periodic_tasks_are_refused_with_an_error(server):
 @pytest.mark.parametrize("path", ["/", "/index.html", "/../../../../etc/passwd", "/..%2f..%2f..%2fetc%2fpasswd",
                                   "/web/index.html", "//etc/passwd"])
 def test_no_file_is_ever_served(server, path):
-    answer = http(server.port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
-    head, _, body = answer.partition(b"\r\n\r\n")
-    assert head.startswith(b"HTTP/1.1 404 "), answer
-    assert body == b"" and b"Content-Length: 0" in head
-    assert b"root:" not in answer and b"<html" not in answer.lower()
+    # not even to a client that has the run's secret
+    for auth in (b"", f"Authorization: Bearer {server.secret}\r\n".encode()):
+        answer = http(server.port, f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n".encode() + auth + b"\r\n")
+        head, _, body = answer.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 404 "), answer
+        assert body == b"" and b"Content-Length: 0" in head
+        assert b"root:" not in answer and b"<html" not in answer.lower()
     assert "refused #" in server.wait_log("(404)")
 
 
@@ -401,9 +415,37 @@ def test_other_requests_are_refused_and_the_server_goes_on(server):
     assert log.count("refused #") == 3
 
 
+def test_a_client_without_the_runs_secret_is_refused_and_logged(server, tmp_path):
+    upgrade = (b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+               b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n")
+    # python-can-remote's own client presents no secret; a forger who guesses one presents the wrong one
+    with pytest.raises(AssertionError):
+        can.Bus(interface="remote", channel=server.url)
+    assert http(server.port, upgrade + b"\r\n").startswith(b"HTTP/1.1 401 ")
+    assert http(server.port, upgrade + b"Authorization: Bearer " + b"0" * 64 + b"\r\n\r\n").startswith(b"HTTP/1.1 401 ")
+    other = bus_secret.write_secret(tmp_path / "other.secret")
+    with pytest.raises(can.CanInitializationError, match="not this run's secret"):
+        can.Bus(interface="absim", channel=server.url, secret_file=str(other))
+    log = server.wait_log("wrong secret")
+    assert log.count("no secret: not a client of this run (401)") == 2
+    assert log.count("a wrong secret: not a client of this run (401)") == 2
+    assert " joined " not in log
+    assert_still_relays(server)  # the run's own clients still get in
+
+
+def test_a_secret_file_others_can_read_is_refused(tmp_path):
+    secret = bus_secret.write_secret(tmp_path / "bus.secret")
+    secret.chmod(0o644)
+    res = subprocess.run([sys.executable, "-m", "tools.bus_server", "--port", "0", "--secret-file", str(secret)],
+                         capture_output=True, text=True, timeout=60, check=False)
+    assert res.returncode == 2 and "must be 0600" in res.stderr
+
+
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "localhost"])
 def test_it_binds_loopback_only(tmp_path, host):
     res = subprocess.run([sys.executable, "-m", "tools.bus_server", "--host", host, "--port", "0",
+                          "--secret-file", str(tmp_path / "bus.secret"),
                           "--port-file", str(tmp_path / "port")], capture_output=True, text=True, timeout=60,
                          check=False)
     assert res.returncode == 2

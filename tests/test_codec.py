@@ -62,7 +62,7 @@ def samples(db, name: str, rng: random.Random) -> list[dict[str, float]]:
     """Payload values at both range edges, the middle and random points, per signal."""
     m = db.get_message_by_name(name)
     spec = MESSAGES[name]
-    filled = {spec.tick} | ({spec.e2e.crc, spec.e2e.counter} if spec.e2e else set())
+    filled = {spec.tick, *SECOC_SIGNALS} | ({spec.e2e.crc, spec.e2e.counter} if spec.e2e else set())
     sigs = [s for s in m.signals if s.name not in filled]
     rows = [
         {s.name: f(s) for s in sigs}
@@ -105,7 +105,7 @@ def test_encoded_frames_match_the_golden_frames():
         spec = MESSAGES[g["message"]]
         if spec.e2e is not None:
             data_id = spec.e2e.data_ids[e2e.counter(msg.data)]
-            assert msg.data[0] == crc8h2f(bytes(msg.data[1:]) + bytes([data_id]))
+            assert msg.data[0] == crc8h2f(bytes(msg.data[1:8]) + bytes([data_id]))  # the PDU, not a SecOC trailer
         got = rx.decode(
             can.Message(arbitration_id=g["id"], data=bytes.fromhex(g["data"]), is_extended_id=False), i * MS
         )
@@ -124,7 +124,8 @@ def test_round_trip_every_message_within_its_resolution(db, name):
     for i, values in enumerate(samples(db, name, random.Random(name))):
         tick = ticks[i % len(ticks)] if MESSAGES[name].tick else None
         msg = tx.encode(name, values, tick=tick)
-        assert (msg.arbitration_id, msg.is_extended_id, msg.dlc, len(msg.data)) == (m.frame_id, False, 8, 8)
+        assert (msg.arbitration_id, msg.is_extended_id, msg.is_fd, msg.dlc, len(msg.data)) == (
+            m.frame_id, False, m.is_fd, m.length, m.length)
         got = rx.decode(msg, i * m.cycle_time * MS)
         assert got is not None and (got.name, got.t_ns) == (name, i * m.cycle_time * MS)
         assert got.tick == (None if tick is None else tick % TICK_MODULUS)
@@ -350,7 +351,7 @@ def test_garbage_never_raises():
     rx = Codec.from_file()
     ids = [0x100, 0x101, 0x110, 0x120, 0x200, 0x210, 0x300, 0x7FF, 0x0]
     for i in range(3000):
-        data = bytes(rng.randrange(256) for _ in range(rng.choice([8, 8, 8, 0, 3, 9])))
+        data = bytes(rng.randrange(256) for _ in range(rng.choice([8, 8, 8, 16, 16, 0, 3, 9])))
         msg = can.Message(arbitration_id=rng.choice(ids), data=data, is_extended_id=rng.random() < 0.1, check=False)
         got = rx.decode(msg, i * MS)
         assert got is None or isinstance(got, Decoded)
@@ -650,6 +651,8 @@ def cantools_frame(name: str, values: dict, tick: int | None, counter: int) -> b
     if spec.e2e is not None:
         full[spec.e2e.counter] = counter
         full[spec.e2e.crc] = 0
+    if spec.secoc:  # a codec without keys leaves the trailer zero
+        full.update(SecOCFreshness=0, SecOCMac=0)
     data = bytearray(message.encode(full, strict=False))
     if spec.e2e is not None:
         data[0] = e2e.crc(data, spec.e2e.data_ids)
@@ -661,15 +664,18 @@ def cantools_decoded(name: str, data: bytes) -> tuple[list[tuple], int | None]:
     spec = MESSAGES[name]
     values = ABSIM_DB.get_message_by_name(name).decode(data, decode_choices=False)
     tick = None if spec.tick is None else int(values[spec.tick])
-    for protocol in (spec.tick, *((spec.e2e.crc, spec.e2e.counter) if spec.e2e else ())):
+    for protocol in (spec.tick, *((spec.e2e.crc, spec.e2e.counter) if spec.e2e else ()), *SECOC_SIGNALS):
         values.pop(protocol, None)
     return exact(values), tick
 
 
 def payload_signals(name: str) -> list:
     spec = MESSAGES[name]
-    filled = {spec.tick} | ({spec.e2e.crc, spec.e2e.counter} if spec.e2e else set())
+    filled = {spec.tick, *SECOC_SIGNALS} | ({spec.e2e.crc, spec.e2e.counter} if spec.e2e else set())
     return [s for s in ABSIM_DB.get_message_by_name(name).signals if s.name not in filled]
+
+
+SECOC_SIGNALS = ("SecOCFreshness", "SecOCMac")  #: the trailer a secured message carries behind its PDU
 
 
 @st.composite
@@ -709,11 +715,13 @@ def test_codec_frames_are_the_cantools_frames_and_decode_as_cantools_decodes(seq
 @given(data=st.data())
 def test_codec_decodes_any_authentic_payload_as_cantools(name, data):
     """Random payloads with a valid CRC, each the first frame a fresh receiver sees (any counter goes)."""
-    payload = bytearray(data.draw(st.binary(min_size=8, max_size=8)))
+    length = ABSIM_DB.get_message_by_name(name).length  # a codec without keys does not check a SecOC trailer
+    payload = bytearray(data.draw(st.binary(min_size=length, max_size=length)))
     spec = MESSAGES[name]
     if spec.e2e is not None:
         payload[0] = e2e.crc(payload, spec.e2e.data_ids)
-    msg = can.Message(arbitration_id=ABSIM_DB.get_message_by_name(name).frame_id, data=payload, is_extended_id=False)
+    msg = can.Message(arbitration_id=ABSIM_DB.get_message_by_name(name).frame_id, data=payload, is_extended_id=False,
+                      is_fd=spec.secoc)
     rx = Codec(ABSIM_DB)
     raw_tick = None if spec.tick is None else ABSIM_DB.get_message_by_name(name).decode(bytes(payload))[spec.tick]
     assert rx.peek_tick(msg) == raw_tick
@@ -790,7 +798,7 @@ def test_a_range_wider_than_its_field_raises_what_cantools_raises(tmp_path):
 
 def test_encoded_message_is_the_one_the_keyword_constructor_builds():
     msg = Codec.from_file().encode(FRONT, WHEELS, tick=1)
-    reference = can.Message(arbitration_id=0x100, data=bytes(msg.data), is_extended_id=False, dlc=8)
+    reference = can.Message(arbitration_id=0x100, data=bytes(msg.data), is_extended_id=False, dlc=16, is_fd=True)
     slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
     assert {s: getattr(msg, s) for s in slots} == {s: getattr(reference, s) for s in slots}
     assert type(msg.data) is bytearray and msg.timestamp == 0.0 and msg.channel is None and msg.is_rx
@@ -811,4 +819,4 @@ def test_totals_are_the_codec_wide_counts_as_a_tuple():
     feed(rx, [f[0], f[2], corrupted(f[1], 3)])
     rx.decode(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), 3 * MS)
     rx.check_timeouts(100 * MS)
-    assert rx.totals() == dataclasses.astuple(rx.counts()) == (1, 1, 1, 0, 1, 1)
+    assert rx.totals() == dataclasses.astuple(rx.counts()) == (1, 1, 1, 0, 1, 1, 0, 0)

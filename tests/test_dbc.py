@@ -57,10 +57,21 @@ def test_packaged_dbc_loads_strict_in_cantools(db):
     assert {n.name for n in db.nodes} == {"VEHICLE_SIM", "ECU"}
 
 
-def test_messages_are_classic_8_byte_intel_frames(db):
+SECURED = {"WheelSpeedFront", "WheelSpeedRear", "BrakeCommand", "DriverBrakeDemand"}
+
+
+def test_secured_messages_are_16_byte_fd_frames_and_the_rest_classic_8_byte_intel_frames(db):
     for m in db.messages:
-        assert (m.length, m.is_extended_frame, m.is_fd) == (8, False, False), m.name
-        assert all(s.byte_order == "little_endian" for s in m.signals), m.name
+        secured = m.name in SECURED
+        assert (m.length, m.is_extended_frame, m.is_fd) == ((16, False, True) if secured else (8, False, False)), m.name
+        pdu = [s for s in m.signals if not s.name.startswith("SecOC")]
+        assert all(s.byte_order == "little_endian" and s.start + s.length <= 64 for s in pdu), m.name
+        if secured:  # the trailer as cantools.autosar.secoc packs it: big-endian, behind the 8-byte PDU
+            attrs = {k: v.value for k, v in m.dbc.attributes.items() if k.startswith("SecOC")}
+            assert attrs == {"SecOCDataId": m.frame_id, "SecOCPayloadLength": 8, "SecOCFreshnessBits": 64,
+                             "SecOCFreshnessTxBits": 16, "SecOCAuthTxBits": 48}, m.name
+            trailer = {s.name: (s.start, s.length, s.byte_order) for s in m.signals if s.name.startswith("SecOC")}
+            assert trailer == {"SecOCFreshness": (71, 16, "big_endian"), "SecOCMac": (87, 48, "big_endian")}
 
 
 def test_ids_senders_and_cycle_times(db):
@@ -155,8 +166,11 @@ def test_canmatrix_reads_the_same_layout_without_warnings(db, caplog):
             )
             for s in frame.signals
         }
+        # canmatrix numbers a big-endian signal's start from its least significant bit in the frame's MSB-first
+        # order (cantools: its most significant bit in DBC numbering), so the SecOC trailer's starts differ by 7
         ours = {
-            s.name: (s.start, s.length, s.scale, s.offset, s.minimum, s.maximum, s.unit, s.is_signed, True)
+            s.name: (s.start - 7 * (s.byte_order == "big_endian"), s.length, s.scale, s.offset, s.minimum, s.maximum,
+                     s.unit, s.is_signed, s.byte_order == "little_endian")
             for s in m.signals
         }
         assert theirs == ours, frame.name
@@ -175,8 +189,8 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     "old,new,match",
     [
         (
-            "BO_ 256 WheelSpeedFront: 8",
-            "BO_ 256 WheelSpeedFront 8",
+            "BO_ 256 WheelSpeedFront: 16",
+            "BO_ 256 WheelSpeedFront 16",
             r"cannot load DBC .*variant\.dbc: .*Invalid syntax",
         ),
         # strict: a signal that overlaps another
@@ -227,7 +241,7 @@ def test_load_file_rejects_a_missing_file(tmp_path):
             r"EcuDiagnostic\.Timeouts: no \[min\|max\] range",
         ),
         ("BO_ 768 EcuDiagnostic:", "BO_ 768 EcuDiag:", r"missing \['EcuDiagnostic'\], undeclared \['EcuDiag'\]"),
-        (" 768 ", " 2147484416 ", "EcuDiagnostic: the codec handles classic CAN frames with 11-bit ids"),
+        (" 768 ", " 2147484416 ", "EcuDiagnostic: the codec handles frames with 11-bit ids"),
         (" 528 ", " 512 ", "two messages of the DBC share a frame id"),
     ],
 )

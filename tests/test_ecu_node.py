@@ -10,12 +10,12 @@ import numpy as np
 from dbc.codec import Codec
 from dbc.messages import BrakeMode, FaultFlag
 from dbc.runtime import read_trace
-from tests.runs import exchange
+from tests.runs import KEYS, exchange
 
 
 def test_ecu_faults_when_wheel_speed_stops_and_recovers_when_it_returns(ecu_on_bus):
     bus, out, ecu = ecu_on_bus
-    tx = Codec.from_file()
+    tx = Codec.from_file(keys=KEYS)
     modes = {k: exchange(bus, tx, k)["BrakeMode"] for k in [*range(30), *range(40, 60)]}  # 10 ms without wheel speed
     assert all(modes[k] == BrakeMode.ABS_ACTIVE for k in range(30))
     assert modes[40] == modes[41] == BrakeMode.FAULT  # stale, then debouncing the return

@@ -24,7 +24,7 @@ from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmware import Firmware
 from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
-from tests.runs import exchange, rrd_series, rrd_texts
+from tests.runs import KEYS, exchange, rrd_series, rrd_texts
 
 MS = 1_000_000
 
@@ -140,7 +140,7 @@ def test_a_stalled_recorder_never_makes_the_node_wait(tmp_path):
 
 def test_a_node_killed_with_sigkill_leaves_a_readable_trace_and_rrd(ecu_on_bus):
     bus, out, ecu = ecu_on_bus
-    tx = Codec.from_file()
+    tx = Codec.from_file(keys=KEYS)
     for k in range(300):
         exchange(bus, tx, k)
     ecu.kill()
@@ -163,7 +163,7 @@ def test_a_node_killed_with_sigkill_leaves_a_readable_trace_and_rrd(ecu_on_bus):
 
 def test_a_dead_recorder_does_not_stop_the_node(ecu_on_bus):
     bus, out, ecu = ecu_on_bus
-    tx = Codec.from_file()
+    tx = Codec.from_file(keys=KEYS)
     for k in range(50):
         exchange(bus, tx, k)
     os.kill(int((out / ".ecu.recorder").read_text()), signal.SIGKILL)

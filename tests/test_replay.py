@@ -21,7 +21,7 @@ from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
 from ecu.firmware import Firmware
-from tests.runs import DATA, rrd_series, rrd_texts
+from tests.runs import DATA, bus_client, rrd_series, rrd_texts, write_test_keys
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
 from tools.replay import Replay, ReplayOptions
@@ -348,15 +348,17 @@ def test_a_recorded_drive_drives_a_live_ecu(tmp_path, absim):
     log = tmp_path / "sim_only.blf"
     write_log(str(log), frames)
     server, bus_args, _ = start_bus_server(tmp_path)
-    ecu = subprocess.Popen([absim, "ecu", *bus_args, "--out", str(tmp_path / "ecu")], stdout=subprocess.PIPE,
+    keys = write_test_keys(tmp_path)
+    ecu = subprocess.Popen([absim, "ecu", *bus_args, "--key-file", str(keys), "--out", str(tmp_path / "ecu")],
+                           stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
-        with can.Bus(interface="remote", channel=bus_args[3]) as listener:
+        with bus_client(bus_args) as listener:
             deadline = time.monotonic() + 120
             while not (tmp_path / "ecu" / ".ecu.ready").exists():  # the ECU is on the bus
                 assert ecu.poll() is None and time.monotonic() < deadline, "the ECU did not start"
                 time.sleep(0.05)
-            res = subprocess.run([absim, "replay", str(log), "--to-bus", *bus_args, "--speed", "1"],
+            res = subprocess.run([absim, "replay", str(log), "--to-bus", *bus_args, "--key-file", str(keys), "--speed", "1"],
                                  capture_output=True, text=True, timeout=120)
             assert res.returncode == 0, res.stderr
             assert f"played {len(frames)} frames" in res.stdout

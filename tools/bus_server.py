@@ -1,6 +1,6 @@
 """absim's bus server: one CAN segment as a hub that python-can's unmodified ``remote`` interface connects to.
 
-    python -m tools.bus_server [--port N] [--port-file PATH] [--max-buffer BYTES]
+    python -m tools.bus_server --secret-file PATH [--port N] [--port-file PATH] [--max-buffer BYTES]
 
 It speaks python-can-remote's protocol (``can.binary+json.v1`` and ``can.json.v1`` over a websocket) and is
 built on that package's own wire format: ``can_remote.websocket.WebSocket`` frames and unframes every
@@ -24,7 +24,9 @@ binary frame once, on receipt, and frames for them are turned into one ``message
 ``periodic_start``/``periodic_stop`` are refused with an ``error`` event (python-can's RemoteBus raises it as
 a ``RemoteError`` from its next ``recv``): a node sends its periodic frames itself.
 
-Security, for now: it binds 127.0.0.1 only (any other ``--host`` is refused), serves no files (any request
+Security: it admits only a client whose websocket upgrade presents the run's secret (``Authorization: Bearer
+<hex>``, the secret read from ``--secret-file``, a 0600 file: ``dbc.bus_secret``; python-can's ``-i absim``
+interface sends it); any other upgrade gets ``401`` and is logged. It binds 127.0.0.1 only (any other ``--host`` is refused), serves no files (any request
 that is not a websocket upgrade gets ``404`` with an empty body, and no path is ever joined to a folder),
 refuses an upgrade that carries an ``Origin`` header (a web page in a browser; python-can sends none) with
 ``403``, bounds a request's header (8 KiB) and a websocket message (64 KiB), and drops a connection that has
@@ -63,6 +65,9 @@ from can_remote.protocol import (
     RemoteProtocolBase,
 )
 from can_remote.websocket import BINARY, CLOSE, PING, PONG, TEXT, WebSocket, get_accept_key
+
+from dbc import bus_secret
+from dbc.errors import ConfigError
 
 if not callable(getattr(WebSocket, "_read_exactly", None)):  # the one internal the hub builds on (see below)
     raise ImportError("absim's bus server needs python-can-remote's WebSocket._read_exactly (0.3)")
@@ -225,8 +230,9 @@ def json_to_frame(payload: dict, timestamp: float) -> bytearray:
 class Hub:
     """The event loop: accepts clients, upgrades them, relays their frames, and drops the ones that break."""
 
-    def __init__(self, listener: socket.socket, max_buffer: int = MAX_BUFFER) -> None:
+    def __init__(self, listener: socket.socket, secret: str, max_buffer: int = MAX_BUFFER) -> None:
         self.listener = listener
+        self.secret = secret  #: what a client's upgrade must present
         self.max_buffer = max_buffer
         self.sel = selectors.DefaultSelector()
         self.sel.register(listener, selectors.EVENT_READ, "listener")
@@ -383,6 +389,10 @@ class Hub:
             return
         if "origin" in headers:
             self._refuse(c, 403, "Forbidden", f"{what}: a browser's upgrade (Origin {ascii(headers['origin'][:80])})")
+            return
+        if not bus_secret.matches(self.secret, headers.get("authorization")):
+            why = "a wrong secret" if "authorization" in headers else "no secret"
+            self._refuse(c, 401, "Unauthorized", f"{what}: {why}: not a client of this run")
             return
         offered = [p.strip() for p in headers.get("sec-websocket-protocol", JSON_PROTOCOL).split(",")]
         protocol = next((p for p in (BINARY_PROTOCOL, JSON_PROTOCOL) if p in offered), None)
@@ -650,6 +660,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bus_server", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--host", default=HOST, help=f"the address to bind: {HOST}, the only one accepted")
+    ap.add_argument("--secret-file", type=Path, required=True, metavar="PATH",
+                    help="the run's bus secret (mode 0600; created with a new secret if it does not exist)")
     ap.add_argument("--port", type=int, default=DEFAULT_PORT,
                     help=f"TCP port (default {DEFAULT_PORT}, python-can-remote's; 0: a free one, see --port-file)")
     ap.add_argument("--port-file", type=Path, default=None,
@@ -659,6 +671,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-priority", action="store_true",
                     help="run under SCHED_FIFO, as the nodes of a real-time run do: the relay is on every tick's path")
     args = ap.parse_args(argv)
+    try:
+        if not args.secret_file.exists():
+            bus_secret.write_secret(args.secret_file)
+        secret = bus_secret.read_secret(args.secret_file)
+    except (OSError, ConfigError) as e:
+        log(f"refused: {e}")
+        return 2
     if args.realtime_priority:
         from dbc.clock import realtime_priority
 
@@ -675,7 +694,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.port_file is not None:
         write_port_file(args.port_file, port)
     log(f"listening on ws://{HOST}:{port}/ (pid {os.getpid()})")
-    Hub(listener, args.max_buffer).serve()
+    Hub(listener, secret, args.max_buffer).serve()
     log("stopped")
     return 0
 

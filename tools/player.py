@@ -64,9 +64,11 @@ class _Pass(NamedTuple):
 
 
 def play(log: LogFile, bus: can.BusABC, opts: PlayOptions = PlayOptions(), stop: threading.Event = STOP,
-         clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep) -> PlayStats:
+         clock: Callable[[], float] = time.perf_counter, sleep: Callable[[float], None] = time.sleep,
+         sign: Callable[[can.Message], can.Message] | None = None) -> PlayStats:
     """Send ``log``'s frames on ``bus`` on their recorded schedule (module docstring), ``opts.loop`` times or
-    until ``stop`` is set. ``clock`` [s] and ``sleep`` [s] are the time it plays by.
+    until ``stop`` is set. ``clock`` [s] and ``sleep`` [s] are the time it plays by; ``sign``, if given, turns
+    each frame into the one sent (``Codec.authenticate``: SecOC trailers of the tester's own).
 
     A frame the bus refuses (``can.CanError``) raises BusError naming the frame; what the log cannot read goes
     to ``log.problems``. An empty log plays once, even with ``loop=0``."""
@@ -76,7 +78,7 @@ def play(log: LogFile, bus: can.BusABC, opts: PlayOptions = PlayOptions(), stop:
     while not stop.is_set() and (opts.loop == 0 or loops < opts.loop):
         # the first pass reports what the log cannot read; later ones read the same file again, silently
         source = log if loops == 0 else LogFile(log.path, Problems())
-        p = _play_pass(source, bus, opts, stop, clock, sleep, loops)
+        p = _play_pass(source, bus, opts, stop, clock, sleep, loops, sign)
         frames += p.sent
         log_seconds += p.log_seconds
         max_late = max(max_late, p.max_late_s)
@@ -89,7 +91,8 @@ def play(log: LogFile, bus: can.BusABC, opts: PlayOptions = PlayOptions(), stop:
 
 
 def _play_pass(log: LogFile, bus: can.BusABC, opts: PlayOptions, stop: threading.Event,
-               clock: Callable[[], float], sleep: Callable[[float], None], index: int) -> _Pass:
+               clock: Callable[[], float], sleep: Callable[[float], None], index: int,
+               sign: Callable[[can.Message], can.Message] | None) -> _Pass:
     sent = 0
     played = max_late = 0.0
     start = base = prev = None  # wall time of the first frame; log time the schedule counts from; last frame's
@@ -116,7 +119,7 @@ def _play_pass(log: LogFile, bus: can.BusABC, opts: PlayOptions, stop: threading
         if dt >= 0:
             max_late = max(max_late, clock() - deadline)
         try:
-            bus.send(_fresh(msg), timeout=_SEND_TIMEOUT)
+            bus.send(sign(_fresh(msg)) if sign is not None else _fresh(msg), timeout=_SEND_TIMEOUT)
         except can.CanError as e:
             raise BusError(f"cannot send frame {sent + 1} of pass {index + 1} ({log.where(loc)}) on "
                            f"{bus.channel_info}: {e}") from e

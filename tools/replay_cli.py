@@ -61,6 +61,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--quiet", action="store_true", help="no progress bar and no per-problem lines (errors still print)")
     ap.add_argument("--no-rerun", action="store_true", help="no replay.rrd")
     ap.add_argument("--to-bus", action="store_true", help="play the log onto the bus given by the bus options instead")
+    ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                    help="with --to-bus: sign absim's secured frames anew with these SecOC keys (the node under test "
+                         "checks them; the recorded trailers belong to another run)")
     player.add_play_arguments(ap)
     add_bus_arguments(ap)
     ap.set_defaults(handler=_run)
@@ -320,8 +323,14 @@ class _Progress:
 
 def _to_bus(args: argparse.Namespace, log: LogFile) -> int:
     opts = player.options_from(args)
+    sign = None
+    if args.key_file is not None:
+        from dbc import secoc
+        from dbc.codec import Codec
+
+        sign = Codec.from_file(keys=secoc.node_keys(args.key_file)).authenticate
     with open_bus(args) as bus:
-        stats = player.play(log, bus, opts)
+        stats = player.play(log, bus, opts, sign=sign)
     if not args.quiet:
         print(f"{log.path}: played {stats.frames} frames ({stats.loops} loop(s), {stats.log_seconds:.3f} s of log) onto "
               f"{describe(args)} in {stats.wall_seconds:.3f} s; worst lateness {stats.max_late_s * 1e3:.1f} ms")

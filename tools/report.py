@@ -33,6 +33,17 @@ def _stalls(lateness: dict) -> dict:
             "longest_ms": lateness.get("stall_max_ms", 0.0)}
 
 
+def _authentication(sim: dict, ecu: dict) -> dict:
+    """SecOC on the bus: whether the nodes authenticated, each node's rejections by kind, and when the
+    simulator's AUTH_FAILURES was first raised (an attack: forged or replayed frames, or a wrong key)."""
+    rejected = {name: {k: node.get("rx", {}).get(k, 0) for k in ("auth", "freshness")}
+                for name, node in (("sim", sim), ("ecu", ecu)) if node}
+    alarms = sim.get("auth_alarms_s") or []
+    return {"on": bool(sim.get("authenticated")), "rejected": rejected,
+            "attack_detected": bool(alarms) or any(v for r in rejected.values() for v in r.values()),
+            "auth_failures_at_s": alarms[0] if alarms else None}
+
+
 def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None, with_plot: bool = True) -> dict:
     """Write out/summary.json (and, ``with_plot``, run.png: ``plot_run``) from what the nodes left in ``out``;
     works on what a crash left too."""
@@ -42,7 +53,7 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
     rejected = 0
     for node in (sim, ecu):
         rx = node.get("rx", {})
-        rejected += sum(rx.get(k, 0) for k in ("crc", "counter", "length", "unknown_id"))
+        rejected += sum(rx.get(k, 0) for k in ("crc", "counter", "length", "unknown_id", "auth", "freshness"))
     lateness = ecu.get("lateness")
     # the ECU's figures while it held the brake: before and after, the driver has it
     active = et["mode"] == 1 if et.get("mode", np.array([])).size else np.zeros(0, bool)
@@ -62,6 +73,7 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         "bus": bus,
         "driver_fallback": bool(st.get("source", np.array([])).size and np.any(st["source"] == 1)),
         "answers_missed": sim.get("answers_missed"),
+        "authentication": _authentication(sim, ecu),
         "log": log.name,
         **(extra or {}),
     }

@@ -26,10 +26,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
+from dbc import bus_secret, secoc
 from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
+from dbc.messages import MESSAGES
 from dbc.recorder import wait_recorded
 from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
@@ -43,7 +45,10 @@ from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
-             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd")
+             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
+             "secoc.key", "bus.secret")
+#: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
+RUN_KEYS, BUS_SECRET = "secoc.key", "bus.secret"
 IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
@@ -65,6 +70,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
     ap.add_argument("--interpreted", action="store_true",
                     help="the ECU's tick and the plant interpreted (the same source, for debugging) instead of compiled")
+    ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                    help="the SecOC keys (absim keygen writes a key file); default: new keys for this run, in "
+                         "DIR/secoc.key")
     g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
     g.add_argument("--rerun-connect", default=None, metavar="URL",
                    help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -89,8 +97,10 @@ def _run(args: argparse.Namespace) -> int:
     compiled = not args.interpreted and (args.in_process or compile_here)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
-        sim = SimApp(sc, Codec(db, tick_s=sc.tick), compiled=compiled)
-        ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick), compiled=compiled)
+        secured = [name for name, spec in MESSAGES.items() if spec.secoc]
+        keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
+        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled)
+        ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -100,6 +110,7 @@ def _run(args: argparse.Namespace) -> int:
     for name in (*RUN_FILES, args.log):
         (out / name).unlink(missing_ok=True)
     log = out / args.log
+    key_file = args.key_file or secoc.write_keys(out / RUN_KEYS, keys)
     extra: dict = {}
     bus = IN_PROCESS_BUS if args.in_process else "starting"
     rerun_id = f"absim-{uuid.uuid4()}"
@@ -113,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.in_process:
             run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
         else:
-            bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
+            bus = run_processes(args, out, log, extra, ["--key-file", str(key_file), "--rerun-recording-id", rerun_id,
                                                          *(["--rerun-connect", connect] if connect else [])])
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
@@ -146,6 +157,12 @@ def _run(args: argparse.Namespace) -> int:
               f"{stalls.get('ecu', {}).get('count', 0)} host stall(s)")
     if (rt := summary.get("round_trip_ms")) and rt.get("count"):
         print(f"command round trip: p50 {rt['p50_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms, max {rt['max_ms']:.3f} ms")
+    auth = summary["authentication"]
+    if auth["attack_detected"]:
+        counts = ", ".join(f"{node} {r['auth']} bad MAC + {r['freshness']} stale" for node, r in auth["rejected"].items())
+        at = auth["auth_failures_at_s"]
+        print(f"absim run: warning: frames failing SecOC authentication were rejected ({counts})"
+              + (f"; AUTH_FAILURES raised at {at:.3f} s" if at is not None else ""), file=sys.stderr)
     if summary.get("sim_deadline_misses"):
         print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
               "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)
@@ -290,7 +307,8 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
     ``realtime``: under SCHED_FIFO like the nodes (where permitted), since it relays every frame of every tick."""
     port_file = out / ".bus_server.port"
     port_file.unlink(missing_ok=True)
-    child = _spawn("bus_server", [sys.executable, "-m", "tools.bus_server", "--port", "0",
+    secret = bus_secret.write_secret(out / BUS_SECRET)  # a new one per run: only this run's nodes get in
+    child = _spawn("bus_server", [sys.executable, "-m", "tools.bus_server", "--port", "0", "--secret-file", str(secret),
                                   "--port-file", str(port_file), *(["--realtime-priority"] if realtime else [])], out)
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not port_file.exists():  # written atomically: once it exists it holds the whole port
@@ -299,10 +317,10 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
             raise NodeError(f"the bus server did not start: {child.tail()}")
         time.sleep(0.02)
     url = f"ws://127.0.0.1:{int(port_file.read_text())}/"
-    return child, ["-i", "remote", "-c", url], f"remote {url} (absim bus server)"
+    return child, ["-i", "absim", "-c", url, "--bus-kwargs", f"secret_file={secret}"], f"absim {url} (absim bus server)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> str:
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, node_argv: list[str]) -> str:
     """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description."""
     children: list[Child] = []
     bus_desc = describe(args)
@@ -319,13 +337,13 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
                                    *(["--realtime-priority"] if args.mode == "realtime" else []), *bus], out)
         children.append(logger)
         kernel = ["--interpreted"] if args.interpreted else []
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *node_argv,
                              *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
                              "--start-after", str(out / ".logger.ready"), "--start-after", str(out / ".ecu.ready"),
-                             *rerun_argv, *bus], out)
+                             *node_argv, *bus], out)
         children.append(sim)
         _wait_ready(logger, out)
         _wait_ready(ecu, out)

@@ -61,6 +61,8 @@ class SimApp:
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
         self.source = BrakeSource.ECU
         self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
+        self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
+        self.auth_alarms: list[float] = []  #: [s] times AUTH_FAILURES was raised
         self.last: SimTick | None = None
 
     @property
@@ -105,7 +107,10 @@ class SimApp:
         if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns):
             source = BrakeSource.ECU
             active = int(self.command.signals["BrakeMode"]) == BrakeMode.ABS_ACTIVE
-            pb = self.command.signals["BrakePressureCmd"] if active else driver
+            # the plant's modulator can only hold or release what the driver's pedal builds: whatever a frame
+            # asks for, the pressure applied lies in [0, driver] (the ECU's own cap is the firmware's; this one
+            # is physics, and holds for any sender)
+            pb = min(max(self.command.signals["BrakePressureCmd"], 0.0), driver) if active else driver
         else:
             source, pb = BrakeSource.DRIVER_FALLBACK, driver
         if source != self.source:
@@ -114,6 +119,8 @@ class SimApp:
             else:
                 self.events.append((t, "INFO", "valid brake commands again: the ECU has the brake"))
             self.source = source
+        if self.codec.auth_alarm(t_ns) != self.auth_alarm:
+            self._note_auth(t)
         z, v, x3, d = self.x.tolist()
         self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
         rec = SimTick(t=t, tick=self.k, z=z, v=v, x3=x3, distance=d, omega=(v + x3) / self._r,
@@ -122,6 +129,19 @@ class SimApp:
         self.last = rec
         self.k += 1
         return rec
+
+    def _note_auth(self, t: float) -> None:
+        """AUTH_FAILURES raised or cleared. Forged and replayed frames never reach the plant (the codec rejects
+        them); the simulator falls back to the driver only when no authentic command is fresh, so that a forger
+        cannot switch the ABS off by flooding the bus."""
+        self.auth_alarm = not self.auth_alarm
+        c = self.codec.counts()
+        if self.auth_alarm:
+            self.auth_alarms.append(t)
+            self.events.append((t, "ERROR", f"AUTH_FAILURES: frames failing authentication ({c.auth} bad MAC, "
+                                f"{c.freshness} stale freshness so far), ignored"))
+        else:
+            self.events.append((t, "INFO", "AUTH_FAILURES cleared"))
 
     def omega_of(self, x) -> float:
         """Wheel speed [rad/s] of plant state x."""

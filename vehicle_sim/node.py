@@ -18,6 +18,7 @@ from pathlib import Path
 from dbc.bus import add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
 from dbc.messages import TICK_MODULUS
+from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.recorder import Recorder
@@ -52,6 +53,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
     ap.add_argument("--start-after", type=Path, action="append", default=[], metavar="FILE",
                     help="wait until FILE exists before the first tick (absim run: the other nodes' ready files)")
+    secoc.add_key_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -64,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
-    app = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)  # compiles before ready
+    codec = Codec.from_file(tick_s=sc.tick, keys=secoc.node_keys(args.key_file))
+    app = SimApp(sc, codec, compiled=not args.interpreted)  # compiles before ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
@@ -113,6 +116,8 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             "distance_m": float(app.x[3]),
             "tx": tx.summary(),
             "rx": dataclasses.asdict(app.codec.counts()),
+            "authenticated": app.codec.authenticated,
+            "auth_alarms_s": app.auth_alarms,
             "events": app.events,
         }
         if out:
