@@ -55,6 +55,7 @@ def matches(secret: str, header: str | None) -> bool:
 
 
 def _remote_bus_class():
+    import can
     from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
     from can_remote.websocket import WebSocket
 
@@ -66,8 +67,6 @@ def _remote_bus_class():
             if not path:
                 raise ConfigError(f"the absim bus needs its secret: --bus-kwargs secret_file=FILE or {SECRET_ENV}")
             url = channel if "://" in channel else "ws://" + channel
-            import can
-
             try:
                 websocket = WebSocket(url, ["can.binary+json.v1", "can.json.v1"],
                                       headers={"Authorization": f"Bearer {read_secret(path)}"},
@@ -81,6 +80,14 @@ def _remote_bus_class():
             self.channel_info = self.remote_protocol.channel_info
             self.channel = channel
             super(RemoteBus, self).__init__(channel)
+
+        def shutdown(self) -> None:
+            # RemoteBus.shutdown waits for the server's close; a server already gone (a run's bus stopped, or
+            # killed) leaves a closed socket that it would select on and fail
+            try:
+                super().shutdown()
+            except (OSError, ValueError):
+                can.BusABC.shutdown(self)
 
     return SecretRemoteBus
 

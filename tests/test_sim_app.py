@@ -36,3 +36,15 @@ def test_pass_through_applies_the_driver_pressure():
     sim.frames()
     sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0)
     assert sim.advance().pb_applied == 5000.0
+
+
+@pytest.mark.parametrize("asked, applied", [(40e6, 5000.0), (5000.01, 5000.0), (4999.0, 4999.0), (0.0, 0.0)])
+def test_the_plant_never_applies_more_than_the_drivers_pressure(asked, applied):
+    """Physics, not firmware: the modulator holds or releases what the pedal builds, whatever a frame asks."""
+    doc, origin = load_scenario(None)
+    sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
+    sim.frames()
+    sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": asked},
+                              tick=0), 0)
+    rec = sim.advance()
+    assert (rec.source, rec.driver_pb, rec.pb_applied) == (BrakeSource.ECU, 5000.0, applied)
