@@ -15,6 +15,9 @@ garbage collector off while timing, the variants taking turns):
 
 The ratios are cantools' time, and the codec-on-cantools time, over the codec's.
 
+A second table gives the cost of SecOC (``dbc.secoc``) per frame: ``Codec.encode`` and ``Codec.decode`` with
+keys (each frame's truncated AES-128-CMAC computed and checked) against the same codec without keys.
+
 Frames, values and codecs (a fresh one per run) are made outside the timing; only the calls and the loop
 around them are timed.
 """
@@ -31,6 +34,7 @@ from typing import Any
 import can
 import cantools
 
+from dbc import secoc
 from dbc.codec import Codec, Packer, _cantools_values, load_file
 from dbc.messages import MESSAGES, BrakeMode
 
@@ -147,6 +151,19 @@ def measure(name: str, frames: int, repeat: int) -> dict[str, float]:
     def before() -> Codec:
         return on_cantools(Codec(db))
 
+    keys = secoc.Keys.generate(n for n, sp in MESSAGES.items() if sp.secoc)
+    signer = Codec(db, keys=keys)
+    signed = [signer.encode(name, payload, tick=k) for k in range(frames)]
+
+    def keyed() -> Codec:
+        return Codec(db, keys=keys)
+
+    def signed_decode(receiver: Codec) -> None:
+        decode, t_ns = receiver.decode, 0
+        for msg in signed:
+            decode(msg, t_ns)
+            t_ns += MS
+
     check = before()
     assert [bytes(check.encode(name, payload, tick=k).data) for k in range(3)] == datas[:3]
     variants: dict[str, Variant] = {
@@ -160,12 +177,17 @@ def measure(name: str, frames: int, repeat: int) -> dict[str, float]:
         "before encode": (before, codec_encode),
         "before decode": (before, codec_decode),
         "before peek_tick": (before, codec_peek),
+        "SecOC encode": (keyed, codec_encode),
+        "SecOC decode": (keyed, signed_decode),
     }
     for prepare, run in variants.values():  # one untimed round: every path warm
         run(prepare())
     receiver = compiled()
     codec_decode(receiver)
     assert receiver.counts().accepted == frames
+    receiver = keyed()
+    signed_decode(receiver)
+    assert receiver.counts().accepted == frames  # every signed frame verified
     return best_us(variants, frames, repeat)
 
 
@@ -178,6 +200,7 @@ def main() -> None:
           f"best of {args.repeat} x {args.frames} frames, us per frame")
     columns = ("cantools", "Packer", "codec before", "codec", "cantools/codec", "before/codec")
     print(f"{'':<26}" + "".join(f"{c:>16}" for c in columns))
+    secured: dict[str, dict[str, float]] = {}
     for name in PAYLOADS:
         t = measure(name, args.frames, args.repeat)
         for op, ref, packer in (("encode", "encode", "encode"), ("decode", "decode", "decode"),
@@ -187,8 +210,16 @@ def main() -> None:
                      f"{before:>16.2f}", f"{codec:>16.2f}", f"{t[f'cantools {ref}'] / codec:>15.1f}x",
                      f"{before / codec:>15.1f}x"]
             print(f"{name + ' ' + op:<26}" + "".join(cells))
+        secured[name] = t
     print("cantools: Message.encode(strict=False) / Message.decode(decode_choices=False), for peek_tick too;")
     print("codec before: the codec with those calls per frame in place of its compiled Packer functions")
+    print()
+    print("SecOC (truncated AES-128-CMAC per frame), us per frame")
+    print(f"{'':<26}" + "".join(f"{c:>16}" for c in ("without keys", "with keys", "added", "ratio")))
+    for name, t in secured.items():
+        for op in ("encode", "decode"):
+            plain, keyed = t[f"Codec.{op}"], t[f"SecOC {op}"]
+            print(f"{name + ' ' + op:<26}{plain:>16.2f}{keyed:>16.2f}{keyed - plain:>16.2f}{keyed / plain:>15.1f}x")
 
 
 if __name__ == "__main__":

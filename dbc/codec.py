@@ -645,13 +645,16 @@ def _checked(message: str, sig: _Range, value: float, saturate: bool) -> float:
 
 
 def _cantools_values(slot: _Slot, values: Sequence[float], counter: int, tick: int | None) -> dict[str, float]:
-    """What cantools' encode takes for one frame: the payload, the raw tick, the counter and a CRC of 0."""
+    """What cantools' encode takes for one frame: the payload, the raw tick, the counter, a CRC of 0 and a zero
+    SecOC trailer."""
     named = {r.name: value for r, value in zip(slot.payload, values)}
     if slot.spec.tick is not None:
         named[slot.spec.tick] = cast(int, tick)
     if slot.e2e is not None:
         named[slot.e2e.counter] = counter
         named[slot.e2e.crc] = 0
+    if slot.auth is not None:
+        named.update(dict.fromkeys(_SECOC_SIGNALS, 0))  # sealed afterwards
     return named
 
 

@@ -20,6 +20,16 @@ DATA = Path(__file__).parent / "data"
 KEYS = secoc.Keys.generate(name for name, spec in MESSAGES.items() if spec.secoc)
 
 
+def assert_authentic(log: list[can.Message], key_file: Path) -> None:
+    """Every frame of ``log`` passes a receiver with the keys of ``key_file``: no MAC or freshness rejected."""
+    rx = Codec.from_file(keys=secoc.load_keys(key_file))
+    for m in log:
+        rx.decode(m, 0)  # one instant: no timeouts; the checks of every frame, in order
+    counts = rx.counts()
+    assert (counts.auth, counts.freshness, counts.crc, counts.counter) == (0, 0, 0, 0), counts
+    assert counts.accepted == len(log)
+
+
 def write_test_keys(folder: Path) -> Path:
     """``KEYS`` as a key file (mode 0600) in ``folder``, for a node's ``--key-file``."""
     path = folder / "test.key"

@@ -10,7 +10,7 @@ from dbc.codec import Codec
 from ecu.app import EcuApp
 from ecu.calibration import Calibration
 from ecu.firmware import Firmware
-from tests.runs import CODEC, DATA, absim_run, read_log
+from tests.runs import CODEC, DATA, absim_run, read_log, write_test_keys
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.plant import Plant
 from vehicle_sim.params import PlantParams
@@ -63,9 +63,10 @@ def test_the_ecu_app_compiled_and_interpreted_send_the_same_frames():
 
 def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(tmp_path, absim):
     logs = []
+    keys = write_test_keys(tmp_path)  # one key for both: the same PDU gets the same MAC
     for flag in ([], ["--interpreted"]):
         out = tmp_path / ("interpreted" if flag else "compiled")
-        res = absim_run(absim, out, str(DATA / "short.toml"), "--in-process", *flag)
+        res = absim_run(absim, out, str(DATA / "short.toml"), "--in-process", "--key-file", str(keys), *flag)
         assert res.returncode == 0, res.stderr
         logs.append(read_log(out / "can.log"))
     fast, slow = logs
@@ -79,7 +80,7 @@ def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(
         msg = CODEC.db.get_message_by_frame_id(a.arbitration_id)
         da, db_ = (msg.decode(bytes(m.data), decode_choices=False, scaling=False) for m in (a, b))
         for sig in msg.signals:
-            if sig.name in ("Crc", "AliveCounter"):
+            if sig.name in ("Crc", "AliveCounter", "SecOCMac"):  # each a function of the others
                 continue
             steps = max(steps, abs(da[sig.name] - db_[sig.name]))
     print(f"{differ} of {len(fast)} frames differ; the largest difference is {steps} quantization step(s)")

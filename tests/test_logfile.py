@@ -59,9 +59,11 @@ def needs_reader(suffix: str) -> None:
 
 
 def sample_frames(t0: float = T0, samples: int = 40) -> list[can.Message]:
-    """The synthetic drive's frames from t0, then one 29-bit frame and one 3-byte frame (both a little off
-    the microsecond grid, so the text formats' rounding shows)."""
-    frames = list(drive_frames(samples, t0=t0))
+    """The synthetic drive's frames from t0 as classic 8-byte frames (their PDUs: the readers' tests cover every
+    format, and python-can's trc writer drops CAN FD frames; FD frames have tests of their own), then one 29-bit
+    frame and one 3-byte frame (both a little off the microsecond grid, so the text formats' rounding shows)."""
+    frames = [can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id, is_extended_id=False,
+                          data=m.data[:8], channel=m.channel) for m in drive_frames(samples, t0=t0)]
     last = frames[-1].timestamp
     frames.append(can.Message(timestamp=last + 1e-3 + 0.4e-6, arbitration_id=0x18DAF110, is_extended_id=True,
                               data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 0, 1, 2, 3]), channel=0))
@@ -201,7 +203,8 @@ def test_round_trip(tmp_path, suffix):
     assert_frames(got, want, TOLERANCE[base(suffix)])
     assert got.t[0] == pytest.approx(T0, abs=TOLERANCE[base(suffix)])  # absolute, not from 0
     assert got.can_id[-2] == 0x18DAF110 | EXTENDED and got.can_id[-1] == 0x123
-    assert got.length[-1] == 3 and got.data[-1].tolist() == [9, 8, 7, 0, 0, 0, 0, 0]
+    # zero-padded to the widest frame of the chunk (absim's secured frames are 16-byte CAN FD frames)
+    assert got.length[-1] == 3 and got.data[-1].tolist() == [9, 8, 7] + [0] * (got.data.shape[1] - 3)
     assert_locs(path, got, want)
 
 

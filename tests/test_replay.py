@@ -269,7 +269,7 @@ def test_frames_of_the_wrong_length_are_skipped_and_named(tmp_path, absim):
     frames[i].dlc = 5
     res, out = _replay_frames(tmp_path, frames, absim=absim)
     assert res.returncode == 0, res.stderr
-    assert f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 8; skipped" in res.stderr
+    assert f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 16; skipped" in res.stderr
     s = summary(out)
     assert s["problems"]["counts"] == {"length": 1} and s["samples"] == 299
 

@@ -18,7 +18,8 @@ from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
 from ecu.config import ecu_config
 from dbc.runtime import read_trace
-from tests.runs import CODEC, absim_run, alive, node_json, pids, read_log, rrd_series, start_run, tx_of_log
+from tests.runs import (CODEC, absim_run, alive, assert_authentic, node_json, pids, read_log, rrd_series, start_run,
+                        tx_of_log)
 from tools.closed_loop import LoopConfig, run_loop
 from vehicle_sim.scenario import sim_scenario
 
@@ -76,7 +77,7 @@ def test_summary_and_plot(default_run):
     for key in ("stop_distance_m", "stop_time_s", "v_final", "time_to_sliding_s", "theta_hat_final", "theta_final",
                 "ticks", "frames_logged", "frames_rejected", "deadline_misses", "mode", "bus"):
         assert key in s and s[key] is not None, key
-    assert s["mode"] == "lockstep" and s["bus"].startswith("remote ws://127.0.0.1:")
+    assert s["mode"] == "lockstep" and s["bus"].startswith("absim ws://127.0.0.1:")
     assert s["v_final"] < 0.5 and 60 < s["stop_distance_m"] < 80
     assert s["frames_rejected"] == 0 and s["deadline_misses"] == 0 and not s["driver_fallback"]
     assert abs(s["theta_hat_final"] - s["theta_final"]) < 0.1
@@ -94,12 +95,15 @@ def test_no_process_is_left_behind(default_run):
 
 def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, default_run):
     """Two runs put the same frames, with the same payloads, in the same order on the bus: here a
-    second run in-process on python-can's virtual bus against the default-bus run."""
+    second run in-process on python-can's virtual bus against the default-bus run. Each run has keys of its own:
+    the PDUs and freshness values are the same, and each run's MACs verify under its own keys."""
     out, _ = default_run
     res = absim_run(absim, tmp_path, "--in-process")
     assert res.returncode == 0, res.stderr
     a, b = read_log(out / "can.log"), read_log(tmp_path / "can.log")
-    assert [(m.arbitration_id, bytes(m.data)) for m in a] == [(m.arbitration_id, bytes(m.data)) for m in b]
+    assert [(m.arbitration_id, bytes(m.data[:10])) for m in a] == [(m.arbitration_id, bytes(m.data[:10])) for m in b]
+    assert_authentic(a, out / "secoc.key")
+    assert_authentic(b, tmp_path / "secoc.key")
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the killed ECU's .rrd has no end: that is the point

@@ -74,6 +74,21 @@ def test_replayed_reordered_and_unsigned_frames_are_rejected_as_stale():
     assert (counts.accepted, counts.freshness, counts.auth, counts.counter) == (4, 4, 0, 0)
 
 
+def test_frames_cantools_packs_are_sealed_too():
+    """A frame the compiled packer hands to cantools (here: every frame, its packer made to refuse) gets the same
+    bytes, trailer included."""
+    fast, slow, rx = (Codec.from_file(keys=KEYS) for _ in range(3))
+
+    def refuse(*args):
+        raise OverflowError("a raw value the compiled packer does not fit")
+
+    slow._by_name["BrakeCommand"].pack = refuse
+    values = {"BrakeMode": 1, "BrakePressureCmd": 1234.5}
+    a = fast.encode("BrakeCommand", values, tick=3)
+    b = slow.encode("BrakeCommand", values, tick=3)
+    assert bytes(a.data) == bytes(b.data) and rx.decode(b, 0) is not None
+
+
 def test_another_runs_key_is_rejected():
     other = secoc.Keys.generate(SECURED)
     rx = Codec.from_file(keys=KEYS)

@@ -103,6 +103,9 @@ def _run(args: argparse.Namespace) -> int:
         ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
+    if Path(args.log.removesuffix(".gz")).suffix.lower() == ".trc":
+        raise ConfigError(f"--log {args.log}: python-can's .trc writer drops CAN FD frames, and the secured frames are "
+                          "CAN FD; use .log, .asc, .blf, .mf4, .csv or .db")
     if "timing" in args:
         raise ConfigError("--timing cannot be passed on to the nodes' processes: put it in python-can's config file")
     out: Path = args.out
