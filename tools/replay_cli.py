@@ -16,7 +16,6 @@ import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-import cantools.database.can
 import numpy as np
 
 from dbc.bus import add_bus_arguments, describe, open_bus
@@ -30,7 +29,8 @@ from ecu.firmware import Firmware
 from tools import player
 from tools.logfile import EXTENDED, KINDS, LogFile, Problem, Problems, can_id_of
 from tools.replay import TIME_BASES, Replay, ReplayOptions, check_time_base
-from tools.signalmap import SignalMap, absim_map, load_signal_map
+from tools.signalmap import MapFile, SignalMap, absim_map, read_signal_map
+from tools.user_dbc import LENIENCY_KINDS, Leniency, UserDbc, load_user_dbc
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -43,7 +43,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("log", type=Path, metavar="LOG", help="the CAN log")
     ap.add_argument("--dbc", type=Path, default=None, metavar="FILE", help="the log's DBC (default: absim's)")
     ap.add_argument("--signals", type=Path, default=None, metavar="MAP",
-                    help="TOML naming the wheel-speed and brake-pressure signals of --dbc (README, 'Replay')")
+                    help="TOML naming the wheel-speed and brake signals of --dbc (docs/replay-dbc.md)")
+    ap.add_argument("--strict-dbc", action="store_true",
+                    help="refuse a DBC that cantools refuses strictly, also where the problem is outside the "
+                    "messages replay reads (default: load it leniently, with a warning)")
     ap.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                     help="scenario whose [ecu] calibration the observer uses (default: the firmware's defaults)")
     ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/replay/<log name>)")
@@ -75,14 +78,18 @@ def _run(args: argparse.Namespace) -> int:
         return _to_bus(args, log)
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
-    db, absim = _database(args.dbc)
-    smap = _signal_map(args, db, absim)
+    mapfile = read_signal_map(args.signals) if args.signals is not None else None
+    dbc, absim = _database(args.dbc, mapfile, args.strict_dbc)
+    db = dbc.db
+    if dbc.lenient and not args.quiet:
+        print(f"absim replay: warning: {_lenient_text(args.dbc, dbc)}", file=sys.stderr)
+    smap = _signal_map(args, mapfile, db, absim, cal.model.kb)
     opts = ReplayOptions(args.time_base, args.log_channel, args.max_gap, args.shadow, limits)
     check_time_base(opts.time_base, absim)  # before anything is written
     out = args.out if args.out is not None else Path("runs/replay") / args.log.name.split(".")[0]
     out.mkdir(parents=True, exist_ok=True)
     summary = replay_log(log, Firmware(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
-                         progress=not args.quiet and sys.stderr.isatty())
+                         progress=not args.quiet and sys.stderr.isatty(), ignored=dbc.ignored)
     if not args.quiet:
         print(_headline(summary))
     if summary["stopped"]:
@@ -100,11 +107,17 @@ def _print_problem(p: Problem) -> None:
     print(f"absim replay: {p}", file=sys.stderr)
 
 
-def _database(path: Path | None) -> tuple[cantools.database.can.Database, bool]:
-    """The DBC, and whether it is absim's own (then E2E, Tick and EcuStatus mean what the codec says)."""
-    db = load_file(path)
+def _database(path: Path | None, mapfile: MapFile | None, strict: bool) -> tuple[UserDbc, bool]:
+    """The DBC, and whether it is absim's own (then E2E, Tick and EcuStatus mean what the codec says).
+
+    A user's DBC loads leniently where cantools refuses it for problems outside the messages replay reads."""
+    if path is None:
+        db = UserDbc(load_file(), ())
+    else:
+        mapped = mapfile.messages() if mapfile is not None else {name: "its signals" for name in MESSAGES}
+        db = load_user_dbc(path, mapped, strict=strict)
     ours = load_file()
-    same = all(_has(db, m.name, m.frame_id) for m in ours.messages if m.name in MESSAGES)
+    same = all(_has(db.db, m.name, m.frame_id) for m in ours.messages if m.name in MESSAGES)
     return db, same
 
 
@@ -115,18 +128,32 @@ def _has(db, name: str, frame_id: int) -> bool:
         return False
 
 
-def _signal_map(args: argparse.Namespace, db, absim: bool) -> SignalMap:
-    if args.signals is not None:
-        return load_signal_map(args.signals, db)
+def _signal_map(args: argparse.Namespace, mapfile: MapFile | None, db, absim: bool, kb: float) -> SignalMap:
+    if mapfile is not None:
+        return mapfile.resolve(db, kb)
     if not absim:
-        raise ConfigError(f"{args.dbc} is not absim's DBC: give --signals MAP naming its wheel-speed and brake-pressure "
-                          f"signals (README, 'Replay')")
+        raise ConfigError(f"{args.dbc} is not absim's DBC: give --signals MAP naming its wheel-speed and brake "
+                          f"signals (docs/replay-dbc.md)")
     return absim_map(db)
 
 
+def _lenient_text(path: Path, dbc: UserDbc, most: int = 6) -> str:
+    """The one warning of a lenient load: what was ignored, by kind, the first few of each."""
+    parts = []
+    for kind, what in LENIENCY_KINDS.items():
+        items = list(dict.fromkeys(i.subject for i in dbc.ignored if i.kind == kind))
+        if items:
+            more = f" and {len(items) - most} more" if len(items) > most else ""
+            parts.append(f"{what}: {', '.join(items[:most])}{more}")
+    return (f"{path}: cantools refuses it strictly, for problems outside the messages replay reads; ignored "
+            f"(summary.json lists them; --strict-dbc refuses the file): " + "; ".join(parts))
+
+
 def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opts: ReplayOptions, out: Path,
-               table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16) -> dict:
-    """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too)."""
+               table: str = "parquet", rerun: bool = True, progress: bool = False, chunk: int = 1 << 16,
+               ignored: tuple[Leniency, ...] = ()) -> dict:
+    """Replay ``log`` into ``out``; returns the summary (also written to out/summary.json, on failure too).
+    ``ignored``: what a lenient load of the DBC ignored, for the summary."""
     # pyarrow and rerun only here: `absim replay --help` and `--to-bus` need neither
     from tools.replay_output import RecordingSink, TableSink
 
@@ -196,7 +223,7 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
                 rec.event(rp.last_row["t"] if rp.last_row else 0.0, "ERROR", f"replay stopped: {error}")
             rec.close()
         summary = _summary(log, rp, smap, absim, opts, out, frames, counts, db, time.perf_counter() - start, error,
-                           tab.path, rec.path if rec else None)
+                           tab.path, rec.path if rec else None, ignored)
         write_json(out / "summary.json", summary)
     return summary
 
@@ -248,7 +275,8 @@ def _unique_counts(ids: np.ndarray) -> tuple[list[int], list[int]]:
 
 
 def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: ReplayOptions, out: Path, frames: int,
-             counts: dict[int, int], db, elapsed: float, error: str | None, table: Path, rrd: Path | None) -> dict:
+             counts: dict[int, int], db, elapsed: float, error: str | None, table: Path, rrd: Path | None,
+             ignored: tuple[Leniency, ...]) -> dict:
     names = {can_id_of(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
     by_message = {names.get(i, f"0x{i & ~EXTENDED:X}" + (" (extended)" if i & EXTENDED else "")): c
                   for i, c in sorted(counts.items())}
@@ -257,7 +285,8 @@ def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: Repla
         "log": str(log.path),
         "format": log.suffix + (".gz" if log.gz else ""),
         "dbc": "absim" if absim else "user",
-        "signals": {"wheel_speed": str(smap.wheel), "brake_pressure": str(smap.brake), "map": smap.origin},
+        "dbc_load": {"mode": "lenient" if ignored else "strict", "ignored": [i.as_dict() for i in ignored]},
+        "signals": {"wheel_speed": str(smap.wheel), smap.brake_table: str(smap.brake), "map": smap.origin},
         "time_base": "tick" if rp.use_tick else "stamps",
         "frames": frames,
         "frames_by_message": by_message,
