@@ -53,13 +53,15 @@ BO_ 1275 2017_STATUS: 8 XXX
  SG_ 4WD_ENGAGED : 0|1@1+ (1,0) [0|1] "" XXX
 """
 DIGIT_REFS = 'VAL_ 1275 4WD_ENGAGED 0 "off" 1 "on" ;\n'
+UNCLOSED = '\nCM_ "Front radar target"\n'  # before the next message, as in opendbc's Toyota radar DBC
 VARIANTS = {
     "overlapping signals": (OVERLAP, "", {"layout"}),
     "a value table without a signal": ("", VALUE_TABLE, {"value_table"}),
     "an 11-bit id that is really extended": (WIDE_ID, WIDE_ID_REFS, {"wide_id"}),
     "names starting with a digit": (DIGIT_NAMES, DIGIT_REFS, {"digit_name"}),
-    "all at once": (OVERLAP + WIDE_ID + DIGIT_NAMES, VALUE_TABLE + WIDE_ID_REFS + DIGIT_REFS,
-                    {"layout", "value_table", "wide_id", "digit_name"}),
+    "a comment without its semicolon": (UNCLOSED + WIDE_ID, WIDE_ID_REFS, {"unclosed", "wide_id"}),
+    "all at once": (OVERLAP + UNCLOSED + WIDE_ID + DIGIT_NAMES, VALUE_TABLE + WIDE_ID_REFS + DIGIT_REFS,
+                    {"layout", "value_table", "wide_id", "digit_name", "unclosed"}),
 }
 
 
@@ -170,9 +172,9 @@ def test_an_id_wider_than_29_bits_drops_its_message_and_keeps_line_numbers(tmp_p
     dbc = load_user_dbc(path, mapped())
     assert [i.kind for i in dbc.ignored] == ["no_can_id"] and "wider than 29 bits" in dbc.ignored[0].detail
     assert "BDB1F01_14" not in [m.name for m in dbc.db.messages]
-    text = path.read_text() + 'CM_ "a comment without its semicolon"\nBO_ 1664 CLUSTER_F: 8 XXX\n'
+    text = path.read_text() + 'BO_ 1664 CLUSTER_F: 8 XXX\n SG_ LONG_DIST : 7|13@1+ (0.03,0) [0|255] XXX\n'
     path.write_text(text)
-    line = text.count("\n")  # BO_ 1664's line: what cantools cannot read is still named by the file's line
+    line = text.count("\n")  # the SG_ without its unit: what cantools cannot read is named by the file's line
     with pytest.raises(DbcError, match=f"cannot load DBC {path}: .*Invalid syntax at line {line}"):
         load_user_dbc(path, mapped())
 
@@ -213,7 +215,8 @@ def test_replay_warns_once_records_it_and_strict_dbc_refuses(drive, clean_replay
     assert res.returncode == 0, res.stderr
     warnings = [line for line in res.stderr.splitlines() if "warning" in line]
     assert len(warnings) == 1 and res.stderr.count("\n") == 1
-    for what in ("PCS_HUD", "DISTANCE_LINES", "TPMS_STATUS", "2017_STATUS", "4WD_ENGAGED", "--strict-dbc"):
+    for what in ("PCS_HUD", "DISTANCE_LINES", "TPMS_STATUS", "2017_STATUS", "4WD_ENGAGED", "CM_ at line",
+                 "--strict-dbc"):
         assert what in warnings[0], what
     s = json.loads((out / "summary.json").read_text())
     assert s["dbc_load"]["mode"] == "lenient" and {i["kind"] for i in s["dbc_load"]["ignored"]} == VARIANTS["all at once"][2]

@@ -13,6 +13,8 @@ naming that message, its signal and the problem (docs/replay-dbc.md):
 - ``wide_id``: a standard id wider than 11 bits, which only an extended id can be (the DBC marks those with
   bit 31; the file left it out): read as extended.
 - ``no_can_id``: an id wider than 29 bits, without bit 31: no CAN id at all, so the message is dropped.
+- ``unclosed``: a comment (CM_) or value table (VAL_) without its closing ';' where the next statement
+  begins: closed there.
 - ``digit_name``: a message, signal or node name that starts with a digit, which cantools' tokenizer reads
   as a number: parsed under a ``_`` prefix, and messages and signals get their names back after the load
   (nodes, which replay does not read, keep the prefix).
@@ -43,6 +45,7 @@ LENIENCY_KINDS = {
     "wide_id": "standard ids wider than 11 bits (read as extended)",
     "no_can_id": "ids wider than 29 bits (the message dropped)",
     "digit_name": "names starting with a digit",
+    "unclosed": "statements without their closing ';' (closed)",
 }
 _STANDARD_MAX, _EXTENDED_MAX, _EXTENDED_FLAG = 0x7FF, 0x1FFFFFFF, 0x80000000
 #: Vector's holder of signals that belong to no message (id 0x40000000), which cantools skips
@@ -230,20 +233,56 @@ def _repair(text: str, names: Mapping[str, str]) -> tuple[str, list[Leniency]]:
         if k and t.kind == "number" and t.text.isdigit() and int(t.text) in flagged and (
                 toks[k - 1].text in _REFERS_TO_ID or (k > 1 and toks[k - 2].text == "BU_BO_REL_")):
             edits.append((t.start, t.end, str(flagged[int(t.text)])))
-    for k, t in enumerate(toks[:-2]):
-        if t.text not in ("VAL_", "SIG_VALTYPE_") or not toks[k + 1].text.isdigit() or toks[k + 2].kind != "word":
+    # the statements, after NS_'s list of keywords (which ends at BS_)
+    body = next((k for k, t in enumerate(toks) if t.text == "BS_"), -1) + 1
+    for k, t in enumerate(toks[body:], body):
+        if t.text not in ("CM_", "VAL_", "SIG_VALTYPE_") or (end := _end_of(toks, k)) is None:
             continue
-        frame_id, signal = int(toks[k + 1].text), toks[k + 2].text
-        if signal in defined.get(flagged.get(frame_id, frame_id), ()):
-            continue
-        end = next((j for j in range(k + 3, len(toks)) if toks[j].text == ";"), len(toks) - 1)
-        edits.append((t.start, toks[end].end, ""))
-        if frame_id in dropped:  # part of the dropped message
-            continue
-        sig, msg = names.get(signal, signal), owner.get(frame_id)
-        ignored.append(Leniency("value_table", msg, f"{t.text} {frame_id} {sig}", f"{t.text} {frame_id} {sig}: "
-                                + (f"{msg} has no signal {sig}" if msg else f"no message has id {frame_id}")))
+        last, closed = end
+        refers = toks[k + 1].text.isdigit() or (t.text == "CM_" and toks[k + 1].text in ("BO_", "SG_"))
+        frame_id = int(toks[k + 1 + (t.text == "CM_")].text) if refers else None
+        msg = owner.get(frame_id) if frame_id is not None else None
+        if t.text != "CM_" and frame_id is not None:
+            signal = toks[k + 2].text
+            if signal not in defined.get(flagged.get(frame_id, frame_id), ()):
+                edits.append((t.start, toks[last].end, ""))
+                if frame_id not in dropped:  # else part of the dropped message
+                    sig = names.get(signal, signal)
+                    ignored.append(Leniency("value_table", msg, f"{t.text} {frame_id} {sig}", f"{t.text} {frame_id} {sig}: "
+                                            + (f"{msg} has no signal {sig}" if msg else f"no message has id {frame_id}")))
+                continue
+        if not closed:
+            edits.append((toks[last].end, toks[last].end, ";"))
+            line = text.count("\n", 0, t.start) + 1
+            ignored.append(Leniency("unclosed", msg, f"{t.text} at line {line}",
+                                    f"the {t.text} statement at line {line} has no closing ';' before the next "
+                                    f"statement: closed there"))
     return _apply(text, edits), ignored
+
+
+def _end_of(toks: list[_Token], k: int) -> tuple[int, bool] | None:
+    """The last token of the CM_, VAL_ or SIG_VALTYPE_ statement at ``k`` and whether it is its ';'; None where
+    the statement is not one of their forms, or lacks its ';' where the next token starts no statement."""
+    n, kw = len(toks), toks[k].text
+    j = k + 1
+    if kw == "CM_":
+        j += {"BO_": 2, "BU_": 2, "EV_": 2, "SG_": 3}.get(toks[j].text, 0) if j < n else 0
+        if not (j < n and toks[j].kind == "string"):
+            return None
+    elif kw == "VAL_":
+        j += 2 if j < n and toks[j].kind == "number" else 1  # a message's signal, or an environment variable
+        while j + 1 < n and toks[j].kind == "number" and toks[j + 1].kind == "string":
+            j += 2
+        j -= 1
+    else:  # SIG_VALTYPE_ id signal : type
+        j += 3
+    if j >= n or j <= k:
+        return None
+    if j + 1 < n and toks[j + 1].text == ";":
+        return j + 1, True
+    if j + 1 == n or (toks[j + 1].kind == "word" and toks[j + 1].text in _KEYWORDS):
+        return j, False
+    return None
 
 
 def _apply(text: str, edits: list[tuple[int, int, str]]) -> str:
