@@ -103,13 +103,14 @@ def drive(tmp_path_factory):
     for j in range(1, r.t.size):
         if j % 10 == 5:
             pb = r.pb[j - 1]
-            msgs.append(can.Message(timestamp=T0 + r.t[j], arbitration_id=bm.frame_id, is_extended_id=False, data=bm.encode(
-                {"BRAKE_PRESSURE": pb / 50.0, "BRAKE_FORCE_FL": KB * pb / R, "BRAKE_TORQUE_FL": KB * pb,
-                 "BRAKE_PEDAL_PRESSED": 1, "COUNTER": j // 10 % 16})))
+            data = bm.encode({"BRAKE_PRESSURE": pb / 50.0, "BRAKE_FORCE_FL": KB * pb / R, "BRAKE_TORQUE_FL": KB * pb,
+                              "BRAKE_PEDAL_PRESSED": 1, "COUNTER": j // 10 % 16})
+            msgs.append(can.Message(timestamp=T0 + r.t[j], arbitration_id=bm.frame_id, is_extended_id=False, data=data))
         if j % 10 == 0:
             kmh = r.omega[j] * R * 3.6
+            data = ws.encode({s.name: 0 if s.name.endswith("FAULT") else kmh for s in ws.signals})
             msgs.append(can.Message(timestamp=T0 + r.t[j] + 1e-5, arbitration_id=ws.frame_id, is_extended_id=False,
-                                    data=ws.encode({s.name: 0 if s.name.endswith("FAULT") else kmh for s in ws.signals})))
+                                    data=data))
     log = tmp_path_factory.mktemp("toyota") / "drive.log"
     write_log(str(log), msgs)
     return r, log
@@ -210,8 +211,8 @@ def test_replay_warns_once_records_it_and_strict_dbc_refuses(drive, clean_replay
     _, log = drive
     path = variant(tmp_path, *VARIANTS["all at once"][:2])
     out = tmp_path / "out"
-    res = subprocess.run([absim, "replay", str(log), "--out", str(out), "--dbc", str(path), "--signals", str(FORCE_MAP)],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run([absim, "replay", str(log), "--out", str(out), "--dbc", str(path), "--signals",
+                          str(FORCE_MAP)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     warnings = [line for line in res.stderr.splitlines() if "warning" in line]
     assert len(warnings) == 1 and res.stderr.count("\n") == 1
@@ -219,7 +220,8 @@ def test_replay_warns_once_records_it_and_strict_dbc_refuses(drive, clean_replay
                  "--strict-dbc"):
         assert what in warnings[0], what
     s = json.loads((out / "summary.json").read_text())
-    assert s["dbc_load"]["mode"] == "lenient" and {i["kind"] for i in s["dbc_load"]["ignored"]} == VARIANTS["all at once"][2]
+    assert s["dbc_load"]["mode"] == "lenient"
+    assert {i["kind"] for i in s["dbc_load"]["ignored"]} == VARIANTS["all at once"][2]
     assert s["signals"]["brake_force"] == "BRAKE_MODULE.BRAKE_FORCE_FL" and s["problems"]["total"] == 0
     t = pq.read_table(out / "estimates.parquet")
     for k in ("v_hat", "theta_hat", "pb"):
@@ -265,7 +267,8 @@ def test_brake_torque_and_force_convert_through_kb_and_the_radius(tmp_path):
     [
         ("", "no brake signal: the observer's input is the brake torque on the wheel (kb Pb, eq 4), so the map needs "
              "one brake signal: [brake_pressure] (message, signal, unit Pa/kPa/MPa/bar/psi, gain), [brake_torque] "),
-        ('[brake_force]\nmessage = "BRAKE_MODULE"\nsignal = "BRAKE_FORCE_FL"\nunit = "N"\n', "[brake_force]: missing radius"),
+        ('[brake_force]\nmessage = "BRAKE_MODULE"\nsignal = "BRAKE_FORCE_FL"\nunit = "N"\n',
+         "[brake_force]: missing radius"),
         ('[brake_torque]\nmessage = "BRAKE_MODULE"\nsignal = "BRAKE_TORQUE_FL"\nunit = "N"\n',
          "[brake_torque] unit: 'N' is not one of N·m, Nm, kN·m"),
         ('[brake_torque]\nmessage = "B"\nsignal = "T"\nunit = "Nm"\n[brake_force]\nmessage = "B"\nsignal = "F"\n'

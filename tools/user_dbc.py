@@ -96,12 +96,15 @@ def load_user_dbc(path: str | os.PathLike[str], mapped: Mapping[str, str], stric
     except DbcError as e:
         if strict or isinstance(e.__cause__, (OSError, UnicodeError)):
             raise
+        refusal = e
     try:
         with open(path, encoding="cp1252") as f:  # cantools' encoding for DBC files
             text = f.read()
     except (OSError, UnicodeError) as e:  # it was readable a moment ago
         raise DbcError(f"cannot load DBC {os.fspath(path)}: {e}") from e
     db, ignored = lenient_database(text, os.fspath(path))
+    if not ignored:  # refused for something none of the repairs is about: nothing tells where it lies
+        raise refusal
     for item in ignored:
         if item.message is not None and item.message in mapped:
             raise DbcError(f"cannot load DBC {os.fspath(path)}: {item.message}, the message the signal map reads "
@@ -162,7 +165,7 @@ def _messages(toks: list[_Token]) -> list[_Message]:
     """Every message definition (BO_ id name :) with its signals."""
     out = []
     for i, t in enumerate(toks[:-3]):
-        if not (t.text == "BO_" and toks[i + 1].kind == "number" and toks[i + 2].kind == "word"
+        if not (t.text == "BO_" and toks[i + 1].text.isdigit() and toks[i + 2].kind == "word"
                 and toks[i + 3].text == ":"):
             continue
         j = i + 4
@@ -205,7 +208,8 @@ def _digit_names(text: str) -> tuple[str, dict[str, str], list[Leniency]]:
 
 
 def _repair(text: str, names: Mapping[str, str]) -> tuple[str, list[Leniency]]:
-    """Wide standard ids and value tables of nothing (module docstring), on text whose names parse."""
+    """Wide ids, value tables of nothing and unclosed statements (module docstring), on text whose names parse;
+    ``names`` (parsed name -> the file's) for the reports."""
     toks = _tokens(text)
     messages = _messages(toks)
     edits, ignored = [], []
@@ -219,14 +223,16 @@ def _repair(text: str, names: Mapping[str, str]) -> tuple[str, list[Leniency]]:
         if _STANDARD_MAX < m.frame_id < _EXTENDED_FLAG and m.name != _PSEUDO_MESSAGE:
             if m.frame_id <= _EXTENDED_MAX:
                 flagged[m.frame_id] = m.frame_id | _EXTENDED_FLAG
-                ignored.append(Leniency("wide_id", name, f"{name} (0x{m.frame_id:X})", f"{name}'s standard id 0x{m.frame_id:X} is wider than 11 bits: "
-                                        f"read as extended (a DBC writes an extended id with bit 31 set, here "
+                ignored.append(Leniency("wide_id", name, f"{name} (0x{m.frame_id:X})",
+                                        f"{name}'s standard id 0x{m.frame_id:X} is wider than 11 bits: read as "
+                                        f"extended (a DBC writes an extended id with bit 31 set, here "
                                         f"{m.frame_id | _EXTENDED_FLAG})"))
             else:
                 dropped.add(m.frame_id)
                 edits.append((toks[m.first].start, toks[m.last - 1].end, ""))
-                ignored.append(Leniency("no_can_id", name, f"{name} (0x{m.frame_id:X})", f"{name}'s id 0x{m.frame_id:X} is wider than 29 bits, "
-                                        f"no CAN id: the message is dropped"))
+                ignored.append(Leniency("no_can_id", name, f"{name} (0x{m.frame_id:X})",
+                                        f"{name}'s id 0x{m.frame_id:X} is wider than 29 bits, no CAN id: the "
+                                        f"message is dropped"))
                 continue
         defined[flagged.get(m.frame_id, m.frame_id)] = set(m.signals)
     for k, t in enumerate(toks):
@@ -239,8 +245,9 @@ def _repair(text: str, names: Mapping[str, str]) -> tuple[str, list[Leniency]]:
         if t.text not in ("CM_", "VAL_", "SIG_VALTYPE_") or (end := _end_of(toks, k)) is None:
             continue
         last, closed = end
-        refers = toks[k + 1].text.isdigit() or (t.text == "CM_" and toks[k + 1].text in ("BO_", "SG_"))
-        frame_id = int(toks[k + 1 + (t.text == "CM_")].text) if refers else None
+        at = k + 2 if t.text == "CM_" else k + 1  # where a message's id would be: CM_ BO_ id, CM_ SG_ id, VAL_ id
+        refers = at < last and toks[at].text.isdigit() and (t.text != "CM_" or toks[k + 1].text in ("BO_", "SG_"))
+        frame_id = int(toks[at].text) if refers else None
         msg = owner.get(frame_id) if frame_id is not None else None
         if t.text != "CM_" and frame_id is not None:
             signal = toks[k + 2].text
@@ -248,8 +255,9 @@ def _repair(text: str, names: Mapping[str, str]) -> tuple[str, list[Leniency]]:
                 edits.append((t.start, toks[last].end, ""))
                 if frame_id not in dropped:  # else part of the dropped message
                     sig = names.get(signal, signal)
-                    ignored.append(Leniency("value_table", msg, f"{t.text} {frame_id} {sig}", f"{t.text} {frame_id} {sig}: "
-                                            + (f"{msg} has no signal {sig}" if msg else f"no message has id {frame_id}")))
+                    what = f"{msg} has no signal {sig}" if msg else f"no message has id {frame_id}"
+                    ignored.append(Leniency("value_table", msg, f"{t.text} {frame_id} {sig}",
+                                            f"{t.text} {frame_id} {sig}: {what}"))
                 continue
         if not closed:
             edits.append((toks[last].end, toks[last].end, ";"))
