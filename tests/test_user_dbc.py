@@ -184,15 +184,15 @@ def test_an_id_wider_than_29_bits_drops_its_message_and_keeps_line_numbers(tmp_p
     "change, message",
     [
         ((" SG_ WHEEL_SPEED_FL : 22|15", " SG_ WHEEL_SPEED_FL : 25|15"),
-         "WHEEL_SPEEDS, the message the signal map reads WHEEL_SPEED_FL from, is not well defined: The signals "),
+         "WHEEL_SPEEDS, which replay reads WHEEL_SPEED_FL from, is not well defined: The signals "),
         (("BO_ 170 WHEEL_SPEEDS", "BO_ 419364936 WHEEL_SPEEDS"),
-         "WHEEL_SPEEDS, the message the signal map reads WHEEL_SPEED_FL from, is not well defined: WHEEL_SPEEDS's "
+         "WHEEL_SPEEDS, which replay reads WHEEL_SPEED_FL from, is not well defined: WHEEL_SPEEDS's "
          "standard id 0x18FF0048 is wider than 11 bits"),
         (("VAL_ 548 BRAKE_PEDAL_PRESSED", "VAL_ 548 BRAKE_PEDAL"),
-         "BRAKE_MODULE, the message the signal map reads BRAKE_FORCE_FL from, is not well defined: VAL_ 548 "
+         "BRAKE_MODULE, which replay reads BRAKE_FORCE_FL from, is not well defined: VAL_ 548 "
          "BRAKE_PEDAL: BRAKE_MODULE has no signal BRAKE_PEDAL"),
         ((" SG_ COUNTER : 51|4", " SG_ 1ST_COUNTER : 51|4"),
-         "BRAKE_MODULE, the message the signal map reads BRAKE_FORCE_FL from, is not well defined: signal name "
+         "BRAKE_MODULE, which replay reads BRAKE_FORCE_FL from, is not well defined: signal name "
          "1ST_COUNTER (in BRAKE_MODULE) starts with a digit"),
     ],
 )

@@ -114,7 +114,7 @@ def _database(path: Path | None, mapfile: MapFile | None, strict: bool) -> tuple
     if path is None:
         db = UserDbc(load_file(), ())
     else:
-        mapped = mapfile.messages() if mapfile is not None else {name: "its signals" for name in MESSAGES}
+        mapped = mapfile.messages() if mapfile is not None else dict.fromkeys(MESSAGES, "the absim DBC's signals")
         db = load_user_dbc(path, mapped, strict=strict)
     ours = load_file()
     same = all(_has(db.db, m.name, m.frame_id) for m in ours.messages if m.name in MESSAGES)

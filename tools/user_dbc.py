@@ -107,7 +107,7 @@ def load_user_dbc(path: str | os.PathLike[str], mapped: Mapping[str, str], stric
         raise refusal
     for item in ignored:
         if item.message is not None and item.message in mapped:
-            raise DbcError(f"cannot load DBC {os.fspath(path)}: {item.message}, the message the signal map reads "
+            raise DbcError(f"cannot load DBC {os.fspath(path)}: {item.message}, which replay reads "
                            f"{mapped[item.message]} from, is not well defined: {item.detail}; absim replays a DBC "
                            f"with such problems only outside the messages it reads")
     return UserDbc(db, ignored)
