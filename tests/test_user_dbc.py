@@ -94,7 +94,8 @@ def write_map(tmp_path: Path, table: str) -> Path:
 def drive(tmp_path_factory):
     """The observer loop on the plant at 1 ms (the truth), logged as the Toyota-style car's bus would carry it:
     wheel speeds every 10 ms, and the brake module every 10 ms with the same brake input as a master-cylinder
-    pressure (1 bar = 50 Pa of the model), a force at the tyre and a torque, each applied over the ms before."""
+    pressure (1 bar = 50 Pa of the model), a force at the tyre and a torque, each applied over the ms before;
+    every 100 ms a frame of each message the variants add."""
     r = run_loop(LoopConfig(mode="observer", t_end=1.5, theta=ThetaProfile.constant(1.0),
                             calibration=Calibration(controller=paper_controller("observer"))))
     db = cantools.database.load_file(CLEAN)
@@ -111,6 +112,10 @@ def drive(tmp_path_factory):
             data = ws.encode({s.name: 0 if s.name.endswith("FAULT") else kmh for s in ws.signals})
             msgs.append(can.Message(timestamp=T0 + r.t[j] + 1e-5, arbitration_id=ws.frame_id, is_extended_id=False,
                                     data=data))
+        if j % 100 == 50:  # the messages the variants add, on the bus too: PCS_HUD, TPMS_STATUS (extended), 2017_STATUS
+            for can_id, ext in ((0x623, False), (0x18FF0048, True), (0x4FB, False)):
+                msgs.append(can.Message(timestamp=T0 + r.t[j] + 2e-5, arbitration_id=can_id, is_extended_id=ext,
+                                        data=bytes([1, 2, 3, 4, 5, 6, 7, 8])))
     log = tmp_path_factory.mktemp("toyota") / "drive.log"
     write_log(str(log), msgs)
     return r, log
@@ -223,6 +228,8 @@ def test_replay_warns_once_records_it_and_strict_dbc_refuses(drive, clean_replay
     assert s["dbc_load"]["mode"] == "lenient"
     assert {i["kind"] for i in s["dbc_load"]["ignored"]} == VARIANTS["all at once"][2]
     assert s["signals"]["brake_force"] == "BRAKE_MODULE.BRAKE_FORCE_FL" and s["problems"]["total"] == 0
+    assert s["frames_by_message"] == {"WHEEL_SPEEDS": 150, "BRAKE_MODULE": 150, "2017_STATUS": 15, "PCS_HUD": 15,
+                                      "TPMS_STATUS": 15}  # its id read as extended, the names as the file gives them
     t = pq.read_table(out / "estimates.parquet")
     for k in ("v_hat", "theta_hat", "pb"):
         np.testing.assert_array_equal(t[k].to_numpy(), clean_replay[k], err_msg=k)
