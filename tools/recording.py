@@ -103,8 +103,8 @@ def rerun_cli() -> list[str]:
 
 def merge(inputs: list[Path], output: Path) -> None:
     """``inputs`` merged into ``output`` and compacted in one pass, by ``rerun rrd optimize`` of the bundled CLI
-    (its default profile: one chunk per entity in a default run, in the time ``rrd merge`` alone takes, within
-    tens of ms: benchmarks/bench_telemetry.py). Written under a temporary name
+    (its default profile: one chunk per entity in a default run, for the time ``rrd merge`` alone takes within
+    a few tens of ms: benchmarks/bench_telemetry.py). Written under a temporary name
     and renamed, so ``output`` is whole or absent; RuntimeError with the CLI's message if it fails. A node
     killed mid-write leaves a file without its end: the CLI keeps everything before that."""
     part = output.with_name(output.name + ".part")
