@@ -47,7 +47,7 @@ def test_the_layout_opens_on_sim_time_over_the_whole_run_at_its_end(default_run)
 
 
 def test_the_run_recording_is_compact(default_run):
-    """The merged run.rrd of the default stop in few chunks (rerun rrd optimize): 13,746 merged only."""
+    """The merged run.rrd of the default stop in few chunks (rerun rrd optimize; merged only it has 566)."""
     rrd = default_run[0] / "run.rrd"
     r = RrdReader(rrd)
     chunks = sum(1 for _ in r.stream())
