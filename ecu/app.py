@@ -19,6 +19,7 @@ from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_TICK, Firmware
 
 _BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
+_AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
 
 #: A tick's record around the firmware's signals: before them ...
 HEAD = ("t", "ecu_t", "sim_tick", "omega")
@@ -66,6 +67,7 @@ class EcuApp:
         self.last = None  #: the last tick's record (``tick_record``)
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
+        self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
         self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
         self._every_status = self.codec.every("EcuStatus")
         self._every_diagnostic = self.codec.every("EcuDiagnostic")
@@ -129,6 +131,10 @@ class EcuApp:
         mode, faults, pb_cmd = int(eo[ek.EO_MODE]), int(eo[ek.EO_FAULTS]), float(eo[ek.EO_PB_CMD])
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
+        if codec.auth_alarm(t_ns) != self.auth_alarm:
+            self._note_auth(t_ns)
+        if self.auth_alarm:
+            faults |= _AUTH_FAILURES
         self._faults_seen |= faults
         self.last = self._record(t_ns, float(eo[ek.EO_PB_CONTROL]), pb_cmd, mode, faults)
         frames = []
@@ -151,6 +157,15 @@ class EcuApp:
                 self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(faults)!s}"))
             else:
                 self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
+
+    def _note_auth(self, t_ns: int) -> None:
+        self.auth_alarm = not self.auth_alarm
+        c = self.codec.counts()
+        if self.auth_alarm:
+            self.events.append((t_ns / 1e9, "ERROR", f"fault AUTH_FAILURES: frames failing authentication "
+                                f"({c.auth} bad MAC, {c.freshness} stale freshness so far), ignored"))
+        else:
+            self.events.append((t_ns / 1e9, "INFO", "AUTH_FAILURES cleared"))
 
     def _rejection_faults(self) -> int:
         """Rejections since the last tick raise their fault bit for that tick (FaultFlag bits as an int)."""

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
+from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import ConfigError
@@ -64,6 +65,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                          "(observer-smc, the paper's, by default; overrides the scenario's [ecu] firmware)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
+    secoc.add_key_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -79,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     if fw.TRUTH:
         raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
                           f"closed loop (absim bench control), not on a bus")
-    app = EcuApp(fw, Codec.from_file(tick_s=fw.calibration.controller.tick),
+    codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=secoc.node_keys(args.key_file))
+    app = EcuApp(fw, codec,
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,

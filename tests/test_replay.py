@@ -15,13 +15,15 @@ import numpy as np
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
+from rerun.chunk import RrdReader
 
 from dbc.codec import Codec, load_file
 from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
 from ecu.firmwares.observer_smc import ObserverSmc
-from tests.runs import DATA, rrd_series, rrd_texts
+from tests.runs import DATA, blueprint_rows, bus_client, rrd_series, rrd_texts, write_test_keys
+from tools.blueprint import OPEN_SPEED
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
 from tools.replay import Replay, ReplayOptions
@@ -104,6 +106,17 @@ def test_the_replay_recording_holds_the_estimates(replayed_run):
         np.testing.assert_allclose(times, est["t"], atol=1e-9)
         np.testing.assert_array_equal(values, est[column])
     subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
+
+
+def test_the_replay_recording_opens_like_a_runs(replayed_run):
+    """replay.rrd's layout on sim_time, run to its end by the viewer (tests/test_view.py has run.rrd's), and its
+    columns already in few chunks: one per entity for the default run's log."""
+    _, out, _ = replayed_run
+    panel = blueprint_rows(out / "replay.rrd")["/time_panel"]
+    assert panel["TimePanelBlueprint:timeline"].to_pylist() == [["sim_time"]]
+    assert panel["TimePanelBlueprint:playback_speed"].to_pylist() == [[OPEN_SPEED]]
+    chunks = list(RrdReader(out / "replay.rrd").stream())
+    assert len(chunks) == len({c.entity_path for c in chunks})
 
 
 def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tmp_path):
@@ -269,7 +282,7 @@ def test_frames_of_the_wrong_length_are_skipped_and_named(tmp_path, absim):
     frames[i].dlc = 5
     res, out = _replay_frames(tmp_path, frames, absim=absim)
     assert res.returncode == 0, res.stderr
-    assert f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 8; skipped" in res.stderr
+    assert f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 16; skipped" in res.stderr
     s = summary(out)
     assert s["problems"]["counts"] == {"length": 1} and s["samples"] == 299
 
@@ -348,15 +361,17 @@ def test_a_recorded_drive_drives_a_live_ecu(tmp_path, absim):
     log = tmp_path / "sim_only.blf"
     write_log(str(log), frames)
     server, bus_args, _ = start_bus_server(tmp_path)
-    ecu = subprocess.Popen([absim, "ecu", *bus_args, "--out", str(tmp_path / "ecu")], stdout=subprocess.PIPE,
+    keys = write_test_keys(tmp_path)
+    ecu = subprocess.Popen([absim, "ecu", *bus_args, "--key-file", str(keys), "--out", str(tmp_path / "ecu")],
+                           stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
     try:
-        with can.Bus(interface="remote", channel=bus_args[3]) as listener:
+        with bus_client(bus_args) as listener:
             deadline = time.monotonic() + 120
             while not (tmp_path / "ecu" / ".ecu.ready").exists():  # the ECU is on the bus
                 assert ecu.poll() is None and time.monotonic() < deadline, "the ECU did not start"
                 time.sleep(0.05)
-            res = subprocess.run([absim, "replay", str(log), "--to-bus", *bus_args, "--speed", "1"],
+            res = subprocess.run([absim, "replay", str(log), "--to-bus", *bus_args, "--key-file", str(keys), "--speed", "1"],
                                  capture_output=True, text=True, timeout=120)
             assert res.returncode == 0, res.stderr
             assert f"played {len(frames)} frames" in res.stdout
