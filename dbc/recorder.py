@@ -28,6 +28,7 @@ waiting reader costs the node more than twice as much.
 from __future__ import annotations
 
 import csv
+import faulthandler
 import fcntl
 import json
 import marshal
@@ -44,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.lifeline import held_fds
 from dbc.telemetry import APP_ID, LEVELS, RerunOptions, sim_time_ns, viewer_reachable
 
 CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
@@ -55,6 +57,9 @@ MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B]
 EMIT_ROWS = 1000
 EMIT_S = 1.0
 POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
+#: From the end of its input (or a SIGTERM), how long the recorder may take to finish its files [s]: past it,
+#: it exits with its traceback in its output, so that nothing in Rerun can keep it (and the run's lock) for ever
+FINISH_S = 20.0
 MARSHAL = 2  #: marshal's format on the pipe
 REASONS = (("crc", "bad CRC"), ("counter", "unexpected alive counter"), ("length", "wrong length"),
            ("unknown_id", "unknown id"), ("timeouts", "message timeout"))
@@ -142,8 +147,10 @@ class Recorder:
         _enlarge(w)
         try:
             # a session of its own: a Ctrl-C or a signal to the node's group must not cut the files short;
-            # no PR_SET_PDEATHSIG either: it has to outlive a killed node to finish them
-            self._proc = subprocess.Popen([sys.executable, "-m", "dbc.recorder"], stdin=r, start_new_session=True)
+            # no PR_SET_PDEATHSIG either: it has to outlive a killed node to finish them. It holds the run
+            # folder's lock (dbc.lifeline) while it writes there.
+            self._proc = subprocess.Popen([sys.executable, "-m", "dbc.recorder"], stdin=r, start_new_session=True,
+                                          pass_fds=held_fds())
         except OSError as e:
             os.close(w)
             self._off = True
@@ -594,6 +601,7 @@ def _main() -> int:
     """The recorder process: the config, then batches until end of file, then the files finished."""
     def stop(signum, frame):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        faulthandler.dump_traceback_later(FINISH_S, exit=True)
         raise SystemExit(0)  # through the finally below: the files are finished all the same
 
     signal.signal(signal.SIGTERM, stop)
@@ -639,6 +647,7 @@ def _main() -> int:
     except ValueError as e:
         _warn(files.name, f"recorder: {e}; recording stops here")
     finally:
+        faulthandler.dump_traceback_later(FINISH_S, exit=True)
         files.finish()
     return 0
 

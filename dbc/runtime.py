@@ -6,7 +6,7 @@ Only node modules (``ecu.node``, ``vehicle_sim.node``, ``tools.canlog``) use thi
 from __future__ import annotations
 
 import csv
-import ctypes
+import faulthandler
 import json
 import os
 import signal
@@ -68,33 +68,32 @@ def signal_ready(out: Path | None, node: str) -> None:
         (out / f".{node}.ready").write_text(str(os.getpid()))
 
 
-#: Set by SIGTERM or SIGINT: a node's loops check it between ticks and stop at a clean point, so every
+#: Set by SIGTERM, SIGINT or SIGHUP: a node's loops check it between ticks and stop at a clean point, so every
 #: frame it sent is also in its report and its ``finally`` blocks run to the end.
 STOP = threading.Event()
 _stopped_by: list[str] = []
+#: How long a node may take to stop once told [s]: past it, the process ends (exit 1) with every thread's
+#: traceback in its output. ``absim run`` sends SIGKILL 5 s after SIGTERM in any case.
+STOP_GRACE_S = 4.0
 
 
-def install_stop_handlers() -> None:
+def install_stop_handlers(grace_s: float | None = None) -> None:
+    """SIGTERM, SIGINT and SIGHUP set ``STOP``. With ``grace_s`` [s], the first of them also arms faulthandler's
+    exit timer: a thread of the interpreter's own that needs no lock of Python's, so that a stop which blocks
+    (a lock, a socket, a wait that never ends) still ends the process, and its output says where it was."""
     def _stop(signum, frame):
         _stopped_by.append(signal.Signals(signum).name)
         STOP.set()
+        if grace_s is not None and len(_stopped_by) == 1:
+            faulthandler.dump_traceback_later(grace_s, exit=True)
 
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, _stop)
 
 
 def stop_reason() -> str:
     """How the node was told to stop (e.g. ``stopped by SIGTERM``), or ``stopped``."""
     return f"stopped by {_stopped_by[0]}" if _stopped_by else "stopped"
-
-
-def die_with_parent() -> None:
-    """Linux: get SIGTERM when the parent dies, so even a SIGKILLed ``absim run`` leaves no orphan node."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 class TxLog:

@@ -7,12 +7,18 @@ answers with the same tick; BrakeCommand is the last frame of its answer.
 Real-time: a tick every period of the wall clock with absolute deadlines, aligned to the simulator's
 wheel-speed frames; each tick takes the newest valid wheel speed. At the end it reports how late ordinary
 ticks started (p50, p99, max), the deadline misses and the host stalls apart.
+
+``--hang-at S``: the fault of an ECU that stops answering without dying. From the first tick at or after
+simulated time S the firmware's task neither reads nor sends a frame; the process lives on and stops when
+told, and ecu.json says when the task hung (``hung_at_s``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import signal
 import threading
 import time
 from pathlib import Path
@@ -21,11 +27,13 @@ from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.errors import ConfigError
+from dbc.lifeline import die_with_parent
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
+    STOP_GRACE_S,
     TxLog,
-    die_with_parent,
     install_stop_handlers,
     node_main,
     signal_ready,
@@ -59,14 +67,19 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
+    ap.add_argument("--hang-at", type=float, default=None, metavar="S",
+                    help="fault: from simulated time S on, the firmware's task neither reads nor sends a frame "
+                         "(the process lives on)")
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
 
 def run(args: argparse.Namespace) -> int:
     """The process: signals, the scenario's calibration, the bus, then ``serve`` until stopped."""
-    install_stop_handlers()
-    die_with_parent()
+    install_stop_handlers(STOP_GRACE_S)
+    die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
+    if args.hang_at is not None and not math.isfinite(args.hang_at):
+        raise ConfigError(f"--hang-at {args.hang_at}: not a time")
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
     app = EcuApp(Firmware(cal, limits=limits), Codec.from_file(tick_s=cal.controller.tick),
@@ -76,22 +89,41 @@ def run(args: argparse.Namespace) -> int:
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority)
+        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority,
+              hang_at=args.hang_at)
     return 0
 
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal") -> dict:
+          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", hang_at: float | None = None
+          ) -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
-    report: the process entry point asks for SCHED_FIFO, a thread of another program never does)."""
+    report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``hang_at``
+    [s]: the task hangs from the first simulator tick at or after it (``--hang-at``)."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "end": "stopped"}
     stop = STOP if stop is None else stop
-    running = lambda: not stop.is_set()  # noqa: E731
+    hang_tick = math.inf if hang_at is None else math.ceil(hang_at / app.tick_s - 1e-9)
+    hung: list[int] = []  #: the tick the task hung at, once it has
+
+    def running() -> bool:
+        if hung:  # the task is stuck: nothing more in or out, until the process is told to stop
+            stop.wait()
+        return not stop.is_set()
+
+    def hangs(tick: int) -> bool:
+        if tick < hang_tick:
+            return False
+        if not hung:
+            hung.append(tick)
+            stats["hung_at_s"] = tick * app.tick_s
+            rec.event(tick * app.tick_s, tick, "ERROR", f"ECU task hung at {tick * app.tick_s:.3f} s (--hang-at)")
+        return True
+
     ticker = None
     rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, TRACE_COLUMNS, rerun, app.codec, NODE,
                    mode == "realtime", signals=SIGNALS, events=app.events)
@@ -107,10 +139,10 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     stats["priority"] = priority
     try:
         if mode == "lockstep":
-            _lockstep(app, bus, answer, period, running)
+            _lockstep(app, bus, answer, period, running, hangs)
         else:
             ticker = Ticker(period)
-            _realtime(app, bus, answer, ticker, running, align_ns=round(ALIGN_PHASE * period))
+            _realtime(app, bus, answer, ticker, running, hangs, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         # the report first: it must survive whatever closing the other files does
@@ -126,10 +158,11 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     return stats
 
 
-def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
+def _lockstep(app: EcuApp, bus, answer, period: int, running, hangs) -> None:
     """Compute on arrival: collect the simulator's batch for a tick and, when WheelSpeedFront closes it, decode
     the batch at that tick's time (tick x period) and answer. On an in-process segment that can deliver
-    frames at once (``LocalBus.deliver_to``) the answer is computed within the simulator's send."""
+    frames at once (``LocalBus.deliver_to``) the answer is computed within the simulator's send. ``hangs(tick)``:
+    whether the task hangs before it answers ``tick``."""
     own = app.codec.ids_sent_by(NODE)
     front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
     batch = []
@@ -144,6 +177,9 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
         if tick16 is None:
             return
         last_tick = unwrap_tick(last_tick, tick16)
+        if hangs(last_tick):
+            batch.clear()
+            return
         t_ns = last_tick * period
         for m in batch:
             app.receive(m, t_ns)
@@ -161,7 +197,7 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
             on_frame(msg)
 
 
-def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) -> None:
+def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, align_ns: int) -> None:
     """A tick every period of the wall clock, on absolute deadlines; each takes the newest valid wheel speed.
     Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The ticks follow
     the simulator's wheel-speed frames, as an ECU synchronised to a cyclic sensor message does: the first
@@ -194,7 +230,8 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) 
 
     while running():
         late = ticker.wait(bus, handle, own)
-        answer(time.perf_counter_ns() - t0, late / 1e6)
+        if not hangs(app.answer_tick):
+            answer(time.perf_counter_ns() - t0, late / 1e6)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -659,6 +659,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--realtime-priority", action="store_true",
                     help="run under SCHED_FIFO, as the nodes of a real-time run do: the relay is on every tick's path")
     args = ap.parse_args(argv)
+    from dbc.lifeline import die_with_parent
+
+    die_with_parent()  # SIGTERM, which stops the hub cleanly: no relay outlives absim run
     if args.realtime_priority:
         from dbc.clock import realtime_priority
 

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dbc.lean import node_process
-from dbc.runtime import STOP, die_with_parent, install_stop_handlers, node_main, signal_ready, write_json
+from dbc.lifeline import die_with_parent
+from dbc.runtime import STOP, STOP_GRACE_S, install_stop_handlers, node_main, signal_ready, write_json
 
 if TYPE_CHECKING:
     import can
@@ -119,8 +120,8 @@ def run(args: argparse.Namespace) -> int:
 
     from dbc.clock import realtime_priority
 
-    install_stop_handlers()
-    die_with_parent()
+    install_stop_handlers(STOP_GRACE_S)
+    die_with_parent()  # SIGTERM: the log is closed whole (a BLF's last container written) before the logger exits
     if args.realtime_priority:  # as the nodes: a datagram bus drops what a logger that waits for a core cannot take
         realtime_priority()
     logger = FlushingLogger(args.log)

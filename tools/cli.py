@@ -80,9 +80,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"absim {command}: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # while the command ran, or while its module was still importing
-        print(f"absim {command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # while the command ran, or while its module was still importing
+        signum = getattr(e, "signum", 2)  # tools.run_signals.Interrupted: SIGTERM and SIGHUP too
+        print(f"absim {command}: interrupted" + (f" by {e}" if signum != 2 else ""), file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

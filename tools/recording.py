@@ -15,6 +15,13 @@ NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
 
 
 BLUEPRINT = "run_blueprint.rrd"  #: the layout, written while the run runs (``write_blueprint``)
+MERGE_TIMEOUT_S = 120.0  #: the longest ``rerun rrd merge`` may take [s]
+
+
+def partial(path: Path) -> Path:
+    """Where ``path`` is written before it is renamed into place: a killed writer leaves it, never half a
+    ``path``."""
+    return path.with_name(path.name + ".tmp")
 
 
 def write_blueprint(path: Path, recording_id: str) -> None:
@@ -26,10 +33,11 @@ def write_blueprint(path: Path, recording_id: str) -> None:
     from tools.blueprint import default_blueprint
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.set_sinks(rr.FileSink(str(path)))
+    rec.set_sinks(rr.FileSink(str(partial(path))))
     rec.send_blueprint(default_blueprint())
     rec.flush()
     rec.disconnect()
+    os.replace(partial(path), path)
 
 
 def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[float, str, str]], tick_s: float) -> None:
@@ -41,7 +49,7 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
     from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.set_sinks(rr.FileSink(str(path)))
+    rec.set_sinks(rr.FileSink(str(partial(path))))
     st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
     et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
     if st and et and st["tick"].size and et["sim_tick"].size:
@@ -68,6 +76,7 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
         rec.log("/run/events", rr.TextLog(text, level=LEVELS[level]))
     rec.flush()
     rec.disconnect()
+    os.replace(partial(path), path)
 
 
 def rerun_cli() -> list[str]:
@@ -85,11 +94,21 @@ def rerun_cli() -> list[str]:
 
 def merge(inputs: list[Path], output: Path) -> None:
     """``rerun rrd merge`` from the bundled CLI; RuntimeError with its message if it fails. A node killed
-    mid-write leaves a file without its end: the CLI keeps everything before that."""
-    res = subprocess.run([*rerun_cli(), "rrd", "merge", "--continue-on-error", *map(str, inputs), "-o", str(output)],
-                         capture_output=True, text=True)
+    mid-write leaves a file without its end: the CLI keeps everything before that. The CLI writes a temporary
+    file, renamed to ``output`` once whole; it holds the run folder's lock while it runs (dbc.lifeline)."""
+    from dbc.lifeline import held_fds
+
+    tmp = partial(output)
+    try:
+        res = subprocess.run([*rerun_cli(), "rrd", "merge", "--continue-on-error", *map(str, inputs), "-o", str(tmp)],
+                             capture_output=True, text=True, timeout=MERGE_TIMEOUT_S, pass_fds=held_fds())
+    except subprocess.TimeoutExpired:
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"rerun rrd merge took over {MERGE_TIMEOUT_S:.0f} s") from None
     if res.returncode != 0:
+        tmp.unlink(missing_ok=True)
         raise RuntimeError(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
+    os.replace(tmp, output)
 
 
 def finish(out: Path, recording_id: str, events: list[tuple[float, str, str]], tick_s: float) -> Path | None:

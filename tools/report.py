@@ -33,6 +33,11 @@ def _stalls(lateness: dict) -> dict:
             "longest_ms": lateness.get("stall_max_ms", 0.0)}
 
 
+def _rows(trace: dict) -> int | None:
+    """A trace's rows, or None without one."""
+    return len(trace["t"]) if "t" in trace else None
+
+
 def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None, with_plot: bool = True) -> dict:
     """Write out/summary.json (and, ``with_plot``, run.png: ``plot_run``) from what the nodes left in ``out``;
     works on what a crash left too."""
@@ -53,8 +58,9 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         "time_to_sliding_s": metrics.time_to_sliding(et["t"][active], et["sigma"][active]) if active.any() else None,
         "theta_hat_final": float(et["theta_hat"][active][-1]) if active.any() else None,
         "theta_final": float(st["theta"][-1]) if st.get("theta", np.array([])).size else None,
-        "ticks": sim.get("ticks"),
-        "ecu_ticks": ecu.get("ticks"),
+        # a node that never wrote its report (killed, or hung and then killed): the ticks its trace holds
+        "ticks": sim.get("ticks", _rows(st)),
+        "ecu_ticks": ecu.get("ticks", _rows(et)),
         "frames_logged": count_log(log),
         "frames_rejected": rejected,
         "deadline_misses": lateness["deadline_misses"] if lateness else 0,

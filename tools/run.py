@@ -7,15 +7,20 @@ nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the
 process on an in-process CAN segment (``dbc.bus.LocalBus``), frames still packed and checked by the DBC codec.
 
 Teardown: when the simulator ends (the vehicle stopped, or the scenario's time is up) the ECU, the logger
-and the server are stopped in that order, each with SIGTERM, then SIGKILL after 5 s. Ctrl-C does the same.
-If the logger or the bus dies the run stops at once. If the ECU dies the run goes on, as a car does: the
-simulator falls back to the driver's pressure, and the summary and the exit status say so.
+and the server are stopped in that order, each with SIGTERM, then SIGKILL after 5 s. Ctrl-C, SIGTERM and
+SIGHUP do the same (``tools.run_signals``). If the logger or the bus dies the run stops at once. If the ECU
+dies, or stops answering while it lives (hangs), the run goes on, as a car does: the simulator falls back to
+the driver's pressure, and the summary and the exit status say so. Every process of the run dies with it,
+even after a SIGKILL (``dbc.lifeline``), and holds the run folder's lock while it lives (``tools.run_lock``):
+a second run into the same folder fails at once.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -30,23 +35,27 @@ from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
+from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
-from dbc.runtime import die_with_parent
 from ecu.app import EcuApp
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
 from dbc.telemetry import RerunOptions
-from tools import recording, report
+from tools import recording, report, run_lock
+from tools.run_signals import RUN_SIGNALS
 from vehicle_sim.app import SimApp
 from vehicle_sim.plant import Plant
 from vehicle_sim.scenario import sim_scenario
 
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
-             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd")
+             ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
+             # what a killed run may leave half-written under a temporary name
+             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp", "summary.json.tmp")
 IN_PROCESS_BUS = "local (in-process)"
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 5.0
+END_TIMEOUT_S = 60.0  #: the longest the plot may take at the end [s]
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -69,16 +78,28 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--rerun-connect", default=None, metavar="URL",
                    help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     g.add_argument("--rerun-spawn", action="store_true", help="start a viewer (where a display exists) and stream to it")
+    g = ap.add_argument_group("faults")
+    g.add_argument("--ecu-hang-at", type=float, default=None, metavar="S",
+                   help="the ECU stops answering without dying from simulated time S on (absim ecu --hang-at)")
     add_bus_arguments(ap)
     ap.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    """The command: its signals (``tools.run_signals``) and the run folder's lock around the run."""
+    with RUN_SIGNALS.installed(), contextlib.ExitStack() as held:
+        return _run_held(args, held)
+
+
+def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     t_start = time.time()
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
+    if args.ecu_hang_at is not None and not math.isfinite(args.ecu_hang_at):
+        raise ConfigError(f"--ecu-hang-at {args.ecu_hang_at}: not a time")
+    held.enter_context(run_lock.hold(args.out))  # before the compile: a second run into this folder fails at once
     compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
@@ -101,7 +122,7 @@ def _run(args: argparse.Namespace) -> int:
         (out / name).unlink(missing_ok=True)
     log = out / args.log
     extra: dict = {}
-    bus = IN_PROCESS_BUS if args.in_process else "starting"
+    bus = IN_PROCESS_BUS if args.in_process else describe(args) if bus_given(args) else "absim bus server (not started)"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
     # the recording's layout and the plot's imports while the nodes' processes run: seconds of imports (not
@@ -111,31 +132,39 @@ def _run(args: argparse.Namespace) -> int:
         layout.start()
     try:
         if args.in_process:
-            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
+            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra, hang_at=args.ecu_hang_at)
         else:
-            bus = run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
-                                                         *(["--rerun-connect", connect] if connect else [])])
+            run_processes(args, out, log, extra, ["--rerun-recording-id", rerun_id,
+                                                  *(["--rerun-connect", connect] if connect else [])])
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
+        RUN_SIGNALS.shield()
         what = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+        how = {"interrupted": True, "signal": str(e) or "SIGINT"} if what == "interrupted" else {"failed": str(e)}
         if layout.is_alive():  # it may be writing the layout that recording.finish needs
             layout.join(READY_TIMEOUT_S)
-        report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start),
-                                                    what: True if what == "interrupted" else str(e)})
+        bus = extra.pop("bus", bus)
+        report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start), **how})
         recording.finish(out, rerun_id, [(0.0, "WARN" if what == "interrupted" else "ERROR", f"run {what}")], sc.tick)
         raise
+    RUN_SIGNALS.shield()  # the run is over: a signal now waits for its outputs
     if layout.is_alive():
-        layout.join()
+        layout.join(READY_TIMEOUT_S)  # if it hangs, recording.finish writes the layout itself
+    bus = extra.pop("bus", bus)
     summary = report.summarize(out, log, args.mode, bus, {**extra, **timing(out, t_start)}, with_plot=False)
     # the plot beside the recording's merge (a process of its own): a second off the command's end
-    plotter = threading.Thread(target=report.plot_run, args=(out,), name="plot")
+    plotter = threading.Thread(target=report.plot_run, args=(out,), name="plot", daemon=True)
     plotter.start()
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
+    if extra.get("ecu_hung_at_s") is not None:
+        events.append((extra["ecu_hung_at_s"], "ERROR", "the ECU stopped answering (hung)"))
     events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
     recording.finish(out, rerun_id, events, sc.tick)
-    plotter.join()
+    plotter.join(END_TIMEOUT_S)
+    if plotter.is_alive():
+        print(f"absim run: warning: the plot took over {END_TIMEOUT_S:.0f} s; no run.png", file=sys.stderr)
     print(f"{out}: stopped after {summary['stop_distance_m']:.1f} m in {summary['stop_time_s']:.3f} s "
           f"(v {summary['v_final']:.2f} m/s); {summary['frames_logged']} frames in {log.name}, "
           f"{summary['frames_rejected']} rejected; summary.json, run.png, run.rrd")
@@ -149,11 +178,19 @@ def _run(args: argparse.Namespace) -> int:
     if summary.get("sim_deadline_misses"):
         print(f"absim run: warning: the simulator missed {summary['sim_deadline_misses']} of {summary['ticks']} "
               "deadlines: this machine cannot run the plant in real time at this tick", file=sys.stderr)
+    status = 0
     if extra.get("ecu_exit") is not None:
-        print(f"absim run: the ECU died ({extra['ecu_exit']}) at {extra.get('ecu_died_at_s', 0):.2f} s; "
+        print(f"absim run: the ECU died ({extra['ecu_exit']}) at {extra.get('ecu_died_at_s') or 0:.2f} s; "
               "the simulator fell back to the driver's pressure", file=sys.stderr)
-        return 1
-    return 0
+        status = 1
+    elif extra.get("ecu_hung_at_s") is not None:
+        print(f"absim run: the ECU stopped answering at {extra['ecu_hung_at_s']:.3f} s without dying (hung); "
+              "the simulator fell back to the driver's pressure", file=sys.stderr)
+        status = 1
+    if (late := RUN_SIGNALS.first()) is not None:  # it came after the nodes had ended
+        print(f"absim run: {late.name} after the run had ended; its outputs are complete", file=sys.stderr)
+        return 128 + late.signum
+    return status
 
 
 def _prepare_outputs(out: Path, recording_id: str) -> None:
@@ -200,7 +237,7 @@ def _viewer(args: argparse.Namespace) -> str | None:
 
 
 def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
-                   extra: dict) -> None:
+                   extra: dict, hang_at: float | None = None) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
@@ -225,7 +262,7 @@ def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, re
         threads = [
             guarded("logger", log_bus, log_bus_, logger, stop, True),  # the segment queues: take frames in batches
             guarded("ecu", ecu_node.serve, ecu,
-                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"]),
+                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"], "normal", hang_at),
         ]
         for t in threads:
             t.start()
@@ -241,6 +278,8 @@ def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, re
         raise NodeError(f"the logger failed: {failures['logger']!r}")
     if "ecu" in failures:
         extra["ecu_exit"] = f"raised {failures['ecu']!r}"
+    elif (silent := sim.ecu_silent_from_s()) is not None:
+        extra["ecu_hung_at_s"] = silent
 
 
 @dataclass
@@ -249,11 +288,17 @@ class Child:
     proc: subprocess.Popen
     out: Path
 
-    def tail(self, n: int = 5) -> str:
+    def said(self) -> str:
+        """What the child's output says about its end, for an error message: ``: <its last error line, else
+        its last line> (see <its .out>)``, or `` (nothing in <its .out>)``."""
         try:
-            return " | ".join(self.out.read_text().strip().splitlines()[-n:])
+            lines = [ln.strip() for ln in self.out.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
-            return ""
+            lines = []
+        if not lines:
+            return f" (nothing in {self.out})"
+        errors = [ln for ln in lines if "error" in ln.lower()]
+        return f": {(errors or lines)[-1][:300]} (see {self.out})"
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -268,19 +313,23 @@ class Child:
 def _spawn(name: str, argv: list[str], out: Path) -> Child:
     path = out / f"{name}.out"
     with open(path, "w") as f:
-        # a session of its own: Ctrl-C reaches the run, which stops the nodes in order
+        # a session of its own: Ctrl-C reaches the run, which stops the nodes in order. No preexec_fn (this
+        # process has threads: a fork's copy can block on a lock held at the fork): the child ties itself to
+        # this process (dbc.lifeline) and inherits the run folder's lock.
         proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, preexec_fn=die_with_parent)
+                                start_new_session=True, pass_fds=held_fds(),
+                                env={**os.environ, PARENT_ENV: str(os.getpid())})
     return Child(name, proc, path)
 
 
 def _wait_ready(child: Child, out: Path) -> None:
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not (out / f".{child.name}.ready").exists():
+        RUN_SIGNALS.check()
         if child.proc.poll() is not None:
-            raise NodeError(f"{child.name} exited with {child.proc.returncode} before it was ready: {child.tail()}")
+            raise NodeError(f"{child.name} {_exit_text(child.proc.returncode)} before it was ready{child.said()}")
         if time.monotonic() > deadline:
-            raise NodeError(f"{child.name} was not ready within {READY_TIMEOUT_S:.0f} s: {child.tail()}")
+            raise NodeError(f"{child.name} was not ready within {READY_TIMEOUT_S:.0f} s{child.said()}")
         time.sleep(0.02)
 
 
@@ -294,33 +343,44 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
                                   "--port-file", str(port_file), *(["--realtime-priority"] if realtime else [])], out)
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not port_file.exists():  # written atomically: once it exists it holds the whole port
+        try:
+            RUN_SIGNALS.check()
+        except KeyboardInterrupt:
+            child.stop()
+            raise
         if child.proc.poll() is not None or time.monotonic() > deadline:
             child.stop()
-            raise NodeError(f"the bus server did not start: {child.tail()}")
+            how = _exit_text(child.proc.returncode) if child.proc.returncode is not None else \
+                f"not listening after {READY_TIMEOUT_S:.0f} s"
+            raise NodeError(f"the bus server did not start ({how}){child.said()}")
         time.sleep(0.02)
     url = f"ws://127.0.0.1:{int(port_file.read_text())}/"
     return child, ["-i", "remote", "-c", url], f"remote {url} (absim bus server)"
 
 
 def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> str:
-    """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description."""
+    """Run the nodes as processes; what happened to the ECU goes into ``extra``, and the bus's description, as
+    soon as it is known, into ``extra["bus"]``. Returns the bus's description."""
     children: list[Child] = []
     bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
+    hang = ["--hang-at", repr(args.ecu_hang_at)] if args.ecu_hang_at is not None else []
+    RUN_SIGNALS.poll()  # from here a signal is raised by the loops below (RUN_SIGNALS.check), never in a teardown
     try:
         if bus_given(args):
             bus, bus_desc = bus_argv(args), describe(args)
         else:
             server, bus, bus_desc = start_bus_server(out, realtime=args.mode == "realtime")
             children.append(server)
+        extra["bus"] = bus_desc
         # the logger and the ECU start side by side; both must be on the bus before the simulator's first tick
         logger = _spawn("logger", [py, "-m", "tools.canlog", "--log", str(log), "--ready-dir", str(out),
                                    *(["--realtime-priority"] if args.mode == "realtime" else []), *bus], out)
         children.append(logger)
         kernel = ["--interpreted"] if args.interpreted else []
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *rerun_argv,
-                             *bus], out)
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *hang,
+                             *rerun_argv, *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
@@ -331,17 +391,21 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         _wait_ready(ecu, out)
         _wait_ready(sim, out)
         while sim.proc.poll() is None:
+            RUN_SIGNALS.check()
             for c in children:
                 if c is not sim and c is not ecu and c.proc.poll() is not None:
-                    raise NodeError(f"{c.name} died (exit {c.proc.returncode}) during the run: {c.tail()}")
+                    raise NodeError(f"{c.name} died ({_exit_text(c.proc.returncode)}) during the run{c.said()}")
             if ecu.proc.poll() is not None and "ecu_exit" not in extra:
                 extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
             time.sleep(0.02)
         if sim.proc.returncode != 0:
-            raise NodeError(f"the simulator failed (exit {sim.proc.returncode}): {sim.tail()}")
+            raise NodeError(f"the simulator failed ({_exit_text(sim.proc.returncode)}){sim.said()}")
         if ecu.proc.poll() is not None and "ecu_exit" not in extra:
             extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
+        elif "ecu_exit" not in extra and (silent := _ecu_silent_from(out)) is not None:
+            extra["ecu_hung_at_s"] = silent  # alive, but the simulator heard nothing from it at the end
     finally:
+        RUN_SIGNALS.shield()
         # ECU first, then the logger (it takes the frames still queued), the bus last
         order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
         for c in sorted(children, key=lambda c: order[c.name]):
@@ -354,6 +418,14 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
 
 def _exit_text(rc: int) -> str:
     return f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}"
+
+
+def _ecu_silent_from(out: Path) -> float | None:
+    """When the ECU went silent for good [s], as the simulator's report says (``ecu_silent_from_s``), or None."""
+    try:
+        return json.loads((out / "sim.json").read_text()).get("ecu_silent_from_s")
+    except (OSError, ValueError):
+        return None
 
 
 def _last_time(trace: Path) -> float | None:

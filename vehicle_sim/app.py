@@ -59,6 +59,9 @@ class SimApp:
         self._every_driver = self.codec.every("DriverBrakeDemand")
         self.k = 0
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
+        self._brake_id = self.codec.db.get_message_by_name("BrakeCommand").frame_id
+        self.heard_k = -1  #: the tick during which the last BrakeCommand frame came, valid or not (-1: none yet)
+        self.fallback_k: int | None = None  #: the tick since which the driver has had the brake (None: the ECU has it)
         self.source = BrakeSource.ECU
         self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
         self.last: SimTick | None = None
@@ -87,6 +90,8 @@ class SimApp:
         return out
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
+        if msg.arbitration_id == self._brake_id:
+            self.heard_k = self.k
         d = self.codec.decode(msg, t_ns)
         if d is not None and d.name == "BrakeCommand":
             self.command = d
@@ -109,6 +114,7 @@ class SimApp:
         else:
             source, pb = BrakeSource.DRIVER_FALLBACK, driver
         if source != self.source:
+            self.fallback_k = self.k if source == BrakeSource.DRIVER_FALLBACK else None
             if source == BrakeSource.DRIVER_FALLBACK:
                 self.events.append((t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
             else:
@@ -122,6 +128,14 @@ class SimApp:
         self.last = rec
         self.k += 1
         return rec
+
+    def ecu_silent_from_s(self) -> float | None:
+        """When the ECU went silent [s], if it was at the end: the driver has the brake (the command timed out)
+        and no BrakeCommand frame, valid or not, has come since; else None (the ECU has the brake, or it sends
+        frames that are rejected, which is another fault)."""
+        if self.fallback_k is None or self.heard_k >= self.fallback_k:
+            return None
+        return (self.heard_k + 1) * self.scenario.tick
 
     def omega_of(self, x) -> float:
         """Wheel speed [rad/s] of plant state x."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import time
 from pathlib import Path
 
@@ -22,10 +23,11 @@ from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
+from dbc.lifeline import die_with_parent
 from dbc.runtime import (
     STOP,
+    STOP_GRACE_S,
     TxLog,
-    die_with_parent,
     install_stop_handlers,
     node_main,
     signal_ready,
@@ -60,8 +62,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The process: signals, the scenario, the bus, then ``serve``."""
-    install_stop_handlers()
-    die_with_parent()
+    install_stop_handlers(STOP_GRACE_S)
+    die_with_parent(signal.SIGKILL)  # the compiled plant step may keep any handler from running
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     app = SimApp(sc, Codec.from_file(tick_s=sc.tick), compiled=not args.interpreted)  # compiles before ready
@@ -111,6 +113,7 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             "t_end_s": app.t,
             "v_final": float(app.x[1]),
             "distance_m": float(app.x[3]),
+            "ecu_silent_from_s": app.ecu_silent_from_s(),
             "tx": tx.summary(),
             "rx": dataclasses.asdict(app.codec.counts()),
             "events": app.events,
