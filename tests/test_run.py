@@ -150,10 +150,15 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
     assert f"error: {victim}" in err or "simulator failed" in err
+    # one line, that says how the node ended and where its output is, and ends in neither ": " nor a server's log
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "killed by signal 9" in errors[0] and f"{victim}.out" in errors[0]
+    assert not errors[0].rstrip().endswith(":") and "bus_server:" not in errors[0]
     assert not any(alive(p) for p in pids(tmp_path))
-    # what was logged before the kill is readable, and the run still says what happened
+    # what was logged before the kill is readable, and the run still says what happened, and on which bus
     assert len(read_log(tmp_path / "can.log")) > 0
-    assert victim in json.loads((tmp_path / "summary.json").read_text())["failed"]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert victim in s["failed"] and s["bus"].startswith("remote ws://127.0.0.1:")
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):

@@ -107,6 +107,7 @@ class Kill:
     out: Path
     killed: bool = False  #: False: the run had ended before the kill came
     left: list = field(default_factory=list)
+    gone_s: float = 0.0  #: from the kill to the last of the run's processes gone [s]
 
 
 def kill_at(absim: str, scenario: Path, trial: Kill) -> Kill:
@@ -122,7 +123,9 @@ def kill_at(absim: str, scenario: Path, trial: Kill) -> Kill:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    t_kill = time.monotonic()
     trial.left = wait_gone(mark)
+    trial.gone_s = time.monotonic() - t_kill
     return trial
 
 
@@ -136,6 +139,9 @@ def test_sigkill_at_random_moments_leaves_no_process_and_every_log_readable(tmp_
     trials = [Kill(p, rng.uniform(0.0, 1.5 if p is None else 0.3), tmp_path / f"run{i}") for i, p in enumerate(phases)]
     with ThreadPoolExecutor(2) as pool:
         done = list(pool.map(lambda t: kill_at(absim, scenario, t), trials))
+    for t in done:
+        print(f"kill {t.delay_s:.2f} s after {t.phase or 'the start'}: {'killed' if t.killed else 'ended first'}, "
+              f"all gone {t.gone_s:.2f} s later")
     for t in done:
         assert not t.left, f"kill after {t.phase} + {t.delay_s:.2f} s left {t.left}"
         read_back(t.out)

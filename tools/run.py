@@ -290,13 +290,13 @@ class Child:
 
     def said(self) -> str:
         """What the child's output says about its end, for an error message: ``: <its last error line, else
-        its last line> (see <its .out>)``, or `` (nothing in <its .out>)``."""
+        its last line> (see <its .out>)``, or ``; nothing in <its .out>``."""
         try:
             lines = [ln.strip() for ln in self.out.read_text(errors="replace").splitlines() if ln.strip()]
         except OSError:
             lines = []
         if not lines:
-            return f" (nothing in {self.out})"
+            return f"; nothing in {self.out}"
         errors = [ln for ln in lines if "error" in ln.lower()]
         return f": {(errors or lines)[-1][:300]} (see {self.out})"
 
@@ -358,9 +358,9 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
     return child, ["-i", "remote", "-c", url], f"remote {url} (absim bus server)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> str:
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, rerun_argv: list[str]) -> None:
     """Run the nodes as processes; what happened to the ECU goes into ``extra``, and the bus's description, as
-    soon as it is known, into ``extra["bus"]``. Returns the bus's description."""
+    soon as it is known (a failed run's summary names it too), into ``extra["bus"]``."""
     children: list[Child] = []
     bus_desc = describe(args)
     py = sys.executable
@@ -413,7 +413,6 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
         wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read
     if "ecu_exit" in extra:
         extra["ecu_died_at_s"] = _last_time(out / "ecu_trace.csv")  # the last tick it answered, its trace complete
-    return bus_desc
 
 
 def _exit_text(rc: int) -> str:
