@@ -36,3 +36,24 @@ def test_pass_through_applies_the_driver_pressure():
     sim.frames()
     sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0)
     assert sim.advance().pb_applied == 5000.0
+
+
+def test_says_when_the_ecu_went_silent_and_not_when_its_frames_are_rejected():
+    """``ecu_silent_from_s``: the ECU answers ticks 0..9 and then sends nothing: silent from 10 ms. One that
+    goes on sending frames the codec rejects (a bad CRC) is not silent: that is another fault."""
+    doc, origin = load_scenario(None)
+    for rejected in (False, True):
+        sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
+        for k in range(30):
+            sim.frames()
+            if k < 10 or rejected:
+                frame = ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0},
+                                      tick=k)
+                if k >= 10:
+                    frame.data[0] ^= 0xFF  # the CRC (byte 0) no longer fits
+                sim.receive(frame, sim.t_ns())
+            sim.advance()
+            if k == 12:  # the command is still held: not silent yet, whatever comes next
+                assert sim.ecu_silent_from_s() is None
+        assert sim.source == BrakeSource.DRIVER_FALLBACK
+        assert sim.ecu_silent_from_s() == (None if rejected else pytest.approx(0.010))

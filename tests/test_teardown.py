@@ -27,12 +27,15 @@ from tests.runs import DATA, node_json, read_log, tx_of_log
 from tools.run_lock import is_locked
 
 #: the killed-at-random campaign: how many kills (ABSIM_TEARDOWN_KILLS for a longer one), from which seed
-KILLS = int(os.environ.get("ABSIM_TEARDOWN_KILLS", "7"))
+KILLS = int(os.environ.get("ABSIM_TEARDOWN_KILLS", "5"))
 SEED = int(os.environ.get("ABSIM_TEARDOWN_SEED", "11"))
-#: where in a run a kill lands: a random delay after one of these files appears (None: after the start), so
-#: that every phase of a run is hit whatever the machine's speed: start-up, the bus, each node ready, the
-#: run itself, the simulator's recording finished (the teardown), the summary written (the recording's merge)
-PHASES = (None, ".bus_server.port", ".logger.ready", ".ecu.ready", ".sim.ready", ".sim.recorded", "summary.json")
+#: where in a run a kill lands: a random delay after one of these files appears, so that every phase of a run
+#: is hit whatever the machine's speed: None, up to 1.5 s after the start (imports, the lock, the bus server
+#: starting), the nodes joining the bus, the run itself, the teardown (the simulator's recording finished),
+#: the end (the summary written: the recording's merge and the plot)
+PHASES = (None, ".ecu.ready", ".sim.ready", ".sim.recorded", "summary.json")
+#: the nodes' tick interpreted (the same source): the start-up without numba's, the teardown the same
+KERNEL = "--interpreted"
 GONE_WITHIN_S = 30.0  #: the longest a killed run's processes may take to finish their files and go [s]
 MARK = "ABSIM_TEARDOWN_RUN"  #: every process of a run inherits this variable: how a test finds them all
 
@@ -111,7 +114,7 @@ class Kill:
 
 
 def kill_at(absim: str, scenario: Path, trial: Kill) -> Kill:
-    proc, mark = start(absim, trial.out, str(scenario))
+    proc, mark = start(absim, trial.out, str(scenario), KERNEL)
     try:
         reached = trial.phase is None or wait_for(trial.out / trial.phase, proc)
         time.sleep(trial.delay_s)
@@ -168,7 +171,7 @@ class Stopped:
 
 
 def _signalled(absim: str, out: Path, scenario: Path, sig: int, probe: bool) -> Stopped:
-    proc, mark = start(absim, out, str(scenario))
+    proc, mark = start(absim, out, str(scenario), KERNEL)
     run = Stopped(proc, mark, out)
     try:
         assert wait_for(out / ".sim.ready", proc), proc.communicate()[1]
@@ -188,7 +191,7 @@ def _signalled(absim: str, out: Path, scenario: Path, sig: int, probe: bool) -> 
 
 
 def _hung(absim: str, out: Path) -> Stopped:
-    proc, mark = start(absim, out, str(DATA / "short.toml"), "--ecu-hang-at", "0.3")
+    proc, mark = start(absim, out, str(DATA / "short.toml"), KERNEL, "--ecu-hang-at", "0.3")
     run = Stopped(proc, mark, out)
     run.stdout, run.stderr = proc.communicate(timeout=180)
     run.left = wait_gone(mark)

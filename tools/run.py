@@ -99,7 +99,6 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     cal, limits = ecu_config(doc, origin)
     if args.ecu_hang_at is not None and not math.isfinite(args.ecu_hang_at):
         raise ConfigError(f"--ecu-hang-at {args.ecu_hang_at}: not a time")
-    held.enter_context(run_lock.hold(args.out))  # before the compile: a second run into this folder fails at once
     compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
@@ -117,7 +116,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     if "timing" in args:
         raise ConfigError("--timing cannot be passed on to the nodes' processes: put it in python-can's config file")
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    held.enter_context(run_lock.hold(out))  # before anything in it is touched: a second run fails here
     for name in (*RUN_FILES, args.log):
         (out / name).unlink(missing_ok=True)
     log = out / args.log
@@ -301,13 +300,21 @@ class Child:
         return f": {(errors or lines)[-1][:300]} (see {self.out})"
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_together([self])
+
+
+def stop_together(children: list[Child]) -> None:
+    """SIGTERM to each child still running, then SIGKILL to any still running STOP_TIMEOUT_S later."""
+    running = [c for c in children if c.proc.poll() is None]
+    for c in running:
+        c.proc.terminate()
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for c in running:
+        try:
+            c.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.proc.kill()
+            c.proc.wait()
 
 
 def _spawn(name: str, argv: list[str], out: Path) -> Child:
@@ -406,10 +413,10 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, r
             extra["ecu_hung_at_s"] = silent  # alive, but the simulator heard nothing from it at the end
     finally:
         RUN_SIGNALS.shield()
-        # ECU first, then the logger (it takes the frames still queued), the bus last
-        order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
-        for c in sorted(children, key=lambda c: order[c.name]):
-            c.stop()
+        # the ECU and the simulator (if it still runs) together, each waiting for its recorder to finish; then the
+        # logger (it takes the frames still queued), the bus last
+        for names in (("ecu", "sim"), ("logger",), ("bus_server",)):
+            stop_together([c for c in children if c.name in names])
         wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read
     if "ecu_exit" in extra:
         extra["ecu_died_at_s"] = _last_time(out / "ecu_trace.csv")  # the last tick it answered, its trace complete
