@@ -150,6 +150,9 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
 @pytest.mark.parametrize("victim", ["logger", "sim"])
 def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim):
     proc = start_run(absim, tmp_path, MID_STOP)
+    deadline = time.monotonic() + 60  # frames logged before the kill (a loaded host may not have flushed any yet)
+    while (tmp_path / "can.log").stat().st_size == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
     os.kill(int((tmp_path / f".{victim}.ready").read_text()), signal.SIGKILL)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
@@ -162,7 +165,7 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
     # what was logged before the kill is readable, and the run still says what happened, and on which bus
     assert len(read_log(tmp_path / "can.log")) > 0
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert victim in s["failed"] and s["bus"].startswith("remote ws://127.0.0.1:")
+    assert victim in s["failed"] and s["bus"].startswith("absim ws://127.0.0.1:")
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):
