@@ -173,6 +173,7 @@ class _Slot:
     unpack: Callable[[bytes | bytearray], tuple[dict[str, float], int | None]]
     peek: Callable[[bytes | bytearray], int] | None
     tx_counter: int = 0
+    frozen: bool = False  #: fault injection (``dbc.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
     rx_counter: int | None = None
     streak: int = 0  #: consecutive accepted frames
@@ -326,7 +327,8 @@ class Codec:
         protection = slot.e2e
         if protection is not None:
             data[0] = e2e.crc(data, protection.data_ids)
-            slot.tx_counter = (counter + 1) % e2e.COUNTER_MODULUS
+            if not slot.frozen:
+                slot.tx_counter = (counter + 1) % e2e.COUNTER_MODULUS
         auth = slot.auth
         if auth is None:
             # positional: python-can's keyword parsing costs a third of the constructor
@@ -336,6 +338,15 @@ class Codec:
             _seal(auth, data)
         # (..., dlc, data, is_fd): CAN FD without bit-rate switch
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
+
+    def freeze_counter(self, name: str, frozen: bool) -> None:
+        """Fault injection (``dbc.faults`` freeze-counter): while ``frozen``, frames of ``name`` go out with the
+        alive counter of the last one, sealed (CRC, MAC) as usual."""
+        self._slot(name).frozen = frozen
+
+    def auth_rejections(self) -> int:
+        """Frames rejected so far for authentication (bad MAC or stale freshness), codec-wide."""
+        return self._totals[5] + self._totals[6]
 
     def authenticate(self, msg: can.Message) -> can.Message:
         """``msg`` with a SecOC trailer of this codec's own (its next freshness value and MAC) if it is a frame of
@@ -358,8 +369,6 @@ class Codec:
                 raise DecodeError(f"{kind} frame id 0x{msg.arbitration_id:X} is not in the DBC")
             self._unknown += 1
             return None
-        if slot.last_ns is not None and t_ns - slot.last_ns > slot.timeout_ns:
-            self._expire(slot, t_ns)
         data = msg.data
         length = slot.length
         if msg.dlc != length or len(data) != length:
@@ -368,9 +377,13 @@ class Codec:
             slot.streak = 0
             return None
         auth = slot.auth
+        # authenticity before the timeout: a frame that is not authentic leaves the receive state as it was (a
+        # lockstep node takes its time from the frames; a forged one must not time the message out)
         if auth is not None and auth.cmac is not None and not self._authentic(slot, auth, data, t_ns):
             slot.streak = 0
             return None
+        if slot.last_ns is not None and t_ns - slot.last_ns > slot.timeout_ns:
+            self._expire(slot, t_ns)
         protection = slot.e2e
         if protection is not None:
             if data[0] != e2e.crc(data, protection.data_ids):

@@ -16,7 +16,7 @@ from dbc.errors import ConfigError
 
 T = TypeVar("T")
 #: The tables a scenario may have, beside top-level keys.
-SCENARIO_KEYS = {"name", "description", "tick", "vehicle", "road", "driver", "end", "ecu"}
+SCENARIO_KEYS = {"name", "description", "tick", "vehicle", "road", "driver", "end", "ecu", "fault"}  # fault: dbc.faults
 
 
 def load_scenario(path: str | Path | None) -> tuple[dict[str, Any], str]:

@@ -121,3 +121,4 @@ class FaultFlag(IntFlag):
     WRONG_LENGTH = 16
     OBSERVER_DIVERGED = 32
     AUTH_FAILURES = 64  #: SecOC rejections (bad MAC, stale freshness) above the threshold in the window
+    WHEEL_SPEED_IMPLAUSIBLE = 128  #: the front wheels' speeds disagree beyond the plausibility limit (ecu.plausibility)

@@ -16,10 +16,12 @@ from dbc.jit import is_cached, kernel, mark_cached
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
 from ecu import firmware as fwm
 from ecu.firmware import OUT, STATE, Firmware, ecu_tick
+from ecu.plausibility import Plausibility
 
 _BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
 _AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
+_IMPLAUSIBLE, _WHEEL_TIMEOUT = int(FaultFlag.WHEEL_SPEED_IMPLAUSIBLE), int(FaultFlag.WHEEL_SPEED_TIMEOUT)
 
 
 class EcuTick(NamedTuple):
@@ -78,6 +80,7 @@ class EcuApp:
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
         self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
+        self.plausibility = Plausibility()  #: the front-left wheel speed against front-right
         self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
         self._every_status = self.codec.every("EcuStatus")
         self._every_diagnostic = self.codec.every("EcuDiagnostic")
@@ -127,6 +130,13 @@ class EcuApp:
         driver_ok = bool(codec.is_valid("DriverBrakeDemand", t_ns))
         d, self.fresh = self.fresh, None
         omega, dt = 0.0, 0.0
+        was = self.plausibility.implausible
+        if d is not None and self.plausibility.update(d.signals["WheelSpeedFL"], d.signals["WheelSpeedFR"]) != was:
+            self.events.append((t_ns / 1e9, "WARN" if not was else "INFO", "wheel speed FL implausible against FR"
+                                if not was else "wheel speed FL plausible again"))
+        implausible = self.plausibility.implausible
+        wheel_fresh = wheel_ok
+        wheel_ok = wheel_ok and not implausible  # an implausible sensor is not a valid wheel speed
         if d is not None:
             self.answer_tick = unwrap_tick(self.answer_tick, d.tick)
             omega = self.omega = float(d.signals["WheelSpeedFL"])  # recorded even when not valid yet
@@ -139,6 +149,10 @@ class EcuApp:
         mode, faults, pb_cmd = int(out[fwm.O_MODE]), int(out[fwm.O_FAULTS]), float(out[fwm.O_PB_CMD])
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
+        if implausible:
+            faults |= _IMPLAUSIBLE
+            if wheel_fresh:  # the frames come: not a timeout
+                faults &= ~_WHEEL_TIMEOUT
         if codec.auth_alarm(t_ns) != self.auth_alarm:
             self._note_auth(t_ns)
         if self.auth_alarm:

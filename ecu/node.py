@@ -22,6 +22,7 @@ from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_pr
 from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.faults import SendPath, add_fault_argument, all_faults
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
@@ -59,6 +60,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     secoc.add_key_argument(ap)
+    add_fault_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -71,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     die_with_parent()
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
+    faults = all_faults(doc, origin, args.fault)
     codec = Codec.from_file(tick_s=cal.controller.tick, keys=secoc.node_keys(args.key_file))
     app = EcuApp(Firmware(cal, limits=limits), codec,
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
@@ -79,15 +82,17 @@ def run(args: argparse.Namespace) -> int:
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority)
+        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority,
+              faults=faults)
     return 0
 
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal") -> dict:
+          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", faults=()) -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
-    report: the process entry point asks for SCHED_FIFO, a thread of another program never does)."""
+    report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``faults``
+    (``dbc.faults``): the frame faults on the ECU's own messages act in its send path."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
@@ -100,8 +105,13 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
                    mode == "realtime", signals=SIGNALS, events=app.events)
     rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
 
+    path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)
+
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
-        tx.send(bus, app.step(t_ns))
+        tick = t_ns // period
+        for name in path.freeze:
+            app.codec.freeze_counter(name, path.frozen(name, tick))
+        tx.send(bus, path.frames(app.step(t_ns), tick))  # what the faults let out is what the ECU sent
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
         rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
 
@@ -120,6 +130,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
+        if path or path.freeze:
+            stats["faults_dropped"] = {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}
         if app.last is not None:
             stats["last"] = app.last._asdict()
         if out:
@@ -142,12 +154,17 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
         nonlocal last_tick
         if msg.arbitration_id in own:
             return
-        batch.append(msg)
         tick16 = app.codec.peek_tick(msg) if msg.arbitration_id == front else None
         if tick16 is None:
+            batch.append(msg)
             return
-        last_tick = unwrap_tick(last_tick, tick16)
-        t_ns = last_tick * period
+        tick = unwrap_tick(last_tick, tick16)
+        t_ns = tick * period
+        rejected = app.codec.auth_rejections()
+        app.receive(msg, t_ns)  # the wheel speed first: only an authentic one moves the clock and asks an answer
+        if app.codec.auth_rejections() != rejected:
+            return  # forged, replayed or corrupted: its tick is not to be trusted
+        last_tick = tick
         for m in batch:
             app.receive(m, t_ns)
         batch.clear()

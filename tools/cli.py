@@ -25,6 +25,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("view", "tools.view", "open a run's Rerun recording in the viewer"),
     ("paper", "tools.paper", "reproduce the paper's figures 1-8, gains and Proposition 1 (one process, no bus)"),
     ("slip-table", "tools.slip_table", "generate the ECU's optimal-slip table from the tyre model"),
+    ("faults", "tools.faults_cli", "run the fault matrix: every injected fault, detected, and no frame lost"),
     ("keygen", "tools.keygen", "write a new SecOC key file (mode 0600) for nodes started by hand"),
 )
 #: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf out (dbc.lean) before their

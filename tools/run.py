@@ -31,6 +31,7 @@ from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
+from dbc.faults import BUS_KINDS, add_fault_argument, all_faults, check_for_run
 from dbc.messages import MESSAGES
 from dbc.recorder import wait_recorded
 from dbc.runtime import die_with_parent
@@ -46,7 +47,7 @@ from vehicle_sim.scenario import sim_scenario
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
-             "secoc.key", "bus.secret")
+             "secoc.key", "bus.secret", "injector.json", ".injector.ready")
 #: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
 RUN_KEYS, BUS_SECRET = "secoc.key", "bus.secret"
 IN_PROCESS_BUS = "local (in-process)"
@@ -73,6 +74,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                     help="the SecOC keys (absim keygen writes a key file); default: new keys for this run, in "
                          "DIR/secoc.key")
+    add_fault_argument(ap)
     g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
     g.add_argument("--rerun-connect", default=None, metavar="URL",
                    help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -87,6 +89,11 @@ def _run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
+    faults = all_faults(doc, origin, args.fault)  # the scenario's [[fault]] entries and --fault
+    check_for_run(faults, sc.tick, args.mode)
+    if args.in_process and any(f.kind in BUS_KINDS for f in faults):
+        raise ConfigError(f"--fault {next(f.spec() for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
+                          "need the nodes as processes (not --in-process)")
     compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
@@ -99,7 +106,7 @@ def _run(args: argparse.Namespace) -> int:
         db = load_file()  # parsed once for both (each node has its own codec state)
         secured = [name for name, spec in MESSAGES.items() if spec.secoc]
         keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
-        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled)
+        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults))
         ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
@@ -125,10 +132,11 @@ def _run(args: argparse.Namespace) -> int:
         layout.start()
     try:
         if args.in_process:
-            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra)
+            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra, faults)
         else:
             bus = run_processes(args, out, log, extra, ["--key-file", str(key_file), "--rerun-recording-id", rerun_id,
-                                                         *(["--rerun-connect", connect] if connect else [])])
+                                                         *(["--rerun-connect", connect] if connect else [])],
+                                injector=any(f.kind in BUS_KINDS for f in faults))
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
         what = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
@@ -220,7 +228,7 @@ def _viewer(args: argparse.Namespace) -> str | None:
 
 
 def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
-                   extra: dict) -> None:
+                   extra: dict, faults=()) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
@@ -245,7 +253,7 @@ def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, re
         threads = [
             guarded("logger", log_bus, log_bus_, logger, stop, True),  # the segment queues: take frames in batches
             guarded("ecu", ecu_node.serve, ecu,
-                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"]),
+                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"], "normal", faults),
         ]
         for t in threads:
             t.start()
@@ -323,12 +331,15 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
     return child, ["-i", "absim", "-c", url, "--bus-kwargs", f"secret_file={secret}"], f"absim {url} (absim bus server)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, node_argv: list[str]) -> str:
-    """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description."""
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, node_argv: list[str],
+                  injector: bool = False) -> str:
+    """Run the nodes as processes; what happened to the ECU goes into ``extra``. Returns the bus's description.
+    ``injector``: the run has bus or process faults: the injector node (``tools.injector``) joins the bus too."""
     children: list[Child] = []
     bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
+    node_argv = [*node_argv, *(a for spec in args.fault for a in ("--fault", spec))]
     try:
         if bus_given(args):
             bus, bus_desc = bus_argv(args), describe(args)
@@ -344,10 +355,16 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
                              *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick
+        also = ["--start-after", str(out / ".injector.ready")] if injector else []
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
                              "--start-after", str(out / ".logger.ready"), "--start-after", str(out / ".ecu.ready"),
-                             *node_argv, *bus], out)
+                             *also, *node_argv, *bus], out)
         children.append(sim)
+        if injector:  # the bus and process faults: it kills and stops processes by the pids it is given
+            pids = [a for c in children for a in ("--pid", f"{c.name}={c.proc.pid}")]
+            children.append(_spawn("injector", [py, "-m", "tools.injector", *scenario, "--out", str(out), *pids,
+                                                *(a for spec in args.fault for a in ("--fault", spec)), *bus], out))
+            _wait_ready(children[-1], out)
         _wait_ready(logger, out)
         _wait_ready(ecu, out)
         _wait_ready(sim, out)
@@ -364,7 +381,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
             extra["ecu_exit"] = _exit_text(ecu.proc.returncode)
     finally:
         # ECU first, then the logger (it takes the frames still queued), the bus last
-        order = {"ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}
+        order = {"injector": -1, "ecu": 0, "sim": 1, "logger": 2, "bus_server": 3}  # the injector continues a stopped ECU
         for c in sorted(children, key=lambda c: order[c.name]):
             c.stop()
         wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read

@@ -13,6 +13,7 @@ import can
 
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
+from dbc.faults import Fault, Sensor
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
 from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
@@ -43,6 +44,7 @@ class SimApp:
     scenario: SimScenario
     codec: Codec
     compiled: bool = True
+    faults: tuple[Fault, ...] = ()  #: the run's faults (``dbc.faults``): the sensor faults act on the measurement
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -57,6 +59,12 @@ class SimApp:
         self.x = initial_state(sc.v0, sc.vr0)
         self._r = sc.plant.vehicle.r
         self._every_driver = self.codec.every("DriverBrakeDemand")
+        self.sensor = Sensor(self.faults, sc.tick)  #: the front-left wheel-speed sensor, with its faults
+        self._wheel_max = wheel
+        brake = self.codec.db.get_message_by_name("BrakeCommand")
+        #: a command that answers a tick older than this is stale, however it came: the BrakeCommand's timeout
+        self.max_age = max(1, round(brake.cycle_time * 1e-3 * 5 / sc.tick))
+        self.stale_command_ticks = 0  #: ticks whose valid command was not used: it answers too old a tick
         self.k = 0
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
         self.source = BrakeSource.ECU
@@ -85,7 +93,8 @@ class SimApp:
             out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
         # a quarter-car: one wheel's dynamics, reported for all four
         out.append(self.codec.encode("WheelSpeedRear", {"WheelSpeedRL": w, "WheelSpeedRR": w}, tick=self.k))
-        out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": w, "WheelSpeedFR": w}, tick=self.k))
+        fl = min(self.sensor.read(w, self.k), self._wheel_max) if self.sensor else w
+        out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": fl, "WheelSpeedFR": w}, tick=self.k))
         return out
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
@@ -104,7 +113,7 @@ class SimApp:
         t, t_ns = self.t, self.t_ns()
         self.codec.check_timeouts(t_ns)
         driver = sc.driver(t)
-        if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns):
+        if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns) and self._recent(self.command):
             source = BrakeSource.ECU
             active = int(self.command.signals["BrakeMode"]) == BrakeMode.ABS_ACTIVE
             # the plant's modulator can only hold or release what the driver's pedal builds: whatever a frame
@@ -129,6 +138,13 @@ class SimApp:
         self.last = rec
         self.k += 1
         return rec
+
+    def _recent(self, command: Decoded) -> bool:
+        """Whether a valid command answers a recent enough tick (its Tick echo): a delayed one is stale."""
+        if (self.k - command.tick) % TICK_MODULUS <= self.max_age:
+            return True
+        self.stale_command_ticks += 1
+        return False
 
     def _note_auth(self, t: float) -> None:
         """AUTH_FAILURES raised or cleared. Forged and replayed frames never reach the plant (the codec rejects

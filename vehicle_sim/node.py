@@ -17,10 +17,11 @@ from pathlib import Path
 
 from dbc.bus import add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
-from dbc.messages import TICK_MODULUS
+from dbc.messages import TICK_MODULUS, unwrap_tick
 from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.faults import SendPath, add_fault_argument, all_faults
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from dbc.runtime import (
@@ -54,6 +55,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--start-after", type=Path, action="append", default=[], metavar="FILE",
                     help="wait until FILE exists before the first tick (absim run: the other nodes' ready files)")
     secoc.add_key_argument(ap)
+    add_fault_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled")
     add_bus_arguments(ap)
@@ -67,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     codec = Codec.from_file(tick_s=sc.tick, keys=secoc.node_keys(args.key_file))
-    app = SimApp(sc, codec, compiled=not args.interpreted)  # compiles before ready
+    app = SimApp(sc, codec, compiled=not args.interpreted,
+                 faults=tuple(all_faults(doc, origin, args.fault)))  # compiles before ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
@@ -87,6 +90,8 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
+    path = SendPath(app.faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders},
+                    app.scenario.tick)
     rec = Recorder("sim", out / "sim_trace.csv" if out else None, SimTick._fields, rerun, app.codec, NODE,
                    mode == "realtime", signals=SIGNALS, events=app.events)
     rec.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
@@ -101,9 +106,9 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
     t_start = time.perf_counter()
     try:
         if mode == "lockstep":
-            stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout)
+            stats["answers_missed"] = _lockstep(app, bus, record, tx, answer_timeout, path)
         else:
-            stats.update(_realtime(app, bus, record, tx))
+            stats.update(_realtime(app, bus, record, tx, path))
     finally:
         reason = "end" if app.done() else stop_reason()
         stats["wall_s"] = time.perf_counter() - t_start  #: wall time of the simulated part [s]
@@ -118,6 +123,9 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             "rx": dataclasses.asdict(app.codec.counts()),
             "authenticated": app.codec.authenticated,
             "auth_alarms_s": app.auth_alarms,
+            "stale_command_ticks": app.stale_command_ticks,
+            **({"faults_dropped": {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}}
+               if path or path.freeze else {}),
             "events": app.events,
         }
         if out:
@@ -135,14 +143,74 @@ def _recorder(rec: Recorder, tx: TxLog):
     return record
 
 
-def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int:
+def _send(app: SimApp, bus, tx: TxLog, path: SendPath) -> list:
+    """Tick k's frames through the simulator's frame faults onto the bus; returns what went out."""
+    for name in path.freeze:
+        app.codec.freeze_counter(name, path.frozen(name, app.k))
+    frames = path.frames(app.frames(), app.k)
+    tx.send(bus, frames)
+    return frames
+
+
+class _Answers:
+    """Lockstep with frame faults: how many BrakeCommand frames answer this tick. The ECU answers each authentic
+    WheelSpeedFront it gets (``ecu.node``), through its own send path; the simulator knows what its faults let
+    out and runs the ECU's BrakeCommand faults on placeholders (the same faults, seeds and order give the same
+    fate), so it waits for exactly the frames that come, valid or not, and never for one a fault removed. The
+    firmware and the codecs know nothing of this: it is the test bench's knowledge of its own injections."""
+
+    def __init__(self, app: SimApp, path: SendPath) -> None:
+        self.app = app
+        self.path = path
+        db = app.codec.db
+        brake = db.get_message_by_name("BrakeCommand")
+        self.front = db.get_message_by_name("WheelSpeedFront").frame_id
+        self.brake, self.brake_len = brake.frame_id, brake.length
+        self.ecu = SendPath(app.faults, {"BrakeCommand": brake.frame_id}, app.scenario.tick)
+        self.active = bool(path) or bool(path.freeze) or bool(self.ecu) or bool(self.ecu.freeze)
+        self._newest = -1  #: the newest WheelSpeedFront sequence number out
+
+    def expected(self, sent: list) -> int:
+        n = 0
+        for m in sent:
+            if m.arbitration_id != self.front:
+                continue
+            item = self.path.fates.get(id(m))
+            if item is not None and (item.corrupted or item.copy or item.seq <= self._newest):
+                continue  # the ECU's SecOC rejects it: no answer
+            if item is not None:
+                self._newest = item.seq
+            tick = unwrap_tick(self.app.k, self.app.codec.peek_tick(m))
+            if tick > self.app.k:
+                tick -= TICK_MODULUS
+            n += len(self.ecu.push(self.brake, self.ecu.item(self.brake, None, self.brake_len), tick))
+        return n
+
+
+def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float, path: SendPath | None = None) -> int:
     own = app.codec.ids_sent_by(NODE)
+    path = path if path is not None else SendPath((), {}, app.scenario.tick)
+    answers = _Answers(app, path)
     missed, waiting = 0, True
     while not app.done() and not STOP.is_set():
-        tx.send(bus, app.frames())
+        sent = _send(app, bus, tx, path)
         t_ns = app.t_ns()
         heard = app.command
         deadline = time.monotonic() + (answer_timeout if waiting else 0.0)
+        if answers.active:  # count the answers' frames, whatever the faults did to them
+            expected, arrived = answers.expected(sent), 0
+            while arrived < expected:
+                msg = bus.recv(max(0.0, deadline - time.monotonic()))
+                if msg is None:
+                    break
+                if msg.arbitration_id not in own:
+                    arrived += msg.arbitration_id == answers.brake
+                    app.receive(msg, t_ns)
+            if arrived < expected:
+                missed += 1
+            waiting = arrived > 0 or expected == 0 or app.command is not heard
+            record(app.advance())
+            continue
         while not app.answered():
             msg = bus.recv(max(0.0, deadline - time.monotonic()))
             if msg is None:
@@ -158,7 +226,7 @@ def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float) -> int
     return missed
 
 
-def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
+def _realtime(app: SimApp, bus, record, tx: TxLog, path: SendPath | None = None) -> dict:
     """One tick per period of the wall clock on absolute deadlines, never waiting for the ECU. Between deadlines
     it waits on the bus, so that each BrakeCommand is stamped as it arrives: the round trip is from the
     wheel-speed frame's send to the arrival of the BrakeCommand that echoes its tick."""
@@ -174,8 +242,9 @@ def _realtime(app: SimApp, bus, record, tx: TxLog) -> dict:
 
     ticker = Ticker(period)
     ticker.mark()
+    path = path if path is not None else SendPath((), {}, app.scenario.tick)
     while not app.done() and not STOP.is_set():
-        tx.send(bus, app.frames())
+        _send(app, bus, tx, path)
         sent[app.k % TICK_MODULUS] = time.perf_counter_ns()
         if len(sent) > 64:  # an answer that has not come within 64 ticks never will
             del sent[next(iter(sent))]
