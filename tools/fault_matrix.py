@@ -35,7 +35,7 @@ ROWS: tuple[tuple[str, str], ...] = (
     ("corrupt", f"corrupt:msg=WheelSpeedFront,rate=0.2,{_W}"),
     ("frozen counter", f"freeze-counter:msg=BrakeCommand,{_W}"),
     ("stuck sensor", f"stuck:{_W}"),
-    ("noisy sensor", f"noise:sigma=3.0,{_W}"),
+    ("noisy sensor", f"noise:sigma=5.0,{_W}"),
     ("biased sensor", f"bias:offset=5.0,{_W}"),
     ("bus flood", f"flood:load=1.0,{_W}"),
     ("attacker: random", f"attack:mode=random,{_W}"),
@@ -280,7 +280,9 @@ def evaluate(name: str, spec: str, out: Path, exit_code: int, baseline: dict, ti
     found = detections(out, fault, tick_s, summary)
     start = _start(out, fault, tick_s)
     timed = sorted((t, what) for t, what in found if t is not None)
-    if timed:
+    if summary.get("failed"):  # the run stopped: its verdict is the detection (on the wall clock), not what followed
+        by, detect_ms = next(what for t, what in found if t is None), None
+    elif timed:
         first = timed[0][0]
         by = ", ".join(what for t, what in timed if t <= first + 1e-9)
         detect_ms = round((first - start) * 1e3, 3)
