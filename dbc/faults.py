@@ -219,7 +219,7 @@ def all_faults(doc: Mapping[str, Any], origin: str, specs: Iterable[str] = ()) -
     return scenario_faults(doc, origin) + [parse_spec(s) for s in specs]
 
 
-def check_for_run(faults: Iterable[Fault], tick_s: float, mode: str) -> None:
+def check_for_run(faults: Iterable[Fault], tick_s: float) -> None:
     """What a run cannot do with its faults, as ConfigError (the spec named)."""
     for f in faults:
         if f.kind == "delay" and f["by"] < tick_s - 1e-12:

@@ -108,7 +108,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
-        tick = t_ns // period
+        # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
+        tick = t_ns // period if mode == "lockstep" else max(app.answer_tick, 0)
         for name in path.freeze:
             app.codec.freeze_counter(name, path.frozen(name, tick))
         tx.send(bus, path.frames(app.step(t_ns), tick))  # what the faults let out is what the ECU sent

@@ -90,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
     faults = all_faults(doc, origin, args.fault)  # the scenario's [[fault]] entries and --fault
-    check_for_run(faults, sc.tick, args.mode)
+    check_for_run(faults, sc.tick)
     if args.in_process and any(f.kind in BUS_KINDS for f in faults):
         raise ConfigError(f"--fault {next(f.spec() for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
                           "need the nodes as processes (not --in-process)")
@@ -121,7 +121,7 @@ def _run(args: argparse.Namespace) -> int:
         (out / name).unlink(missing_ok=True)
     log = out / args.log
     key_file = args.key_file or secoc.write_keys(out / RUN_KEYS, keys)
-    extra: dict = {}
+    extra: dict = {"faults": [f.spec() for f in faults]} if faults else {}
     bus = IN_PROCESS_BUS if args.in_process else "starting"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
@@ -153,6 +153,7 @@ def _run(args: argparse.Namespace) -> int:
     plotter = threading.Thread(target=report.plot_run, args=(out,), name="plot")
     plotter.start()
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
+    events += [(f.at, "WARN", f"fault injected: {f.spec()}") for f in faults]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
     events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
