@@ -19,7 +19,7 @@ def test_each_subcommand_has_help(command, absim):
 
 
 def test_the_subcommands():
-    assert set(build_parser()._subparsers._group_actions[0].choices) == {"run", "sim", "ecu", "replay", "view", "paper", "slip-table", "keygen"}
+    assert set(build_parser()._subparsers._group_actions[0].choices) == {"run", "sim", "ecu", "replay", "view", "paper", "slip-table", "faults", "keygen"}
 
 
 def test_debug_shows_the_traceback(tmp_path, absim):
