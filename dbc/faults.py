@@ -71,6 +71,7 @@ class Fault:
     until: float = math.inf
     seed: int = 0
     params: Mapping[str, Any] = field(default_factory=dict)
+    where: str = field(default="", compare=False)  #: where it was given, for messages (``--fault ...``, file and entry)
 
     def __getitem__(self, key: str) -> Any:
         return self.params[key]
@@ -151,7 +152,7 @@ def from_table(doc: Mapping[str, Any], where: str) -> Fault:
     _check(kind, params, where)
     if kind == "stuck" and params["value"] is None:
         del params["value"]  # the reading at ``at``
-    return Fault(kind=kind, at=at, until=until, seed=seed, params=params)
+    return Fault(kind=kind, at=at, until=until, seed=seed, params=params, where=where)
 
 
 def _number(v: Any, key: str, where: str, low: float | None = None, high: float | None = None,
@@ -223,7 +224,7 @@ def check_for_run(faults: Iterable[Fault], tick_s: float) -> None:
     """What a run cannot do with its faults, as ConfigError (the spec named)."""
     for f in faults:
         if f.kind == "delay" and f["by"] < tick_s - 1e-12:
-            raise ConfigError(f"--fault {f.spec()}: by must be at least the tick ({tick_s} s)")
+            raise ConfigError(f"{f.where or f.spec()}: by must be at least the tick ({tick_s} s)")
 
 
 # ----------------------------------------------------------------------------------------- frame faults
@@ -246,7 +247,6 @@ class _Stage:
         self.fault = fault
         self.first, self.last = fault.window(tick_s)
         self.rng = fault.rng(fault.msg or "")
-        self.tick_s = tick_s
 
     def active(self, tick: int) -> bool:
         return self.first <= tick < self.last
@@ -332,14 +332,13 @@ def _copy(msg, data: bytes | None = None):
 class SendPath:
     """A node's frame faults between its codec and the bus: ``frames(batch, tick)`` gives what goes out.
 
-    ``faults``: the run's faults; only frame faults on messages that ``sender`` sends act here. ``lengths``:
-    frame id -> frame length [byte] of every message the node sends, ``names``: frame id -> message name.
-    A message without faults passes untouched (and with no fault at all, ``frames`` returns the batch itself).
+    ``faults``: the run's faults; only the frame faults on ``sender_messages`` (name -> frame id: the messages
+    the node sends) act here. A message without faults passes untouched (and with no fault at all, ``frames``
+    returns the batch itself). ``push`` takes one frame, or a placeholder whose fate is to be predicted.
     """
 
     def __init__(self, faults: Iterable[Fault], sender_messages: Mapping[str, int], tick_s: float) -> None:
-        self.tick_s = tick_s
-        self.ids = {name: fid for name, fid in sender_messages.items()}
+        self.ids = dict(sender_messages)
         self._stages: dict[int, list[_Stage]] = {}
         self.freeze: dict[str, tuple[int, float]] = {}  #: message -> its frozen-counter window [ticks]
         for f in faults:
@@ -358,9 +357,6 @@ class SendPath:
         """Whether message ``name``'s alive counter is frozen at ``tick``."""
         w = self.freeze.get(name)
         return w is not None and w[0] <= tick < w[1]
-
-    def faulted(self, frame_id: int) -> bool:
-        return frame_id in self._stages
 
     def push(self, frame_id: int, item: Item, tick: int) -> list[Item]:
         """One frame (or, with ``item.frame`` None, one predicted frame) through its message's faults."""

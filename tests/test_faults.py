@@ -73,7 +73,12 @@ def test_absim_run_refuses_a_bad_fault_before_anything_starts(absim, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[[fault]]\nkind = "delay"\nmsg = "BrakeCommand"\nby = 0.0001\n')
     res = subprocess.run([absim, "run", str(bad), "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
-    assert res.returncode != 0 and "by must be at least the tick (0.001 s)" in res.stderr
+    assert res.returncode != 0
+    assert res.stderr.strip() == f"absim run: error: {bad}: [[fault]] #1: by must be at least the tick (0.001 s)"
+    res = subprocess.run([absim, "run", "--in-process", "--out", str(tmp_path / "r"), "--fault", "kill:node=ecu"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode != 0 and res.stderr.strip() == ("absim run: error: --fault kill:node=ecu: bus and process "
+                                                          "faults need the nodes as processes (not --in-process)")
 
 
 # ------------------------------------------------------------------- frame faults against a real receiving codec

@@ -65,8 +65,8 @@ class Row:
     exit_code: int
     spec: str = ""
     frames_after_log_end: int = 0  #: frames sent after the log ended (its logger or bus killed): not in it by design
-    log_frames: int = 0
-    rrd_ok: bool = False
+    log_frames: int = 0  #: frames the CAN log holds, read back with python-can (0 with frames_lost None: unreadable)
+    rrd_ok: bool = False  #: run.rrd, sim.rrd and ecu.rrd read back with rerun
 
 
 def start(spec: str | None, out: Path, absim: str, scenario: Path = SCENARIO) -> subprocess.Popen:
@@ -292,8 +292,12 @@ def evaluate(name: str, spec: str, out: Path, exit_code: int, baseline: dict, ti
         by, detect_ms = None, None
     et, st = _trace(out / "ecu_trace.csv"), _trace(out / "sim_trace.csv")
     reaction = _reaction(summary, et, st, start)
-    lost, after, n_log = frames_lost(out, summary.get("log", "can.log")) if (out / "can.log").exists() else (None, 0, 0)
-    rrd_ok = all(rrd_reads(out / f) for f in ("run.rrd",) if (out / f).exists()) and (out / "run.rrd").exists()
+    try:
+        lost, after, n_log = frames_lost(out, summary.get("log", "can.log"))
+    except Exception:  # noqa: BLE001 - a log that does not read back: the row says so
+        lost, after, n_log = None, 0, 0
+    # every recording reads back: the run's merged one and each node's (also that of a killed node)
+    rrd_ok = all((out / f).exists() and rrd_reads(out / f) for f in ("run.rrd", "sim.rrd", "ecu.rrd"))
     return Row(fault=name, detected=bool(found), detected_by=by, detect_ms=detect_ms, reaction=reaction,
                recovered=_recovered(fault, summary, et, st), stop_distance_m=summary.get("stop_distance_m"),
                baseline_stop_distance_m=baseline.get("stop_distance_m"), frames_lost=lost, exit_code=exit_code,

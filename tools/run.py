@@ -92,7 +92,7 @@ def _run(args: argparse.Namespace) -> int:
     faults = all_faults(doc, origin, args.fault)  # the scenario's [[fault]] entries and --fault
     check_for_run(faults, sc.tick)
     if args.in_process and any(f.kind in BUS_KINDS for f in faults):
-        raise ConfigError(f"--fault {next(f.spec() for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
+        raise ConfigError(f"{next(f.where for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
                           "need the nodes as processes (not --in-process)")
     compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
     if compile_here:
