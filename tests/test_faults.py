@@ -81,6 +81,13 @@ def test_absim_run_refuses_a_bad_fault_before_anything_starts(absim, tmp_path):
                                                           "faults need the nodes as processes (not --in-process)")
 
 
+def test_absim_faults_names_a_row_it_does_not_have(absim, tmp_path):
+    res = subprocess.run([absim, "faults", "--out", str(tmp_path), "--only", "gremlins"], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 1 and res.stderr.strip().splitlines()[-1].startswith(
+        "absim faults: error: --only 'gremlins': no such row (rows: drop, drop burst, ")
+
+
 # ------------------------------------------------------------------- frame faults against a real receiving codec
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -355,6 +354,3 @@ def tick_of_scenario(scenario: Path) -> float:
     doc, origin = load_scenario(scenario)
     return tick_of(doc, origin)
 
-
-if __name__ == "__main__":  # pragma: no cover - a development aid: evaluate one folder
-    print(evaluate(sys.argv[1], sys.argv[2], Path(sys.argv[3]), 0, {}, 1e-3))

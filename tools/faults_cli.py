@@ -14,6 +14,7 @@ import argparse
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "faults.md"
@@ -49,8 +50,10 @@ def run(args: argparse.Namespace) -> int:
     absim = str(exe) if exe.exists() else shutil.which("absim") or "absim"
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"absim faults: {len(rows)} faults and a baseline, {args.jobs} at a time, into {args.out}", flush=True)
+    t0 = time.monotonic()
     codes = fm.run_all(rows, args.out, absim, jobs=args.jobs,
                        progress=lambda name, rc: print(f"  {name}: exit {rc}", flush=True))
+    wall = time.monotonic() - t0
     tick = fm.tick_of_scenario(fm.SCENARIO)
     from dbc.runtime import write_json
 
@@ -63,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     table = fm.markdown(result)
     (args.out / "faults.md").write_text(table)
     print(table)
+    table += (f"\n{len(rows)} faults and the baseline in {wall:.0f} s of wall time, {args.jobs} runs at a time "
+              f"({os.cpu_count()} cores, shared).\n")
     if not args.only and args.doc.exists():
         text = args.doc.read_text()
         if BEGIN in text and END in text:

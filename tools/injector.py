@@ -20,7 +20,6 @@ that the run can check its frames against the CAN log too.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import random
 import signal

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dbc.bus import add_bus_arguments, describe, open_bus
 from dbc.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
-from dbc.messages import TICK_MODULUS, unwrap_tick
+from dbc.messages import TICK_MODULUS
 from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
@@ -34,6 +34,7 @@ from dbc.runtime import (
     stop_reason,
     write_json,
 )
+from vehicle_sim.answers import Answers
 from vehicle_sim.app import SimApp, SimTick
 from vehicle_sim.scenario import sim_scenario
 
@@ -152,45 +153,10 @@ def _send(app: SimApp, bus, tx: TxLog, path: SendPath) -> list:
     return frames
 
 
-class _Answers:
-    """Lockstep with frame faults: how many BrakeCommand frames answer this tick. The ECU answers each authentic
-    WheelSpeedFront it gets (``ecu.node``), through its own send path; the simulator knows what its faults let
-    out and runs the ECU's BrakeCommand faults on placeholders (the same faults, seeds and order give the same
-    fate), so it waits for exactly the frames that come, valid or not, and never for one a fault removed. The
-    firmware and the codecs know nothing of this: it is the test bench's knowledge of its own injections."""
-
-    def __init__(self, app: SimApp, path: SendPath) -> None:
-        self.app = app
-        self.path = path
-        db = app.codec.db
-        brake = db.get_message_by_name("BrakeCommand")
-        self.front = db.get_message_by_name("WheelSpeedFront").frame_id
-        self.brake, self.brake_len = brake.frame_id, brake.length
-        self.ecu = SendPath(app.faults, {"BrakeCommand": brake.frame_id}, app.scenario.tick)
-        self.active = bool(path) or bool(path.freeze) or bool(self.ecu) or bool(self.ecu.freeze)
-        self._newest = -1  #: the newest WheelSpeedFront sequence number out
-
-    def expected(self, sent: list) -> int:
-        n = 0
-        for m in sent:
-            if m.arbitration_id != self.front:
-                continue
-            item = self.path.fates.get(id(m))
-            if item is not None and (item.corrupted or item.copy or item.seq <= self._newest):
-                continue  # the ECU's SecOC rejects it: no answer
-            if item is not None:
-                self._newest = item.seq
-            tick = unwrap_tick(self.app.k, self.app.codec.peek_tick(m))
-            if tick > self.app.k:
-                tick -= TICK_MODULUS
-            n += len(self.ecu.push(self.brake, self.ecu.item(self.brake, None, self.brake_len), tick))
-        return n
-
-
 def _lockstep(app: SimApp, bus, record, tx: TxLog, answer_timeout: float, path: SendPath | None = None) -> int:
     own = app.codec.ids_sent_by(NODE)
     path = path if path is not None else SendPath((), {}, app.scenario.tick)
-    answers = _Answers(app, path)
+    answers = Answers(app, path)
     missed, waiting = 0, True
     while not app.done() and not STOP.is_set():
         sent = _send(app, bus, tx, path)
