@@ -36,6 +36,7 @@ from dbc.bus import LocalBus, add_bus_arguments, bus_argv, bus_given, describe
 from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
+from dbc.faults import BUS_KINDS, add_fault_argument, all_faults, check_for_run
 from dbc.messages import MESSAGES
 from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
@@ -52,7 +53,7 @@ from vehicle_sim.scenario import sim_scenario
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
-             "secoc.key", "bus.secret",
+             "secoc.key", "bus.secret", "injector.json", ".injector.ready",
              # what a killed run may leave half-written under a temporary name
              "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp", "summary.json.tmp")
 #: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
@@ -82,6 +83,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
                     help="the SecOC keys (absim keygen writes a key file); default: new keys for this run, in "
                          "DIR/secoc.key")
+    add_fault_argument(ap)
     g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
     g.add_argument("--rerun-connect", default=None, metavar="URL",
                    help="also stream live to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -107,6 +109,11 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     cal, limits = ecu_config(doc, origin)
     if args.ecu_hang_at is not None and not math.isfinite(args.ecu_hang_at):
         raise ConfigError(f"--ecu-hang-at {args.ecu_hang_at}: not a time")
+    faults = all_faults(doc, origin, args.fault)  # the scenario's [[fault]] entries and --fault
+    check_for_run(faults, sc.tick)
+    if args.in_process and any(f.kind in BUS_KINDS for f in faults):
+        raise ConfigError(f"{next(f.where for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
+                          "need the nodes as processes (not --in-process)")
     compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
@@ -119,7 +126,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         db = load_file()  # parsed once for both (each node has its own codec state)
         secured = [name for name, spec in MESSAGES.items() if spec.secoc]
         keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
-        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled)
+        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults))
         ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
@@ -134,7 +141,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         (out / name).unlink(missing_ok=True)
     log = out / args.log
     key_file = args.key_file or secoc.write_keys(out / RUN_KEYS, keys)
-    extra: dict = {}
+    extra: dict = {"faults": [f.spec() for f in faults]} if faults else {}
     bus = IN_PROCESS_BUS if args.in_process else describe(args) if bus_given(args) else "absim bus server (not started)"
     rerun_id = f"absim-{uuid.uuid4()}"
     connect = _viewer(args)
@@ -147,10 +154,12 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         _send_live_layout(connect, rerun_id)
     try:
         if args.in_process:
-            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra, hang_at=args.ecu_hang_at)
+            run_in_process(sim, ecu, out, log, args.mode, rerun_id, connect, extra, hang_at=args.ecu_hang_at,
+                           faults=faults)
         else:
             run_processes(args, out, log, extra, ["--key-file", str(key_file), "--rerun-recording-id", rerun_id,
-                                                  *(["--rerun-connect", connect] if connect else [])])
+                                                  *(["--rerun-connect", connect] if connect else [])],
+                          injector=any(f.kind in BUS_KINDS for f in faults))
     except (KeyboardInterrupt, NodeError) as e:
         # the nodes are down and their files closed: summarize and record what the run got to
         RUN_SIGNALS.shield()
@@ -171,6 +180,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     plotter = threading.Thread(target=report.plot_run, args=(out,), name="plot", daemon=True)
     plotter.start()
     events = [(0.0, "INFO", f"absim run: {args.mode} on {bus}")]
+    events += [(f.at, "WARN", f"fault injected: {f.spec()}") for f in faults]
     if extra.get("ecu_exit"):
         events.append((extra.get("ecu_died_at_s") or 0.0, "ERROR", f"the ECU died ({extra['ecu_exit']})"))
     if extra.get("ecu_hung_at_s") is not None:
@@ -268,7 +278,7 @@ def _viewer(args: argparse.Namespace) -> str | None:
 
 
 def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, rerun_id: str, connect: str | None,
-                   extra: dict, hang_at: float | None = None) -> None:
+                   extra: dict, hang_at: float | None = None, faults=()) -> None:
     from ecu import node as ecu_node
     from tools.canlog import FlushingLogger, log_bus
     from vehicle_sim import node as sim_node
@@ -293,7 +303,7 @@ def run_in_process(sim: SimApp, ecu: EcuApp, out: Path, log: Path, mode: str, re
         threads = [
             guarded("logger", log_bus, log_bus_, logger, stop, True),  # the segment queues: take frames in batches
             guarded("ecu", ecu_node.serve, ecu,
-                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"], "normal", hang_at),
+                    ecu_bus, out, mode, IN_PROCESS_BUS, stop, opts["ecu"], "normal", hang_at, faults),
         ]
         for t in threads:
             t.start()
@@ -398,15 +408,18 @@ def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str
     return child, ["-i", "absim", "-c", url, "--bus-kwargs", f"secret_file={secret}"], f"absim {url} (absim bus server)"
 
 
-def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, node_argv: list[str]) -> None:
+def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, node_argv: list[str],
+                  injector: bool = False) -> None:
     """Run the nodes as processes; what happened to the ECU goes into ``extra``, and the bus's description, as
-    soon as it is known (a failed run's summary names it too), into ``extra["bus"]``."""
+    soon as it is known (a failed run's summary names it too), into ``extra["bus"]``. ``injector``: the run has
+    bus or process faults: the injector node (``tools.injector``) joins the bus too."""
     children: list[Child] = []
     bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
     hang = ["--hang-at", repr(args.ecu_hang_at)] if args.ecu_hang_at is not None else []
     RUN_SIGNALS.poll()  # from here a signal is raised by the loops below (RUN_SIGNALS.check), never in a teardown
+    node_argv = [*node_argv, *(a for spec in args.fault for a in ("--fault", spec))]
     try:
         if bus_given(args):
             bus, bus_desc = bus_argv(args), describe(args)
@@ -423,10 +436,16 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
                              *node_argv, *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick
+        also = ["--start-after", str(out / ".injector.ready")] if injector else []
         sim = _spawn("sim", [py, "-m", "vehicle_sim", *scenario, *kernel, "--mode", args.mode, "--out", str(out),
                              "--start-after", str(out / ".logger.ready"), "--start-after", str(out / ".ecu.ready"),
-                             *node_argv, *bus], out)
+                             *also, *node_argv, *bus], out)
         children.append(sim)
+        if injector:  # the bus and process faults: it kills and stops processes by the pids it is given
+            pids = [a for c in children for a in ("--pid", f"{c.name}={c.proc.pid}")]
+            children.append(_spawn("injector", [py, "-m", "tools.injector", *scenario, "--out", str(out), *pids,
+                                                *(a for spec in args.fault for a in ("--fault", spec)), *bus], out))
+            _wait_ready(children[-1], out)
         _wait_ready(logger, out)
         _wait_ready(ecu, out)
         _wait_ready(sim, out)
@@ -446,9 +465,10 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
             extra["ecu_hung_at_s"] = silent  # alive, but the simulator heard nothing from it at the end
     finally:
         RUN_SIGNALS.shield()
-        # the ECU and the simulator (if it still runs) together, each waiting for its recorder to finish; then the
-        # logger (it takes the frames still queued), the bus last
-        for names in (("ecu", "sim"), ("logger",), ("bus_server",)):
+        # the injector first (it continues an ECU it stopped); the ECU and the simulator (if it still runs)
+        # together, each waiting for its recorder to finish; then the logger (it takes the frames still queued),
+        # the bus last
+        for names in (("injector",), ("ecu", "sim"), ("logger",), ("bus_server",)):
             stop_together([c for c in children if c.name in names])
         wait_recorded(out)  # a killed node's recorder finishes its trace and .rrd on its own: before they are read
     if "ecu_exit" in extra:
