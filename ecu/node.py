@@ -7,12 +7,18 @@ answers with the same tick; BrakeCommand is the last frame of its answer.
 Real-time: a tick every period of the wall clock with absolute deadlines, aligned to the simulator's
 wheel-speed frames; each tick takes the newest valid wheel speed. At the end it reports how late ordinary
 ticks started (p50, p99, max), the deadline misses and the host stalls apart.
+
+``--hang-at S``: the fault of an ECU that stops answering without dying. From the first tick at or after
+simulated time S the firmware's task neither reads nor sends a frame; the process lives on and stops when
+told, and ecu.json says when the task hung (``hung_at_s``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import signal
 import threading
 import time
 from pathlib import Path
@@ -23,11 +29,13 @@ from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import ConfigError
+from dbc.lifeline import die_with_parent
+from dbc.faults import SendPath, add_fault_argument, all_faults
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
+    STOP_GRACE_S,
     TxLog,
-    die_with_parent,
     install_stop_handlers,
     node_main,
     signal_ready,
@@ -66,21 +74,28 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     secoc.add_key_argument(ap)
+    add_fault_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
+    ap.add_argument("--hang-at", type=float, default=None, metavar="S",
+                    help="fault: from simulated time S on, the firmware's task neither reads nor sends a frame "
+                         "(the process lives on)")
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
 
 def run(args: argparse.Namespace) -> int:
     """The process: signals, the scenario's calibration, the bus, then ``serve`` until stopped."""
-    install_stop_handlers()
-    die_with_parent()
+    install_stop_handlers(STOP_GRACE_S)
+    die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
+    if args.hang_at is not None and not math.isfinite(args.hang_at):
+        raise ConfigError(f"--hang-at {args.hang_at}: not a time")
     doc, origin = load_scenario(args.scenario)
     fw = ecu_firmware(doc, origin, args.firmware)
     if fw.TRUTH:
         raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
                           f"closed loop (absim bench control), not on a bus")
+    faults = all_faults(doc, origin, args.fault)
     codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=secoc.node_keys(args.key_file))
     app = EcuApp(fw, codec,
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
@@ -89,29 +104,55 @@ def run(args: argparse.Namespace) -> int:
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority)
+        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority,
+              hang_at=args.hang_at, faults=faults)
     return 0
 
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal") -> dict:
+          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", hang_at: float | None = None,
+          faults=()) -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
-    report: the process entry point asks for SCHED_FIFO, a thread of another program never does)."""
+    report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``hang_at``
+    [s]: the task hangs from the first simulator tick at or after it (``--hang-at``). ``faults``
+    (``dbc.faults``): the frame faults on the ECU's own messages act in its send path."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "firmware": app.fw.name, "end": "stopped"}
     stop = STOP if stop is None else stop
-    running = lambda: not stop.is_set()  # noqa: E731
+    hang_tick = math.inf if hang_at is None else math.ceil(hang_at / app.tick_s - 1e-9)
+    hung: list[int] = []  #: the tick the task hung at, once it has
+
+    def running() -> bool:
+        if hung:  # the task is stuck: nothing more in or out, until the process is told to stop
+            stop.wait()
+        return not stop.is_set()
+
+    def hangs(tick: int) -> bool:
+        if tick < hang_tick:
+            return False
+        if not hung:
+            hung.append(tick)
+            stats["hung_at_s"] = tick * app.tick_s
+            rec.event(tick * app.tick_s, tick, "ERROR", f"ECU task hung at {tick * app.tick_s:.3f} s (--hang-at)")
+        return True
+
     ticker = None
     rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, trace_columns(app.fw), rerun, app.codec, NODE,
                    mode == "realtime", signals=signals(app.fw), events=app.events)
     rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
+    path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)
+
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
-        tx.send(bus, app.step(t_ns))
+        # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
+        tick = t_ns // period if mode == "lockstep" else max(app.answer_tick, 0)
+        for name in path.freeze:
+            app.codec.freeze_counter(name, path.frozen(name, tick))
+        tx.send(bus, path.frames(app.step(t_ns), tick))  # what the faults let out is what the ECU sent
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
         rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
 
@@ -120,16 +161,18 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     stats["priority"] = priority
     try:
         if mode == "lockstep":
-            _lockstep(app, bus, answer, period, running)
+            _lockstep(app, bus, answer, period, running, hangs)
         else:
             ticker = Ticker(period)
-            _realtime(app, bus, answer, ticker, running, align_ns=round(ALIGN_PHASE * period))
+            _realtime(app, bus, answer, ticker, running, hangs, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         # the report first: it must survive whatever closing the other files does
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
+        if path or path.freeze:
+            stats["faults_dropped"] = {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}
         if app.last is not None:
             stats["last"] = app.last._asdict()
         if out:
@@ -139,10 +182,11 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
     return stats
 
 
-def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
+def _lockstep(app: EcuApp, bus, answer, period: int, running, hangs) -> None:
     """Compute on arrival: collect the simulator's batch for a tick and, when WheelSpeedFront closes it, decode
     the batch at that tick's time (tick x period) and answer. On an in-process segment that can deliver
-    frames at once (``LocalBus.deliver_to``) the answer is computed within the simulator's send."""
+    frames at once (``LocalBus.deliver_to``) the answer is computed within the simulator's send. ``hangs(tick)``:
+    whether the task hangs before it answers ``tick``."""
     own = app.codec.ids_sent_by(NODE)
     front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
     batch = []
@@ -152,12 +196,20 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
         nonlocal last_tick
         if msg.arbitration_id in own:
             return
-        batch.append(msg)
         tick16 = app.codec.peek_tick(msg) if msg.arbitration_id == front else None
         if tick16 is None:
+            batch.append(msg)
             return
-        last_tick = unwrap_tick(last_tick, tick16)
-        t_ns = last_tick * period
+        tick = unwrap_tick(last_tick, tick16)
+        if hangs(tick):
+            batch.clear()
+            return
+        t_ns = tick * period
+        rejected = app.codec.auth_rejections()
+        app.receive(msg, t_ns)  # the wheel speed first: only an authentic one moves the clock and asks an answer
+        if app.codec.auth_rejections() != rejected:
+            return  # forged, replayed or corrupted: its tick is not to be trusted
+        last_tick = tick
         for m in batch:
             app.receive(m, t_ns)
         batch.clear()
@@ -174,7 +226,7 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running) -> None:
             on_frame(msg)
 
 
-def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) -> None:
+def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, align_ns: int) -> None:
     """A tick every period of the wall clock, on absolute deadlines; each takes the newest valid wheel speed.
     Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The ticks follow
     the simulator's wheel-speed frames, as an ECU synchronised to a cyclic sensor message does: the first
@@ -207,7 +259,8 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, align_ns: int) 
 
     while running():
         late = ticker.wait(bus, handle, own)
-        answer(time.perf_counter_ns() - t0, late / 1e6)
+        if not hangs(app.answer_tick):
+            answer(time.perf_counter_ns() - t0, late / 1e6)
 
 
 def main(argv: list[str] | None = None) -> int:

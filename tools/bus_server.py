@@ -678,6 +678,9 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ConfigError) as e:
         log(f"refused: {e}")
         return 2
+    from dbc.lifeline import die_with_parent
+
+    die_with_parent()  # SIGTERM, which stops the hub cleanly: no relay outlives absim run
     if args.realtime_priority:
         from dbc.clock import realtime_priority
 

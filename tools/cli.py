@@ -25,6 +25,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("view", "tools.view", "open a run's Rerun recording in the viewer"),
     ("paper", "tools.paper", "reproduce the paper's figures 1-8, gains and Proposition 1 (one process, no bus)"),
     ("slip-table", "tools.slip_table", "generate the ECU's optimal-slip table from the tyre model"),
+    ("faults", "tools.faults_cli", "run the fault matrix: every injected fault, detected, and no frame lost"),
     ("keygen", "tools.keygen", "write a new SecOC key file (mode 0600) for nodes started by hand"),
     ("bench", "tools.bench", "benchmarks of the firmwares: `absim bench control`"),
 )
@@ -82,9 +83,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"absim {command}: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:  # while the command ran, or while its module was still importing
-        print(f"absim {command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # while the command ran, or while its module was still importing
+        signum = getattr(e, "signum", 2)  # tools.run_signals.Interrupted: SIGTERM and SIGHUP too
+        print(f"absim {command}: interrupted" + (f" by {e}" if signum != 2 else ""), file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import numpy as np
 
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
+from dbc.faults import Fault, Sensor
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
 from vehicle_sim.actuator import actuator_apply, actuator_state
 from vehicle_sim.plant import Plant, initial_state
@@ -46,6 +47,7 @@ class SimApp:
     scenario: SimScenario
     codec: Codec
     compiled: bool = True
+    faults: tuple[Fault, ...] = ()  #: the run's faults (``dbc.faults``): the sensor faults act on the measurement
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -60,8 +62,17 @@ class SimApp:
         self.x = initial_state(sc.v0, sc.vr0)
         self._r = sc.plant.vehicle.r
         self._every_driver = self.codec.every("DriverBrakeDemand")
+        self.sensor = Sensor(self.faults, sc.tick)  #: the front-left wheel-speed sensor, with its faults
+        self._wheel_max = wheel
+        brake = self.codec.db.get_message_by_name("BrakeCommand")
+        #: a command that answers a tick older than this is stale, however it came: the BrakeCommand's timeout
+        self.max_age = max(1, round(brake.cycle_time * 1e-3 * 5 / sc.tick))
+        self.stale_command_ticks = 0  #: ticks whose valid command was not used: it answers too old a tick
         self.k = 0
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
+        self._brake_id = self.codec.db.get_message_by_name("BrakeCommand").frame_id
+        self.heard_k = -1  #: the tick during which the last BrakeCommand frame came, valid or not (-1: none yet)
+        self.fallback_k: int | None = None  #: the tick since which the driver has had the brake (None: the ECU has it)
         self.source = BrakeSource.ECU
         self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
         self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
@@ -91,7 +102,8 @@ class SimApp:
             out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
         # a quarter-car: one wheel's dynamics, reported for all four
         out.append(self.codec.encode("WheelSpeedRear", {"WheelSpeedRL": w, "WheelSpeedRR": w}, tick=self.k))
-        out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": w, "WheelSpeedFR": w}, tick=self.k))
+        fl = min(self.sensor.read(w, self.k), self._wheel_max) if self.sensor else w
+        out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": fl, "WheelSpeedFR": w}, tick=self.k))
         return out
 
     def _measured(self) -> float:
@@ -106,6 +118,8 @@ class SimApp:
         return max(omega, 0.0)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
+        if msg.arbitration_id == self._brake_id:
+            self.heard_k = self.k
         d = self.codec.decode(msg, t_ns)
         if d is not None and d.name == "BrakeCommand":
             self.command = d
@@ -121,7 +135,7 @@ class SimApp:
         t, t_ns = self.t, self.t_ns()
         self.codec.check_timeouts(t_ns)
         driver = sc.driver(t)
-        if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns):
+        if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns) and self._recent(self.command):
             source = BrakeSource.ECU
             active = int(self.command.signals["BrakeMode"]) == BrakeMode.ABS_ACTIVE
             # the plant's modulator can only hold or release what the driver's pedal builds: whatever a frame
@@ -131,6 +145,7 @@ class SimApp:
         else:
             source, pb = BrakeSource.DRIVER_FALLBACK, driver
         if source != self.source:
+            self.fallback_k = self.k if source == BrakeSource.DRIVER_FALLBACK else None
             if source == BrakeSource.DRIVER_FALLBACK:
                 self.events.append((t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
             else:
@@ -149,6 +164,13 @@ class SimApp:
         self.k += 1
         return rec
 
+    def _recent(self, command: Decoded) -> bool:
+        """Whether a valid command answers a recent enough tick (its Tick echo): a delayed one is stale."""
+        if (self.k - command.tick) % TICK_MODULUS <= self.max_age:
+            return True
+        self.stale_command_ticks += 1
+        return False
+
     def _note_auth(self, t: float) -> None:
         """AUTH_FAILURES raised or cleared. Forged and replayed frames never reach the plant (the codec rejects
         them); the simulator falls back to the driver only when no authentic command is fresh, so that a forger
@@ -161,6 +183,14 @@ class SimApp:
                                 f"{c.freshness} stale freshness so far), ignored"))
         else:
             self.events.append((t, "INFO", "AUTH_FAILURES cleared"))
+
+    def ecu_silent_from_s(self) -> float | None:
+        """When the ECU went silent [s], if it was at the end: the driver has the brake (the command timed out)
+        and no BrakeCommand frame, valid or not, has come since; else None (the ECU has the brake, or it sends
+        frames that are rejected, which is another fault)."""
+        if self.fallback_k is None or self.heard_k >= self.fallback_k:
+            return None
+        return (self.heard_k + 1) * self.scenario.tick
 
     def omega_of(self, x) -> float:
         """Wheel speed [rad/s] of plant state x."""
