@@ -24,16 +24,54 @@ def load_scenario(path: str | Path | None) -> tuple[dict[str, Any], str]:
     if path is None:
         return {}, "built-in default scenario"
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"cannot read scenario {path}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    doc = read_toml(path, "scenario")
     unknown = set(doc) - SCENARIO_KEYS
     if unknown:
         raise ConfigError(f"{path}: unknown key {', '.join(sorted(unknown))} (known: {', '.join(sorted(SCENARIO_KEYS))})")
+    for key in ("name", "description"):
+        if key in doc and not isinstance(doc[key], str):
+            raise ConfigError(f"{path}: {key} must be a string, got {doc[key]!r}")
     return doc, str(path)
+
+
+#: byte-order marks of the encodings a text editor may save in instead of UTF-8 (longest first: UTF-32's
+#: little-endian mark begins with UTF-16's)
+_BOMS = ((b"\xff\xfe\x00\x00", "UTF-32"), (b"\x00\x00\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
+         (b"\xfe\xff", "UTF-16"))
+MAX_INPUT_BYTES = 16 << 20  #: a scenario or signal map is a few hundred bytes: anything past this is not one
+
+
+def read_text(path: Path, what: str) -> str:
+    """A UTF-8 text file (a UTF-8 byte-order mark is dropped), or ConfigError naming ``what`` and the file, and
+    for bytes that are not UTF-8 the line and column of the first."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_INPUT_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"cannot read {what} {path}: {e.strerror or e}") from None
+    if len(raw) > MAX_INPUT_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_INPUT_BYTES >> 20} MiB; not a {what} file")
+    for bom, encoding in _BOMS:
+        if raw.startswith(bom):
+            raise ConfigError(f"{path}: the {what} is {encoding} text; TOML files are UTF-8: save it as UTF-8")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        start = raw.rfind(b"\n", 0, e.start) + 1
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise ConfigError(f"{path} line {line}, column {e.start - start + 1}: byte 0x{raw[e.start]:02X} is not UTF-8; "
+                          f"TOML files are UTF-8: save the {what} as UTF-8") from None
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict (``read_text``), or ConfigError naming ``what``, the file, and the line and column."""
+    text = read_text(path, what)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ConfigError(f"{path}: not valid TOML: arrays or tables nested too deep") from None
 
 
 def table(doc: dict[str, Any], key: str, origin: str) -> dict[str, Any]:
@@ -64,10 +102,17 @@ def build(cls: type[T], values: dict[str, Any], where: str, **fixed: Any) -> T:
 
 
 def number(value: Any, key: str, where: str) -> float:
-    """``value`` as a float; ConfigError naming ``where`` and ``key`` if it is not a number."""
+    """``value`` as a float; ConfigError naming ``where`` and ``key`` if it is not a finite number (TOML's
+    nan and inf are numbers that no parameter can take)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
-    return float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer past float's range
+        x = math.inf
+    if not math.isfinite(x):
+        raise ConfigError(f"{where}: {key} must be a finite number, got {value!r}")
+    return x
 
 
 def tick_of(doc: dict[str, Any], origin: str) -> float:

@@ -5,13 +5,16 @@ Only node modules (``ecu.node``, ``vehicle_sim.node``, ``tools.canlog``) use thi
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import ctypes
+import glob
 import json
 import os
 import signal
 import threading
 import zlib
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -57,9 +60,40 @@ def read_trace(path: Path) -> dict[str, np.ndarray]:
 
 def write_json(path: Path, doc: dict) -> None:
     """Write JSON atomically: a reader sees the old file or the new one, never half of one."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically: to a temporary name beside it, then renamed."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def partial_name(path: Path) -> Path:
+    """Where ``atomic_output`` writes ``path`` until it is complete: a hidden name in the same folder (so the
+    rename is atomic), unique to this process, that no reader of ``path`` looks at."""
+    return path.with_name(f".{path.name}.{os.getpid()}.partial")
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path) -> Iterator[Path]:
+    """Yield a temporary path to write ``path``'s content to; renamed to ``path`` when the block ends, deleted
+    if it raises. A failed or killed writer leaves the old file or the new one whole, never half of one (a
+    SIGKILL may leave the hidden ``partial_name``, which ``remove_partials`` clears)."""
+    tmp = partial_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def remove_partials(folder: Path, names: Iterable[str]) -> None:
+    """Delete what killed writers left of ``names`` in ``folder`` (``partial_name`` of any process)."""
+    for name in names:
+        for stale in folder.glob(f".{glob.escape(name)}.*.partial"):
+            stale.unlink(missing_ok=True)
 
 
 def signal_ready(out: Path | None, node: str) -> None:

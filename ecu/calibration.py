@@ -6,10 +6,15 @@ tables A1 and A2, and a user may set them wrong on purpose to test a mis-calibra
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from dbc.config import check_ranges
 from dbc.errors import ConfigError
+
+#: the most observer substeps a tick may take (``tick / max_substep``): the default is 10, and 1e4 at 80 ns each
+#: is most of a 1 ms tick; a smaller max_substep is a calibration that never finishes its tick
+MAX_SUBSTEPS = 10_000
 
 
 @dataclass(frozen=True)
@@ -79,12 +84,16 @@ class ObserverCalibration:
     max_substep: float = 1e-4  #: the observer integrates in substeps no longer than this [s]
 
     def __post_init__(self) -> None:
-        check_ranges(self, positive=("k", "delta", "tau_eq", "tau_theta", "theta_init", "theta_min", "max_substep"),
+        check_ranges(self, positive=("k", "delta", "tau_eq", "tau_theta", "theta_init", "theta_min", "theta_max",
+                                     "max_substep"),
                      nonnegative=("z_guard", "vr_guard"))
-        if not self.gamma < 0:
+        if not (self.gamma < 0 and math.isfinite(self.gamma)):
             raise ConfigError(f"gamma must be negative (eq 40), got {self.gamma}")
         if not self.theta_min < self.theta_max:
             raise ConfigError(f"theta_min ({self.theta_min}) must be below theta_max ({self.theta_max})")
+        if not self.theta_min <= self.theta_init <= self.theta_max:
+            raise ConfigError(f"theta_init ({self.theta_init}) must be within [theta_min, theta_max] = "
+                              f"[{self.theta_min}, {self.theta_max}], where eq 49's estimate is clipped")
 
 
 @dataclass(frozen=True)
@@ -94,3 +103,9 @@ class Calibration:
     model: ModelCalibration = field(default_factory=ModelCalibration)
     observer: ObserverCalibration = field(default_factory=ObserverCalibration)
     controller: ControllerCalibration = field(default_factory=ControllerCalibration)
+
+    def __post_init__(self) -> None:
+        if self.controller.tick / self.observer.max_substep > MAX_SUBSTEPS:
+            raise ConfigError(f"[ecu.observer] max_substep = {self.observer.max_substep} s makes "
+                              f"{self.controller.tick / self.observer.max_substep:.3g} observer substeps a tick of "
+                              f"{self.controller.tick} s; at most {MAX_SUBSTEPS} fit in a tick")

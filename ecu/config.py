@@ -27,4 +27,8 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     observer = build(ObserverCalibration, table(ecu, "observer", origin), where("observer"))
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
-    return Calibration(model=model, observer=observer, controller=controller), limits
+    try:
+        cal = Calibration(model=model, observer=observer, controller=controller)
+    except ConfigError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    return cal, limits

@@ -21,8 +21,8 @@ class SupervisorLimits:
     v_min: float = 0.3  #: below this estimated speed [m/s] ABS hands back to the driver (slip is ill-defined)
 
     def __post_init__(self) -> None:
-        if not (self.driver_threshold >= 0 and self.v_min >= 0):
-            raise ConfigError(f"supervisor limits must not be negative: {self}")
+        if not (0 <= self.driver_threshold < math.inf and 0 <= self.v_min < math.inf):
+            raise ConfigError(f"supervisor limits must not be negative (nor infinite): {self}")
 
 
 class Decision(NamedTuple):

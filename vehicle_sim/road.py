@@ -5,6 +5,7 @@ theta = 1 is dry, 2.5 wet and 4 icy (section 2 of the paper); constant roads, st
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,8 @@ class Profile:
         if any(b < a for a, b in zip(times, times[1:])):
             raise ConfigError(f"{self.quantity} knots must be in time order: {self.knots}")
         for t, y in self.knots:
+            if not (math.isfinite(t) and math.isfinite(y)):  # inf and nan parse as floats but no plant takes them
+                raise ConfigError(f"{self.quantity} knots must be finite numbers, got {t:g}:{y:g}")
             self._check(t, y)
         # the knots as float64 columns for ``profile_value`` in compiled code, and as tuples of floats for the
         # interpreted calls, where indexing a tuple costs a tenth of indexing an array (not dataclass fields)

@@ -18,6 +18,9 @@ from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
 
 DEFAULT_THETA = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"
+#: the longest run a scenario may ask for [s of simulated time]: an hour of 1 ms ticks writes traces of
+#: hundreds of MB; a longer t_max is a typo (or a run that, with v_stop = 0, would never end)
+MAX_T_MAX = 3600.0
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,16 @@ class SimScenario:
     t_max: float = 10.0  #: the run ends at this simulated time [s] ...
     v_stop: float = 0.5  #: ... or when the vehicle is slower than this [m/s]
     tick: float = 1e-3  #: simulation step between exchanges with the ECU [s]
+
+
+def _profile(cls: type[ThetaProfile] | type[PressureProfile], value: Any, where: str):
+    """A profile from its knots' text, or ConfigError naming ``where`` (file, table and key)."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string of time:value knots such as \"0:1,1:4\", got {value!r}")
+    try:
+        return cls.parse(value)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
 
 
 def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
@@ -54,11 +67,8 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
     for name, t, allowed in (("road", road, {"theta"}), ("driver", driver, {"pressure"}), ("end", end, {"t_max", "v_stop"})):
         if extra := set(t) - allowed:
             raise ConfigError(f"{origin} [{name}]: unknown key {', '.join(sorted(extra))}")
-    try:
-        theta = ThetaProfile.parse(str(road.get("theta", DEFAULT_THETA)))
-        pressure = PressureProfile.parse(str(driver.get("pressure", "0:5000")))
-    except ConfigError as e:
-        raise ConfigError(f"{origin}: {e}") from None
+    theta = _profile(ThetaProfile, road.get("theta", DEFAULT_THETA), f"{origin} [road] theta")
+    pressure = _profile(PressureProfile, driver.get("pressure", "0:5000"), f"{origin} [driver] pressure")
     sc = build(
         SimScenario,
         {k: number(end[k], k, f"{origin} [end]") for k in ("t_max", "v_stop") if k in end},
@@ -74,6 +84,11 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
         check_ranges(sc, positive=("t_max",), nonnegative=("v_stop",))
     except ConfigError as e:
         raise ConfigError(f"{origin} [end]: {e}") from None
+    if not sc.tick <= sc.t_max <= MAX_T_MAX:
+        raise ConfigError(f"{origin} [end]: t_max must be at least one tick ({sc.tick} s) and at most {MAX_T_MAX:g} s "
+                          f"of simulated time, got {sc.t_max}")
+    if variant == "lumped" and kappa is not None:
+        raise ConfigError(f"{origin} [vehicle]: kappa is the average-lumped plant's; it needs variant = \"average\"")
     if not sc.v0 > sc.v_stop:
         raise ConfigError(f"{origin}: v0 ({sc.v0} m/s) must exceed [end] v_stop ({sc.v_stop} m/s)")
     if not 0.0 <= sc.vr0 < sc.v0:
