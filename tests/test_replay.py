@@ -313,8 +313,10 @@ def test_strict_stops_at_the_first_problem_and_keeps_what_it_has(tmp_path, absim
     assert f"error: {tmp_path / 'bad.log'} line {i + 1}: WheelSpeedFront (0x100) has 5 bytes" in res.stderr
     assert "(--strict stops at the first problem)" in res.stderr
     s = summary(out)
-    assert s["stopped"] and "--strict" in s["stopped"]
-    assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
+    assert s["stopped"] and "--strict" in s["stopped"] and s["outcome"] == "failed"
+    # the problem is in the first chunk, so nothing was replayed: a failed replay leaves no empty table
+    assert s["samples"] == 0 and s["outputs"] == {"table": None, "recording": None}
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
 
 
 def test_an_unknown_format_is_named(tmp_path, absim):
@@ -389,7 +391,7 @@ def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim)
     proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not (out / "estimates.parquet").exists():
+    while not any(out.glob(".estimates.parquet.*.partial")):  # written under a partial name until it ends
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     time.sleep(1.0)  # into the replay; where exactly it stops does not matter

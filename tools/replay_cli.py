@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import queue
+import hashlib
 import math
+import os
+import queue
 import sys
+import tempfile
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -22,9 +25,9 @@ import numpy as np
 from dbc.bus import add_bus_arguments, describe, open_bus
 from dbc.codec import load_file
 from dbc.config import load_scenario
-from dbc.errors import ConfigError, LogError
+from dbc.errors import AbsimError, ConfigError, LogError
 from dbc.messages import MESSAGES
-from dbc.runtime import STOP, install_stop_handlers, write_json
+from dbc.runtime import STOP, install_stop_handlers, partial_name, remove_partials, write_json
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
 from tools import player
@@ -79,21 +82,35 @@ def _run(args: argparse.Namespace) -> int:
     smap = _signal_map(args, db, absim)
     opts = ReplayOptions(args.time_base, args.log_channel, args.max_gap, args.shadow, limits)
     check_time_base(opts.time_base, absim)  # before anything is written
-    out = args.out if args.out is not None else Path("runs/replay") / args.log.name.split(".")[0]
-    out.mkdir(parents=True, exist_ok=True)
+    out = args.out if args.out is not None else default_out(args.log)
+    writable_folder(out)
     summary = replay_log(log, Firmware(cal), smap, db, absim, opts, out, table=args.table, rerun=not args.no_rerun,
                          progress=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
-        print(_headline(summary))
+        print(_headline(summary, out))
     if summary["stopped"]:
         print(f"absim replay: {summary['stopped']}; the outputs hold what was replayed until then", file=sys.stderr)
         return 130
-    if not summary["samples"]:
-        seen = ", ".join(summary["frames_by_message"]) or "none"
-        print(f"absim replay: error: {log.path} has no usable {smap.wheel.message.name} frame "
-              f"(0x{smap.wheel.message.frame_id:X}) to run the observer on; messages in it: {seen}", file=sys.stderr)
-        return 1
     return 0
+
+
+def default_out(log: Path) -> Path:
+    """``runs/replay/<log's file name>-<8 hex digits of its absolute path>``: two logs never share a folder,
+    whether they differ in suffix only (drive.log, drive.blf) or in folder only (two runs' can.log), and
+    replaying one log again writes over its own replay."""
+    digest = hashlib.sha256(str(log.resolve()).encode("utf-8", "surrogateescape")).hexdigest()[:8]
+    return Path("runs/replay") / f"{log.name}-{digest}"
+
+
+def writable_folder(out: Path) -> None:
+    """Make ``out`` and check that files can be made in it, before anything is read or written; ConfigError
+    naming it otherwise (a read-only folder, a file in the way, a full disk)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise ConfigError(f"cannot write the replay's outputs into {out}: {e.strerror or e}") from None
 
 
 def _print_problem(p: Problem) -> None:
@@ -132,11 +149,14 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
 
     start = time.perf_counter()
     rp = Replay(fw, smap, log, log.problems, opts, db, absim)
-    rec = RecordingSink(out / "replay.rrd") if rerun else None
-    tab = TableSink(out / f"estimates.{table}", log.unit, rp.columns())
-    for stale in ("replay.rrd", "estimates.csv", "estimates.parquet"):
-        if (stale == "replay.rrd" and not rerun) or (stale.startswith("estimates.") and stale != f"estimates.{table}"):
-            (out / stale).unlink(missing_ok=True)
+    # an earlier replay's outputs go first (its summary before the rest), so that none of them is ever left
+    # beside this one's; this one's are written under partial names and renamed when it ends
+    for name in OUTPUTS:
+        (out / name).unlink(missing_ok=True)
+    remove_partials(out, OUTPUTS)
+    final = {"table": out / f"estimates.{table}", "recording": out / "replay.rrd" if rerun else None}
+    rec = RecordingSink(partial_name(final["recording"])) if rerun else None
+    tab = TableSink(partial_name(final["table"]), log.unit, rp.columns(), table)
     bar = _Progress(log) if progress else None
     frames = 0
     counts: dict[int, int] = {}
@@ -183,22 +203,51 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
         error = "interrupted"
         raise
     except BaseException as e:  # recorded in the summary, then the CLI reports it
-        error = str(e) if isinstance(e, LogError) else f"{type(e).__name__}: {e}"
+        error = str(e) if isinstance(e, AbsimError) else f"{type(e).__name__}: {e}"
         raise
     finally:
         handoff.close(worker, discard=True)
         pool.shutdown(wait=True)
         if bar is not None:
             bar.done()
-        tab.close()
-        if rec is not None:
-            if error:
-                rec.event(rp.last_row["t"] if rp.last_row else 0.0, "ERROR", f"replay stopped: {error}")
-            rec.close()
+        if error is None and not rp.samples:
+            error = _no_samples(log, smap, db, counts)
+        with contextlib.ExitStack() as closing:  # both closed, whichever fails
+            closing.callback(tab.close)
+            if rec is not None:
+                closing.callback(rec.close)
+                if error:
+                    rec.event(rp.last_row["t"] if rp.last_row else 0.0, "ERROR", f"replay stopped: {error}")
+        # what was replayed is kept, whole; a replay that got no sample leaves no empty table or recording
+        kept = {}
+        for key, path in final.items():
+            if path is not None and rp.samples:
+                os.replace(partial_name(path), path)
+                kept[key] = path
+            elif path is not None:
+                partial_name(path).unlink(missing_ok=True)
         summary = _summary(log, rp, smap, absim, opts, out, frames, counts, db, time.perf_counter() - start, error,
-                           tab.path, rec.path if rec else None)
+                           kept.get("table"), kept.get("recording"))
         write_json(out / "summary.json", summary)
+    if not rp.samples and error != "interrupted":
+        raise LogError(error)
     return summary
+
+
+#: what a replay writes into its folder
+OUTPUTS = ("summary.json", "replay.rrd", "estimates.csv", "estimates.parquet")
+
+
+def _no_samples(log: LogFile, smap: SignalMap, db, counts: dict[int, int]) -> str:
+    seen = ", ".join(_by_message(db, counts)) or "none"
+    return (f"{log.path} has no usable {smap.wheel.message.name} frame (0x{smap.wheel.message.frame_id:X}) to run "
+            f"the observer on; messages in it: {seen}")
+
+
+def _by_message(db, counts: dict[int, int]) -> dict[str, int]:
+    names = {can_id_of(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
+    return {names.get(i, f"0x{i & ~EXTENDED:X}" + (" (extended)" if i & EXTENDED else "")): c
+            for i, c in sorted(counts.items())}
 
 
 class _Handoff:
@@ -248,10 +297,9 @@ def _unique_counts(ids: np.ndarray) -> tuple[list[int], list[int]]:
 
 
 def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: ReplayOptions, out: Path, frames: int,
-             counts: dict[int, int], db, elapsed: float, error: str | None, table: Path, rrd: Path | None) -> dict:
-    names = {can_id_of(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
-    by_message = {names.get(i, f"0x{i & ~EXTENDED:X}" + (" (extended)" if i & EXTENDED else "")): c
-                  for i, c in sorted(counts.items())}
+             counts: dict[int, int], db, elapsed: float, error: str | None, table: Path | None,
+             rrd: Path | None) -> dict:
+    by_message = _by_message(db, counts)
     last = rp.last_row or {}
     s = {
         "log": str(log.path),
@@ -271,7 +319,8 @@ def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: Repla
         "shadow": opts.shadow,
         "elapsed_s": round(elapsed, 3),
         "samples_per_s": round(rp.samples / elapsed) if elapsed > 0 else None,
-        "outputs": {"table": str(table), "recording": str(rrd) if rrd else None},
+        "outputs": {"table": str(table) if table else None, "recording": str(rrd) if rrd else None},
+        "outcome": "completed" if error is None else "interrupted" if error == "interrupted" else "failed",
         "stopped": error,
     }
     if absim:
@@ -285,7 +334,7 @@ def _summary(log: LogFile, rp: Replay, smap: SignalMap, absim: bool, opts: Repla
     return s
 
 
-def _headline(s: dict) -> str:
+def _headline(s: dict, out: Path) -> str:
     line = (f"{s['log']}: {s['samples']} wheel-speed samples of {s['frames']} frames in {s['elapsed_s']:.2f} s"
             f"; v_hat {s['final'].get('v_hat', math.nan):.3f} m/s, theta_hat {s['final'].get('theta_hat', math.nan):.3f} at the end")
     if s["problems"]["total"]:
@@ -294,7 +343,7 @@ def _headline(s: dict) -> str:
     if st and st["frames"]:
         worst = ", ".join(f"{k} {v:.4g}" for k, v in st["max_abs_diff"].items())
         line += f"; against the ECU's {st['frames']} status frames: max |diff| {worst}"
-    return line + f"\n  outputs in {Path(s['outputs']['table']).parent}"
+    return line + f"\n  outputs in {out}"
 
 
 class _Progress:

@@ -71,12 +71,12 @@ class RecordingSink:
 
 
 class TableSink:
-    """The estimates, one row per sample: ``estimates.csv`` or ``estimates.parquet``. ``loc`` is written as
+    """The estimates, one row per sample, as ``table`` says: "csv" or "parquet". ``loc`` is written as
     ``line`` or ``frame``, whichever the log counts in."""
 
-    def __init__(self, path: Path, loc_name: str, columns: tuple[str, ...]) -> None:
-        self.path = path
-        self.parquet = path.suffix == ".parquet"
+    def __init__(self, path: Path, loc_name: str, columns: tuple[str, ...], table: str = "parquet") -> None:
+        self.path = path  #: where it is written (a partial name, renamed by the caller when it is complete)
+        self.parquet = table == "parquet"
         self.columns = columns
         self.schema = pa.schema([(loc_name if c == "loc" else c, pa.int64() if c in _INTEGER else pa.float64())
                                  for c in columns])

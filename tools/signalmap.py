@@ -23,12 +23,12 @@ BrakeCommand.BrakePressureCmd, as the ECU does.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from cantools.database.can import Database, Message, Signal
 
+from dbc.config import read_toml
 from dbc.errors import ConfigError
 from tools.logfile import can_id_of
 
@@ -70,12 +70,7 @@ def absim_map(db: Database) -> SignalMap:
 
 def load_signal_map(path: Path, db: Database) -> SignalMap:
     """A mapping file (module docstring) checked against the DBC; ConfigError names the file and key."""
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"cannot read signal map {path}: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    doc = read_toml(path, "signal map")
     if extra := set(doc) - {"wheel_speed", "brake_pressure"}:
         raise ConfigError(f"{path}: unknown table [{', '.join(sorted(extra))}]; expected [wheel_speed] and [brake_pressure]")
     ws = _section(doc, "wheel_speed", path, ("message", "signal", "unit"), ("radius",))
@@ -111,9 +106,16 @@ def _section(doc: dict, name: str, path: Path, required: tuple[str, ...], option
 
 
 def _positive(value, where: str, why: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{where}: expected a positive number {why}, got {value!r}".replace("  ", " "))
-    return float(value)
+    """``value`` as a float if it is a finite number > 0; else ConfigError naming ``where`` (an integer past
+    float's range, which TOML allows, too)."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float))
+    try:
+        x = float(value) if ok else math.nan
+    except OverflowError:
+        x = math.inf
+    if not (math.isfinite(x) and x > 0):
+        raise ConfigError(f"{where}: expected a positive number{' ' + why if why else ''}, got {value!r}")
+    return x
 
 
 def _channel(db: Database, message: str, signal: str, scale: float, where: str) -> Channel:
