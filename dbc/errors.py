@@ -33,3 +33,13 @@ class SimulationError(AbsimError, ArithmeticError):
 
 class LogError(AbsimError, ValueError):
     """A CAN log cannot be read or replayed; the text names the file and the line or frame."""
+
+
+def one_line(text: str, limit: int = 2000) -> str:
+    """``text`` as one printable line for an ``error:`` message: line breaks become " | ", control characters
+    (a garbled file's NULs and escapes, which a terminal would act on) their escapes, and past ``limit``
+    characters it is cut with "...". """
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    flat = " | ".join(lines)
+    out = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in flat)
+    return out if len(out) <= limit else out[: limit - 3] + "..."

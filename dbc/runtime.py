@@ -164,7 +164,7 @@ def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = 
     import argparse
     import sys
 
-    from dbc.errors import AbsimError
+    from dbc.errors import AbsimError, one_line
 
     ap = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
     add_arguments(ap)
@@ -172,5 +172,5 @@ def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = 
     try:
         return run(args)
     except AbsimError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {one_line(str(e))}", file=sys.stderr)
         return 1

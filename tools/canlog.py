@@ -24,6 +24,20 @@ if TYPE_CHECKING:
 # decides whether asammdf may load (only for a .mf4 log, see the end), and that must precede ``import can``.
 
 FLUSH_EVERY_S = 0.05
+#: the formats the logger writes, flushes every FLUSH_EVERY_S and replay reads back (python-can's SQLite
+#: writer cannot be flushed, its ".txt" is a printout no reader reads, and it writes no gzipped .blf)
+LOG_FORMATS = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".log.gz", ".asc.gz", ".trc.gz", ".csv.gz")
+
+
+def check_log_name(name: str) -> None:
+    """ConfigError unless ``name`` is a plain file name (no folder: the log goes into the run folder) whose
+    suffix is one of ``LOG_FORMATS``; checked before a run starts anything."""
+    from dbc.errors import ConfigError
+
+    if not name or Path(name).name != name or name in (".", ".."):
+        raise ConfigError(f"--log {name!r}: give a file name, without a folder (the log goes into the run folder)")
+    if not any(name.lower().endswith(suffix) and len(name) > len(suffix) for suffix in LOG_FORMATS):
+        raise ConfigError(f"--log {name!r}: no CAN log format has that suffix; use one of {', '.join(LOG_FORMATS)}")
 
 
 class FlushingLogger:

@@ -13,7 +13,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from dbc.errors import AbsimError
+from dbc.errors import AbsimError, one_line
 
 #: (name, module, one-line help). A module may register several names (``tools.nodes``: ``sim`` and ``ecu``);
 #: the help must be the one its ``add_subparser`` gives (tests/test_startup.py checks both).
@@ -48,11 +48,19 @@ def module_of(command: str | None) -> str | None:
     return next((module for name, module, _ in COMMANDS if name == command), None)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, whose usage errors are one ``absim CMD: error: ...`` line (exit status 2, as
+    argparse's) instead of the usage block and the line; ``--help`` still prints the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """absim's parser. ``command``'s module is imported and adds its subcommands; every other subcommand is
     an empty parser with its line of help, enough for ``absim --help`` and for argparse's "invalid choice"
     (never parsed: ``main`` builds the parser for the command it is given)."""
-    ap = argparse.ArgumentParser(prog="absim", description="absim: an ECU emulator for anti-lock braking research.")
+    ap = _Parser(prog="absim", description="absim: an ECU emulator for anti-lock braking research.")
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     wanted = module_of(command)
@@ -78,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (AbsimError, OSError) as e:
         if args is None or args.debug:  # before the arguments were parsed: importing the module failed, a bug
             traceback.print_exc()
-        print(f"absim {command}: error: {e}", file=sys.stderr)
+        print(f"absim {command}: error: {one_line(str(e))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:  # while the command ran, or while its module was still importing
         print(f"absim {command}: interrupted", file=sys.stderr)

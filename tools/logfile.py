@@ -24,6 +24,7 @@ import gzip
 import itertools
 import operator
 import re
+import sys
 import threading
 import zlib
 from collections.abc import Callable, Iterator
@@ -273,10 +274,7 @@ class LogFile:
             if self.suffix == ".db":
                 reader = can.SqliteReader(str(self.path))
             elif self.suffix == ".mf4":
-                try:
-                    reader = can.MF4Reader(str(self.path))
-                except NotImplementedError as e:  # python-can says so when asammdf is missing
-                    raise LogError(f"{self.path}: reading .mf4 needs asammdf (pip install 'python-can[mf4]'): {e}") from None
+                reader = _open_mf4(self.path)
             else:
                 reader = can.BLFReader(self._open_raw())
             for msg in reader:
@@ -286,6 +284,8 @@ class LogFile:
             raise
         except (EOFError, zlib.error, gzip.BadGzipFile) as e:
             self.problems.add("truncated", self.where(n + 1), f"the file ends early ({e}); read {n} frames")
+        except _Unreadable as e:
+            self.problems.add("garbled", self.where(n + 1), f"unreadable ({e}); the rest of the file is skipped")
         except Exception as e:  # BLFParseError, sqlite3.DatabaseError, struct.error, asammdf's errors, ...
             self.problems.add("garbled", self.where(n + 1), f"unreadable ({type(e).__name__}: {e}); "
                               f"the rest of the file is skipped")
@@ -340,6 +340,30 @@ class LogFile:
             self._channel_ids[channel] = len(self.channels)
             self.channels.append(channel)
             return len(self.channels) - 1
+
+
+class _Unreadable(Exception):
+    """A reader that could not open its file, without the traceback that holds the half-made reader."""
+
+
+def _open_mf4(path: Path) -> can.MF4Reader:
+    """python-can's MF4Reader. asammdf's MDF4 that gives up on a file in ``__init__`` raises again in ``__del__``
+    (an attribute it never set), which Python prints as an "Exception ignored" traceback: it is freed here, with
+    that report silenced, and the error goes on as ``_Unreadable`` (the caller reports the file as garbled)."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _: None
+    try:
+        try:
+            return can.MF4Reader(str(path))
+        except NotImplementedError as e:  # python-can says so when asammdf is missing
+            raise LogError(f"{path}: reading .mf4 needs asammdf (pip install 'python-can[mf4]'): {e}") from None
+        except Exception as e:
+            failed = _Unreadable(f"{type(e).__name__}: {e}")
+        # the half-made reader went with the exception at the end of its clause; a cycle would keep it to here
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    raise failed
 
 
 @contextlib.contextmanager

@@ -41,6 +41,10 @@ from tools.replay_kernel import COLUMNS, run_observer
 from tools.signalmap import Channel, SignalMap
 
 TIME_BASES = ("auto", "tick", "stamps")
+#: the longest wheel-speed silence ``max_gap`` may integrate through [s]: 1e5 observer substeps at the default
+#: max_substep, milliseconds; a longer one (an infinite max_gap and a log with hours between frames) would
+#: take the observer hours of substeps
+MAX_GAP_S = 10.0
 #: per-sample columns of a replay, in the table's order
 SAMPLE_COLUMNS = ("t", "log_time", "loc", "omega_meas", "pb", *COLUMNS)
 SHADOW_COLUMNS = ("s_hat", "slip_hat", "sigma", "pb_control", "pb_shadow", "mode_shadow")
@@ -60,8 +64,8 @@ class ReplayOptions:
     def __post_init__(self) -> None:
         if self.time_base not in TIME_BASES:
             raise ConfigError(f"time base must be one of {', '.join(TIME_BASES)}, got {self.time_base!r}")
-        if not self.max_gap > 0:
-            raise ConfigError(f"max gap must be positive, got {self.max_gap}")
+        if not 0 < self.max_gap <= MAX_GAP_S:
+            raise ConfigError(f"max gap must be positive and at most {MAX_GAP_S:g} s, got {self.max_gap}")
 
 
 @dataclass

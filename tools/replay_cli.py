@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import logging
 import math
 import os
 import queue
@@ -74,6 +75,7 @@ def _run(args: argparse.Namespace) -> int:
     install_stop_handlers()
     problems = Problems(strict=args.strict, report=None if args.quiet else _print_problem)
     log = LogFile(args.log, problems)
+    _library_logs(log.path, args.quiet)
     if args.to_bus:
         return _to_bus(args, log)
     doc, origin = load_scenario(args.scenario)
@@ -111,6 +113,20 @@ def writable_folder(out: Path) -> None:
             pass
     except OSError as e:
         raise ConfigError(f"cannot write the replay's outputs into {out}: {e.strerror or e}") from None
+
+
+def _library_logs(path: Path, quiet: bool) -> None:
+    """What python-can's readers and asammdf log (an .asc frame whose DLC and data disagree, a .blf object of an
+    unknown version) as ``absim replay: FILE: ...`` lines, nothing with --quiet. The TRC reader's are left out:
+    absim reports each line it skips itself, with its line number."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"absim replay: {path}: %(name)s: %(message)s"))
+    for name in ("can", "asammdf"):
+        lib = logging.getLogger(name)
+        lib.handlers[:] = [handler]
+        lib.propagate = False
+        lib.setLevel(logging.ERROR if quiet else logging.WARNING)
+    logging.getLogger("can.io.trc").setLevel(logging.ERROR)
 
 
 def _print_problem(p: Problem) -> None:

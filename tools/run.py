@@ -37,6 +37,7 @@ from ecu.config import ecu_config
 from ecu.firmware import Firmware
 from dbc.telemetry import RerunOptions
 from tools import recording, report
+from tools.canlog import check_log_name
 from vehicle_sim.app import SimApp
 from vehicle_sim.plant import Plant
 from vehicle_sim.scenario import sim_scenario
@@ -62,7 +63,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
-                    help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
+                    help="CAN log file in the run folder; .log (candump, default), .asc, .blf, .trc, .csv, .mf4 or .gz of a text format")
     ap.add_argument("--interpreted", action="store_true",
                     help="the ECU's tick and the plant interpreted (the same source, for debugging) instead of compiled")
     g = ap.add_argument_group("Rerun (the recording is always saved as DIR/run.rrd)")
@@ -75,6 +76,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     t_start = time.time()
+    check_log_name(args.log)
+    if args.log in RUN_FILES:
+        raise ConfigError(f"--log {args.log!r}: the run writes a file of that name itself; name the CAN log otherwise")
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
