@@ -43,6 +43,9 @@ BINARY = (".blf", ".db", ".mf4")
 FORMATS = TEXT + BINARY
 _READER_OPTIONS = {".asc": {"relative_timestamp": False}}  # keep the absolute start the header has
 
+#: the largest timestamp a frame may have [s, absolute or relative]: whole nanoseconds of it fit an int64, as
+#: the recording's timelines need (the year 2255); nan, inf and anything past this are garbled
+MAX_TIMESTAMP = 9.0e9
 #: the flag that marks an extended (29-bit) id in ``Frames.can_id``, as SocketCAN's CAN_EFF_FLAG
 EXTENDED = 0x8000_0000
 
@@ -214,8 +217,18 @@ class LogFile:
     # -- messages -------------------------------------------------------------------------------------------
 
     def messages(self) -> Iterator[tuple[can.Message, int]]:
-        """Every frame with its line or frame number, error frames included."""
-        return self._text_messages() if self.text else zip(self._binary_messages(), itertools.count(1))
+        """Every frame with its line or frame number, error frames included; one whose timestamp is not a time
+        is reported and left out, as in ``chunks``."""
+        source = self._text_messages() if self.text else zip(self._binary_messages(), itertools.count(1))
+        for msg, loc in source:
+            if abs(msg.timestamp) <= MAX_TIMESTAMP:
+                yield msg, loc
+            else:
+                self._timeless(msg.timestamp, loc)
+
+    def _timeless(self, t: float, loc: int) -> None:
+        self.problems.add("garbled", self.where(loc), f"timestamp {t:.6g} is not a time (finite, within "
+                          f"{MAX_TIMESTAMP:.3g} s of 1970); skipped")
 
     def _open_raw(self):
         self._raw = open(self.path, "rb")
@@ -328,10 +341,20 @@ class LogFile:
                 n = len(msgs)
                 if not n:
                     continue
+            t = np.fromiter(map(_timestamp, msgs), np.float64, n)
+            timeless = ~(np.abs(t) <= MAX_TIMESTAMP)  # nan too
+            if timeless.any():  # a garbled time: before or after it, nothing would be in order
+                for i in np.flatnonzero(timeless):
+                    self._timeless(float(t[i]), int(locs[i]))
+                keep = np.flatnonzero(~timeless)
+                msgs, locs, t = [msgs[i] for i in keep.tolist()], locs[keep], t[keep]
+                n = len(msgs)
+                if not n:
+                    continue
             ids = np.fromiter(map(_arbitration_id, msgs), np.uint32, n)
             ids[np.fromiter(map(_is_extended, msgs), bool, n)] |= EXTENDED
             channels = np.fromiter(map(self._channel_index, map(_channel, msgs)), np.int16, n)
-            yield _frames(np.fromiter(map(_timestamp, msgs), np.float64, n), ids, list(map(_data, msgs)), locs, channels)
+            yield _frames(t, ids, list(map(_data, msgs)), locs, channels)
 
     def _channel_index(self, channel) -> int:
         try:

@@ -26,7 +26,7 @@ import numpy as np
 from dbc.bus import add_bus_arguments, describe, open_bus
 from dbc.codec import load_file
 from dbc.config import load_scenario
-from dbc.errors import AbsimError, ConfigError, LogError
+from dbc.errors import AbsimError, ConfigError, LogError, one_line
 from dbc.messages import MESSAGES
 from dbc.runtime import STOP, install_stop_handlers, partial_name, remove_partials, write_json
 from ecu.config import ecu_config
@@ -117,16 +117,22 @@ def writable_folder(out: Path) -> None:
 
 def _library_logs(path: Path, quiet: bool) -> None:
     """What python-can's readers and asammdf log (an .asc frame whose DLC and data disagree, a .blf object of an
-    unknown version) as ``absim replay: FILE: ...`` lines, nothing with --quiet. The TRC reader's are left out:
+    unknown version) and Python's warnings as ``absim replay: FILE: ...`` lines, nothing with --quiet. The TRC reader's are left out:
     absim reports each line it skips itself, with its line number."""
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"absim replay: {path}: %(name)s: %(message)s"))
-    for name in ("can", "asammdf"):
+    handler.setFormatter(_OneLine(f"absim replay: {path}: %(name)s: %(message)s"))
+    logging.captureWarnings(True)  # numpy's and the libraries' warnings too, as one line each
+    for name in ("can", "asammdf", "py.warnings"):
         lib = logging.getLogger(name)
         lib.handlers[:] = [handler]
         lib.propagate = False
         lib.setLevel(logging.ERROR if quiet else logging.WARNING)
     logging.getLogger("can.io.trc").setLevel(logging.ERROR)
+
+
+class _OneLine(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return one_line(super().format(record))
 
 
 def _print_problem(p: Problem) -> None:
