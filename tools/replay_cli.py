@@ -131,7 +131,10 @@ def _library_logs(path: Path, quiet: bool) -> None:
 
 
 class _OneLine(logging.Formatter):
+    """A record as one line, without the traceback a library attaches (asammdf logs one per bad block)."""
+
     def format(self, record: logging.LogRecord) -> str:
+        record = logging.makeLogRecord({**record.__dict__, "exc_info": None, "exc_text": None, "stack_info": None})
         return one_line(super().format(record))
 
 
