@@ -217,18 +217,15 @@ class LogFile:
     # -- messages -------------------------------------------------------------------------------------------
 
     def messages(self) -> Iterator[tuple[can.Message, int]]:
-        """Every frame with its line or frame number, error frames included; one whose timestamp is not a time
-        is reported and left out, as in ``chunks``."""
+        """Every frame with its line or frame number, error frames included; one that no bus carries (a
+        timestamp that is not a time, an id past 29 bits, more than 64 bytes) is reported and left out, as in
+        ``chunks``."""
         source = self._text_messages() if self.text else zip(self._binary_messages(), itertools.count(1))
         for msg, loc in source:
-            if abs(msg.timestamp) <= MAX_TIMESTAMP:
+            if (fault := _fault(msg)) is None:
                 yield msg, loc
             else:
-                self._timeless(msg.timestamp, loc)
-
-    def _timeless(self, t: float, loc: int) -> None:
-        self.problems.add("garbled", self.where(loc), f"timestamp {t:.6g} is not a time (finite, within "
-                          f"{MAX_TIMESTAMP:.3g} s of 1970); skipped")
+                self.problems.add("garbled", self.where(loc), f"{fault}; skipped")
 
     def _open_raw(self):
         self._raw = open(self.path, "rb")
@@ -341,20 +338,32 @@ class LogFile:
                 n = len(msgs)
                 if not n:
                     continue
-            t = np.fromiter(map(_timestamp, msgs), np.float64, n)
-            timeless = ~(np.abs(t) <= MAX_TIMESTAMP)  # nan too
-            if timeless.any():  # a garbled time: before or after it, nothing would be in order
-                for i in np.flatnonzero(timeless):
-                    self._timeless(float(t[i]), int(locs[i]))
-                keep = np.flatnonzero(~timeless)
-                msgs, locs, t = [msgs[i] for i in keep.tolist()], locs[keep], t[keep]
-                n = len(msgs)
-                if not n:
-                    continue
-            ids = np.fromiter(map(_arbitration_id, msgs), np.uint32, n)
-            ids[np.fromiter(map(_is_extended, msgs), bool, n)] |= EXTENDED
-            channels = np.fromiter(map(self._channel_index, map(_channel, msgs)), np.int16, n)
-            yield _frames(t, ids, list(map(_data, msgs)), locs, channels)
+            try:
+                t, ids, datas, length = _columns(msgs)
+            except (TypeError, ValueError, OverflowError):  # a field no frame has (a .db row, a .trc line as
+                # python-can took it): find those frames one by one; the rest go on as columns
+                sound = []
+                for i, m in enumerate(msgs):
+                    if (fault := _fault(m)) is None:
+                        sound.append(i)
+                    else:
+                        self.problems.add("garbled", self.where(int(locs[i])), f"{fault}; skipped")
+                msgs, locs = [msgs[i] for i in sound], locs[sound]
+                t, ids, datas, length = _columns(msgs)
+            extended = np.fromiter(map(_is_extended, msgs), bool, len(msgs))
+            # nan timestamps too; before or after a garbled time nothing would be in order
+            bad = ~(np.abs(t) <= MAX_TIMESTAMP) | (ids > np.where(extended, 0x1FFF_FFFF, 0x7FF)) | (length > 64)
+            for i in np.flatnonzero(bad):
+                self.problems.add("garbled", self.where(int(locs[i])), f"{_fault(msgs[i])}; skipped")
+            if bad.any():
+                keep = np.flatnonzero(~bad)
+                msgs, datas = [msgs[i] for i in keep.tolist()], [datas[i] for i in keep.tolist()]
+                t, ids, length, locs, extended = t[keep], ids[keep], length[keep], locs[keep], extended[keep]
+            if not msgs:
+                continue
+            ids[extended] |= EXTENDED
+            channels = np.fromiter(map(self._channel_index, map(_channel, msgs)), np.int16, len(msgs))
+            yield _frames(t, ids, datas, length, locs, channels)
 
     def _channel_index(self, channel) -> int:
         try:
@@ -411,9 +420,34 @@ def _not_data(msg: can.Message) -> bool:
     return msg.is_error_frame or msg.is_remote_frame
 
 
-def _frames(t: np.ndarray, ids: np.ndarray, datas: list[bytearray], locs: np.ndarray, channels: np.ndarray) -> Frames:
+def _columns(msgs: list[can.Message]) -> tuple[np.ndarray, np.ndarray, list, np.ndarray]:
+    """Timestamps [s], ids (uint32, without the EXTENDED flag), payloads and their lengths of ``msgs``; raises
+    TypeError, ValueError or OverflowError where a field is not what a frame has (``_fault`` says which)."""
+    n = len(msgs)
+    datas = list(map(_data, msgs))
+    return (np.fromiter(map(_timestamp, msgs), np.float64, n), np.fromiter(map(_arbitration_id, msgs), np.uint32, n),
+            datas, np.fromiter(map(len, datas), np.uint8, n))
+
+
+def _fault(msg: can.Message) -> str | None:
+    """What makes ``msg`` a frame no CAN bus carries, or None. python-can's readers build their messages without
+    checking them: a .db row holds what SQLite stored, a .trc id whatever hex its line had."""
+    t, frame_id, data = msg.timestamp, msg.arbitration_id, msg.data
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not abs(t) <= MAX_TIMESTAMP:
+        return f"timestamp {t!r} is not a time (a finite number, within {MAX_TIMESTAMP:.3g} s of 1970)"
+    if msg.is_error_frame:  # its id holds the error's class (SocketCAN's CAN_ERR_FLAG and bits), not an id
+        return None
+    bits = 29 if msg.is_extended_id else 11
+    if isinstance(frame_id, bool) or not isinstance(frame_id, int) or not 0 <= frame_id < 1 << bits:
+        return f"id {frame_id!r} is not a {bits}-bit CAN id"
+    if not isinstance(data, (bytes, bytearray)) or len(data) > 64:
+        return f"a payload of {len(data) if isinstance(data, (bytes, bytearray)) else repr(data)} bytes (at most 64)"
+    return None
+
+
+def _frames(t: np.ndarray, ids: np.ndarray, datas: list[bytearray], length: np.ndarray, locs: np.ndarray,
+            channels: np.ndarray) -> Frames:
     n = len(datas)
-    length = np.fromiter(map(len, datas), np.uint8, n)
     width = max(8, int(length.max()))
     if bool((length == width).all()):
         data = bulk.frame_matrix(datas, width)
