@@ -385,9 +385,16 @@ def test_view_opens_a_replay_folder(replayed_run, absim):
     assert res.returncode == 0 and f"rerun {out / 'replay.rrd'}" in res.stdout
 
 
-def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim):
-    log = tmp_path / "long.log"
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory) -> Path:
+    """A drive of 60000 wheel-speed samples: with --shadow it replays for seconds, so a signal lands in it."""
+    log = tmp_path_factory.mktemp("long") / "long.log"
     write_log(str(log), drive_frames(60000))
+    return log
+
+
+def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim, long_log):
+    log = long_log
     out = tmp_path / "out"
     # --shadow makes the replay take seconds (about 0.1 ms a sample), so the signal lands in the middle of it
     proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow"],
@@ -468,3 +475,88 @@ def test_a_silence_of_the_brake_pressure_is_reported(tmp_path, absim):
     assert (f"bad.log line {line}: BrakeCommand: 0.051 s since the frame before (cycle 0.001 s); the pressure before "
             f"it was held meanwhile") in res.stderr
     assert summary(out)["problems"]["counts"] == {"gap": 1}
+
+
+# -- outputs: atomic, never stale, always saying how the replay ended ---------------------------------------
+
+def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim, long_log):
+    """SIGKILL in the middle of a replay into a folder that holds an earlier replay: neither the earlier summary
+    nor the killed one's table (a Parquet file without its footer) is left to be read; the next replay into the
+    folder clears what the killed one left and completes."""
+    out = tmp_path / "out"
+    short = tmp_path / "short.log"
+    write_log(str(short), drive_frames(200))
+    assert replay(absim, short, out, "--no-rerun").returncode == 0
+    assert summary(out)["outcome"] == "completed"
+    proc = subprocess.Popen([absim, "replay", str(long_log), "--out", str(out), "--shadow"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not any(out.glob(".estimates.parquet.*.partial")):
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert [p.name for p in out.iterdir() if not p.name.startswith(".")] == []
+    res = replay(absim, short, out)
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["estimates.parquet", "replay.rrd", "summary.json"]
+    assert pq.read_table(out / "estimates.parquet").num_rows == summary(out)["samples"] == 200
+
+
+def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_path):
+    from dbc.errors import LogError
+    from tools.replay_cli import replay_log
+
+    frames = _drive(300)
+    i = _wheel_indexes(frames)[200]
+    frames[i].data = frames[i].data[:5]
+    log = tmp_path / "bad.log"
+    write_log(str(log), frames)
+    db, out = load_file(), tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(LogError, match=f"{log} line {i + 1}: WheelSpeedFront"):
+        replay_log(LogFile(log, Problems(strict=True)), Firmware(Calibration()), absim_map(db), db, True,
+                   ReplayOptions(), out, rerun=False, chunk=100)
+    s = summary(out)
+    assert s["outcome"] == "failed" and "--strict" in s["stopped"] and 0 < s["samples"] < 300
+    assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
+    assert not list(out.glob(".*partial"))
+
+
+def test_logs_with_one_stem_get_folders_of_their_own(tmp_path, absim):
+    from tools.replay_cli import default_out
+
+    logs = [tmp_path / "a" / "can.log", tmp_path / "b" / "can.log"]
+    for log in logs:
+        log.parent.mkdir()
+        write_log(str(log), drive_frames(50))
+        res = subprocess.run([absim, "replay", str(log), "--no-rerun", "--quiet"], cwd=tmp_path, capture_output=True,
+                             text=True)
+        assert res.returncode == 0, res.stderr
+    folders = sorted((tmp_path / "runs" / "replay").iterdir())
+    assert len(folders) == 2 and all(f.name.startswith("can.log-") for f in folders)
+    assert sorted(json.loads((f / "summary.json").read_text())["log"] for f in folders) == sorted(map(str, logs))
+    assert default_out(tmp_path / "a" / "can.blf") != default_out(logs[0]) == default_out(logs[0])
+
+
+def test_a_read_only_output_folder_is_one_error_before_anything_is_read(tmp_path, absim):
+    """A folder that cannot be written (read-only: a bind mount in a private mount namespace, since root writes
+    through permission bits; a chmod otherwise) is one error line, with nothing in it touched."""
+    log = tmp_path / "drive.log"
+    write_log(str(log), drive_frames(50))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").write_text("{}\n")  # what was there stays
+    argv = [absim, "replay", str(log), "--out", str(out)]
+    if os.geteuid() == 0:
+        script = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$@"'
+        res = subprocess.run(["unshare", "-m", "sh", "-c", script, str(out), *argv], capture_output=True, text=True)
+    else:
+        out.chmod(0o555)
+        res = subprocess.run(argv, capture_output=True, text=True)
+        out.chmod(0o755)
+    assert res.returncode == 1
+    assert res.stderr.startswith(f"absim replay: error: cannot write the replay's outputs into {out}: ")
+    assert len(res.stderr.splitlines()) == 1, res.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"] and (out / "summary.json").read_text() == "{}\n"

@@ -113,3 +113,49 @@ def test_a_trace_cut_by_a_crash_reads_back_without_its_last_line(tmp_path):
     (tmp_path / "t.csv").write_text((tmp_path / "t.csv").read_text() + "0.01,1.5e-")  # killed mid-write
     got = read_trace(tmp_path / "t.csv")
     assert got["v"].tolist() == [30.0 - k for k in range(10)]
+
+
+@pytest.mark.parametrize(
+    "raw,match",
+    [
+        ("tick = 0.001\n".encode("utf-16"), r"the scenario is UTF-16 text; TOML files are UTF-8"),
+        ("tick = 0.001\n".encode("utf-32"), r"the scenario is UTF-32 text"),
+        ("name = 'ok'\n# caf\xe9\n".encode("latin-1"), r"line 2, column 6: byte 0xE9 is not UTF-8"),
+        (b"a = " + b"[" * 5000 + b"]" * 5000 + b"\n", r"nested too deep"),
+        (b"[road]\ntheta = '0:inf'\n", r"\[road\] theta: theta knots must be finite numbers, got 0:inf"),
+        (b"[road]\ntheta = 'nan:1'\n", r"\[road\] theta: theta knots must be finite"),
+        (b"[driver]\npressure = '0:1000,inf:2000'\n", r"\[driver\] pressure: pressure knots must be finite"),
+        (b"[road]\ntheta = 2.5\n", r"\[road\] theta: expected a string of time:value knots"),
+        (b"[vehicle]\nv0 = inf\n", r"\[vehicle\]: v0 must be a finite number, got inf"),
+        (b"[vehicle]\nm = nan\n", r"\[vehicle\]: m must be a finite number"),
+        (b"[vehicle]\nkb = 1" + b"0" * 400 + b"\n", r"\[vehicle\]: kb must be a finite number"),
+        (b"[ecu.supervisor]\nv_min = inf\n", r"\[ecu.supervisor\]: v_min must be a finite number"),
+        (b"[ecu.observer]\ngamma = -inf\n", r"\[ecu.observer\]: gamma must be a finite number"),
+        (b"name = 3\n", r"name must be a string"),
+        # values that contradict others
+        (b"[vehicle]\nkappa = 5.0\n", r"\[vehicle\]: kappa is the average-lumped plant's; it needs variant = \"average\""),
+        (b"[ecu.observer]\ntheta_init = 7.0\n", r"theta_init \(7.0\) must be within \[theta_min, theta_max\]"),
+        (b"[ecu.observer]\nmax_substep = 1e-300\n", r"\[ecu.observer\] max_substep = 1e-300 s makes 1e\+297 observer "
+                                                    r"substeps a tick"),
+        (b"tick = 0.01\n[end]\nt_max = 0.005\n", r"\[end\]: t_max must be at least one tick \(0.01 s\)"),
+        (b"[end]\nt_max = 1e9\nv_stop = 0\n", r"\[end\]: t_max must be at least one tick .* and at most 3600 s"),
+    ],
+    ids=lambda v: v[:24].decode("latin-1") if isinstance(v, bytes) else None,
+)
+def test_bad_bytes_and_values_that_contradict_others_are_named(tmp_path, raw, match):
+    """Encodings other than UTF-8, nan and inf anywhere, and keys that contradict each other: each a ConfigError
+    naming the file (and the line and column, or the table and key), before anything runs."""
+    p = tmp_path / "bad.toml"
+    p.write_bytes(raw)
+    with pytest.raises(ConfigError, match=match) as info:
+        doc, origin = load_scenario(p)
+        sim_scenario(doc, origin)
+        ecu_config(doc, origin)
+    assert str(p) in str(info.value)
+
+
+def test_a_utf8_byte_order_mark_is_read(tmp_path):
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf[vehicle]\nv0 = 20\n")
+    doc, origin = load_scenario(p)
+    assert sim_scenario(doc, origin).v0 == 20.0
