@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dbc.runtime import atomic_output  # noqa: E402
 from ecu.slip_table import SlipTable  # noqa: E402
 from tools.closed_loop import LoopResult  # noqa: E402
 from vehicle_sim.tyre import pseudo_static_mu  # noqa: E402
@@ -17,7 +18,8 @@ from vehicle_sim.tyre import pseudo_static_mu  # noqa: E402
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_output(path) as tmp:  # a killed or failed run leaves the old figure or the new one, whole
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from dbc.runtime import write_json
 from ecu.calibration import Calibration, ModelCalibration
 from ecu.model import observer_gain
 from ecu.slip_table import SlipTable
@@ -51,6 +51,8 @@ def reproduce(out: Path, theta: ThetaProfile) -> dict:
     from tools import figures, proposition1, slip_study
 
     out.mkdir(parents=True, exist_ok=True)
+    # an earlier run's results go first: a run that fails or is killed never leaves them beside its figures
+    (out / "paper.json").unlink(missing_ok=True)
     mc = ModelCalibration()
     table = SlipTable.load()
     runs = {}
@@ -76,7 +78,7 @@ def reproduce(out: Path, theta: ThetaProfile) -> dict:
         "observer": loop_metrics(runs["observer"], True),
         "optimal_slip_study": slip_study.study(table),
     }
-    (out / "paper.json").write_text(json.dumps(result, indent=1) + "\n")
+    write_json(out / "paper.json", result)
     return result
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.runtime import write_text_atomic
 from ecu.slip_table import SlipTable
 from vehicle_sim.params import TyreParams
 from vehicle_sim.tyre import pseudo_static_mu
@@ -61,6 +62,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.out is None:
         print(text, end="")
     else:
-        args.out.write_text(text)
+        write_text_atomic(args.out, text)
         print(f"wrote {args.out}")
     return 0
