@@ -1,19 +1,23 @@
 """The input fuzzers of tests/test_fuzz_inputs.py, run for many more examples than the suite runs.
 
-    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N]
+    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N] [--write FILE]
 
 Each target (the scenario loader, the signal map, the codec's parser, and every log format through the whole
 replay) gets ``--examples`` inputs from the same strategies (random bytes, generated TOML documents, mutated
 real files) and the same checks the tests make. It prints, per target, the examples run, the failures found
 and the time, and for a failure hypothesis's smallest failing input and the error; it exits 1 if any target
 failed. ``--examples`` is per target; .mf4 costs about a second an example (asammdf), so it gets a tenth.
+``--write FILE`` also writes the table as Markdown (docs/figures/fuzz.md is this benchmark's), with the date,
+the machine and the command.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import logging
 import os
+import platform
 import sys
 import time
 import traceback
@@ -67,6 +71,7 @@ def main() -> int:
     ap.add_argument("--examples", type=int, default=1000, help="inputs per target (default: 1000)")
     ap.add_argument("--targets", default=None, help="comma-separated targets (default: all)")
     ap.add_argument("--seed", type=int, default=None, help="a fixed seed, to repeat a run")
+    ap.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the table as Markdown")
     args = ap.parse_args()
     logging.disable(logging.WARNING)  # python-can's readers log every line they skip; the checks judge them
     every = targets()
@@ -74,6 +79,7 @@ def main() -> int:
     if unknown := [t for t in chosen if t not in every]:
         ap.error(f"no target {', '.join(unknown)}; known: {', '.join(every)}")
     total = failed = 0
+    rows = []
     print(f"{'target':<14} {'examples':>9} {'failures':>9} {'s':>7} {'ms/example':>11}")
     for name in chosen:
         strategy, check, share = every[name]
@@ -84,9 +90,22 @@ def main() -> int:
         total += ran
         failed += failure is not None
         print(f"{name:<14} {ran:>9} {int(failure is not None):>9} {dt:>7.1f} {1e3 * dt / max(ran, 1):>11.1f}", flush=True)
+        rows.append(f"| {name} | {ran} | {int(failure is not None)} | {dt:.1f} | {1e3 * dt / max(ran, 1):.1f} |")
         if failure:
             print(failure, file=sys.stderr)
-    print(f"{total} examples over {len(chosen)} targets, {failed} target(s) with a failure")
+    line = f"{total} examples over {len(chosen)} targets, {failed} target(s) with a failure"
+    print(line)
+    if args.write is not None:
+        import hypothesis as h
+
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        args.write.write_text("\n".join([
+            "# Input fuzzing (written by `benchmarks/fuzz_inputs.py`)", "",
+            f"Measured {stamp} on {platform.node() or 'this machine'}: hypothesis {h.__version__}, python "
+            f"{sys.version.split()[0]}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}.", "",
+            f"Command: `.venv/bin/python benchmarks/fuzz_inputs.py {' '.join(sys.argv[1:])}`", "",
+            "| target | examples | failures | s | ms per example |", "|---|---|---|---|---|", *rows, "",
+            f"{line}.", ""]))
     return 1 if failed else 0
 
 

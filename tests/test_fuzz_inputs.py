@@ -197,12 +197,13 @@ def check_scenario(raw: bytes) -> None:
 
 CAR_DB = load_file(DATA / "car.dbc")
 _names = st.sampled_from(["WHEEL_SPEEDS", "WHEEL_SPEED_FL", "BRAKE_PRESSURE", "BRAKE_PRESSURE_FL", "nope", ""])
-_units = st.sampled_from(["rad/s", "rpm", "km/h", "m/s", "Pa", "kPa", "bar", "psi", "furlong"])
+_units = st.sampled_from(["rad/s", "rpm", "km/h", "m/s", "Pa", "kPa", "bar", "psi", "Nm", "N·m", "N", "kN", "furlong"])
 signal_map_docs = st.fixed_dictionaries({}, optional={
     "wheel_speed": st.fixed_dictionaries({}, optional={"message": _names | _scalar, "signal": _names | _scalar,
                                                        "unit": _units | _scalar, "radius": _scalar, "gain": _scalar}),
-    "brake_pressure": st.fixed_dictionaries({}, optional={"message": _names | _scalar, "signal": _names | _scalar,
-                                                          "unit": _units | _scalar, "gain": _scalar}),
+    **{table: st.fixed_dictionaries({}, optional={"message": _names | _scalar, "signal": _names | _scalar,
+                                                  "unit": _units | _scalar, "gain": _scalar, "radius": _scalar})
+       for table in ("brake_pressure", "brake_torque", "brake_force")},
     "other": _table(["x"]),
 })
 

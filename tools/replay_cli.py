@@ -1,8 +1,10 @@
 """``absim replay LOG``: a recorded CAN log through the ECU's observer, or onto a live bus with ``--to-bus``.
 
 Offline it writes into DIR (``--out``): ``replay.rrd``, ``estimates.parquet`` (or ``.csv``) and
-``summary.json``, all of them also when the replay stops early (``--strict``, Ctrl-C, SIGTERM), so nothing
-replayed so far is lost.
+``summary.json``. An earlier replay's outputs are removed first; this one's are written under partial names
+and renamed when it ends, also when it stops early (``--strict``, Ctrl-C, SIGTERM), so nothing replayed so
+far is lost and a SIGKILL leaves nothing half-written in their place; ``summary.json``, written last, says
+how it ended (docs/inputs.md).
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     "messages replay reads (default: load it leniently, with a warning)")
     ap.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                     help="scenario whose [ecu] calibration the observer uses (default: the firmware's defaults)")
-    ap.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: runs/replay/<log name>)")
+    ap.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="output folder (default: runs/replay/<log's file name>-<hash of its path>)")
     ap.add_argument("--shadow", action="store_true", help="also run the controller: what the ECU would have commanded")
     ap.add_argument("--table", choices=("parquet", "csv"), default="parquet",
                     help="format of the estimates (default: parquet, typed and four times faster to write than csv)")

@@ -1,6 +1,7 @@
 """Where a replay's samples go, chunk by chunk: the Rerun recording (``replay.rrd``, the live run's entity
 layout and blueprint) and the table of estimates (CSV or Parquet, through pyarrow's streaming writers).
-Both are valid files after every chunk's write is flushed, so a replay that stops early leaves them readable.
+Both are valid files after every chunk's write is flushed; the caller writes them under partial names and
+renames them when the replay ends.
 """
 
 from __future__ import annotations
