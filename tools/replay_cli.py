@@ -207,6 +207,8 @@ def replay_log(log: LogFile, fw: Firmware, smap: SignalMap, db, absim: bool, opt
 
     start = time.perf_counter()
     rp = Replay(fw, smap, log, log.problems, opts, db, absim)
+    if log.path.name in OUTPUTS and log.path.resolve().parent == out.resolve():
+        raise ConfigError(f"{log.path}: the log is one of the outputs a replay into {out} replaces; choose another --out")
     # an earlier replay's outputs go first (its summary before the rest), so that none of them is ever left
     # beside this one's; this one's are written under partial names and renamed when it ends
     for name in OUTPUTS:
