@@ -22,6 +22,7 @@ import contextlib
 import gc
 import gzip
 import itertools
+import numbers
 import operator
 import re
 import sys
@@ -433,12 +434,12 @@ def _fault(msg: can.Message) -> str | None:
     """What makes ``msg`` a frame no CAN bus carries, or None. python-can's readers build their messages without
     checking them: a .db row holds what SQLite stored, a .trc id whatever hex its line had."""
     t, frame_id, data = msg.timestamp, msg.arbitration_id, msg.data
-    if isinstance(t, bool) or not isinstance(t, (int, float)) or not abs(t) <= MAX_TIMESTAMP:
+    if isinstance(t, bool) or not isinstance(t, numbers.Real) or not abs(t) <= MAX_TIMESTAMP:
         return f"timestamp {t!r} is not a time (a finite number, within {MAX_TIMESTAMP:.3g} s of 1970)"
     if msg.is_error_frame:  # its id holds the error's class (SocketCAN's CAN_ERR_FLAG and bits), not an id
         return None
     bits = 29 if msg.is_extended_id else 11
-    if isinstance(frame_id, bool) or not isinstance(frame_id, int) or not 0 <= frame_id < 1 << bits:
+    if isinstance(frame_id, bool) or not isinstance(frame_id, numbers.Integral) or not 0 <= frame_id < 1 << bits:
         return f"id {frame_id!r} is not a {bits}-bit CAN id"
     if not isinstance(data, (bytes, bytearray)) or len(data) > 64:
         return f"a payload of {len(data) if isinstance(data, (bytes, bytearray)) else repr(data)} bytes (at most 64)"
