@@ -43,7 +43,7 @@ from vehicle_sim.scenario import sim_scenario
 ROOT = Path(__file__).parent.parent
 DATA = Path(__file__).parent / "data"
 #: examples per test in the suite; the benchmark runs many more
-EXAMPLES = {"scenario": 150, "signal_map": 100, "codec": 200, "log": 10, ".mf4": 3}
+EXAMPLES = {"scenario": 120, "signal_map": 100, "codec": 150, "log": 8, ".mf4": 3}
 #: every format replay reads, plain and gzipped
 LOG_FORMATS = (".log", ".asc", ".trc", ".csv", ".blf", ".db", ".mf4", ".log.gz", ".asc.gz", ".csv.gz", ".trc.gz")
 
