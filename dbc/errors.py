@@ -35,6 +35,10 @@ class LogError(AbsimError, ValueError):
     """A CAN log cannot be read or replayed; the text names the file and the line or frame."""
 
 
+class ViewerError(AbsimError, RuntimeError):
+    """The Rerun viewer cannot render here (the text names the package to install) or failed to."""
+
+
 def one_line(text: str, limit: int = 2000) -> str:
     """``text`` as one printable line for an ``error:`` message: line breaks become " | ", control characters
     (a garbled file's NULs and escapes, which a terminal would act on) their escapes, and past ``limit``

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dbc.lean import node_process
-from dbc.runtime import STOP, die_with_parent, install_stop_handlers, node_main, signal_ready, write_json
+from dbc.lifeline import die_with_parent
+from dbc.runtime import STOP, STOP_GRACE_S, install_stop_handlers, node_main, signal_ready, write_json
 
 if TYPE_CHECKING:
     import can
@@ -24,9 +25,10 @@ if TYPE_CHECKING:
 # decides whether asammdf may load (only for a .mf4 log, see the end), and that must precede ``import can``.
 
 FLUSH_EVERY_S = 0.05
-#: the formats the logger writes, flushes every FLUSH_EVERY_S and replay reads back (python-can's SQLite
-#: writer cannot be flushed, its ".txt" is a printout no reader reads, and it writes no gzipped .blf)
-LOG_FORMATS = (".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".log.gz", ".asc.gz", ".trc.gz", ".csv.gz")
+#: the formats the logger writes, flushes every FLUSH_EVERY_S and replay reads back: python-can's SQLite writer
+#: cannot be flushed (the logger fails at its first flush), its ".txt" is a printout no reader reads, it writes
+#: no gzipped .blf, and its .trc writer drops CAN FD frames, which the secured frames are
+LOG_FORMATS = (".log", ".asc", ".blf", ".csv", ".mf4", ".log.gz", ".asc.gz", ".csv.gz")
 
 
 def check_log_name(name: str) -> None:
@@ -133,8 +135,8 @@ def run(args: argparse.Namespace) -> int:
 
     from dbc.clock import realtime_priority
 
-    install_stop_handlers()
-    die_with_parent()
+    install_stop_handlers(STOP_GRACE_S)
+    die_with_parent()  # SIGTERM: the log is closed whole (a BLF's last container written) before the logger exits
     if args.realtime_priority:  # as the nodes: a datagram bus drops what a logger that waits for a core cannot take
         realtime_priority()
     logger = FlushingLogger(args.log)
