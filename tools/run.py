@@ -39,6 +39,7 @@ from dbc.errors import AbsimError, ConfigError, NodeError
 from dbc.messages import MESSAGES
 from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
+from dbc.runtime import remove_partials
 from ecu.app import EcuApp
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
@@ -55,7 +56,7 @@ RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.c
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
              "secoc.key", "bus.secret",
              # what a killed run may leave half-written under a temporary name
-             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp", "summary.json.tmp")
+             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp")
 #: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
 RUN_KEYS, BUS_SECRET = "secoc.key", "bus.secret"
 IN_PROCESS_BUS = "local (in-process)"
@@ -133,6 +134,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     held.enter_context(run_lock.hold(out))  # before anything in it is touched: a second run fails here
     for name in (*RUN_FILES, args.log):
         (out / name).unlink(missing_ok=True)
+    remove_partials(out, RUN_FILES)  # what a killed run's write_json left (dbc.runtime.atomic_output)
     log = out / args.log
     key_file = args.key_file or secoc.write_keys(out / RUN_KEYS, keys)
     extra: dict = {}
