@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import signal
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ from dbc.messages import TICK_MODULUS
 from dbc import secoc
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.errors import ConfigError
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from dbc.lifeline import die_with_parent
@@ -66,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     """The process: signals, the scenario, the bus, then ``serve``."""
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent(signal.SIGKILL)  # the compiled plant step may keep any handler from running
+    if not 0 < args.answer_timeout < math.inf:  # nan too: a lockstep wait that never ends, or never waits
+        raise ConfigError(f"--answer-timeout {args.answer_timeout}: must be a positive number of seconds")
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     codec = Codec.from_file(tick_s=sc.tick, keys=secoc.node_keys(args.key_file))
