@@ -30,6 +30,7 @@ from dbc.codec import Codec
 from dbc.config import load_scenario
 from dbc.errors import ConfigError
 from dbc.lifeline import die_with_parent
+from dbc.faults import SendPath, add_fault_argument, all_faults
 from dbc.messages import unwrap_tick
 from dbc.runtime import (
     STOP,
@@ -67,6 +68,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     secoc.add_key_argument(ap)
+    add_fault_argument(ap)
     ap.add_argument("--interpreted", action="store_true",
                     help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
     ap.add_argument("--hang-at", type=float, default=None, metavar="S",
@@ -84,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--hang-at {args.hang_at}: not a time")
     doc, origin = load_scenario(args.scenario)
     cal, limits = ecu_config(doc, origin)
+    faults = all_faults(doc, origin, args.fault)
     codec = Codec.from_file(tick_s=cal.controller.tick, keys=secoc.node_keys(args.key_file))
     app = EcuApp(Firmware(cal, limits=limits), codec,
                  compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
@@ -93,17 +96,18 @@ def run(args: argparse.Namespace) -> int:
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
         serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority,
-              hang_at=args.hang_at)
+              hang_at=args.hang_at, faults=faults)
     return 0
 
 
 def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", hang_at: float | None = None
-          ) -> dict:
+          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", hang_at: float | None = None,
+          faults=()) -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
     report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``hang_at``
-    [s]: the task hangs from the first simulator tick at or after it (``--hang-at``)."""
+    [s]: the task hangs from the first simulator tick at or after it (``--hang-at``). ``faults``
+    (``dbc.faults``): the frame faults on the ECU's own messages act in its send path."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
@@ -132,8 +136,14 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
                    mode == "realtime", signals=SIGNALS, events=app.events)
     rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc})")
 
+    path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)
+
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
-        tx.send(bus, app.step(t_ns))
+        # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
+        tick = t_ns // period if mode == "lockstep" else max(app.answer_tick, 0)
+        for name in path.freeze:
+            app.codec.freeze_counter(name, path.frozen(name, tick))
+        tx.send(bus, path.frames(app.step(t_ns), tick))  # what the faults let out is what the ECU sent
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
         rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
 
@@ -152,6 +162,8 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
         stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
+        if path or path.freeze:
+            stats["faults_dropped"] = {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}
         if app.last is not None:
             stats["last"] = app.last._asdict()
         if out:
@@ -175,15 +187,20 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running, hangs) -> None:
         nonlocal last_tick
         if msg.arbitration_id in own:
             return
-        batch.append(msg)
         tick16 = app.codec.peek_tick(msg) if msg.arbitration_id == front else None
         if tick16 is None:
+            batch.append(msg)
             return
-        last_tick = unwrap_tick(last_tick, tick16)
-        if hangs(last_tick):
+        tick = unwrap_tick(last_tick, tick16)
+        if hangs(tick):
             batch.clear()
             return
-        t_ns = last_tick * period
+        t_ns = tick * period
+        rejected = app.codec.auth_rejections()
+        app.receive(msg, t_ns)  # the wheel speed first: only an authentic one moves the clock and asks an answer
+        if app.codec.auth_rejections() != rejected:
+            return  # forged, replayed or corrupted: its tick is not to be trusted
+        last_tick = tick
         for m in batch:
             app.receive(m, t_ns)
         batch.clear()
