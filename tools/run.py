@@ -40,11 +40,13 @@ from dbc.faults import BUS_KINDS, add_fault_argument, all_faults, check_for_run
 from dbc.messages import MESSAGES
 from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
+from dbc.runtime import remove_partials
 from ecu.app import EcuApp
 from ecu.config import ecu_config
 from ecu.firmware import Firmware
 from dbc.telemetry import RerunOptions
 from tools import recording, report, run_lock
+from tools.canlog import check_log_name
 from tools.run_signals import RUN_SIGNALS
 from vehicle_sim.app import SimApp
 from vehicle_sim.plant import Plant
@@ -55,7 +57,7 @@ RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.c
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
              "secoc.key", "bus.secret", "injector.json", ".injector.ready",
              # what a killed run may leave half-written under a temporary name
-             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp", "summary.json.tmp")
+             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp")
 #: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
 RUN_KEYS, BUS_SECRET = "secoc.key", "bus.secret"
 IN_PROCESS_BUS = "local (in-process)"
@@ -77,7 +79,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
-                    help="CAN log file in the run folder; .log (candump, default), .asc or .blf")
+                    help="CAN log file in the run folder; .log (candump, default), .asc, .blf, .csv, .mf4 or .gz of a text format")
     ap.add_argument("--interpreted", action="store_true",
                     help="the ECU's tick and the plant interpreted (the same source, for debugging) instead of compiled")
     ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
@@ -103,6 +105,9 @@ def _run(args: argparse.Namespace) -> int:
 
 def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     t_start = time.time()
+    check_log_name(args.log)
+    if args.log in RUN_FILES:
+        raise ConfigError(f"--log {args.log!r}: the run writes a file of that name itself; name the CAN log otherwise")
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
@@ -130,15 +135,13 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
-    if Path(args.log.removesuffix(".gz")).suffix.lower() == ".trc":
-        raise ConfigError(f"--log {args.log}: python-can's .trc writer drops CAN FD frames, and the secured frames are "
-                          "CAN FD; use .log, .asc, .blf, .mf4, .csv or .db")
     if "timing" in args:
         raise ConfigError("--timing cannot be passed on to the nodes' processes: put it in python-can's config file")
     out: Path = args.out
     held.enter_context(run_lock.hold(out))  # before anything in it is touched: a second run fails here
     for name in (*RUN_FILES, args.log):
         (out / name).unlink(missing_ok=True)
+    remove_partials(out, RUN_FILES)  # what a killed run's write_json left (dbc.runtime.atomic_output)
     log = out / args.log
     key_file = args.key_file or secoc.write_keys(out / RUN_KEYS, keys)
     extra: dict = {"faults": [f.spec() for f in faults]} if faults else {}

@@ -32,12 +32,12 @@ BrakeCommand.BrakePressureCmd, as the ECU does.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from cantools.database.can import Database, Message, Signal
 
+from dbc.config import read_toml
 from dbc.errors import ConfigError
 from ecu.calibration import ModelCalibration
 from tools.logfile import can_id_of
@@ -129,12 +129,7 @@ def load_signal_map(path: Path, db: Database, kb: float = ModelCalibration.kb) -
 
 def read_signal_map(path: Path) -> MapFile:
     """A mapping file (module docstring) checked on its own; ConfigError names the file and key."""
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ConfigError(f"cannot read signal map {path}: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    doc = read_toml(path, "signal map")
     if extra := set(doc) - {"wheel_speed", *BRAKE_TABLES}:
         raise ConfigError(f"{path}: unknown table [{', '.join(sorted(extra))}]; expected [wheel_speed] and one of "
                           f"[{'], ['.join(BRAKE_TABLES)}]")
@@ -182,9 +177,16 @@ def _section(doc: dict, name: str, path: Path, required: tuple[str, ...], option
 
 
 def _positive(value, where: str, why: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"{where}: expected a positive number {why}, got {value!r}".replace("  ", " "))
-    return float(value)
+    """``value`` as a float if it is a finite number > 0; else ConfigError naming ``where`` (an integer past
+    float's range, which TOML allows, too)."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float))
+    try:
+        x = float(value) if ok else math.nan
+    except OverflowError:
+        x = math.inf
+    if not (math.isfinite(x) and x > 0):
+        raise ConfigError(f"{where}: expected a positive number{' ' + why if why else ''}, got {value!r}")
+    return x
 
 
 def _channel(db: Database, message: str, signal: str, scale: float, where: str) -> Channel:
