@@ -72,6 +72,11 @@ def test_values_reach_both_sides(tmp_path):
 def test_bad_scenarios_name_the_file_and_key(tmp_path, text, match):
     p = tmp_path / "bad.toml"
     p.write_text(text + "\n")
+    assert_refused(p, match)
+
+
+def assert_refused(p: Path, match: str) -> None:
+    """The scenario at ``p`` is refused with a ConfigError that matches ``match`` and names the file."""
     with pytest.raises(ConfigError, match=match) as info:
         doc, origin = load_scenario(p)
         sim_scenario(doc, origin)
@@ -147,11 +152,7 @@ def test_bad_bytes_and_values_that_contradict_others_are_named(tmp_path, raw, ma
     naming the file (and the line and column, or the table and key), before anything runs."""
     p = tmp_path / "bad.toml"
     p.write_bytes(raw)
-    with pytest.raises(ConfigError, match=match) as info:
-        doc, origin = load_scenario(p)
-        sim_scenario(doc, origin)
-        ecu_config(doc, origin)
-    assert str(p) in str(info.value)
+    assert_refused(p, match)
 
 
 def test_a_utf8_byte_order_mark_is_read(tmp_path):

@@ -284,18 +284,7 @@ def test_a_child_blocked_on_a_lock_still_dies_with_its_parent(tmp_path):
     """SIGKILL the parent of a node-like child blocked for ever on a lock: PR_SET_PDEATHSIG's SIGTERM sets
     its stop flag, which its lock ignores; the exit timer ends it, and its output says where it was."""
     pid_file, err = tmp_path / "child.pid", tmp_path / "child.err"
-    parent = subprocess.Popen([sys.executable, "-c", PARENT, CHILD, str(pid_file), str(err)],
-                              cwd=Path(__file__).parents[1])
-    deadline = time.monotonic() + 30
-    while not pid_file.exists() or not pid_file.read_text():
-        assert parent.poll() is None and time.monotonic() < deadline
-        time.sleep(0.01)
-    child = int(pid_file.read_text())
-    parent.kill()
-    parent.wait()
-    deadline = time.monotonic() + 10
-    while _alive(child) and time.monotonic() < deadline:
-        time.sleep(0.02)
+    child = _kill_the_parent_of(CHILD, pid_file, err)
     assert not _alive(child)
     text = err.read_text()
     where = next(i for i, line in enumerate(CHILD.splitlines(), 1) if "for ever" in line)
@@ -316,7 +305,14 @@ def test_a_child_whose_parent_died_before_it_tied_itself_dies_at_once(tmp_path):
         die_with_parent()
         Path({str(flag)!r}).write_text("survived")
     """)
-    parent = subprocess.Popen([sys.executable, "-c", PARENT, code, str(pid_file), str(tmp_path / "err")],
+    child = _kill_the_parent_of(code, pid_file, tmp_path / "err")
+    assert not _alive(child) and not flag.exists(), (tmp_path / "err").read_text()
+
+
+def _kill_the_parent_of(child_code: str, pid_file: Path, err: Path) -> int:
+    """Start ``PARENT`` with ``child_code`` as its child, SIGKILL the parent once the child wrote its pid, and
+    give the child 10 s to die; returns the child's pid."""
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, child_code, str(pid_file), str(err)],
                               cwd=Path(__file__).parents[1])
     deadline = time.monotonic() + 30
     while not pid_file.exists() or not pid_file.read_text():
@@ -328,7 +324,7 @@ def test_a_child_whose_parent_died_before_it_tied_itself_dies_at_once(tmp_path):
     deadline = time.monotonic() + 10
     while _alive(child) and time.monotonic() < deadline:
         time.sleep(0.02)
-    assert not _alive(child) and not flag.exists(), (tmp_path / "err").read_text()
+    return child
 
 
 def _alive(pid: int) -> bool:

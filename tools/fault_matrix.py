@@ -8,7 +8,6 @@ Everything is read back from the run folder as a user would: the traces, the nod
 
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 import time
@@ -19,6 +18,7 @@ import numpy as np
 
 from dbc.faults import Fault, parse_spec
 from dbc.messages import FaultFlag
+from tools.report import read_json
 
 #: the matrix's scenario: the first second of the paper's run (ABS active from the first ticks)
 SCENARIO = Path(__file__).parent / "scenarios" / "faults.toml"
@@ -100,13 +100,6 @@ def slug(name: str) -> str:
     return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-")
 
 
-def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
 def _trace(path: Path) -> dict:
     from dbc.runtime import read_trace
 
@@ -158,7 +151,7 @@ def detections(out: Path, fault: Fault, tick_s: float, summary: dict) -> list[tu
         hit = np.nonzero((st["t"] >= start - 1e-9) & (st["source"] == 1))[0]
         if hit.size:
             found.append((float(st["t"][hit[0]]), "simulator: no valid command, driver fallback"))
-    sim = _json(out / "sim.json")
+    sim = read_json(out / "sim.json")
     if alarms := [a for a in sim.get("auth_alarms_s") or [] if a >= start - 1e-9]:
         found.append((alarms[0], "simulator AUTH_FAILURES"))
     for node in ("sim", "ecu"):
@@ -184,7 +177,7 @@ def detections(out: Path, fault: Fault, tick_s: float, summary: dict) -> list[tu
 def _start(out: Path, fault: Fault, tick_s: float) -> float:
     """When the fault began [s]: its ``at``, or for the injector's one-off actions the tick it took them."""
     if fault.kind in ("kill", "hang"):
-        acts = _json(out / "injector.json").get("actions") or []
+        acts = read_json(out / "injector.json").get("actions") or []
         if acts:
             return acts[0][0] * tick_s
     return fault.at
@@ -203,7 +196,7 @@ def frames_lost(out: Path, log_name: str = "can.log") -> tuple[int | None, int, 
     with can.LogReader(str(out / log_name)) as reader:
         log = list(reader)
     logged = _per_id(log)
-    summary = _json(out / "summary.json")
+    summary = read_json(out / "summary.json")
     cut = bool(summary.get("failed")) and any(n in summary["failed"] for n in ("logger", "bus_server", "bus server"))
     if not cut:
         sent: dict[int, int] = {}
@@ -247,7 +240,7 @@ def _prefix(log, closing: int, tick: int) -> list:
 
 def _account(out: Path, node: str) -> dict[int, int]:
     """What a node says it sent, per frame id: its report, or its .rrd's last bus sample."""
-    doc = _json(out / f"{node}.json")
+    doc = read_json(out / f"{node}.json")
     if "tx" in doc:
         return {int(k, 16): v for k, v in doc["tx"]["per_id"].items()}
     samples = _rrd_tx(out / f"{node}.rrd", node) if (out / f"{node}.rrd").exists() else {}
@@ -275,7 +268,7 @@ def _rrd_tx(path: Path, node: str) -> dict[int, dict[int, int]]:
 def evaluate(name: str, spec: str, out: Path, exit_code: int, baseline: dict, tick_s: float) -> Row:
     """The row of one run folder."""
     fault = parse_spec(spec)
-    summary = _json(out / "summary.json")
+    summary = read_json(out / "summary.json")
     found = detections(out, fault, tick_s, summary)
     start = _start(out, fault, tick_s)
     timed = sorted((t, what) for t, what in found if t is not None)

@@ -12,7 +12,8 @@ from dbc.runtime import read_trace, write_json
 from tools import metrics
 
 
-def _json(path: Path) -> dict:
+def read_json(path: Path) -> dict:
+    """A node's or a run's JSON report, or {} where it is missing or unreadable (what a crash left)."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -52,7 +53,7 @@ def _rows(trace: dict) -> int | None:
 def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = None, with_plot: bool = True) -> dict:
     """Write out/summary.json (and, ``with_plot``, run.png: ``plot_run``) from what the nodes left in ``out``;
     works on what a crash left too."""
-    sim, ecu = _json(out / "sim.json"), _json(out / "ecu.json")
+    sim, ecu = read_json(out / "sim.json"), read_json(out / "ecu.json")
     st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
     et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
     rejected = 0
