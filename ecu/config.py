@@ -36,7 +36,11 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
     actuator = build(ActuatorCalibration, table(ecu, "actuator", origin), where("actuator"))
-    return Calibration(model=model, observer=observer, controller=controller, actuator=actuator), limits
+    try:
+        cal = Calibration(model=model, observer=observer, controller=controller, actuator=actuator)
+    except ConfigError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    return cal, limits
 
 
 def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:

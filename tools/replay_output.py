@@ -1,6 +1,7 @@
 """Where a replay's samples go, chunk by chunk: the Rerun recording (``replay.rrd``, the live run's entity
 layout and blueprint) and the table of estimates (CSV or Parquet, through pyarrow's streaming writers).
-Both are valid files after every chunk's write is flushed, so a replay that stops early leaves them readable.
+Both are valid files after every chunk's write is flushed; the caller writes them under partial names and
+renames them when the replay ends.
 """
 
 from __future__ import annotations
@@ -71,12 +72,12 @@ class RecordingSink:
 
 
 class TableSink:
-    """The estimates, one row per sample: ``estimates.csv`` or ``estimates.parquet``. ``loc`` is written as
+    """The estimates, one row per sample, as ``table`` says: "csv" or "parquet". ``loc`` is written as
     ``line`` or ``frame``, whichever the log counts in."""
 
-    def __init__(self, path: Path, loc_name: str, columns: tuple[str, ...]) -> None:
-        self.path = path
-        self.parquet = path.suffix == ".parquet"
+    def __init__(self, path: Path, loc_name: str, columns: tuple[str, ...], table: str = "parquet") -> None:
+        self.path = path  #: where it is written (a partial name, renamed by the caller when it is complete)
+        self.parquet = table == "parquet"
         self.columns = columns
         self.schema = pa.schema([(loc_name if c == "loc" else c, pa.int64() if c in _INTEGER else pa.float64())
                                  for c in columns])
