@@ -33,7 +33,7 @@ from dbc.config import load_scenario
 from dbc.errors import ConfigError, LogError
 from ecu.calibration import Calibration
 from ecu.config import ecu_config
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tools.logfile import MAX_TIMESTAMP, LogFile, Problems
 from tools.replay import ReplayOptions
 from tools.signalmap import load_signal_map
@@ -263,7 +263,7 @@ def check_codec(frames: list[tuple]) -> None:
 # -- every log reader, through the replay -----------------------------------------------------------------
 
 DB = load_file()
-FW = Firmware(Calibration())
+FW = ObserverSmc(Calibration())
 
 
 @functools.lru_cache(maxsize=None)

@@ -21,7 +21,7 @@ from dbc.codec import Codec, load_file
 from dbc.errors import ConfigError
 from dbc.runtime import read_trace
 from ecu.calibration import Calibration
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tests.runs import DATA, blueprint_rows, bus_client, rrd_series, rrd_texts, write_test_keys
 from tools.blueprint import OPEN_SPEED
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
@@ -133,7 +133,7 @@ def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tm
 
 
 def _fast(log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions(), chunk: int = 997) -> dict[str, np.ndarray]:
-    rp = Replay(Firmware(), smap, LogFile(log), Problems(), opts, db, absim)
+    rp = Replay(ObserverSmc(), smap, LogFile(log), Problems(), opts, db, absim)
     cols = [rp.feed(c)[0] for c in LogFile(log).chunks(chunk)]  # small chunks: state carried across many
     return {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
 
@@ -143,7 +143,7 @@ def test_fast_and_naive_paths_agree_on_an_absim_log(tmp_path):
     write_log(str(log), drive_frames(3000))
     db = load_file()
     fast = _fast(log, absim_map(db), db, True)
-    naive = replay_reference(str(log), Firmware(), absim_map(db), use_tick=True)
+    naive = replay_reference(str(log), ObserverSmc(), absim_map(db), use_tick=True)
     assert fast["v_hat"].size == naive["v_hat"].size == 3000
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
         np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding
@@ -204,7 +204,7 @@ def test_fast_and_naive_paths_agree_on_a_car_log(car_drive, tmp_path):
     db = cantools.database.load_file(CAR_DBC)
     smap = load_signal_map(CAR_MAP, db)
     fast = _fast(log, smap, db, False)
-    naive = replay_reference(str(log), Firmware(), smap, use_tick=False)
+    naive = replay_reference(str(log), ObserverSmc(), smap, use_tick=False)
     assert fast["v_hat"].size == naive["v_hat"].size > 90
     for name in ("z_hat", "v_hat", "x3_hat", "theta_hat", "pb", "omega_meas"):
         np.testing.assert_allclose(fast[name], naive[name], rtol=0, atol=1e-9, err_msg=name)  # FMA rounding
@@ -490,6 +490,19 @@ def test_a_silence_of_the_brake_pressure_is_reported(tmp_path, absim):
     assert summary(out)["problems"]["counts"] == {"gap": 1}
 
 
+def test_the_shadow_runs_any_firmware(tmp_path, absim, default_run):
+    """``--shadow --firmware rule-based`` on the default run's log: the rule-based ABS's own signals beside the
+    observer's, its command under the driver's demand, and the shadow's firmware named in the summary."""
+    run, _ = default_run
+    res = replay(absim, run / "can.log", tmp_path, "--shadow", "--firmware", "rule-based")
+    assert res.returncode == 0, res.stderr
+    est = estimates(tmp_path)
+    assert {"phase", "a_w", "pb_shadow", "mode_shadow"} <= set(est)
+    assert set(np.unique(est["phase"])) >= {1, 2, 3}  # it builds, holds and dumps on the logged wheel speed
+    assert np.all(est["pb_shadow"] <= 5000.0 + 1e-9) and est["pb_shadow"].max() > 500.0
+    assert summary(tmp_path)["shadow_firmware"] == "RuleBasedAbs"
+
+
 # -- outputs: atomic, never stale, always saying how the replay ended ---------------------------------------
 
 def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim, long_log):
@@ -529,7 +542,7 @@ def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_
     db, out = load_file(), tmp_path / "out"
     out.mkdir()
     with pytest.raises(LogError, match=f"{log} line {i + 1}: WheelSpeedFront"):
-        replay_log(LogFile(log, Problems(strict=True)), Firmware(Calibration()), absim_map(db), db, True,
+        replay_log(LogFile(log, Problems(strict=True)), ObserverSmc(Calibration()), absim_map(db), db, True,
                    ReplayOptions(), out, rerun=False, chunk=100)
     s = summary(out)
     assert s["outcome"] == "failed" and "--strict" in s["stopped"] and 0 < s["samples"] < 300

@@ -20,7 +20,7 @@ import pytest
 
 from dbc.errors import ConfigError, DbcError
 from ecu.calibration import Calibration, ModelCalibration
-from ecu.firmware import Firmware
+from ecu.firmwares.observer_smc import ObserverSmc
 from tests.runs import DATA
 from tools.closed_loop import LoopConfig, paper_controller, run_loop
 from tools.logfile import LogFile, Problems
@@ -122,7 +122,7 @@ def drive(tmp_path_factory):
 
 
 def replayed(log: Path, db, smap) -> dict[str, np.ndarray]:
-    rp = Replay(Firmware(), smap, LogFile(log), Problems(), ReplayOptions(), db, False)
+    rp = Replay(ObserverSmc(), smap, LogFile(log), Problems(), ReplayOptions(), db, False)
     cols = [rp.feed(c)[0] for c in LogFile(log).chunks(101)]
     return {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
 

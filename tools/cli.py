@@ -27,6 +27,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("slip-table", "tools.slip_table", "generate the ECU's optimal-slip table from the tyre model"),
     ("faults", "tools.faults_cli", "run the fault matrix: every injected fault, detected, and no frame lost"),
     ("keygen", "tools.keygen", "write a new SecOC key file (mode 0600) for nodes started by hand"),
+    ("bench", "tools.bench", "benchmarks of the firmwares: `absim bench control`"),
 )
 #: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf out (dbc.lean) before their
 #: module loads python-can (the nodes, and ``run``, which starts them and reads its own CAN log back).

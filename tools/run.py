@@ -42,8 +42,8 @@ from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
 from dbc.runtime import remove_partials
 from ecu.app import EcuApp
-from ecu.config import ecu_config
-from ecu.firmware import Firmware
+from ecu.config import ecu_firmware
+from ecu.firmware import FirmwareKernel, ecu_tick
 from dbc.telemetry import RerunOptions
 from tools import recording, report, run_lock
 from tools.canlog import check_log_name
@@ -76,6 +76,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("scenario", nargs="?", type=Path, default=None, metavar="SCENARIO",
                     help="scenario file (TOML); default: the built-in scenario (the paper's observer run)")
     ap.add_argument("--out", type=Path, default=Path("runs/default"), help="run folder (default: runs/default)")
+    ap.add_argument("--firmware", default=None, metavar="SPEC",
+                    help="the ECU's firmware: package.module:Name, path/to/file.py:Name or a built-in name "
+                         "(overrides the scenario's [ecu] firmware; default: the paper's, observer-smc)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
@@ -111,7 +114,10 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     # validate the whole scenario before anything starts
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
-    cal, limits = ecu_config(doc, origin)
+    fw = ecu_firmware(doc, origin, args.firmware)
+    if fw.TRUTH:
+        raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
+                          f"closed loop (absim bench control), not on a bus")
     if args.ecu_hang_at is not None and not math.isfinite(args.ecu_hang_at):
         raise ConfigError(f"--ecu-hang-at {args.ecu_hang_at}: not a time")
     faults = all_faults(doc, origin, args.fault)  # the scenario's [[fault]] entries and --fault
@@ -119,7 +125,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     if args.in_process and any(f.kind in BUS_KINDS for f in faults):
         raise ConfigError(f"{next(f.where for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
                           "need the nodes as processes (not --in-process)")
-    compile_here = not args.interpreted and not (Plant.is_cached() and EcuApp.is_cached())
+    compile_here = not args.interpreted and not (Plant.is_cached() and FirmwareKernel(fw).is_cached(ecu_tick))
     if compile_here:
         # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
         print("absim run: compiling the tick (once for this version of absim; later runs load it from the cache)",
@@ -132,7 +138,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         secured = [name for name, spec in MESSAGES.items() if spec.secoc]
         keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
         sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults))
-        ecu = EcuApp(Firmware(cal, limits=limits), Codec(db, tick_s=cal.controller.tick, keys=keys), compiled=compiled)
+        ecu = EcuApp(fw, Codec(db, tick_s=fw.calibration.controller.tick, keys=keys), compiled=compiled)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
@@ -420,6 +426,7 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
     bus_desc = describe(args)
     py = sys.executable
     scenario = ["--scenario", str(args.scenario)] if args.scenario else []
+    firmware = ["--firmware", args.firmware] if args.firmware else []
     hang = ["--hang-at", repr(args.ecu_hang_at)] if args.ecu_hang_at is not None else []
     RUN_SIGNALS.poll()  # from here a signal is raised by the loops below (RUN_SIGNALS.check), never in a teardown
     node_argv = [*node_argv, *(a for spec in args.fault for a in ("--fault", spec))]
@@ -435,8 +442,8 @@ def run_processes(args: argparse.Namespace, out: Path, log: Path, extra: dict, n
                                    *(["--realtime-priority"] if args.mode == "realtime" else []), *bus], out)
         children.append(logger)
         kernel = ["--interpreted"] if args.interpreted else []
-        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *kernel, "--mode", args.mode, "--out", str(out), *hang,
-                             *node_argv, *bus], out)
+        ecu = _spawn("ecu", [py, "-m", "ecu", *scenario, *firmware, *kernel, "--mode", args.mode, "--out", str(out),
+                             *hang, *node_argv, *bus], out)
         children.append(ecu)
         # the simulator starts beside them, and waits for both before its first tick
         also = ["--start-after", str(out / ".injector.ready")] if injector else []

@@ -10,13 +10,16 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import can
+import numpy as np
 
 from dbc.codec import Codec, Decoded
 from dbc.errors import ConfigError
 from dbc.faults import Fault, Sensor
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
+from vehicle_sim.actuator import actuator_apply, actuator_state
 from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
+from vehicle_sim.sensor import sensor_measure, sensor_state
 
 
 
@@ -75,6 +78,9 @@ class SimApp:
         self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
         self.auth_alarms: list[float] = []  #: [s] times AUTH_FAILURES was raised
         self.last: SimTick | None = None
+        self._actuator, self._actuator_p = actuator_state(sc.actuator, sc.tick)  # the brake's hydraulics
+        self._sensor, self._omega_before = sensor_state(), self.omega_of(self.x)  # the wheel-speed sensor
+        self._noise = np.random.default_rng(sc.sensor.seed) if sc.sensor.noise else None
 
     @property
     def t(self) -> float:
@@ -89,7 +95,7 @@ class SimApp:
     def frames(self) -> list[can.Message]:
         """The frames of tick k: periodic ones first, WheelSpeedFront last."""
         out = []
-        w = max(self.omega_of(self.x), 0.0)
+        w = self._measured()
         if self.k % self._every_driver == 0:  # and SimStatus: both on a 10 ms cycle
             out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
             pb = self.last.pb_applied if self.last is not None else 0.0
@@ -99,6 +105,17 @@ class SimApp:
         fl = min(self.sensor.read(w, self.k), self._wheel_max) if self.sensor else w
         out.append(self.codec.encode("WheelSpeedFront", {"WheelSpeedFL": fl, "WheelSpeedFR": w}, tick=self.k))
         return out
+
+    def _measured(self) -> float:
+        """The wheel speed the sensor reports at tick k [rad/s] (``vehicle_sim.sensor``; as the closed loop's)."""
+        omega, sn = self.omega_of(self.x), self.scenario.sensor
+        if sn.teeth:
+            before, self._omega_before = self._omega_before, omega
+            omega = sensor_measure(self._sensor, 0.5 * (omega + before) if self.k else omega,
+                                   self.scenario.tick if self.k else 0.0, float(sn.teeth))
+        if self._noise is not None:
+            omega += self._noise.normal(0.0, sn.noise)
+        return max(omega, 0.0)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         if msg.arbitration_id == self._brake_id:
@@ -136,6 +153,8 @@ class SimApp:
             self.source = source
         if self.codec.auth_alarm(t_ns) != self.auth_alarm:
             self._note_auth(t)
+        if self._actuator_p[0] != 0.0:
+            pb = actuator_apply(self._actuator, pb, sc.tick, self._actuator_p)  # the modulator's pressure
         z, v, x3, d = self.x.tolist()
         self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
         rec = SimTick(t=t, tick=self.k, z=z, v=v, x3=x3, distance=d, omega=(v + x3) / self._r,
