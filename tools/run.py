@@ -126,19 +126,26 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
         raise ConfigError(f"{next(f.where for f in faults if f.kind in BUS_KINDS)}: bus and process faults "
                           "need the nodes as processes (not --in-process)")
     compile_here = not args.interpreted and not (Plant.is_cached() and FirmwareKernel(fw).is_cached(ecu_tick))
-    if compile_here:
-        # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
-        print("absim run: compiling the tick (once for this version of absim; later runs load it from the cache)",
-              file=sys.stderr, flush=True)
-    # what each node builds at start-up, so that nothing starts that would fail; compiled only where this
-    # process runs them (in-process) or must fill the cache: the nodes load their own
+    # what each node builds at start-up, so that nothing starts that would fail: interpreted first (a scenario
+    # the DBC cannot carry is refused before any compile); compiled only where this process runs them
+    # (in-process) or must fill the cache: the nodes load their own
     compiled = not args.interpreted and (args.in_process or compile_here)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
         secured = [name for name, spec in MESSAGES.items() if spec.secoc]
         keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
-        sim = SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults))
-        ecu = EcuApp(fw, Codec(db, tick_s=fw.calibration.controller.tick, keys=keys), compiled=compiled)
+
+        def apps(compiled: bool) -> tuple[SimApp, EcuApp]:
+            return (SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults)),
+                    EcuApp(fw, Codec(db, tick_s=fw.calibration.controller.tick, keys=keys), compiled=compiled))
+
+        sim, ecu = apps(False)
+        if compile_here:
+            # the apps compile both ticks into the on-disk cache here, once, so that the nodes only load them
+            print("absim run: compiling the tick (once for this version of absim; later runs load it from the "
+                  "cache)", file=sys.stderr, flush=True)
+        if compiled:
+            sim, ecu = apps(True)
     except AbsimError as e:
         raise ConfigError(f"{origin}: {e}") from None
     if "timing" in args:
