@@ -32,7 +32,7 @@ from dbc.runtime import TxLog
 from dbc.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
-from ecu.node import NODE, SIGNALS, TRACE_COLUMNS
+from ecu.node import NODE, signals, trace_columns
 from tools import recording
 
 MS = 1_000_000
@@ -41,8 +41,8 @@ MS = 1_000_000
 def recorder(out: Path, app: EcuApp) -> Recorder:
     """The ECU node's recorder, writing into ``out``, returned once its process is up (it has opened the
     .rrd): in a run it starts with the node, long before the simulator's first tick."""
-    rec = Recorder("ecu", out / "ecu_trace.csv", TRACE_COLUMNS, RerunOptions("bench", out / "ecu.rrd"), app.codec,
-                   NODE, signals=SIGNALS, events=app.events)
+    rec = Recorder("ecu", out / "ecu_trace.csv", trace_columns(app.fw), RerunOptions("bench", out / "ecu.rrd"),
+                   app.codec, NODE, signals=signals(app.fw), events=app.events)
     deadline = time.monotonic() + 30
     while not (out / "ecu.rrd").exists() and time.monotonic() < deadline:
         time.sleep(0.02)
