@@ -124,6 +124,15 @@ def tick_of(doc: dict[str, Any], origin: str) -> float:
     return float(tick)
 
 
+def check_rates(obj: Any, names: tuple[str, ...]) -> None:
+    """ConfigError naming the first field of ``obj`` in ``names`` that is not a positive rate [Pa/s] (inf: no
+    limit): the brake actuator's build and dump rates, in the plant and in the ECU's model of it."""
+    for name in names:
+        v = getattr(obj, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+            raise ConfigError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
+
+
 def check_ranges(obj: Any, positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = ()) -> None:
     """ConfigError naming the first field of ``obj`` that is not a finite number > 0 (``positive``) or
     >= 0 (``nonnegative``); the frozen dataclasses of parameters call it from ``__post_init__``."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from dbc.config import check_ranges
+from dbc.config import check_rates, check_ranges
 from dbc.errors import ConfigError
 
 #: the most observer substeps a tick may take (``tick / max_substep``): the default is 10, and 1e4 at 80 ns each
@@ -108,10 +108,7 @@ class ActuatorCalibration:
 
     def __post_init__(self) -> None:
         check_ranges(self, nonnegative=("dead_time", "tau"))
-        for name in ("build_rate", "dump_rate"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ConfigError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
+        check_rates(self, ("build_rate", "dump_rate"))
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.config import check_ranges
-from dbc.errors import ConfigError
+from dbc.config import check_rates, check_ranges
 
 
 @dataclass(frozen=True)
@@ -34,10 +33,7 @@ class ActuatorParams:
 
     def __post_init__(self) -> None:
         check_ranges(self, nonnegative=("dead_time", "tau"))
-        for name in ("build_rate", "dump_rate"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ConfigError(f"{name} must be a positive number of Pa/s (inf: no limit), got {v!r}")
+        check_rates(self, ("build_rate", "dump_rate"))
 
     @property
     def enabled(self) -> bool:
