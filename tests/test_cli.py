@@ -37,11 +37,16 @@ def _bad_inputs(tmp: Path) -> list[tuple[list[str], str]]:
     (tmp / "garbage.dbc").write_bytes(b"BO_ \x00\x1b[31m\nnot a dbc\n")
     (tmp / "drive.xyz").write_text("(1.0) can0 100#00\n")
     (tmp / "drive.log").write_text("(1.0) can0 100#00\n")
+    (tmp / "open.key").write_text("{}")
+    (tmp / "open.key").chmod(0o644)  # a key file others can read
     scenario_error = "absim {}: error: " + str(tmp / "utf16.toml") + ": the scenario is UTF-16 text"
     return [
         (["run", str(tmp / "utf16.toml")], scenario_error.format("run")),
         (["run", str(tmp / "kappa.toml")], f"absim run: error: {tmp / 'kappa.toml'} [vehicle]: kappa is the average"),
-        (["run", "--log", "run.db"], "absim run: error: --log 'run.db': no CAN log format has that suffix"),
+        (["run", "--log", "run.db"], "absim run: error: --log 'run.db': python-can's SQLite writer breaks the logger"),
+        (["run", "--log", "run.trc"], "absim run: error: --log 'run.trc': python-can's .trc writer drops CAN FD frames"),
+        (["run", "--log", "run.xyz"], "absim run: error: --log 'run.xyz': no CAN log format has that suffix"),
+        (["run", "--key-file", str(tmp / "open.key")], f"absim run: error: {tmp / 'open.key'}: key file has mode 0644"),
         (["run", "--log", str(tmp / "x.log")], "absim run: error: --log"),
         (["ecu", "--scenario", str(tmp / "utf16.toml")], scenario_error.format("ecu")),
         (["replay", str(tmp / "drive.xyz")], f"absim replay: error: {tmp / 'drive.xyz'}: unknown log format '.xyz'"),

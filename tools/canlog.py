@@ -39,7 +39,16 @@ def check_log_name(name: str) -> None:
     if not name or Path(name).name != name or name in (".", ".."):
         raise ConfigError(f"--log {name!r}: give a file name, without a folder (the log goes into the run folder)")
     if not any(name.lower().endswith(suffix) and len(name) > len(suffix) for suffix in LOG_FORMATS):
-        raise ConfigError(f"--log {name!r}: no CAN log format has that suffix; use one of {', '.join(LOG_FORMATS)}")
+        why = next((text for suffix, text in _REFUSED.items() if name.lower().removesuffix(".gz").endswith(suffix)),
+                   "no CAN log format has that suffix")
+        raise ConfigError(f"--log {name!r}: {why}; use one of {', '.join(LOG_FORMATS)}")
+
+
+#: formats python-can writes that a run's log cannot use, and why
+_REFUSED = {
+    ".trc": "python-can's .trc writer drops CAN FD frames, and absim's secured frames are CAN FD",
+    ".db": "python-can's SQLite writer breaks the logger at its first flush",
+}
 
 
 class FlushingLogger:

@@ -130,10 +130,10 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     # the DBC cannot carry is refused before any compile); compiled only where this process runs them
     # (in-process) or must fill the cache: the nodes load their own
     compiled = not args.interpreted and (args.in_process or compile_here)
+    secured = [name for name, spec in MESSAGES.items() if spec.secoc]
+    keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
-        secured = [name for name, spec in MESSAGES.items() if spec.secoc]
-        keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
 
         def apps(compiled: bool) -> tuple[SimApp, EcuApp]:
             return (SimApp(sc, Codec(db, tick_s=sc.tick, keys=keys), compiled=compiled, faults=tuple(faults)),
