@@ -251,6 +251,7 @@ class Codec:
         self._auth_threshold = auth_threshold
         self._auth_window_ns = round(auth_window_s * 1e9)
         self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
+        self.auth_raised = False  #: AUTH_FAILURES as ``auth_event`` last reported it
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
@@ -440,6 +441,18 @@ class Codec:
         times = self._auth_times
         n = self._auth_threshold
         return len(times) >= n and times[-n] > t_ns - self._auth_window_ns
+
+    def auth_event(self, t_ns: int) -> tuple[str, str] | None:
+        """(level, text) of the node's event when ``auth_alarm`` at ``t_ns`` [ns] differs from the last call's
+        (AUTH_FAILURES raised or cleared; ``auth_raised`` follows), else None. Each node calls it once a tick."""
+        if self.auth_alarm(t_ns) == self.auth_raised:
+            return None
+        self.auth_raised = not self.auth_raised
+        if not self.auth_raised:
+            return "INFO", "AUTH_FAILURES cleared"
+        _, _, _, _, _, _, auth, freshness = self.totals()
+        return "ERROR", (f"fault AUTH_FAILURES: frames failing authentication ({auth} bad MAC, {freshness} stale "
+                         "freshness so far), ignored")
 
     def quantize(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
         """The values a receiver decodes for ``signals`` of message ``name``: the DBC's scaling and rounding,

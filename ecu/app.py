@@ -69,7 +69,6 @@ class EcuApp:
         self.last = None  #: the last tick's record (``tick_record``)
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
-        self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
         self.plausibility = Plausibility()  #: the front-left wheel speed against front-right
         self._faults_seen = 0  #: FaultFlag bits seen since the last EcuDiagnostic
         self._every_status = self.codec.every("EcuStatus")
@@ -145,9 +144,9 @@ class EcuApp:
             faults |= _IMPLAUSIBLE
             if wheel_fresh:  # the frames come: not a timeout
                 faults &= ~_WHEEL_TIMEOUT
-        if codec.auth_alarm(t_ns) != self.auth_alarm:
-            self._note_auth(t_ns)
-        if self.auth_alarm:
+        if (event := codec.auth_event(t_ns)) is not None:
+            self.events.append((t_ns / 1e9, *event))
+        if codec.auth_raised:
             faults |= _AUTH_FAILURES
         self._faults_seen |= faults
         self.last = self._record(t_ns, float(eo[ek.EO_PB_CONTROL]), pb_cmd, mode, faults)
@@ -171,15 +170,6 @@ class EcuApp:
                 self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(faults)!s}"))
             else:
                 self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
-
-    def _note_auth(self, t_ns: int) -> None:
-        self.auth_alarm = not self.auth_alarm
-        c = self.codec.counts()
-        if self.auth_alarm:
-            self.events.append((t_ns / 1e9, "ERROR", f"fault AUTH_FAILURES: frames failing authentication "
-                                f"({c.auth} bad MAC, {c.freshness} stale freshness so far), ignored"))
-        else:
-            self.events.append((t_ns / 1e9, "INFO", "AUTH_FAILURES cleared"))
 
     def _rejection_faults(self) -> int:
         """Rejections since the last tick raise their fault bit for that tick (FaultFlag bits as an int)."""

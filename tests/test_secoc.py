@@ -14,11 +14,10 @@ from dbc import secoc
 from dbc.codec import Codec
 from dbc.e2e import crc
 from dbc.errors import ConfigError
-from dbc.messages import MESSAGES
+from dbc.messages import MESSAGES, SECURED
 from tests.runs import KEYS
 
 MS = 1_000_000
-SECURED = [name for name, spec in MESSAGES.items() if spec.secoc]
 WHEELS = {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.5}
 
 
@@ -31,8 +30,8 @@ def front(tx: Codec, k: int) -> can.Message:
 
 
 def test_the_secured_messages_are_the_safety_frames():
-    assert SECURED == ["WheelSpeedFront", "WheelSpeedRear", "BrakeCommand", "DriverBrakeDemand"]
-    assert Codec.from_file(keys=KEYS).secured() == tuple(SECURED)
+    assert SECURED == ("WheelSpeedFront", "WheelSpeedRear", "BrakeCommand", "DriverBrakeDemand")
+    assert Codec.from_file(keys=KEYS).secured() == SECURED  # the DBC's SecOC layout compiled for each
 
 
 def test_trailers_are_cantools_secoc_trailers_and_verify_with_it():
@@ -99,9 +98,9 @@ def test_another_runs_key_is_rejected():
 
 def test_a_receiver_that_joins_late_synchronises():
     tx, rx = Codec.from_file(keys=KEYS), Codec.from_file(keys=KEYS)
-    for k in range(3 * 65536 + 100):  # the sender is three wraps of its 16 bits in
-        msg = tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}) if k < 3 * 65536 + 99 else None
-    assert rx.decode(msg or tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}), 0) is not None
+    for _ in range(3 * 65536 + 99):  # the sender is three wraps of its 16 bits in, unheard
+        tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})
+    assert rx.decode(tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}), 0) is not None
 
 
 def test_the_alarm_rises_at_the_threshold_within_the_window_and_clears_after_it():
@@ -116,6 +115,19 @@ def test_the_alarm_rises_at_the_threshold_within_the_window_and_clears_after_it(
     for k in range(200):  # a long flood keeps the bookkeeping bounded
         rx.decode(front(tx, 5 + k), (200 + k) * MS)
     assert rx.auth_alarm(399 * MS) and len(rx._auth_times) <= 20
+
+
+def test_auth_event_reports_each_change_of_the_alarm_once():
+    tx = Codec.from_file(keys=secoc.Keys.generate(SECURED))  # a forger's key
+    rx = Codec(Codec.from_file().db, keys=KEYS, auth_threshold=2, auth_window_s=0.1)
+    assert rx.auth_event(0) is None and not rx.auth_raised
+    rx.decode(front(tx, 0), 0)
+    rx.decode(front(tx, 1), MS)
+    level, text = rx.auth_event(MS)
+    assert level == "ERROR" and "AUTH_FAILURES" in text and "2 bad MAC" in text and rx.auth_raised
+    assert rx.auth_event(2 * MS) is None  # still raised: nothing new to say
+    assert rx.auth_event(200 * MS) == ("INFO", "AUTH_FAILURES cleared") and not rx.auth_raised
+    assert rx.auth_event(300 * MS) is None
 
 
 def test_key_files_are_private_never_overwritten_and_checked(tmp_path):

@@ -75,7 +75,6 @@ class SimApp:
         self.fallback_k: int | None = None  #: the tick since which the driver has had the brake (None: the ECU has it)
         self.source = BrakeSource.ECU
         self.events: list[tuple[float, str, str]] = []  #: (t, level, text): mode changes, fallbacks
-        self.auth_alarm = False  #: AUTH_FAILURES: SecOC rejections at or above the codec's threshold
         self.auth_alarms: list[float] = []  #: [s] times AUTH_FAILURES was raised
         self.last: SimTick | None = None
         self._actuator, self._actuator_p = actuator_state(sc.actuator, sc.tick)  # the brake's hydraulics
@@ -151,8 +150,13 @@ class SimApp:
             else:
                 self.events.append((t, "INFO", "valid brake commands again: the ECU has the brake"))
             self.source = source
-        if self.codec.auth_alarm(t_ns) != self.auth_alarm:
-            self._note_auth(t)
+        # AUTH_FAILURES raised or cleared. Forged and replayed frames never reach the plant (the codec rejects
+        # them); the simulator falls back to the driver only when no authentic command is fresh, so that a
+        # forger cannot switch the ABS off by flooding the bus
+        if (event := self.codec.auth_event(t_ns)) is not None:
+            self.events.append((t, *event))
+            if self.codec.auth_raised:
+                self.auth_alarms.append(t)
         if self._actuator_p[0] != 0.0:
             pb = actuator_apply(self._actuator, pb, sc.tick, self._actuator_p)  # the modulator's pressure
         z, v, x3, d = self.x.tolist()
@@ -170,19 +174,6 @@ class SimApp:
             return True
         self.stale_command_ticks += 1
         return False
-
-    def _note_auth(self, t: float) -> None:
-        """AUTH_FAILURES raised or cleared. Forged and replayed frames never reach the plant (the codec rejects
-        them); the simulator falls back to the driver only when no authentic command is fresh, so that a forger
-        cannot switch the ABS off by flooding the bus."""
-        self.auth_alarm = not self.auth_alarm
-        c = self.codec.counts()
-        if self.auth_alarm:
-            self.auth_alarms.append(t)
-            self.events.append((t, "ERROR", f"AUTH_FAILURES: frames failing authentication ({c.auth} bad MAC, "
-                                f"{c.freshness} stale freshness so far), ignored"))
-        else:
-            self.events.append((t, "INFO", "AUTH_FAILURES cleared"))
 
     def ecu_silent_from_s(self) -> float | None:
         """When the ECU went silent [s], if it was at the end: the driver has the brake (the command timed out)
