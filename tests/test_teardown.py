@@ -222,7 +222,7 @@ def test_sigterm_and_sighup_end_a_run_like_ctrl_c(stopped_runs, sig):
     s = json.loads((run.out / "summary.json").read_text())
     assert s["interrupted"] is True and s["signal"] == sig.name and s["frames_logged"] == len(log)
     assert s["bus"].startswith("absim ws://127.0.0.1:")  # the real bus, though the run did not end by itself
-    assert not list(run.out.glob("*.tmp"))
+    assert not list(run.out.glob("*.tmp")) and not list(run.out.glob(".*.partial"))  # nothing half-written left
     read_back(run.out)
 
 

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dbc.runtime import partial_name
+
 # rerun (and what imports it: dbc.telemetry, tools.blueprint) only in write_run_meta, the one function that
 # writes with it: importing this module costs nothing
 
@@ -17,12 +19,6 @@ NODE_RECORDINGS = ("sim.rrd", "ecu.rrd")
 
 BLUEPRINT = "run_blueprint.rrd"  #: the layout, written while the run runs (``write_blueprint``)
 MERGE_TIMEOUT_S = 120.0  #: the longest ``rerun rrd merge`` may take [s]
-
-
-def partial(path: Path) -> Path:
-    """Where ``path`` is written before it is renamed into place: a killed writer leaves it, never half a
-    ``path``."""
-    return path.with_name(path.name + ".tmp")
 
 
 def write_blueprint(path: Path, recording_id: str) -> None:
@@ -34,11 +30,11 @@ def write_blueprint(path: Path, recording_id: str) -> None:
     from tools.blueprint import default_blueprint
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.set_sinks(rr.FileSink(str(partial(path))))
+    rec.set_sinks(rr.FileSink(str(partial_name(path))))
     rec.send_blueprint(default_blueprint())
     rec.flush()
     rec.disconnect()
-    os.replace(partial(path), path)
+    os.replace(partial_name(path), path)
 
 
 def send_live_blueprint(url: str, recording_id: str) -> None:
@@ -67,7 +63,7 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
     from dbc.telemetry import APP_ID, LEVELS, sim_time_ns
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.set_sinks(rr.FileSink(str(partial(path))))
+    rec.set_sinks(rr.FileSink(str(partial_name(path))))
     st = read_trace(out / "sim_trace.csv") if (out / "sim_trace.csv").exists() else {}
     et = read_trace(out / "ecu_trace.csv") if (out / "ecu_trace.csv").exists() else {}
     if st and et and st["tick"].size and et["sim_tick"].size:
@@ -95,7 +91,7 @@ def write_run_meta(path: Path, recording_id: str, out: Path, events: list[tuple[
         rec.log("/run/events", rr.TextLog(text, level=LEVELS[level]))
     rec.flush()
     rec.disconnect()
-    os.replace(partial(path), path)
+    os.replace(partial_name(path), path)
 
 
 def rerun_cli() -> list[str]:
@@ -119,7 +115,7 @@ def merge(inputs: list[Path], output: Path) -> None:
     temporary file, renamed to ``output`` once whole; it holds the run folder's lock while it runs (dbc.lifeline)."""
     from dbc.lifeline import held_fds
 
-    tmp = partial(output)
+    tmp = partial_name(output)
     try:
         res = subprocess.run([*rerun_cli(), "rrd", "optimize", "--continue-on-error", *map(str, inputs), "-o", str(tmp)],
                              capture_output=True, text=True, timeout=MERGE_TIMEOUT_S, pass_fds=held_fds())

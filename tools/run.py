@@ -37,12 +37,12 @@ from dbc.codec import Codec, load_file
 from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, NodeError
 from dbc.faults import BUS_KINDS, add_fault_argument, all_faults, check_for_run
-from dbc.messages import MESSAGES
+from dbc.messages import SECURED
 from dbc.lifeline import PARENT_ENV, held_fds
 from dbc.recorder import wait_recorded
 from dbc.runtime import remove_partials
 from ecu.app import EcuApp
-from ecu.config import ecu_firmware
+from ecu.config import add_firmware_argument, ecu_firmware
 from ecu.firmware import FirmwareKernel, ecu_tick
 from dbc.telemetry import RerunOptions
 from tools import recording, report, run_lock
@@ -55,9 +55,7 @@ from vehicle_sim.scenario import sim_scenario
 RUN_FILES = ("sim.json", "ecu.json", "logger.json", "summary.json", "sim_trace.csv", "ecu_trace.csv", "run.png",
              "sim.rrd", "ecu.rrd", "run_meta.rrd", "run.rrd", ".sim.ready", ".ecu.ready", ".logger.ready",
              ".sim.recorder", ".ecu.recorder", ".sim.recorded", ".ecu.recorded", ".bus_server.port", "run_blueprint.rrd",
-             "secoc.key", "bus.secret", "injector.json", ".injector.ready",
-             # what a killed run may leave half-written under a temporary name
-             "run.rrd.tmp", "run_meta.rrd.tmp", "run_blueprint.rrd.tmp")
+             "secoc.key", "bus.secret", "injector.json", ".injector.ready")
 #: in the run folder, mode 0600: the run's SecOC keys (unless --key-file names others) and the bus server's secret
 RUN_KEYS, BUS_SECRET = "secoc.key", "bus.secret"
 IN_PROCESS_BUS = "local (in-process)"
@@ -76,9 +74,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("scenario", nargs="?", type=Path, default=None, metavar="SCENARIO",
                     help="scenario file (TOML); default: the built-in scenario (the paper's observer run)")
     ap.add_argument("--out", type=Path, default=Path("runs/default"), help="run folder (default: runs/default)")
-    ap.add_argument("--firmware", default=None, metavar="SPEC",
-                    help="the ECU's firmware: package.module:Name, path/to/file.py:Name or a built-in name "
-                         "(overrides the scenario's [ecu] firmware; default: the paper's, observer-smc)")
+    add_firmware_argument(ap, "the ECU's firmware")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--in-process", action="store_true", help="all nodes as threads of this process on an in-process CAN segment")
     ap.add_argument("--log", default="can.log", metavar="NAME",
@@ -130,8 +126,7 @@ def _run_held(args: argparse.Namespace, held: contextlib.ExitStack) -> int:
     # the DBC cannot carry is refused before any compile); compiled only where this process runs them
     # (in-process) or must fill the cache: the nodes load their own
     compiled = not args.interpreted and (args.in_process or compile_here)
-    secured = [name for name, spec in MESSAGES.items() if spec.secoc]
-    keys = secoc.load_keys(args.key_file, secured) if args.key_file else secoc.Keys.generate(secured)
+    keys = secoc.load_keys(args.key_file, SECURED) if args.key_file else secoc.Keys.generate(SECURED)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from dbc.codec import Codec
 from dbc.config import load_scenario
+from dbc.runtime import atomic_output, write_text_atomic
 from ecu.config import ecu_config
 from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
 from ecu.interface import load_firmware
@@ -239,7 +240,7 @@ def to_png(board: dict, path: Path) -> None:
     ax.set_title("absim bench control: the average-lumped plant (dashed: 1.03)")
     ax.legend(ncol=3, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")  # a temporary name has no .png
     plt.close(fig)
 
 
@@ -248,13 +249,8 @@ def write(board: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     files = {"scoreboard.json": json.dumps({**board, "summary": summary(board["rows"])}, indent=1) + "\n",
              "scoreboard.csv": to_csv(board["rows"]), "scoreboard.md": to_markdown(board)}
-    paths = []
     for name, text in files.items():
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        tmp.replace(out / name)
-        paths.append(out / name)
-    tmp = out / ".scoreboard.png.tmp.png"
-    to_png(board, tmp)
-    tmp.replace(out / "scoreboard.png")
-    return [*paths, out / "scoreboard.png"]
+        write_text_atomic(out / name, text)
+    with atomic_output(out / "scoreboard.png") as tmp:
+        to_png(board, tmp)
+    return [*(out / name for name in files), out / "scoreboard.png"]
