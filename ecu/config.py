@@ -43,6 +43,13 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     return cal, limits
 
 
+def add_firmware_argument(ap, what: str = "the firmware to run") -> None:
+    """The ``--firmware SPEC`` flag (argparse) that ``ecu_firmware`` reads; ``what`` starts its help."""
+    ap.add_argument("--firmware", default=None, metavar="SPEC",
+                    help=f"{what}: package.module:Name, path/to/file.py:Name or a built-in name (default: the "
+                         "scenario's [ecu] firmware, else the paper's, observer-smc)")
+
+
 def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:
     """The firmware a scenario flashes (``[ecu] firmware``, or ``spec``, which overrides it: ``--firmware``),
     with its calibration, limits and ``[ecu.tuning]``."""

@@ -45,7 +45,7 @@ from dbc.runtime import (
 from dbc.recorder import Recorder
 from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
 from ecu.app import HEAD, TAIL, EcuApp
-from ecu.config import ecu_firmware
+from ecu.config import add_firmware_argument, ecu_firmware
 from ecu.interface import Firmware
 
 NODE = "ECU"
@@ -68,9 +68,7 @@ def signals(fw: Firmware) -> dict[str, str]:
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
-    ap.add_argument("--firmware", default=None, metavar="SPEC",
-                    help="the firmware to run: package.module:Name, path/to/file.py:Name or a built-in name "
-                         "(observer-smc, the paper's, by default; overrides the scenario's [ecu] firmware)")
+    add_firmware_argument(ap)
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     secoc.add_key_argument(ap)

@@ -30,7 +30,7 @@ from dbc.config import load_scenario
 from dbc.errors import AbsimError, ConfigError, LogError, one_line
 from dbc.messages import MESSAGES
 from dbc.runtime import STOP, install_stop_handlers, partial_name, remove_partials, write_json
-from ecu.config import ecu_config, ecu_firmware
+from ecu.config import add_firmware_argument, ecu_config, ecu_firmware
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.interface import Firmware
 from tools import player
@@ -59,9 +59,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     ap.add_argument("--out", type=Path, default=None, metavar="DIR",
                     help="output folder (default: runs/replay/<log's file name>-<hash of its path>)")
     ap.add_argument("--shadow", action="store_true", help="also run the controller: what the ECU would have commanded")
-    ap.add_argument("--firmware", default=None, metavar="SPEC",
-                    help="the firmware --shadow runs: package.module:Name, path/to/file.py:Name or a built-in name "
-                         "(default: the scenario's [ecu] firmware, else the paper's)")
+    add_firmware_argument(ap, "the firmware --shadow runs")
     ap.add_argument("--table", choices=("parquet", "csv"), default="parquet",
                     help="format of the estimates (default: parquet, typed and four times faster to write than csv)")
     ap.add_argument("--time-base", choices=TIME_BASES, default="auto",
