@@ -36,7 +36,7 @@ import cantools
 
 from dbc import secoc
 from dbc.codec import Codec, Packer, _cantools_values, load_file
-from dbc.messages import MESSAGES, BrakeMode
+from dbc.messages import MESSAGES, SECURED, BrakeMode
 
 MS = 1_000_000  # [ns]
 PAYLOADS = {
@@ -151,7 +151,7 @@ def measure(name: str, frames: int, repeat: int) -> dict[str, float]:
     def before() -> Codec:
         return on_cantools(Codec(db))
 
-    keys = secoc.Keys.generate(n for n, sp in MESSAGES.items() if sp.secoc)
+    keys = secoc.Keys.generate(SECURED)
     signer = Codec(db, keys=keys)
     signed = [signer.encode(name, payload, tick=k) for k in range(frames)]
 

@@ -93,6 +93,8 @@ MESSAGES: Mapping[str, MessageSpec] = MappingProxyType(
         "EcuDiagnostic": MessageSpec(),
     }
 )
+#: the messages SecOC authenticates (``dbc.secoc``): each needs a key
+SECURED: tuple[str, ...] = tuple(name for name, spec in MESSAGES.items() if spec.secoc)
 
 
 class BrakeMode(IntEnum):

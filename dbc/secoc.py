@@ -154,9 +154,9 @@ def add_key_argument(ap) -> None:
 
 def node_keys(key_file: Path | None) -> Keys:
     """The keys a node runs with, from its ``--key-file``; ConfigError if it has none or they do not load."""
-    from dbc.messages import MESSAGES
+    from dbc.messages import SECURED
 
     if key_file is None:
         raise ConfigError("--key-file is required: the safety frames are authenticated (absim keygen FILE writes "
                           "a key file; absim run makes one per run)")
-    return load_keys(key_file, [name for name, spec in MESSAGES.items() if spec.secoc])
+    return load_keys(key_file, SECURED)

@@ -11,13 +11,13 @@ import can
 
 from dbc import secoc
 from dbc.codec import Codec
-from dbc.messages import MESSAGES
+from dbc.messages import SECURED
 from dbc.runtime import frame_digest
 
 CODEC = Codec.from_file()
 DATA = Path(__file__).parent / "data"
 #: the SecOC keys of the nodes the tests start by hand (each test session makes its own)
-KEYS = secoc.Keys.generate(name for name, spec in MESSAGES.items() if spec.secoc)
+KEYS = secoc.Keys.generate(SECURED)
 
 
 def assert_authentic(log: list[can.Message], key_file: Path) -> None:

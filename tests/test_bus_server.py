@@ -193,27 +193,23 @@ def http(port: int, request: bytes) -> bytes:
 # -- relaying ------------------------------------------------------------------------------------------------
 
 
+def relayed(sender: can.BusABC, receivers: list[can.BusABC], sent: list[can.Message]) -> None:
+    """``sent`` from ``sender`` reaches every one of ``receivers`` in order, intact and freshly stamped."""
+    t0 = time.time()
+    for m in sent:
+        sender.send(m)
+    got = [receive(r, len(sent)) for r in receivers]
+    t1 = time.time()
+    for g in got:
+        assert_stream(g, sent, t0, t1)
+
+
 def test_frames_reach_every_other_client_in_order_intact_and_freshly_stamped_never_the_sender(server):
     a, b, c = server.bus(), server.bus(), server.bus()
     try:
         assert "absim bus server" in a.channel_info
-        sent_a = frames(60)
-        t0 = time.time()
-        for m in sent_a:
-            a.send(m)
-        got_b, got_c = receive(b, 60), receive(c, 60)
-        t1 = time.time()
-        assert_stream(got_b, sent_a, t0, t1)
-        assert_stream(got_c, sent_a, t0, t1)
-        # b answers; a and c get it, b does not
-        sent_b = frames(15, base=0x200)
-        t0 = time.time()
-        for m in sent_b:
-            b.send(m)
-        got_a, got_c = receive(a, 15), receive(c, 15)
-        t1 = time.time()
-        assert_stream(got_a, sent_b, t0, t1)
-        assert_stream(got_c, sent_b, t0, t1)
+        relayed(a, [b, c], frames(60))
+        relayed(b, [a, c], frames(15, base=0x200))  # b answers; a and c get it, b does not
         for bus in (a, b, c):  # nothing more: in particular, no one got its own frames back
             assert bus.recv(0.3) is None
     finally:
@@ -395,10 +391,7 @@ def assert_still_relays(server) -> None:
     """Two new clients: a frame from one reaches the other, intact and freshly stamped."""
     a, b = server.bus(), server.bus()
     try:
-        m = frames(1)[0]
-        t0 = time.time()
-        a.send(m)
-        assert_stream(receive(b, 1), [m], t0, time.time())
+        relayed(a, [b], frames(1))
     finally:
         shut(a, b)
 

@@ -21,8 +21,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dbc import secoc
-    from dbc.messages import MESSAGES
+    from dbc.messages import SECURED
 
-    path = secoc.write_keys(args.file, secoc.Keys.generate(name for name, spec in MESSAGES.items() if spec.secoc))
-    print(f"{path}: SecOC keys for {', '.join(n for n, s in MESSAGES.items() if s.secoc)} (mode 0600)")
+    path = secoc.write_keys(args.file, secoc.Keys.generate(SECURED))
+    print(f"{path}: SecOC keys for {', '.join(SECURED)} (mode 0600)")
     return 0
