@@ -28,6 +28,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("faults", "tools.faults_cli", "run the fault matrix: every injected fault, detected, and no frame lost"),
     ("keygen", "tools.keygen", "write a new SecOC key file (mode 0600) for nodes started by hand"),
     ("bench", "tools.bench", "benchmarks of the firmwares: `absim bench control`"),
+    ("campaign", "tools.campaign_cli", "sweeps and Monte Carlo campaigns of the closed loop on Dask; `report DIR`"),
 )
 #: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf out (dbc.lean) before their
 #: module loads python-can (the nodes, and ``run``, which starts them and reads its own CAN log back).

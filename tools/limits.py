@@ -26,19 +26,25 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
 from tools.closed_loop import LoopConfig, run_loop
-from vehicle_sim.params import PlantParams
+from vehicle_sim.params import PlantParams, TyreParams
 from vehicle_sim.tyre import plant_steady_mu
 
 V_GRID = np.linspace(0.0, 50.0, 101)  #: [m/s]
 THETA_GRID = np.linspace(0.5, 6.0, 56)
 SLIPS = np.geomspace(1e-5, 1.0, 600)
+_DV, _DTHETA = float(V_GRID[1] - V_GRID[0]), float(THETA_GRID[1] - THETA_GRID[0])
+
+
+def peak_table(plant: PlantParams) -> np.ndarray:
+    """mu*(v, theta) on (V_GRID, THETA_GRID): the plant's steady-state friction peak over the slip [-]."""
+    return _peak_table(plant.tyre, plant.kappa_eff)
 
 
 @functools.lru_cache(maxsize=8)
-def peak_table(plant: PlantParams) -> np.ndarray:
-    """mu*(v, theta) on (V_GRID, THETA_GRID): the plant's steady-state friction peak over the slip [-]."""
+def _peak_table(tyre: TyreParams, kappa: float) -> np.ndarray:
+    # keyed on what it depends on: a campaign that varies the vehicle's mass or brake keeps one table
     v, th, s = np.meshgrid(V_GRID, THETA_GRID, SLIPS, indexing="ij")
-    mu = np.abs(plant_steady_mu(s, np.maximum(v, 1e-3), th, plant.tyre, plant.kappa_eff))
+    mu = np.abs(plant_steady_mu(s, np.maximum(v, 1e-3), th, tyre, kappa))
     i = np.clip(mu.argmax(axis=2), 1, SLIPS.size - 2)
     a, b, c = (np.take_along_axis(mu, (i + d)[..., None], axis=2)[..., 0] for d in (-1, 0, 1))
     denom = a - 2 * b + c
@@ -50,8 +56,10 @@ def peak_table(plant: PlantParams) -> np.ndarray:
 
 def peak_mu(v: float, theta: float, table: np.ndarray) -> float:
     """mu*(v, theta), bilinear on ``peak_table``."""
-    fv = np.interp(v, V_GRID, np.arange(V_GRID.size))
-    ft = np.interp(theta, THETA_GRID, np.arange(THETA_GRID.size))
+    # the grids are uniform: the fractional index is arithmetic (np.interp on one scalar costs ten times more,
+    # and the limit's integrator calls this thousands of times a stop)
+    fv = min(max((v - V_GRID[0]) / _DV, 0.0), V_GRID.size - 1.0)
+    ft = min(max((theta - THETA_GRID[0]) / _DTHETA, 0.0), THETA_GRID.size - 1.0)
     i, j = min(int(fv), V_GRID.size - 2), min(int(ft), THETA_GRID.size - 2)
     a, b = fv - i, ft - j
     return float((1 - a) * (1 - b) * table[i, j] + a * (1 - b) * table[i + 1, j] + (1 - a) * b * table[i, j + 1]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -71,12 +72,23 @@ def case(name: str, variant: str, path: Path | None = None) -> Case:
     path = path or SCENARIOS_DIR / f"{name}.toml"
     doc, origin = load_scenario(path)
     doc = {**doc, "vehicle": {**doc.get("vehicle", {}), "variant": variant}}
+    return case_of(name, path, doc, origin)
+
+
+def case_of(name: str, path: Path, doc: dict, origin: str) -> Case:
+    """The case a loaded scenario document describes (its own plant variant); ``absim campaign``'s runs."""
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
     cfg = LoopConfig(t_end=sc.t_max, v0=sc.v0, vr0=sc.vr0, observer_x0=None, v_stop=sc.v_stop, theta=sc.theta,
                      plant=sc.plant, actuator=sc.actuator, sensor=sc.sensor, calibration=cal, driver=sc.driver,
-                     limits=limits, codec=Codec.from_file(tick_s=sc.tick))
-    return Case(name, variant, path, cfg, doc, origin)
+                     limits=limits, codec=_codec(sc.tick))
+    return Case(name, sc.plant.variant, path, cfg, doc, origin)
+
+
+@functools.lru_cache(maxsize=8)
+def _codec(tick: float) -> Codec:
+    """The closed loop reads only the DBC's scales and periods from its codec: one per tick serves every case."""
+    return Codec.from_file(tick_s=tick)
 
 
 def run_row(c: Case, firmware: str) -> LoopResult:

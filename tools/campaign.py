@@ -1,0 +1,88 @@
+"""A campaign from its spec to its table: the runs batched onto the Dask engine, each batch's rows written as it
+finishes (``tools.campaign_table``), ``DIR/campaign.json`` saying how it ended.
+
+Batches hold whole points (a point's firmwares together, so they share its limit) and are sized so that each
+worker gets several (load balance) of about a second or more (scheduling overhead of a few ms each stays
+below 1 %). Which runs a batch holds does not change a row: every random number comes from the spec's seed
+and the point's index (``tools.campaign_spec``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from dbc.errors import ConfigError
+from dbc.runtime import write_json
+from tools.campaign_runs import STATUS_FAILED, run_batch, warm_up
+from tools.campaign_spec import Run, Spec
+from tools.campaign_table import PARTS, TABLE, TableWriter, read_table, schema
+from tools.dask_engine import Engine, EngineOptions
+
+SUMMARY = "campaign.json"
+MAX_BATCH = 32  #: runs per task at most (about 1-3 s of 5-s stops)
+TASKS_PER_WORKER = 4
+
+
+def batches(runs: list[Run], workers: int, size: int = 0) -> list[list[Run]]:
+    """``runs`` cut into batches of whole points, ``size`` runs each (0: automatic)."""
+    if not runs:
+        return []
+    if size <= 0:
+        size = max(1, min(MAX_BATCH, math.ceil(len(runs) / (workers * TASKS_PER_WORKER))))
+    out: list[list[Run]] = [[]]
+    for r in runs:
+        if len(out[-1]) >= size and r.point != out[-1][-1].point:
+            out.append([])
+        out[-1].append(r)
+    return out
+
+
+def run_campaign(spec: Spec, out: Path, engine: EngineOptions, limit: int | None = None, resume: bool = False,
+                 report: Callable[[str], None] | None = None) -> dict:
+    """Run ``spec`` (its first ``limit`` runs) into ``out``; the summary (also ``out/campaign.json``).
+    KeyboardInterrupt (Ctrl-C, SIGTERM) stops it with every finished row kept, and is raised again."""
+    out.mkdir(parents=True, exist_ok=True)
+    sch = schema(spec)
+    has_table = (out / TABLE).exists() or any((out / PARTS).glob("part-*.parquet"))
+    if has_table and not resume:
+        raise ConfigError(f"{out} already holds a campaign table ({TABLE}); --resume finishes it, or choose another "
+                          f"--out")
+    done = set(read_table(out, sch).column("run").to_pylist()) if has_table else set()
+    runs = spec.runs(limit)
+    todo = [r for r in runs if r.index not in done]
+    writer = TableWriter(out, sch)
+    t0 = time.perf_counter()
+    summary = {"campaign": spec.settings.name, "spec": str(spec.path), "fingerprint": spec.fingerprint,
+               "runs": len(runs), "skipped_done": len(runs) - len(todo), "outcome": "failed", "stopped": None,
+               "engine": engine.scheduler or ("serial" if engine.serial else "LocalCluster")}
+    finished = 0
+    setup = functools.partial(warm_up, [str(p) for _, p in spec.scenarios], spec.settings.firmwares,
+                              spec.settings.oracle)
+    try:
+        with Engine(engine, setup) as eng:
+            summary["workers"] = eng.workers
+            work = batches(todo, eng.workers, spec.settings.batch)
+            if report:
+                report(f"{len(todo)} runs to do ({summary['skipped_done']} done before) in {len(work)} batches on "
+                       f"{eng.workers} worker(s)")
+            for rows in eng.map(functools.partial(run_batch, oracle=spec.settings.oracle), work):
+                writer.write(rows)
+                finished += len(rows)
+        summary["outcome"] = "completed"
+    except KeyboardInterrupt as e:
+        summary["outcome"], summary["stopped"] = "interrupted", str(e) or "SIGINT"
+        raise
+    except BaseException as e:
+        summary["stopped"] = str(e) or type(e).__name__
+        raise
+    finally:
+        table = writer.close()
+        status = table.column("status").to_pylist()
+        summary.update(rows=table.num_rows, finished_now=finished, failed=status.count(STATUS_FAILED),
+                       wall_s=round(time.perf_counter() - t0, 3), table=str(out / TABLE))
+        write_json(out / SUMMARY, summary)
+    return summary

@@ -1,0 +1,90 @@
+"""A campaign's runs on a worker: each run one firmware on one point, on the compiled closed loop, scored as the
+scoreboard scores a row (``tools.scoreboard``), and returned as a row of the campaign's table.
+
+A run that fails (a drawn value the scenario refuses, a plant that does not converge, a firmware that
+raises) is a row with status ``failed`` and its error, never a failed batch. The points of a batch are
+built once for all their firmwares, their limit (and, with the oracle, their best constant slip) computed
+once. ``warm_up`` runs in each worker as it joins: a few ticks of every firmware the spec names, so that numba
+compiles the closed loop with each (or loads it from its disk cache) before the first task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+from pathlib import Path
+
+from dbc.config import load_scenario
+from dbc.errors import AbsimError, one_line
+from tools.campaign_spec import Run, scenario_doc
+from tools.scoreboard import (ORACLE_GAIN, ROW_FIELDS, Case, case_of, row_figures, run_row)
+
+#: the scoreboard's figures, one column each (``tools.scoreboard`` says what each is)
+METRICS = tuple(f for f in ROW_FIELDS if f not in ("scenario", "firmware", "variant"))
+STATUS_OK, STATUS_FAILED = "ok", "failed"
+
+
+@functools.lru_cache(maxsize=64)
+def _base(path: str) -> tuple[dict, str]:
+    return load_scenario(Path(path))
+
+
+def _point(run: Run, oracle: bool) -> tuple[Case, float, tuple[float | None, float | None]]:
+    """The case of ``run``'s point, its limit, and (with ``oracle``) the oracle's slip and distance."""
+    from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
+    from tools.limits import limit_distance
+    from tools.limits import oracle as best_constant_slip
+
+    base, origin = _base(run.scenario_path)
+    c = case_of(run.scenario, Path(run.scenario_path), scenario_doc(run, base), f"{origin} (campaign point {run.point})")
+    limit = limit_distance(c.cfg)
+    best: tuple[float | None, float | None] = (None, None)
+    if oracle:
+        cal, limits = c.cfg.calibration, c.cfg.limits
+        held = dataclasses.replace(cal, controller=dataclasses.replace(cal.controller, m1=ORACLE_GAIN, m2=ORACLE_GAIN))
+        best = best_constant_slip(c.cfg, lambda s: FullStateSmc(held, limits, FullStateTuning(constant_slip=s)))
+    return c, limit, best
+
+
+def run_batch(runs: Sequence[Run], oracle: bool = False) -> list[dict]:
+    """The rows of ``runs`` (in their order), each with its figures or its error."""
+    points: dict[int, tuple | BaseException] = {}
+    rows = []
+    for run in runs:
+        row = {"run": run.index, "point": run.point, "scenario": run.scenario, "firmware": run.firmware,
+               **run.values, "seed": run.seed, "status": STATUS_OK, "error": None, **dict.fromkeys(METRICS)}
+        try:
+            if run.point not in points:
+                try:
+                    points[run.point] = _point(run, oracle)
+                except Exception as e:  # the point's error is every one of its firmwares' row
+                    points[run.point] = e
+            got = points[run.point]
+            if isinstance(got, BaseException):
+                raise got
+            c, limit, (slip, best) = got
+            fig = row_figures(run_row(c, run.firmware), c.cfg.calibration.controller.tick, c.cfg.v_stop)
+            d = fig["stop_distance_m"]
+            row.update({k: fig[k] for k in METRICS if k in fig}, limit_distance_m=limit, oracle_distance_m=best,
+                       oracle_slip=slip, ratio_to_limit=d / limit if d is not None else None)
+        except Exception as e:  # a failed run is a row with its error
+            text = str(e) if isinstance(e, AbsimError) else f"{type(e).__name__}: {e}"
+            row.update(status=STATUS_FAILED, error=one_line(text, 500))
+        rows.append(row)
+    return rows
+
+
+def warm_up(scenario_paths: Sequence[str], firmwares: Sequence[str], oracle: bool) -> None:
+    """Compile (or load from numba's cache) the closed loop with each firmware, in this process, once."""
+    from dataclasses import replace
+
+    names = list(firmwares) + (["full-state-smc"] if oracle else [])
+    base, origin = _base(scenario_paths[0])
+    c = case_of("warm-up", Path(scenario_paths[0]), base, origin)
+    c = replace(c, cfg=replace(c.cfg, t_end=0.01))
+    for fw in names:
+        try:
+            run_row(c, fw)
+        except Exception:  # the run itself will say what is wrong, in its row
+            pass
