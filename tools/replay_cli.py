@@ -34,6 +34,7 @@ from ecu.config import add_firmware_argument, ecu_config, ecu_firmware
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.interface import Firmware
 from tools import player
+from tools.dask_engine import add_engine_arguments
 from tools.logfile import EXTENDED, KINDS, LogFile, Problem, Problems, can_id_of
 from tools.replay import TIME_BASES, Replay, ReplayOptions, check_time_base
 from tools.signalmap import MapFile, SignalMap, absim_map, read_signal_map
@@ -47,7 +48,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "CAN log of any format python-can reads (.log .asc .blf .trc .csv .db .mf4, and .gz of the text formats "
         "and .blf). Writes DIR/replay.rrd, DIR/estimates.parquet (or .csv) and DIR/summary.json. With --to-bus, "
         "play the log's frames onto a bus with their original timing instead.")
-    ap.add_argument("log", type=Path, metavar="LOG", help="the CAN log")
+    ap.add_argument("log", type=Path, nargs="+", metavar="LOG",
+                    help="the CAN log; several logs or a folder of them replay as a fleet on Dask, one row per log "
+                         "in DIR/fleet.parquet (docs/campaigns.md)")
     ap.add_argument("--dbc", type=Path, default=None, metavar="FILE", help="the log's DBC (default: absim's)")
     ap.add_argument("--signals", type=Path, default=None, metavar="MAP",
                     help="TOML naming the wheel-speed and brake signals of --dbc (docs/replay-dbc.md)")
@@ -78,10 +81,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                          "checks them; the recorded trailers belong to another run)")
     player.add_play_arguments(ap)
     add_bus_arguments(ap)
+    add_engine_arguments(ap)  # a fleet's
     ap.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    if len(args.log) > 1 or args.log[0].is_dir():
+        from tools.fleet_replay import replay_fleet
+
+        return replay_fleet(args)
+    args.log = args.log[0]
     # SIGTERM and Ctrl-C stop at the end of a chunk, so the outputs are closed whole (a Parquet file needs its footer)
     install_stop_handlers()
     problems = Problems(strict=args.strict, report=None if args.quiet else _print_problem)

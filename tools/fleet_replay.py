@@ -1,0 +1,206 @@
+"""Fleet replay: ``absim replay LOG LOG ...`` or ``absim replay FOLDER``, the logs replayed on the Dask engine
+(``tools.dask_engine``: a LocalCluster, or ``--scheduler``), one summary row per log.
+
+Each log is replayed as ``absim replay LOG`` replays one (``tools.replay_cli.replay_log``: the same --dbc,
+--signals, --scenario, --shadow and the rest), into a folder of its own under ``--out`` (named as a single
+replay names its default folder), and its summary becomes one row of ``OUT/fleet.parquet``. A log that cannot
+be replayed (unreadable, unknown format, no wheel-speed frame, a problem under ``--strict``) is a row with
+status ``failed``, its error and its problems, never a failed command. The DBC, the signal map and the
+scenario are checked once, before any log is sent out: a bad one is the command's error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from dbc.errors import AbsimError, ConfigError, one_line
+
+TABLE = "fleet.parquet"
+COLUMNS = ("log", "status", "error", "out", "format", "frames", "samples", "span_s", "observer_restarts",
+           "problems_total", "problems", "v_hat_final", "theta_hat_final", "outcome", "elapsed_s")
+TASKS_PER_WORKER = 4
+MAX_BATCH = 16  #: logs per task at most
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """The flags of ``absim replay`` that shape a log's replay (the same for every log of the fleet)."""
+
+    dbc: Path | None
+    signals: Path | None
+    strict_dbc: bool
+    scenario: Path | None
+    shadow: bool
+    firmware: str | None
+    table: str
+    time_base: str
+    log_channel: str | None
+    max_gap: float
+    strict: bool
+    rerun: bool
+
+
+def fleet_logs(paths: list[Path]) -> list[Path]:
+    """The logs named: files as given, and every file of a folder whose format python-can reads (sorted)."""
+    from tools.logfile import FORMATS, _format_of
+
+    logs = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(f for f in p.iterdir() if f.is_file() and not f.name.startswith(".")
+                           and _format_of(f)[0] in FORMATS)
+            if not found:
+                raise ConfigError(f"{p}: no CAN log in the folder (python-can reads {' '.join(FORMATS)})")
+            logs += found
+        else:
+            logs.append(p)
+    return list(dict.fromkeys(logs))
+
+
+def out_name(log: Path) -> str:
+    """A log's folder under the fleet's --out: its file name and 8 hex digits of its absolute path (two logs of
+    one name in two folders get two folders)."""
+    digest = hashlib.sha256(str(log.resolve()).encode("utf-8", "surrogateescape")).hexdigest()[:8]
+    return f"{log.name}-{digest}"
+
+
+@functools.lru_cache(maxsize=4)
+def _setup(o: FleetOptions):
+    """What every log's replay shares: calibration, limits, the DBC, the signal map, the options."""
+    from dbc.config import load_scenario
+    from ecu.config import ecu_config
+    from tools.replay import ReplayOptions, check_time_base
+    from tools.replay_cli import _database, _signal_map
+    from tools.signalmap import read_signal_map
+
+    doc, origin = load_scenario(o.scenario)
+    cal, limits = ecu_config(doc, origin)
+    mapfile = read_signal_map(o.signals) if o.signals is not None else None
+    dbc, absim = _database(o.dbc, mapfile, o.strict_dbc)
+    smap = _signal_map(argparse.Namespace(dbc=o.dbc), mapfile, dbc.db, absim, cal.model.kb)
+    opts = ReplayOptions(o.time_base, o.log_channel, o.max_gap, o.shadow, limits)
+    check_time_base(opts.time_base, absim)
+    return doc, origin, cal, dbc, absim, smap, opts
+
+
+def replay_one(log: Path, out: Path, o: FleetOptions) -> dict:
+    """One log's replay into ``out``, as its summary row (failed, with its error and problems, if it failed)."""
+    from ecu.config import ecu_firmware
+    from ecu.firmwares.observer_smc import ObserverSmc
+    from tools.logfile import LogFile, Problems
+    from tools.replay_cli import replay_log, writable_folder
+
+    row = dict.fromkeys(COLUMNS)
+    row.update(log=str(log), out=str(out), status="ok")
+    problems = Problems(strict=o.strict)
+    t0 = time.perf_counter()
+    try:
+        doc, origin, cal, dbc, absim, smap, opts = _setup(o)
+        lf = LogFile(log, problems)
+        writable_folder(out)
+        shadow = ecu_firmware(doc, origin, o.firmware) if o.shadow else None
+        s = replay_log(lf, ObserverSmc(cal), smap, dbc.db, absim, opts, out, table=o.table, rerun=o.rerun,
+                       ignored=dbc.ignored, shadow=shadow)
+        row.update(format=s["format"], frames=s["frames"], samples=s["samples"], span_s=s["span_s"],
+                   observer_restarts=s["observer_restarts"], v_hat_final=s["final"].get("v_hat"),
+                   theta_hat_final=s["final"].get("theta_hat"), outcome=s["outcome"], error=s["stopped"])
+        if s["outcome"] != "completed":
+            row["status"] = "failed"
+    except Exception as e:  # a bad log is a row with its problems
+        row.update(status="failed", outcome="failed",
+                   error=one_line(str(e) if isinstance(e, AbsimError) else f"{type(e).__name__}: {e}", 500))
+    row["problems_total"] = problems.total()
+    row["problems"] = ", ".join(f"{n} {k}" for k, n in problems.counts.items()) or None
+    row["elapsed_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def replay_batch(batch: list[tuple[str, str]], o: FleetOptions) -> list[dict]:
+    return [replay_one(Path(log), Path(out), o) for log, out in batch]
+
+
+def warm_up(o: FleetOptions) -> None:
+    """Compile (or load from numba's cache) replay's observer loop in this worker, once: a short synthetic log."""
+    import tempfile
+
+    from tools.synthetic import drive_frames, write_log
+
+    with tempfile.TemporaryDirectory(prefix="absim-warm-") as d:
+        log = Path(d) / "warm.log"
+        write_log(str(log), drive_frames(200))
+        try:
+            _setup(o)
+            replay_one(log, Path(d) / "out", FleetOptions(**{**o.__dict__, "rerun": False, "strict": False}))
+        except AbsimError:
+            pass
+
+
+def options_of(args: argparse.Namespace) -> FleetOptions:
+    return FleetOptions(dbc=args.dbc, signals=args.signals, strict_dbc=args.strict_dbc, scenario=args.scenario,
+                        shadow=args.shadow, firmware=args.firmware, table=args.table, time_base=args.time_base,
+                        log_channel=args.log_channel, max_gap=args.max_gap, strict=args.strict,
+                        rerun=not args.no_rerun)
+
+
+def replay_fleet(args: argparse.Namespace) -> int:
+    """``absim replay`` with several logs or a folder (module docstring)."""
+    from dbc.runtime import atomic_output, write_json
+    from tools.dask_engine import Engine, engine_options
+
+    if args.to_bus:
+        raise ConfigError("--to-bus plays one log onto the bus; a fleet replays offline")
+    logs = fleet_logs(list(args.log))
+    o = options_of(args)
+    _setup(o)  # a bad --dbc, --signals or --scenario is the command's error, before any log goes out
+    out = args.out if args.out is not None else Path("runs/replay") / f"fleet-{out_name(logs[0])}"
+    out.mkdir(parents=True, exist_ok=True)
+    work = [(str(log), str(out / out_name(log))) for log in logs]
+    engine = engine_options(args, progress=not args.quiet and sys.stdout.isatty())
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    outcome = "failed"
+    try:
+        with Engine(engine, functools.partial(warm_up, o)) as eng:
+            size = max(1, min(MAX_BATCH, -(-len(work) // (eng.workers * TASKS_PER_WORKER))))
+            batches = [work[i:i + size] for i in range(0, len(work), size)]
+            for got in eng.map(functools.partial(replay_batch, o=o), batches):
+                rows += got
+            workers = eng.workers
+        outcome = "completed"
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        raise
+    finally:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        order = {log: i for i, (log, _) in enumerate(work)}
+        rows.sort(key=lambda r: order[r["log"]])
+        if rows or outcome != "completed":
+            with atomic_output(out / TABLE) as tmp:
+                pq.write_table(pa.Table.from_pylist(rows, schema=_schema()), tmp)
+            write_json(out / "fleet.json", {"logs": len(work), "replayed": len(rows), "outcome": outcome,
+                                            "failed": sum(r["status"] != "ok" for r in rows),
+                                            "wall_s": round(time.perf_counter() - t0, 3), "table": str(out / TABLE)})
+    failed = [r for r in rows if r["status"] != "ok"]
+    if not args.quiet:
+        print(f"absim replay: {len(rows)} logs on {workers} worker(s) in {time.perf_counter() - t0:.1f} s, "
+              f"{len(failed)} failed; one row per log in {out / TABLE}")
+        for r in failed:
+            print(f"absim replay: {r['log']}: {r['error']}", file=sys.stderr)
+    return 0
+
+
+def _schema():
+    import pyarrow as pa
+
+    types = {"frames": pa.int64(), "samples": pa.int64(), "observer_restarts": pa.int64(),
+             "problems_total": pa.int64(), "span_s": pa.float64(), "v_hat_final": pa.float64(),
+             "theta_hat_final": pa.float64(), "elapsed_s": pa.float64()}
+    return pa.schema([pa.field(c, types.get(c, pa.string())) for c in COLUMNS])
