@@ -126,16 +126,23 @@ class Engine:
                 self.worker_setup()
             return self
         # dask only here: `absim --help` and the commands that do not scale out never import it
+        import dask
         from distributed import Client, LocalCluster
         from distributed.security import Security
 
         try:
             if o.scheduler is None:
                 security = Security.temporary()  # a certificate and key for this run only, in memory
-                self.cluster = LocalCluster(n_workers=o.workers or cores(), threads_per_worker=1, processes=True,
-                                            host=HOST, protocol="tls", security=security, dashboard_address=None,
-                                            silence_logs=40)
+                # the scheduler and each worker also start an HTTP server (status pages, metrics), without TLS
+                # or any check of the client: given no pages to serve, and closed once they are up
+                with dask.config.set({"distributed.scheduler.http.routes": [],
+                                      "distributed.worker.http.routes": []}):
+                    self.cluster = LocalCluster(n_workers=o.workers or cores(), threads_per_worker=1,
+                                                processes=True, host=HOST, protocol="tls", security=security,
+                                                dashboard_address=f"{HOST}:0", silence_logs=40)
                 self.client = Client(self.cluster, security=security)
+                self.client.run_on_scheduler(_close_http)
+                self.client.run(_close_http)
             else:
                 security = None
                 if o.tls is not None:
@@ -183,6 +190,14 @@ class Engine:
             if bar is not None:
                 bar.join(timeout=1.0)
                 print(file=sys.stdout, flush=True)
+
+
+def _close_http(dask_scheduler=None, dask_worker=None) -> None:
+    """Stop the HTTP server of the scheduler or worker this runs on (``Client.run_on_scheduler``, ``Client.run``)."""
+    node = dask_scheduler if dask_scheduler is not None else dask_worker
+    server = getattr(node, "http_server", None)
+    if server is not None:
+        server.stop()
 
 
 def _setup_plugin(fn: Callable[[], None]):
