@@ -65,6 +65,8 @@ def run_campaign(spec: Spec, out: Path, engine: EngineOptions, limit: int | None
     try:
         with Engine(engine, setup) as eng:
             summary["workers"] = eng.workers
+            summary["start_s"] = round(time.perf_counter() - t0, 3)  # the cluster up, its kernels loaded
+            t_runs = time.perf_counter()
             work = batches(todo, eng.workers, spec.settings.batch)
             if report:
                 report(f"{len(todo)} runs to do ({summary['skipped_done']} done before) in {len(work)} batches on "
@@ -72,6 +74,7 @@ def run_campaign(spec: Spec, out: Path, engine: EngineOptions, limit: int | None
             for rows in eng.map(functools.partial(run_batch, oracle=spec.settings.oracle), work):
                 writer.write(rows)
                 finished += len(rows)
+            summary["run_s"] = round(time.perf_counter() - t_runs, 3)  # from the first batch sent to the last row
         summary["outcome"] = "completed"
     except KeyboardInterrupt as e:
         summary["outcome"], summary["stopped"] = "interrupted", str(e) or "SIGINT"

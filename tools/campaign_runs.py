@@ -76,12 +76,16 @@ def run_batch(runs: Sequence[Run], oracle: bool = False) -> list[dict]:
 
 
 def warm_up(scenario_paths: Sequence[str], firmwares: Sequence[str], oracle: bool) -> None:
-    """Compile (or load from numba's cache) the closed loop with each firmware, in this process, once."""
+    """Compile (or load from numba's cache) the closed loop with each firmware, in this process, once; and the
+    limit's table of the first scenario's tyre (``tools.limits.peak_table``, 0.4 s of numpy)."""
     from dataclasses import replace
+
+    from tools.limits import peak_table
 
     names = list(firmwares) + (["full-state-smc"] if oracle else [])
     base, origin = _base(scenario_paths[0])
     c = case_of("warm-up", Path(scenario_paths[0]), base, origin)
+    peak_table(c.cfg.plant)
     c = replace(c, cfg=replace(c.cfg, t_end=0.01))
     for fw in names:
         try:

@@ -1,0 +1,218 @@
+"""Benchmark: campaigns and fleet replay on Dask, the issue's four figures side by side in one run.
+
+    .venv/bin/python benchmarks/bench_campaign.py [--runs N] [--mc-runs N] [--logs N] [--docs]
+
+1. **One worker against a plain loop.** N 5-s observer stops (``observer-smc`` on the default scenario, the
+   ECU's kb drawn per run, so each run is a point of its own with its own limit): the plain loop calls the
+   runs' work (``tools.campaign_runs.run_batch``: the case, the closed loop, the figures, the limit) in this
+   process; the campaign runs the same spec on a LocalCluster of one worker, rows written to Parquet as
+   they come. Runs per second of each, the campaign's counted from the first batch sent to the last row
+   (the cluster's start and its kernels' loading are its fixed cost, printed beside). Goal >= 0.9x.
+2. **One worker to two**: the same campaign on two workers. Goal >= 1.7x.
+3. **A 10,000-run Monte Carlo**: the ECU's kb, mass and sigma0 each uniform within +-20 %, a random road of
+   dry, wet and icy patches per point, the paper's observer SMC and the peak-seeking SMC on each (5,000
+   points x 2 firmwares), on the default LocalCluster, then ``absim campaign report``. Goal <= 10 min.
+4. **Fleet replay**: L logs of a 5-s stop each (candump .log; one written, copied), replayed one after
+   another in this process (``tools.fleet_replay.replay_one``, which ``absim replay LOG`` runs) and by
+   ``absim replay FOLDER --workers 2`` (the cluster's start included). Goal >= 1.6x faster.
+
+Everything is compiled (and cached) before anything is timed. The machine's load (``uptime``) is printed
+before and after: on a shared machine the figures move with it. ``--docs`` writes docs/figures/campaign.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ONE = """
+[campaign]
+name = "bench-one"
+scenario = "default"
+firmwares = ["observer-smc"]
+seed = 1
+draws = {n}
+[random]
+"ecu.model.kb" = {{ dist = "uniform", low = 0.68, high = 1.02 }}
+"""
+
+MC = """
+[campaign]
+name = "monte-carlo"
+scenario = "default"
+firmwares = ["observer-smc", "peak-seeking"]
+seed = 2026
+draws = {n}
+[random]
+"ecu.model.kb" = {{ dist = "uniform", low = 0.68, high = 1.02 }}
+"ecu.model.m" = {{ dist = "uniform", low = 1360.8, high = 2041.2 }}
+"ecu.model.sigma0" = {{ dist = "uniform", low = 145.232, high = 217.848 }}
+[road]
+generator = "patches"
+values = [1.0, 2.5, 4.0]
+duration = [0.3, 1.5]
+transition = 0.1
+until = 15.0
+"""
+
+
+def uptime() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def machine() -> str:
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    from tools.dask_engine import cores
+
+    return f"{platform.node()}: {cpu}, {cores()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=200, help="runs of figures 1 and 2 (default 200)")
+    ap.add_argument("--mc-runs", type=int, default=10_000, help="runs of the Monte Carlo (default 10000; 0: skip)")
+    ap.add_argument("--logs", type=int, default=200, help="logs of the fleet replay (default 200)")
+    ap.add_argument("--docs", action="store_true", help="write docs/figures/campaign.md")
+    args = ap.parse_args()
+
+    from tools.campaign import run_campaign
+    from tools.campaign_report import write_report
+    from tools.campaign_runs import run_batch, warm_up
+    from tools.campaign_spec import load_spec
+    from tools.dask_engine import EngineOptions
+
+    load_before = uptime()
+    print(f"bench_campaign: {machine()}\n  {load_before}", flush=True)
+    tmp = Path(tempfile.mkdtemp(prefix="absim-bench-campaign-"))
+    fig: dict[str, str] = {}
+    try:
+        # 1 and 2 --------------------------------------------------------------------------------------------
+        spec_path = tmp / "one.toml"
+        spec_path.write_text(ONE.format(n=args.runs))
+        spec = load_spec(spec_path)
+        runs = spec.runs()
+        warm_up([str(p) for _, p in spec.scenarios], spec.settings.firmwares, False)
+        run_batch(runs[:2])
+        t = time.perf_counter()
+        rows = run_batch(runs)
+        plain = time.perf_counter() - t
+        assert all(r["status"] == "ok" for r in rows)
+        per = {}
+        for w in (1, 2):
+            s = run_campaign(spec, tmp / f"one-{w}", EngineOptions(workers=w))
+            assert s["rows"] == len(runs) and s["failed"] == 0
+            per[w] = s
+            print(f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
+                  f"cluster's start and warm-up {s['start_s']:.1f} s)", flush=True)
+        rate_plain, rate1, rate2 = len(runs) / plain, len(runs) / per[1]["run_s"], len(runs) / per[2]["run_s"]
+        print(f"  plain loop: {rate_plain:.1f} runs/s ({plain:.1f} s)", flush=True)
+        fig["one"] = (f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
+                      f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
+                      f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |")
+        fig["two"] = (f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** "
+                      f"| >= 1.7x |")
+        # 4 --------------------------------------------------------------------------------------------------
+        fig["fleet"] = fleet(tmp, args.logs)
+        # 3 --------------------------------------------------------------------------------------------------
+        if args.mc_runs:
+            mc_path = tmp / "monte-carlo.toml"
+            mc_path.write_text(MC.format(n=args.mc_runs // 2))
+            mc = load_spec(mc_path)
+            t = time.perf_counter()
+            s = run_campaign(mc, tmp / "mc", EngineOptions())
+            write_report(tmp / "mc")
+            wall = time.perf_counter() - t
+            print(f"  Monte Carlo: {s['rows']} runs ({s['failed']} failed) on {s['workers']} workers in {wall:.0f} s "
+                  f"with the report", flush=True)
+            fig["mc"] = (f"| a {s['rows']}-run Monte Carlo (the ECU's kb, mass, sigma0 each +-20 %, random roads; "
+                         f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
+                         f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |")
+            if args.docs:
+                report_into_docs(tmp / "mc")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    load_after = uptime()
+    print(f"  {load_after}")
+    if args.docs:
+        write_doc(fig, load_before, load_after, args)
+
+
+def fleet(tmp: Path, n: int) -> str:
+    """Figure 4: n logs one after another in this process, then by `absim replay FOLDER --workers 2`."""
+    from tools.cli import build_parser
+    from tools.fleet_replay import options_of, out_name, replay_one
+    from tools.synthetic import drive_frames, write_log
+
+    logs = tmp / "logs"
+    logs.mkdir()
+    write_log(str(logs / "car-000.log"), drive_frames(5000))
+    for i in range(1, n):
+        shutil.copy(logs / "car-000.log", logs / f"car-{i:03d}.log")
+    names = sorted(logs.iterdir())
+
+    def parse(*extra: str):
+        return build_parser("replay").parse_args(["replay", str(logs), "--quiet", *extra])
+
+    o = options_of(parse())
+    replay_one(names[0], tmp / "warm", o)  # compiled and cached before anything is timed
+    t = time.perf_counter()
+    for log in names:
+        row = replay_one(log, tmp / "serial" / out_name(log), o)
+        assert row["status"] == "ok", row
+    serial = time.perf_counter() - t
+    args = parse("--out", str(tmp / "fleet"), "--workers", "2")
+    t = time.perf_counter()
+    assert args.handler(args) == 0
+    parallel = time.perf_counter() - t
+    print(f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
+          f"({serial / parallel:.2f}x)", flush=True)
+    return (f"| fleet replay of {n} logs of 5 s each (replay.rrd, estimates.parquet, summary.json each), 2 workers "
+            f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s: "
+            f"**{serial / parallel:.2f}x** (the cluster's start included) | >= 1.6x |")
+
+
+MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py --docs -->", "<!-- /report -->")
+
+
+def report_into_docs(folder: Path) -> None:
+    """The Monte Carlo's report (its tables) into docs/campaigns.md between the markers, and its plot of the ratio
+    against the ECU's kb as docs/figures/campaign-ratio-vs-kb.png."""
+    shutil.copy(folder / "report-ratio-vs-ecu.model.kb.png", ROOT / "docs" / "figures" / "campaign-ratio-vs-kb.png")
+    doc = ROOT / "docs" / "campaigns.md"
+    text = doc.read_text()
+    start, end = MARKERS
+    body = (folder / "report.md").read_text().split("\n", 2)[2]  # without its title
+    body = "\n".join(line for line in body.splitlines() if not line.startswith("Spec `"))
+    head, rest = text.split(start, 1)
+    doc.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end):])
+
+
+def write_doc(fig: dict, before: str, after: str, args) -> None:
+    cmd = "benchmarks/bench_campaign.py " + " ".join(a for a in sys.argv[1:])
+    lines = ["# Campaign and fleet figures", "",
+             f"Written by `.venv/bin/python {cmd.strip()}` on {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} "
+             f"UTC, on {machine()}.", "",
+             "The machine was shared with other work while it ran; its load (`uptime`) before and after:", "",
+             f"    {before}", f"    {after}", "",
+             "| figure | measured | goal |", "|---|---|---|"]
+    lines += [fig[k] for k in ("one", "two", "mc", "fleet") if k in fig]
+    lines += ["", "How each is measured: the docstring of `benchmarks/bench_campaign.py`."]
+    out = ROOT / "docs" / "figures" / "campaign.md"
+    out.write_text("\n".join(lines) + "\n")
+    print(f"bench_campaign: wrote {out}")
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("RERUN_ANALYTICS", "0")
+    main()
