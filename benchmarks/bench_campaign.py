@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import shutil
@@ -175,11 +176,15 @@ def fleet(tmp: Path, n: int) -> str:
     t = time.perf_counter()
     assert args.handler(args) == 0
     parallel = time.perf_counter() - t
+    s = json.loads((tmp / "fleet" / "fleet.json").read_text())
+    assert s["failed"] == 0 and s["replayed"] == n
     print(f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
-          f"({serial / parallel:.2f}x)", flush=True)
+          f"({serial / parallel:.2f}x; {s['run_s']:.1f} s once the cluster was up, {serial / s['run_s']:.2f}x)",
+          flush=True)
     return (f"| fleet replay of {n} logs of 5 s each (replay.rrd, estimates.parquet, summary.json each), 2 workers "
             f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s: "
-            f"**{serial / parallel:.2f}x** (the cluster's start included) | >= 1.6x |")
+            f"**{serial / parallel:.2f}x** with the cluster's start and warm-up ({s['start_s']:.1f} s); "
+            f"{serial / s['run_s']:.2f}x once it is up | >= 1.6x |")
 
 
 MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py --docs -->", "<!-- /report -->")

@@ -325,3 +325,10 @@ def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):
         assert Path(r["out"]).parent == out and (Path(r["out"]) / "estimates.parquet").exists()
         assert r["status"] == "ok" and r["samples"] == s["samples"] == 600 + 300 * i
         assert r["v_hat_final"] == s["final"]["v_hat"]
+
+
+def test_the_docs_show_the_example_as_print_example_writes_it():
+    from tools.campaign_spec import EXAMPLE
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "campaigns.md").read_text()
+    assert "```toml\n" + EXAMPLE.read_text() + "```" in docs

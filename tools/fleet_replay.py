@@ -164,14 +164,16 @@ def replay_fleet(args: argparse.Namespace) -> int:
     engine = engine_options(args, progress=not args.quiet and sys.stdout.isatty())
     rows: list[dict] = []
     t0 = time.perf_counter()
-    outcome = "failed"
+    outcome, start_s, run_s, workers = "failed", None, None, None
     try:
         with Engine(engine, functools.partial(warm_up, o)) as eng:
+            start_s = time.perf_counter() - t0  # the cluster up, replay's kernel loaded in each worker
             size = max(1, min(MAX_BATCH, -(-len(work) // (eng.workers * TASKS_PER_WORKER))))
             batches = [work[i:i + size] for i in range(0, len(work), size)]
             for got in eng.map(functools.partial(replay_batch, o=o), batches):
                 rows += got
             workers = eng.workers
+            run_s = time.perf_counter() - t0 - start_s
         outcome = "completed"
     except KeyboardInterrupt:
         outcome = "interrupted"
@@ -187,7 +189,9 @@ def replay_fleet(args: argparse.Namespace) -> int:
                 pq.write_table(pa.Table.from_pylist(rows, schema=_schema()), tmp)
             write_json(out / "fleet.json", {"logs": len(work), "replayed": len(rows), "outcome": outcome,
                                             "failed": sum(r["status"] != "ok" for r in rows),
-                                            "wall_s": round(time.perf_counter() - t0, 3), "table": str(out / TABLE)})
+                                            "wall_s": round(time.perf_counter() - t0, 3), "workers": workers,
+                                            "start_s": start_s and round(start_s, 3), "run_s": run_s and round(run_s, 3),
+                                            "table": str(out / TABLE)})
     failed = [r for r in rows if r["status"] != "ok"]
     if not args.quiet:
         print(f"absim replay: {len(rows)} logs on {workers} worker(s) in {time.perf_counter() - t0:.1f} s, "
