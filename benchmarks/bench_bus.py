@@ -14,7 +14,7 @@ path still exists (the interpreted tick, python-can-remote's own server):
   simulator's tick lateness (p50/p99/max of ordinary ticks), deadline misses besides host stalls, the stalls
   (a tick later than 20 ms and its catch-up), and the command round trip (wheel-speed frame sent to the
   BrakeCommand that echoes it arriving at the simulator).
-- the closed loop with no bus (``tools.closed_loop``), observer mode, compiled against interpreted.
+- the closed loop with no bus (``tools.loop.closed_loop``), observer mode, compiled against interpreted.
 - ``absim --help`` against ``python -c "import numpy"``; ``absim run`` of the default scenario, warm cache.
 - the recording's cost on the ECU's tick (``benchmarks/bench_telemetry.py``, run as it is).
 - with ``--tests``, the README's test command's wall time.
@@ -77,8 +77,9 @@ def netns_problem(preamble: str) -> str | None:
 class Bus:
     """One way to run ``absim run``: extra argv, an optional network-namespace preamble, an optional server."""
 
-    def __init__(self, name: str, args: list[str], netns: str | None = None, skip: str | None = None,
-                 remote_server: bool = False) -> None:
+    def __init__(
+        self, name: str, args: list[str], netns: str | None = None, skip: str | None = None, remote_server: bool = False
+    ) -> None:
         self.name, self.args, self.netns, self.skip, self.remote_server = name, args, netns, skip, remote_server
 
     def argv(self, scenario: Path, out: Path, mode: str = "lockstep", extra: list[str] | None = None) -> list[str]:
@@ -87,16 +88,21 @@ class Bus:
 
 
 def buses() -> list[Bus]:
-    out = [Bus("default (absim bus server)", []),
-           Bus("before: python-can-remote 0.3 server, interpreted tick", ["--interpreted"], remote_server=True),
-           Bus("--in-process", ["--in-process"])]
+    out = [
+        Bus("default (absim bus server)", []),
+        Bus("before: python-can-remote 0.3 server, interpreted tick", ["--interpreted"], remote_server=True),
+        Bus("--in-process", ["--in-process"]),
+    ]
     mcast = ["-i", "udp_multicast", "-c", MCAST_GROUP, "--bus-kwargs", "hop_limit=1"]
     if find_spec("msgpack") is None:
         out.append(Bus("udp_multicast", mcast, skip="python-can's udp_multicast needs msgpack"))
     else:
         why = netns_problem(MCAST_NETNS)
-        out.append(Bus("udp_multicast (private netns)", mcast, MCAST_NETNS,
-                       skip=why and f"no private network namespace: {why}"))
+        out.append(
+            Bus(
+                "udp_multicast (private netns)", mcast, MCAST_NETNS, skip=why and f"no private network namespace: {why}"
+            )
+        )
     vcan = ["-i", "socketcan", "-c", "vcan0"]
     why = netns_problem(VCAN_NETNS)
     if why is None:
@@ -129,8 +135,12 @@ def run_on(bus: Bus, scenario: Path, out: Path, mode: str = "lockstep") -> tuple
     if not bus.remote_server:
         return run(bus.argv(scenario, out, mode), out)
     port = free_port()
-    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1",
-                               "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=ENV,
+    )
     try:
         deadline = time.monotonic() + 30
         while True:
@@ -174,19 +184,25 @@ def steal_s() -> float:
 def realtime_scenario(seconds: float, folder: Path) -> Path:
     """A stop on ice from 40 m/s, ABS working throughout, cut at ``seconds`` of simulated time (it lasts ~10 s)."""
     path = folder / "realtime.toml"
-    path.write_text(f'name = "realtime bench"\ntick = 0.001\n[vehicle]\nv0 = 40.0\n[road]\ntheta = "0:4"\n'
-                    f'[end]\nt_max = {seconds}\n')
+    path.write_text(
+        f'name = "realtime bench"\ntick = 0.001\n[vehicle]\nv0 = 40.0\n[road]\ntheta = "0:4"\n'
+        f"[end]\nt_max = {seconds}\n"
+    )
     return path
 
 
 def closed_loop_rows() -> list[tuple[str, str]]:
     from ecu.calibration import Calibration
-    from tools.closed_loop import LoopConfig, paper_controller, run_loop
-    from vehicle_sim.scenario import DEFAULT_THETA
+    from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
     from vehicle_sim.road import ThetaProfile
+    from vehicle_sim.scenario import DEFAULT_THETA
 
-    base = dict(mode="observer", t_end=5.0, theta=ThetaProfile.parse(DEFAULT_THETA),
-                calibration=Calibration(controller=paper_controller("observer")))
+    base = dict(
+        mode="observer",
+        t_end=5.0,
+        theta=ThetaProfile.parse(DEFAULT_THETA),
+        calibration=Calibration(controller=paper_controller("observer")),
+    )
     run_loop(LoopConfig(**{**base, "t_end": 0.01}))  # compiled (or loaded) outside the timing
     rows = []
     rates = {}
@@ -197,15 +213,21 @@ def closed_loop_rows() -> list[tuple[str, str]]:
             r = run_loop(LoopConfig(**base, compiled=compiled))
             best = min(best, time.perf_counter() - t0)
         rates[compiled] = r.t[-1] / best
-        rows.append((f"closed loop, no bus, observer mode, 1 ms tick, {'compiled' if compiled else 'interpreted'}",
-                     f"{r.t[-1]:.3f} s simulated in {best * 1e3:.1f} ms: **{rates[compiled]:.0f}x real time**"))
+        rows.append(
+            (
+                f"closed loop, no bus, observer mode, 1 ms tick, {'compiled' if compiled else 'interpreted'}",
+                f"{r.t[-1]:.3f} s simulated in {best * 1e3:.1f} ms: **{rates[compiled]:.0f}x real time**",
+            )
+        )
     rows.append(("closed loop: compiled / interpreted", f"{rates[True] / rates[False]:.0f}x"))
     return rows
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", type=Path, default=SCENARIO, help="lockstep scenario (default: tests/data/bus_bench.toml)")
+    ap.add_argument(
+        "--scenario", type=Path, default=SCENARIO, help="lockstep scenario (default: tests/data/bus_bench.toml)"
+    )
     ap.add_argument("--repeat", type=int, default=2, metavar="N", help="runs per lockstep figure, the fastest counts")
     ap.add_argument("--realtime-s", type=float, default=10.0, metavar="S", help="simulated seconds in real time")
     ap.add_argument("--tests", action="store_true", help="also time the README's test command")
@@ -213,8 +235,10 @@ def main() -> int:
     ap.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the table as Markdown")
     args = ap.parse_args()
 
-    head = (f"python-can {metadata.version('python-can')}, numba {metadata.version('numba')}, python "
-            f"{sys.version.split()[0]}, {platform.machine()}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}")
+    head = (
+        f"python-can {metadata.version('python-can')}, numba {metadata.version('numba')}, python "
+        f"{sys.version.split()[0]}, {platform.machine()}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}"
+    )
     print(head)
     tmp = tempfile.TemporaryDirectory(prefix="bench_bus-")
     root = args.keep or Path(tmp.name)
@@ -234,34 +258,46 @@ def main() -> int:
             continue
         out = root / f"{i}-{re.sub(r'[^a-z0-9]+', '_', bus.name.lower())}"
         try:
-            wall, s = best_of(args.repeat, lambda: run_on(bus, args.scenario, out))
+            wall, s = best_of(args.repeat, lambda bus=bus, out=out: run_on(bus, args.scenario, out))
         except (RuntimeError, subprocess.TimeoutExpired) as e:
             row(f"lockstep, {bus.name}", f"failed: {e}")
             continue
-        row(f"lockstep, {bus.name}", f"**{s['realtime_factor']:.2f}** simulated s per wall s ({s['stop_time_s']:.1f} s "
+        row(
+            f"lockstep, {bus.name}",
+            f"**{s['realtime_factor']:.2f}** simulated s per wall s ({s['stop_time_s']:.1f} s "
             f"in {s['wall_s']:.2f} s); whole command {wall:.1f} s, start-up {s['startup_s']:.1f} s; "
-            f"{s['frames_logged']} frames, {s['frames_rejected']} rejected")
+            f"{s['frames_logged']} frames, {s['frames_rejected']} rejected",
+        )
 
     rt_out = root / "realtime"
     try:
         steal0 = steal_s()
         wall, s = run(buses()[0].argv(realtime_scenario(args.realtime_s, root), rt_out, "realtime"), rt_out)
         stolen = steal_s() - steal0
-        row("real time: CPU time the hypervisor took from this machine during the run (/proc/stat steal)",
-            f"{stolen:.1f} s of {wall * (os.cpu_count() or 1):.1f} s of CPU ({100 * stolen / (wall * (os.cpu_count() or 1)):.0f} %)"
-            if stolen == stolen else "not reported by this kernel")
+        cpu_s = wall * (os.cpu_count() or 1)
+        row(
+            "real time: CPU time the hypervisor took from this machine during the run (/proc/stat steal)",
+            f"{stolen:.1f} s of {cpu_s:.1f} s of CPU ({100 * stolen / cpu_s:.0f} %)"
+            if stolen == stolen
+            else "not reported by this kernel",
+        )
         ecu_l = json.loads((rt_out / "ecu.json").read_text())["lateness"]
         sim_j = json.loads((rt_out / "sim.json").read_text())
         for who, lat in (("ECU", ecu_l), ("simulator", sim_j["lateness"])):
             ordinary = lat["ticks"] - lat["stall_ticks"]
-            row(f"real time, 1 ms tick, default bus, {s['stop_time_s']:.1f} s: {who} tick lateness, ordinary ticks",
+            missed = 100 * lat["deadline_misses"] / max(ordinary, 1)
+            row(
+                f"real time, 1 ms tick, default bus, {s['stop_time_s']:.1f} s: {who} tick lateness, ordinary ticks",
                 f"p50 {lat['p50_ms']:.3f} ms, **p99 {lat['p99_ms']:.3f} ms**, max {lat['max_ms']:.3f} ms; deadline "
-                f"misses {lat['deadline_misses']} of {ordinary} ({100 * lat['deadline_misses'] / max(ordinary, 1):.2f} %); "
-                f"host stalls {lat['stalls']} ({lat['stall_ticks']} ticks, longest {lat['stall_max_ms']:.0f} ms)")
+                f"misses {lat['deadline_misses']} of {ordinary} ({missed:.2f} %); "
+                f"host stalls {lat['stalls']} ({lat['stall_ticks']} ticks, longest {lat['stall_max_ms']:.0f} ms)",
+            )
         rt = sim_j["round_trip_ms"]
-        row("real time: command round trip (wheel speed sent -> its BrakeCommand at the simulator)",
+        row(
+            "real time: command round trip (wheel speed sent -> its BrakeCommand at the simulator)",
             f"p50 {rt['p50_ms']:.3f} ms, **p99 {rt['p99_ms']:.3f} ms**, max {rt['max_ms']:.1f} ms over {rt['count']} "
-            f"answers; {sim_j['answers_missed']} ticks without their answer; driver fallback {s['driver_fallback']}")
+            f"answers; {sim_j['answers_missed']} ticks without their answer; driver fallback {s['driver_fallback']}",
+        )
     except (RuntimeError, subprocess.TimeoutExpired, KeyError) as e:
         row("real time, 1 ms tick, default bus", f"failed: {e}")
 
@@ -271,16 +307,29 @@ def main() -> int:
     n = max(3, args.repeat)
     t_np = timed([sys.executable, "-c", "import numpy"], n)
     t_help = timed([str(ABSIM), "--help"], n)
-    row('`absim --help` against `python -c "import numpy"`', f"{t_help:.3f} s against {t_np:.3f} s: **{t_help / t_np:.2f}x**")
+    row(
+        '`absim --help` against `python -c "import numpy"`',
+        f"{t_help:.3f} s against {t_np:.3f} s: **{t_help / t_np:.2f}x**",
+    )
     default_out = root / "default"
     wall, s = best_of(args.repeat, lambda: run([str(ABSIM), "run", "--out", str(default_out)], default_out))
-    row("`absim run` of the default scenario, warm cache, wall", f"**{wall:.1f} s** ({s['stop_time_s']:.2f} s simulated, "
-        f"{s['wall_s']:.2f} s of it running, start-up {s['startup_s']:.1f} s)")
+    row(
+        "`absim run` of the default scenario, warm cache, wall",
+        f"**{wall:.1f} s** ({s['stop_time_s']:.2f} s simulated, "
+        f"{s['wall_s']:.2f} s of it running, start-up {s['startup_s']:.1f} s)",
+    )
 
-    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_telemetry.py")], capture_output=True,
-                         text=True, env=ENV, timeout=TIMEOUT_S)
-    row("recording (traces, Rerun telemetry) on the ECU's compiled tick, on against off",
-        (res.stdout.strip().splitlines() or [res.stderr.strip()[-300:]])[-1])
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_telemetry.py")],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=TIMEOUT_S,
+    )
+    row(
+        "recording (traces, Rerun telemetry) on the ECU's compiled tick, on against off",
+        (res.stdout.strip().splitlines() or [res.stderr.strip()[-300:]])[-1],
+    )
 
     if args.tests:
         t0 = time.perf_counter()
@@ -290,10 +339,18 @@ def main() -> int:
 
     if args.write:
         stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-        lines = ["# Speed (written by `benchmarks/bench_bus.py`)", "",
-                 f"Measured {stamp} on {platform.node() or 'this machine'}: {head}.", "",
-                 f"Command: `.venv/bin/python benchmarks/bench_bus.py {' '.join(sys.argv[1:])}`", "",
-                 "| figure | measured |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows), ""]
+        lines = [
+            "# Speed (written by `benchmarks/bench_bus.py`)",
+            "",
+            f"Measured {stamp} on {platform.node() or 'this machine'}: {head}.",
+            "",
+            f"Command: `.venv/bin/python benchmarks/bench_bus.py {' '.join(sys.argv[1:])}`",
+            "",
+            "| figure | measured |",
+            "|---|---|",
+            *(f"| {a} | {b} |" for a, b in rows),
+            "",
+        ]
         args.write.parent.mkdir(parents=True, exist_ok=True)
         args.write.write_text("\n".join(lines))
         print(f"wrote {args.write}")

@@ -43,8 +43,11 @@ def free_port() -> int:
 def start_can_remote() -> tuple[subprocess.Popen, str]:
     """python-can-remote's server with a virtual bus behind it, as ``absim run`` started it before."""
     port = free_port()
-    proc = subprocess.Popen([PY, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1",
-                             "-p", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [PY, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + START_TIMEOUT_S
     while True:
         try:
@@ -60,8 +63,12 @@ def start_can_remote() -> tuple[subprocess.Popen, str]:
 def start_absim(tmp: Path) -> tuple[subprocess.Popen, str]:
     """absim's bus server on a port it picks and writes to a file."""
     port_file = tmp / "bus.port"
-    proc = subprocess.Popen([PY, "-m", "tools.bus_server", "--port", "0", "--port-file", str(port_file)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [PY, "-m", "tools.run.bus_server", "--port", "0", "--port-file", str(port_file)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.monotonic() + START_TIMEOUT_S
     while not port_file.exists():
         if proc.poll() is not None or time.monotonic() > deadline:
@@ -145,14 +152,18 @@ def main() -> int:
         return 0
     from importlib import metadata
 
-    print(f"python {sys.version.split()[0]}, python-can {metadata.version('python-can')}, "
-          f"python-can-remote {metadata.version('python-can-remote')}; {args.n} exchanges after {args.warmup}")
+    print(
+        f"python {sys.version.split()[0]}, python-can {metadata.version('python-can')}, "
+        f"python-can-remote {metadata.version('python-can-remote')}; {args.n} exchanges after {args.warmup}"
+    )
     results = {}
     servers: list[tuple[str, subprocess.Popen, PingPong]] = []
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            for name, start in (("python-can-remote", start_can_remote),
-                                ("absim bus server", lambda: start_absim(Path(tmp)))):
+            for name, start in (
+                ("python-can-remote", start_can_remote),
+                ("absim bus server", lambda: start_absim(Path(tmp))),
+            ):
                 proc, url = start()
                 servers.append((name, proc, PingPong(url)))
             for _, _, pp in servers:
@@ -162,8 +173,12 @@ def main() -> int:
                 for _, _, pp in servers:
                     pp.run(args.n // BLOCKS + (k < args.n % BLOCKS), keep=True)
             for name, _, pp in servers:
-                results[name] = (percentile(pp.rtts, 0.5), percentile(pp.rtts, 0.99), len(pp.rtts) / pp.wall,
-                                 statistics.mean(pp.rtts))
+                results[name] = (
+                    percentile(pp.rtts, 0.5),
+                    percentile(pp.rtts, 0.99),
+                    len(pp.rtts) / pp.wall,
+                    statistics.mean(pp.rtts),
+                )
         finally:
             for _, proc, pp in servers:
                 pp.close()
@@ -173,8 +188,10 @@ def main() -> int:
     for name, (p50, p99, rate, mean) in results.items():
         print(f"{name:<20} {p50:>9.0f} {p99:>9.0f} {mean:>9.0f} {rate:>12.0f}")
     (t50, t99, trate, _), (o50, o99, orate, _) = results.values()
-    print(f"absim / python-can-remote: {orate / trate:.1f}x the exchanges per second; p50 {o50 / t50:.2f}x, "
-          f"p99 {o99 / t99:.2f}x the round trip")
+    print(
+        f"absim / python-can-remote: {orate / trate:.1f}x the exchanges per second; p50 {o50 / t50:.2f}x, "
+        f"p99 {o99 / t99:.2f}x the round trip"
+    )
     return 0
 
 

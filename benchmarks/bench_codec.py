@@ -196,19 +196,29 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=2000, help="frames per timed run (default 2000)")
     parser.add_argument("--repeat", type=int, default=30, help="timed runs of each, the best counts (default 30)")
     args = parser.parse_args()
-    print(f"Python {platform.python_version()}, cantools {cantools.__version__}, python-can {can.__version__}; "
-          f"best of {args.repeat} x {args.frames} frames, us per frame")
+    print(
+        f"Python {platform.python_version()}, cantools {cantools.__version__}, python-can {can.__version__}; "
+        f"best of {args.repeat} x {args.frames} frames, us per frame"
+    )
     columns = ("cantools", "Packer", "codec before", "codec", "cantools/codec", "before/codec")
     print(f"{'':<26}" + "".join(f"{c:>16}" for c in columns))
     secured: dict[str, dict[str, float]] = {}
     for name in PAYLOADS:
         t = measure(name, args.frames, args.repeat)
-        for op, ref, packer in (("encode", "encode", "encode"), ("decode", "decode", "decode"),
-                                ("peek_tick", "decode", None)):
+        for op, ref, packer in (
+            ("encode", "encode", "encode"),
+            ("decode", "decode", "decode"),
+            ("peek_tick", "decode", None),
+        ):
             codec, before = t[f"Codec.{op}"], t[f"before {op}"]
-            cells = [f"{t[f'cantools {ref}']:>16.2f}", f"{t[f'Packer {packer}']:>16.2f}" if packer else f"{'-':>16}",
-                     f"{before:>16.2f}", f"{codec:>16.2f}", f"{t[f'cantools {ref}'] / codec:>15.1f}x",
-                     f"{before / codec:>15.1f}x"]
+            cells = [
+                f"{t[f'cantools {ref}']:>16.2f}",
+                f"{t[f'Packer {packer}']:>16.2f}" if packer else f"{'-':>16}",
+                f"{before:>16.2f}",
+                f"{codec:>16.2f}",
+                f"{t[f'cantools {ref}'] / codec:>15.1f}x",
+                f"{before / codec:>15.1f}x",
+            ]
             print(f"{name + ' ' + op:<26}" + "".join(cells))
         secured[name] = t
     print("cantools: Message.encode(strict=False) / Message.decode(decode_choices=False), for peek_tick too;")

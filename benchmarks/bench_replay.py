@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeat R]
 
-A synthetic drive (``tools.synthetic``: wheel speed, brake command at 1 kHz, driver demand at 100 Hz, about
+A synthetic drive (``tests.support.synthetic``: wheel speed, brake command at 1 kHz, driver demand at 100 Hz, about
 2.1 frames per wheel-speed sample) is written as candump .log, .asc and .blf by python-can. Then, best of R
 runs each, alternated so a busy moment of the machine hits all alike:
 
@@ -12,7 +12,7 @@ runs each, alternated so a busy moment of the machine hits all alike:
 2. from the file, per format: python-can's reader alone (``for msg in can.LogReader(f)``), absim's whole
    replay (``replay_log``: read, decode, observer, replay.rrd, estimates.parquet, summary.json) and its ratio to
    the reader (target: 1.5 or less);
-3. the naive path on the .log (``tools.replay_reference``: LogReader, cantools per frame, ``observer_step``
+3. the naive path on the .log (``tests.support.replay_reference``: LogReader, cantools per frame, ``observer_step``
    in Python), its ratio to absim's replay, and the largest difference between the two paths' estimates.
 
 numba's compilation is done (and cached) before anything is timed.
@@ -21,9 +21,13 @@ numba's compilation is done (and cached) before anything is timed.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+# the test helpers (tests.support) are not installed: the repository root on the path
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can
 import numpy as np
@@ -31,13 +35,13 @@ import pyarrow.parquet as pq
 
 from dbc.codec import load_file
 from ecu.firmwares.observer_smc import ObserverSmc
-from tools.logfile import LogFile, Problems, reader_options
-from tools.replay import Replay, ReplayOptions
-from tools.replay_cli import replay_log
-from tools.replay_output import RecordingSink
-from tools.replay_reference import replay_reference
-from tools.signalmap import absim_map
-from tools.synthetic import drive_frames, write_log
+from tests.support.replay_reference import replay_reference
+from tests.support.synthetic import drive_frames, write_log
+from tools.replay.command import replay_log
+from tools.replay.engine import Replay, ReplayOptions
+from tools.replay.logfile import LogFile, Problems, reader_options
+from tools.replay.output import RecordingSink
+from tools.replay.signalmap import absim_map
 
 FORMATS = (".log", ".asc", ".blf")
 
@@ -64,8 +68,10 @@ def main() -> None:
         frames = list(drive_frames(args.samples))
         for ext in FORMATS:
             write_log(str(d / f"drive{ext}"), frames)
-        print(f"drive: {args.samples} wheel-speed samples, {len(frames)} frames; written as {' '.join(FORMATS)} "
-              f"in {time.perf_counter() - t:.1f} s")
+        print(
+            f"drive: {args.samples} wheel-speed samples, {len(frames)} frames; written as {' '.join(FORMATS)} "
+            f"in {time.perf_counter() - t:.1f} s"
+        )
         del frames
         log = d / "drive.log"
         chunks = list(LogFile(log).chunks())
@@ -95,8 +101,10 @@ def main() -> None:
         print(f"\nin memory, {n} samples:")
         print(f"  the compiled observer alone  {t_obs:7.3f} s  {n / t_obs / 1e6:6.2f} M samples/s")
         print(f"  decode + observer            {t_core:7.3f} s  {n / t_core / 1e6:6.2f} M samples/s  (target >= 1)")
-        print(f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
-              f"(the recording alone {t_rrd - t_core:.3f} s)")
+        print(
+            f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
+            f"(the recording alone {t_rrd - t_core:.3f} s)"
+        )
 
         print("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.parquet, summary.json):")
         print(f"  {'format':7} {'python-can read':>16} {'absim replay':>13} {'ratio':>6}  (target ratio <= 1.5)")
@@ -124,9 +132,13 @@ def main() -> None:
         t_fast = fast[".log"]
         est = pq.read_table(d / "out.log" / "estimates.parquet")
         diff = {k: float(np.max(np.abs(est[k].to_numpy() - ref[k]))) for k in ("v_hat", "theta_hat", "z_hat", "x3_hat")}
-        print(f"\nnaive path on .log (LogReader + cantools per frame + observer_step in Python): {t_naive:.3f} s, "
-              f"{t_naive / t_fast:.1f}x absim's replay ({t_fast:.3f} s)")
-        print("  largest difference between the paths' estimates: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items()))
+        print(
+            f"\nnaive path on .log (LogReader + cantools per frame + observer_step in Python): {t_naive:.3f} s, "
+            f"{t_naive / t_fast:.1f}x absim's replay ({t_fast:.3f} s)"
+        )
+        print(
+            "  largest difference between the paths' estimates: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items())
+        )
 
 
 if __name__ == "__main__":

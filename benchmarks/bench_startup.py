@@ -10,7 +10,7 @@ runs on different machines compare. ``--root DIR`` measures another checkout of 
 once, the checkouts are measured alternated too, so a before/after shares the machine's mood.
 
 The node entry points (``python -m ecu --help`` ...) are what ``absim run`` starts: they block asammdf
-before python-can is imported (``dbc.lean``); a bare ``import ecu.node`` does not, since a library import
+before python-can is imported (``dbc.node.lean``); a bare ``import ecu.node`` does not, since a library import
 must not change what the rest of the process can import.
 """
 
@@ -36,7 +36,7 @@ COMMANDS: tuple[tuple[str, list[str]], ...] = (
     ('python -c "import vehicle_sim.node"', [PY, "-c", "import vehicle_sim.node"]),
     ("python -m ecu --help", [PY, "-m", "ecu", "--help"]),
     ("python -m vehicle_sim --help", [PY, "-m", "vehicle_sim", "--help"]),
-    ("python -m tools.canlog --help", [PY, "-m", "tools.canlog", "--help"]),
+    ("python -m tools.run.canlog --help", [PY, "-m", "tools.run.canlog", "--help"]),
 )
 
 
@@ -72,8 +72,14 @@ def measure(repeat: int, roots: list[Path]) -> dict[tuple[Path, str], float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=10, metavar="N", help="alternated rounds; best of N (default: 10)")
-    ap.add_argument("--root", type=Path, action="append", default=None, metavar="DIR",
-                    help="an absim checkout to measure; repeatable (default: this one)")
+    ap.add_argument(
+        "--root",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="DIR",
+        help="an absim checkout to measure; repeatable (default: this one)",
+    )
     args = ap.parse_args()
     roots = list(dict.fromkeys(r.resolve() for r in args.root or [ROOT]))
     best = measure(args.repeat, roots)

@@ -4,7 +4,7 @@
 
 Each variant runs the same ECU ticks (decode the simulator's frames, one firmware tick, encode the answer)
 in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the row and the bus health to
-a ``dbc.recorder.Recorder``, whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
+a ``dbc.node.recorder.Recorder``, whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
 start and its finishing the files are outside the timing; its work runs beside the loop, as in a run).
 Off and on alternate, best of R each, as wall time and as this process's CPU time (the node's cost: the
 recorder process's work is not in it, the price of a core of its own on a busy machine is in the wall
@@ -12,7 +12,7 @@ time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows.
 
 First, the recording file a run leaves: one default ``absim run``, then the files its end merges into
 run.rrd (the nodes' .rrd, the layout, the run's own part) merged by ``rerun rrd merge`` alone and by
-``tools.recording.merge`` (``rerun rrd optimize``: merged and compacted in one pass, what ``absim run``
+``tools.run.recording.merge`` (``rerun rrd optimize``: merged and compacted in one pass, what ``absim run``
 does), alternated, best of R: the time each takes (what compacting adds to ``absim run``), the file's size
 and its chunks (the recording's, read back with rerun's RrdReader, and the layout's).
 """
@@ -27,13 +27,13 @@ import time
 from pathlib import Path
 
 from dbc.codec import Codec
-from dbc.recorder import Recorder
-from dbc.runtime import TxLog
-from dbc.telemetry import RerunOptions
+from dbc.node.recorder import Recorder
+from dbc.node.runtime import TxLog
+from dbc.node.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, signals, trace_columns
-from tools import recording
+from tools.run import recording
 
 MS = 1_000_000
 
@@ -41,8 +41,16 @@ MS = 1_000_000
 def recorder(out: Path, app: EcuApp) -> Recorder:
     """The ECU node's recorder, writing into ``out``, returned once its process is up (it has opened the
     .rrd): in a run it starts with the node, long before the simulator's first tick."""
-    rec = Recorder("ecu", out / "ecu_trace.csv", trace_columns(app.fw), RerunOptions("bench", out / "ecu.rrd"),
-                   app.codec, NODE, signals=signals(app.fw), events=app.events)
+    rec = Recorder(
+        "ecu",
+        out / "ecu_trace.csv",
+        trace_columns(app.fw),
+        RerunOptions("bench", out / "ecu.rrd"),
+        app.codec,
+        NODE,
+        signals=signals(app.fw),
+        events=app.events,
+    )
     deadline = time.monotonic() + 30
     while not (out / "ecu.rrd").exists() and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -120,21 +128,32 @@ def run_file(repeat: int) -> None:
         t_merge, t_opt = [], []
         for _ in range(repeat):  # alternated
             t = time.perf_counter()
-            subprocess.run([*recording.rerun_cli(), "rrd", "merge", *map(str, inputs), "-o", str(merged)],
-                           check=True, capture_output=True)
+            subprocess.run(
+                [*recording.rerun_cli(), "rrd", "merge", *map(str, inputs), "-o", str(merged)],
+                check=True,
+                capture_output=True,
+            )
             t_merge.append(time.perf_counter() - t)
             t = time.perf_counter()
             recording.merge(inputs, compact)
             t_opt.append(time.perf_counter() - t)
-        print(f"run.rrd of the default stop ({sum(p.stat().st_size for p in inputs) / 1e6:.1f} MB in "
-              f"{len(inputs)} files), best of {repeat}:")
-        for name, path, t in (("rrd merge alone", merged, min(t_merge)),
-                              ("merge + optimize (absim run)", compact, min(t_opt))):
+        print(
+            f"run.rrd of the default stop ({sum(p.stat().st_size for p in inputs) / 1e6:.1f} MB in "
+            f"{len(inputs)} files), best of {repeat}:"
+        )
+        for name, path, t in (
+            ("rrd merge alone", merged, min(t_merge)),
+            ("merge + optimize (absim run)", compact, min(t_opt)),
+        ):
             n, entities, layout = chunks(path)
-            print(f"  {name:28} {t * 1e3:6.0f} ms  {path.stat().st_size / 1e6:5.2f} MB  {n:5d} chunks of "
-                  f"{entities} entities (+ {layout} of the layout)")
-        print(f"  compacting adds {(min(t_opt) - min(t_merge)) * 1e3:+.0f} ms to absim run's end "
-              f"(goal: <= 8 MB and <= 200 chunks)\n")
+            print(
+                f"  {name:28} {t * 1e3:6.0f} ms  {path.stat().st_size / 1e6:5.2f} MB  {n:5d} chunks of "
+                f"{entities} entities (+ {layout} of the layout)"
+            )
+        print(
+            f"  compacting adds {(min(t_opt) - min(t_merge)) * 1e3:+.0f} ms to absim run's end "
+            f"(goal: <= 8 MB and <= 200 chunks)\n"
+        )
 
 
 def main() -> None:
@@ -158,12 +177,17 @@ def main() -> None:
             alone.append(recorder_alone(args.ticks, Path(d) / f"alone{i}"))
     (wall_off, cpu_off), (wall_on, cpu_on) = (tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons))
     print(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
-    print(f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us; "
-          f"Recorder.tick alone {min(alone):.2f} us")
+    print(
+        f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us; "
+        f"Recorder.tick alone {min(alone):.2f} us"
+    )
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
-    print(f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
-          f"({cpu_on - cpu_off:+.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
-          f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}")
+    print(
+        f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
+        f"({cpu_on - cpu_off:+.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
+        f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}"
+    )
+
 
 if __name__ == "__main__":
     main()

@@ -4,7 +4,7 @@
 
 DIR is a folder of .dbc files, e.g. the ``opendbc/dbc`` folder of a checkout of commaai/opendbc (its top-level
 files; the generator's parts are not whole DBCs). For each file: does cantools load it strictly, with
-``strict=False``, or not at all; does absim's ``tools.user_dbc`` load it strictly, leniently (and what it
+``strict=False``, or not at all; does absim's ``tools.replay.user_dbc`` load it strictly, leniently (and what it
 ignored, by kind) or not; and the time absim's load takes (the strict try included). Where cantools' lenient
 load succeeds too, every message is compared with absim's (id, length, each signal's layout, scaling and
 value table): they must be the same.
@@ -25,8 +25,8 @@ from pathlib import Path
 
 import cantools
 
-from dbc.errors import DbcError
-from tools.user_dbc import load_user_dbc
+from dbc.base.errors import DbcError
+from tools.replay.user_dbc import load_user_dbc
 
 
 def _cantools(path: Path) -> tuple[str, cantools.database.can.Database | None]:
@@ -39,9 +39,18 @@ def _cantools(path: Path) -> tuple[str, cantools.database.can.Database | None]:
 
 
 def _layout(db) -> dict[str, tuple]:
-    return {m.name: (m.frame_id, m.is_extended_frame, m.length,
-                     tuple((s.name, s.start, s.length, s.byte_order, s.is_signed, s.scale, s.offset, s.is_float,
-                            str(s.choices)) for s in m.signals)) for m in db.messages}
+    return {
+        m.name: (
+            m.frame_id,
+            m.is_extended_frame,
+            m.length,
+            tuple(
+                (s.name, s.start, s.length, s.byte_order, s.is_signed, s.scale, s.offset, s.is_float, str(s.choices))
+                for s in m.signals
+            ),
+        )
+        for m in db.messages
+    }
 
 
 def main() -> int:
@@ -69,29 +78,45 @@ def main() -> int:
         tally[(by_cantools, mode.split(":")[0])] += 1
         kinds.update(ignored)
         what = ", ".join(f"{k} {n}" for k, n in sorted(ignored.items()))
-        rows.append(f"| {path.name} | {by_cantools} | {mode} | {what} | {same if ref is not None else ''} | {took:.2f} |")
-    head = ["| file | cantools | absim | ignored (kind, count) | same as cantools' strict=False | absim's load [s] |",
-            "|---|---|---|---|---|---|"]
+        rows.append(
+            f"| {path.name} | {by_cantools} | {mode} | {what} | {same if ref is not None else ''} | {took:.2f} |"
+        )
+    head = [
+        "| file | cantools | absim | ignored (kind, count) | same as cantools' strict=False | absim's load [s] |",
+        "|---|---|---|---|---|---|",
+    ]
     total = Counter()
     for (_, mode), n in tally.items():
         total[mode] += n
-    summary = (f"{len(files)} files: cantools loads {sum(n for (c, _), n in tally.items() if c == 'strict')} strictly, "
-               f"{sum(n for (c, _), n in tally.items() if c == 'strict=False')} more with strict=False; absim loads "
-               f"{total['strict']} strictly and {total['lenient']} leniently, refuses {total['refused']}. Ignored, by "
-               f"kind: " + (", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) or "nothing"))
+    summary = (
+        f"{len(files)} files: cantools loads {sum(n for (c, _), n in tally.items() if c == 'strict')} strictly, "
+        f"{sum(n for (c, _), n in tally.items() if c == 'strict=False')} more with strict=False; absim loads "
+        f"{total['strict']} strictly and {total['lenient']} leniently, refuses {total['refused']}. Ignored, by "
+        f"kind: " + (", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) or "nothing")
+    )
     print("\n".join([*head, *rows, "", summary]))
     if args.write:
-        commit = subprocess.run(["git", "-C", str(args.folder), "log", "-1", "--format=%H %cs"], capture_output=True,
-                                text=True)
+        commit = subprocess.run(
+            ["git", "-C", str(args.folder), "log", "-1", "--format=%H %cs"], capture_output=True, text=True
+        )
         source = args.label or str(args.folder)
         if commit.returncode == 0:
             source += f" at commit {commit.stdout.strip()}"
         stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-        lines = ["# The DBCs of a collection, loaded for `absim replay --dbc`", "",
-                 f"Measured {stamp} on {source}, with cantools {cantools.__version__}:", "",
-                 "    .venv/bin/python benchmarks/dbc_collections.py DIR --write docs/figures/dbc-collections.md "
-                 "--label ...", "",
-                 summary, "", *head, *rows, ""]
+        lines = [
+            "# The DBCs of a collection, loaded for `absim replay --dbc`",
+            "",
+            f"Measured {stamp} on {source}, with cantools {cantools.__version__}:",
+            "",
+            "    .venv/bin/python benchmarks/dbc_collections.py DIR --write docs/figures/dbc-collections.md "
+            "--label ...",
+            "",
+            summary,
+            "",
+            *head,
+            *rows,
+            "",
+        ]
         args.write.parent.mkdir(parents=True, exist_ok=True)
         args.write.write_text("\n".join(lines))
         print(f"wrote {args.write}")

@@ -1,6 +1,7 @@
 """The input fuzzers of tests/test_fuzz_inputs.py, run for many more examples than the suite runs.
 
-    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N] [--write FILE]
+    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N] [--write
+    FILE]
 
 Each target (the scenario loader, the signal map, the codec's parser, and every log format through the whole
 replay) gets ``--examples`` inputs from the same strategies (random bytes, generated TOML documents, mutated
@@ -35,12 +36,17 @@ import tests.test_fuzz_inputs as fz  # noqa: E402
 
 def targets() -> dict[str, tuple[st.SearchStrategy, object, float]]:
     """name -> (strategy, check, share of --examples)."""
-    out = {"scenario": (fz.scenario_inputs, fz.check_scenario, 1.0),
-           "signal_map": (fz.signal_map_inputs, fz.check_signal_map, 1.0),
-           "codec": (fz.frames_in, fz.check_codec, 1.0)}
+    out = {
+        "scenario": (fz.scenario_inputs, fz.check_scenario, 1.0),
+        "signal_map": (fz.signal_map_inputs, fz.check_signal_map, 1.0),
+        "codec": (fz.frames_in, fz.check_codec, 1.0),
+    }
     for suffix in fz.LOG_FORMATS:
-        out[f"log{suffix}"] = (fz.log_inputs(suffix), lambda raw, s=suffix: fz.check_log(raw, s),
-                               0.1 if ".mf4" in suffix else 1.0)
+        out[f"log{suffix}"] = (
+            fz.log_inputs(suffix),
+            lambda raw, s=suffix: fz.check_log(raw, s),
+            0.1 if ".mf4" in suffix else 1.0,
+        )
     return out
 
 
@@ -48,8 +54,13 @@ def run_target(strategy, check, examples: int, seed: int | None) -> tuple[int, s
     """Run ``check`` on ``examples`` inputs; (inputs run, the failure's text or None)."""
     count = 0
 
-    @settings(max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck),
-              report_multiple_bugs=False)
+    @settings(
+        max_examples=examples,
+        deadline=None,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+        report_multiple_bugs=False,
+    )
     @given(strategy)
     def fuzz(value):
         nonlocal count
@@ -89,7 +100,9 @@ def main() -> int:
         dt = time.perf_counter() - t0
         total += ran
         failed += failure is not None
-        print(f"{name:<14} {ran:>9} {int(failure is not None):>9} {dt:>7.1f} {1e3 * dt / max(ran, 1):>11.1f}", flush=True)
+        print(
+            f"{name:<14} {ran:>9} {int(failure is not None):>9} {dt:>7.1f} {1e3 * dt / max(ran, 1):>11.1f}", flush=True
+        )
         rows.append(f"| {name} | {ran} | {int(failure is not None)} | {dt:.1f} | {1e3 * dt / max(ran, 1):.1f} |")
         if failure:
             print(failure, file=sys.stderr)
@@ -98,14 +111,26 @@ def main() -> int:
     if args.write is not None:
         import hypothesis as h
 
-        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-        args.write.write_text("\n".join([
-            "# Input fuzzing (written by `benchmarks/fuzz_inputs.py`)", "",
-            f"Measured {stamp} on {platform.node() or 'this machine'}: hypothesis {h.__version__}, python "
-            f"{sys.version.split()[0]}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}.", "",
-            f"Command: `.venv/bin/python benchmarks/fuzz_inputs.py {' '.join(sys.argv[1:])}`", "",
-            "| target | examples | failures | s | ms per example |", "|---|---|---|---|---|", *rows, "",
-            f"{line}.", ""]))
+        stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        args.write.write_text(
+            "\n".join(
+                [
+                    "# Input fuzzing (written by `benchmarks/fuzz_inputs.py`)",
+                    "",
+                    f"Measured {stamp} on {platform.node() or 'this machine'}: hypothesis {h.__version__}, python "
+                    f"{sys.version.split()[0]}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}.",
+                    "",
+                    f"Command: `.venv/bin/python benchmarks/fuzz_inputs.py {' '.join(sys.argv[1:])}`",
+                    "",
+                    "| target | examples | failures | s | ms per example |",
+                    "|---|---|---|---|---|",
+                    *rows,
+                    "",
+                    f"{line}.",
+                    "",
+                ]
+            )
+        )
     return 1 if failed else 0
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from PIL import Image
 
-from tools.blueprint import TAB_NAMES
+from tools.run.blueprint import TAB_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -45,15 +45,18 @@ def main() -> None:
         for tab in TAB_NAMES:
             full, small = Path(d) / f"{slug(tab)}.png", args.out / f"{slug(tab)}.png"
             t = time.perf_counter()
-            res = subprocess.run([absim, "view", str(run), "--screenshot", str(full), "--tab", tab],
-                                 capture_output=True, text=True)
+            res = subprocess.run(
+                [absim, "view", str(run), "--screenshot", str(full), "--tab", tab], capture_output=True, text=True
+            )
             if res.returncode != 0:
                 raise SystemExit(res.stderr.strip())
             img = Image.open(full).convert("RGB")
             img = img.resize((img.width // 2, img.height // 2), Image.LANCZOS).quantize(256, dither=Image.NONE)
             img.save(small, optimize=True)
-            print(f"{small.relative_to(ROOT) if small.is_relative_to(ROOT) else small}: {tab!r}, "
-                  f"{img.width} x {img.height}, {small.stat().st_size / 1e3:.0f} kB ({time.perf_counter() - t:.1f} s)")
+            print(
+                f"{small.relative_to(ROOT) if small.is_relative_to(ROOT) else small}: {tab!r}, "
+                f"{img.width} x {img.height}, {small.stat().st_size / 1e3:.0f} kB ({time.perf_counter() - t:.1f} s)"
+            )
 
 
 if __name__ == "__main__":

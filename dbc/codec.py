@@ -11,7 +11,8 @@ As opendbc's CANPacker and CANParser do, the codec is built once from the DBC an
   and never returns a frame with an unknown id, a wrong length, a bad MAC or stale freshness (secured
   messages, checked first, so that a forgery cannot disturb the E2E state), a bad CRC, or an alive counter
   other than the previous one + 1 mod 16. Rejections for authentication also count in a sliding window:
-  ``auth_alarm`` says when they reach a threshold (the nodes' ``AUTH_FAILURES`` diagnostic). The first frame of a message, and the first after it went stale, is
+  ``auth_alarm`` says when they reach a threshold (the nodes' ``AUTH_FAILURES`` diagnostic). The first frame of a
+  message, and the first after it went stale, is
   accepted whatever its counter. Rejections never raise.
 * A message is valid from its first accepted frame (power-up) and stays valid until no frame was accepted
   for ``timeout_cycles`` cycle times; after such a timeout it is valid again once ``debounce``
@@ -56,7 +57,7 @@ from cantools.database.conversion import (
 from cantools.errors import Error as CantoolsError
 
 from dbc import e2e, secoc
-from dbc.errors import ConfigError, DbcError, DecodeError
+from dbc.base.errors import ConfigError, DbcError, DecodeError
 from dbc.messages import E2E, MESSAGES, MessageSpec
 
 _NS_PER_MS = 1_000_000
@@ -144,8 +145,7 @@ class _Auth:
 
     def auth_data(self, data: bytes | bytearray, fresh: int) -> bytes:
         """What the MAC covers, as cantools.autosar.secoc builds it: Data ID, PDU, full freshness (big-endian)."""
-        return (self.data_id.to_bytes(2, "big") + bytes(data[: self.pdu])
-                + fresh.to_bytes(self.fresh_bits // 8, "big"))
+        return self.data_id.to_bytes(2, "big") + bytes(data[: self.pdu]) + fresh.to_bytes(self.fresh_bits // 8, "big")
 
 
 @dataclass(slots=True, eq=False)
@@ -173,7 +173,7 @@ class _Slot:
     unpack: Callable[[bytes | bytearray], tuple[dict[str, float], int | None]]
     peek: Callable[[bytes | bytearray], int] | None
     tx_counter: int = 0
-    frozen: bool = False  #: fault injection (``dbc.faults``): the alive counter does not advance
+    frozen: bool = False  #: fault injection (``dbc.node.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
     rx_counter: int | None = None
     streak: int = 0  #: consecutive accepted frames
@@ -188,8 +188,16 @@ class _Slot:
     freshness_errors: int = 0
 
     def counts(self) -> RxCounts:
-        return RxCounts(self.accepted, self.crc_errors, self.counter_errors, self.length_errors, 0, self.timeouts,
-                        self.auth_errors, self.freshness_errors)
+        return RxCounts(
+            self.accepted,
+            self.crc_errors,
+            self.counter_errors,
+            self.length_errors,
+            0,
+            self.timeouts,
+            self.auth_errors,
+            self.freshness_errors,
+        )
 
 
 class Codec:
@@ -239,8 +247,10 @@ class Codec:
         self._raise_unknown = raise_unknown
         self._unknown = 0
         if not isinstance(auth_threshold, int) or auth_threshold < 1 or not auth_window_s > 0:
-            raise ConfigError(f"auth_threshold must be an integer >= 1 and auth_window_s > 0, got "
-                              f"{auth_threshold!r}, {auth_window_s!r}")
+            raise ConfigError(
+                f"auth_threshold must be an integer >= 1 and auth_window_s > 0, got "
+                f"{auth_threshold!r}, {auth_window_s!r}"
+            )
         #: accepted, crc, counter, length, timeouts, auth, freshness over all messages
         self._totals = [0, 0, 0, 0, 0, 0, 0]
         self._tick_ms = tick_s * 1e3
@@ -268,8 +278,14 @@ class Codec:
         keys: secoc.Keys | None = None,
     ) -> Codec:
         """Build from the DBC at ``path``, or the packaged ``dbc/absim.dbc`` if None."""
-        return cls(load_file(path), debounce=debounce, timeout_cycles=timeout_cycles, raise_unknown=raise_unknown,
-                   tick_s=tick_s, keys=keys)
+        return cls(
+            load_file(path),
+            debounce=debounce,
+            timeout_cycles=timeout_cycles,
+            raise_unknown=raise_unknown,
+            tick_s=tick_s,
+            keys=keys,
+        )
 
     def secured(self) -> tuple[str, ...]:
         """Names of the messages SecOC authenticates."""
@@ -341,7 +357,7 @@ class Codec:
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
     def freeze_counter(self, name: str, frozen: bool) -> None:
-        """Fault injection (``dbc.faults`` freeze-counter): while ``frozen``, frames of ``name`` go out with the
+        """Fault injection (``dbc.node.faults`` freeze-counter): while ``frozen``, frames of ``name`` go out with the
         alive counter of the last one, sealed (CRC, MAC) as usual."""
         self._slot(name).frozen = frozen
 
@@ -451,8 +467,10 @@ class Codec:
         if not self.auth_raised:
             return "INFO", "AUTH_FAILURES cleared"
         _, _, _, _, _, _, auth, freshness = self.totals()
-        return "ERROR", (f"fault AUTH_FAILURES: frames failing authentication ({auth} bad MAC, {freshness} stale "
-                         "freshness so far), ignored")
+        return "ERROR", (
+            f"fault AUTH_FAILURES: frames failing authentication ({auth} bad MAC, {freshness} stale "
+            "freshness so far), ignored"
+        )
 
     def quantize(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
         """The values a receiver decodes for ``signals`` of message ``name``: the DBC's scaling and rounding,
@@ -521,14 +539,20 @@ class Codec:
         return True
 
 
-def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, tick_ms: float = 0.0,
-             keys: secoc.Keys | None = None) -> _Slot:
+def _compile(
+    message: Message,
+    spec: MessageSpec,
+    timeout_cycles: int | None,
+    tick_ms: float = 0.0,
+    keys: secoc.Keys | None = None,
+) -> _Slot:
     """Check one DBC message against its declaration and build its slot; DbcError names what is wrong."""
     if message.is_extended_frame or message.is_multiplexed() or message.is_container:
         raise DbcError(f"{message.name}: the codec handles frames with 11-bit ids, no multiplexing")
     if message.is_fd != spec.secoc:
-        raise DbcError(f"{message.name}: a secured message is a CAN FD frame and the others classic CAN frames "
-                       f"(VFrameFormat)")
+        raise DbcError(
+            f"{message.name}: a secured message is a CAN FD frame and the others classic CAN frames (VFrameFormat)"
+        )
     if message.cycle_time is None:
         raise DbcError(f"{message.name}: no GenMsgCycleTime attribute")
     cycles = spec.timeout_cycles if timeout_cycles is None else timeout_cycles
@@ -597,8 +621,13 @@ def _compile(message: Message, spec: MessageSpec, timeout_cycles: int | None, ti
 
 #: the trailer's signals as the DBC names them: the freshness value's low bits, then the truncated MAC
 _SECOC_SIGNALS = ("SecOCFreshness", "SecOCMac")
-_SECOC_ATTRIBUTES = ("SecOCDataId", "SecOCPayloadLength", "SecOCFreshnessBits", "SecOCFreshnessTxBits",
-                     "SecOCAuthTxBits")
+_SECOC_ATTRIBUTES = (
+    "SecOCDataId",
+    "SecOCPayloadLength",
+    "SecOCFreshnessBits",
+    "SecOCFreshnessTxBits",
+    "SecOCAuthTxBits",
+)
 
 
 def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
@@ -613,10 +642,18 @@ def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
     if missing:
         raise DbcError(f"{message.name}: a secured message needs the attributes {', '.join(missing)}")
     data_id, pdu, fresh_bits, tx_bits, auth_bits = (int(attrs[a].value) for a in _SECOC_ATTRIBUTES)
-    if pdu != e2e.PDU_BYTES or fresh_bits not in (32, 64) or tx_bits not in (8, 16, 24, 32) or auth_bits % 8 \
-            or not 24 <= auth_bits <= 128 or pdu + (tx_bits + auth_bits) // 8 != message.length:
-        raise DbcError(f"{message.name}: SecOC layout (PDU {pdu} bytes, freshness {fresh_bits}/{tx_bits} bits, MAC "
-                       f"{auth_bits} bits) does not fill its {message.length}-byte frame with byte-aligned fields")
+    if (
+        pdu != e2e.PDU_BYTES
+        or fresh_bits not in (32, 64)
+        or tx_bits not in (8, 16, 24, 32)
+        or auth_bits % 8
+        or not 24 <= auth_bits <= 128
+        or pdu + (tx_bits + auth_bits) // 8 != message.length
+    ):
+        raise DbcError(
+            f"{message.name}: SecOC layout (PDU {pdu} bytes, freshness {fresh_bits}/{tx_bits} bits, MAC "
+            f"{auth_bits} bits) does not fill its {message.length}-byte frame with byte-aligned fields"
+        )
     expected = {"SecOCFreshness": (8 * pdu + 7, tx_bits), "SecOCMac": (8 * (pdu + tx_bits // 8) + 7, auth_bits)}
     for name, (start, length) in expected.items():
         try:
@@ -627,9 +664,14 @@ def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
             raise DbcError(f"{message.name}.{name}: SecOC puts it big-endian at {start}|{length}")
     specifics = message.autosar or AutosarMessageSpecifics()
     specifics._secoc = AutosarSecOCProperties(  # noqa: SLF001 - no public setter; ARXML's loader sets it so
-        auth_algorithm_name="AES-128-CMAC", freshness_algorithm_name="absim frame count", payload_length=pdu,
-        data_id=data_id, auth_tx_bit_length=auth_bits, freshness_bit_length=fresh_bits,
-        freshness_tx_bit_length=tx_bits)
+        auth_algorithm_name="AES-128-CMAC",
+        freshness_algorithm_name="absim frame count",
+        payload_length=pdu,
+        data_id=data_id,
+        auth_tx_bit_length=auth_bits,
+        freshness_bit_length=fresh_bits,
+        freshness_tx_bit_length=tx_bits,
+    )
     message.autosar = specifics
     cmac = secoc.Cmac(keys.key(message.name)) if keys is not None else None
     return _Auth(data_id=data_id, pdu=pdu, fresh_bits=fresh_bits, tx_bits=tx_bits, mac_bytes=auth_bits // 8, cmac=cmac)
@@ -764,8 +806,9 @@ def _field(message: Message, signal: Signal) -> _Field:
     if isinstance(conversion, NamedSignalConversion):
         # without choices cantools uses the conversion that the factory builds for its scale and offset
         conversion = BaseConversion.factory(conversion.scale, conversion.offset, None, conversion.is_float)
-    return _Field(signal.name, _WORDS[signal.byte_order], shift, signal.length, signal.is_signed, signal.is_float,
-                  conversion)
+    return _Field(
+        signal.name, _WORDS[signal.byte_order], shift, signal.length, signal.is_signed, signal.is_float, conversion
+    )
 
 
 class _Source:
@@ -924,8 +967,13 @@ class Packer:
         return cast(dict[str, float], self._decoder[0](data))
 
     def compile_frame(
-        self, payload: Sequence[str], *, raw: Mapping[str, str] | None = None, zero: Collection[str] = (),
-        tick: str | None = None, checked: Collection[str] = (),
+        self,
+        payload: Sequence[str],
+        *,
+        raw: Mapping[str, str] | None = None,
+        zero: Collection[str] = (),
+        tick: str | None = None,
+        checked: Collection[str] = (),
     ) -> tuple[Callable[..., bytes], Callable[..., tuple[dict[str, float], int | None]], Callable[..., int] | None]:
         """The codec's functions for one message: ``pack(p, counter, tick)``, ``unpack(data)`` and ``peek(data)``.
 

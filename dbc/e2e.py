@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 from cantools.database.can import Message
 
-from dbc.errors import DbcError
+from dbc.base.errors import DbcError
 from dbc.messages import E2E
 
 COUNTER_MODULUS = 16  #: the alive counter is 4 bits

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from types import MappingProxyType
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 
 #: Ticks on the wire are 16 bits: they wrap at 65536 (65.536 s of 1 ms ticks); compare ``tick % TICK_MODULUS``.
 TICK_MODULUS = 1 << 16

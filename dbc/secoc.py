@@ -10,7 +10,8 @@ are secured is declared in ``dbc.messages``.
 Freshness (AUTOSAR leaves the scheme to the OEM; absim's decision): each sender counts its frames of a message
 from 0 at power-up, one per frame; the receiver rebuilds the full value from the transmitted low bits as the
 smallest value above the last one it accepted, accepts a frame only if that verifies, and never accepts a value
-twice (nor, after a timeout, a smaller one: a sender restarted within a run is not accepted again). A replayed or re-ordered frame therefore fails, as ``freshness`` when its low bits lie behind the last
+twice (nor, after a timeout, a smaller one: a sender restarted within a run is not accepted again). A replayed or
+re-ordered frame therefore fails, as ``freshness`` when its low bits lie behind the last
 accepted value and as ``auth`` otherwise. Keys are per run by default (``absim run`` writes a new key file into
 the run folder): frames recorded in another run carry another key. A key file reused across sessions (``absim
 keygen``) lets frames recorded in an earlier session be replayed before the receiver has seen the genuine ones;
@@ -30,7 +31,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 
 KEY_BYTES = 16  #: AES-128
 #: a receiver's first frame may lie this many wraps of the transmitted freshness bits in (a receiver that joins
@@ -87,8 +88,9 @@ def load_keys(path: str | os.PathLike[str], messages: Iterable[str] = ()) -> Key
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the key file: {exc.strerror}") from None
     if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ConfigError(f"{path}: key file has mode {stat.S_IMODE(st.st_mode):04o}; it must be 0600 "
-                          f"(chmod 600 {path})")
+        raise ConfigError(
+            f"{path}: key file has mode {stat.S_IMODE(st.st_mode):04o}; it must be 0600 (chmod 600 {path})"
+        )
     try:
         doc = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -147,9 +149,14 @@ def lies_behind(last: int, low: int, tx_bits: int) -> bool:
 
 def add_key_argument(ap) -> None:
     """A node's ``--key-file`` flag (argparse)."""
-    ap.add_argument("--key-file", type=Path, default=None, metavar="FILE",
-                    help="the SecOC keys, mode 0600 (absim keygen writes a key file; absim run makes one per run); "
-                         "required: a node on the bus signs and checks its safety frames")
+    ap.add_argument(
+        "--key-file",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the SecOC keys, mode 0600 (absim keygen writes a key file; absim run makes one per run); "
+        "required: a node on the bus signs and checks its safety frames",
+    )
 
 
 def node_keys(key_file: Path | None) -> Keys:
@@ -157,6 +164,8 @@ def node_keys(key_file: Path | None) -> Keys:
     from dbc.messages import SECURED
 
     if key_file is None:
-        raise ConfigError("--key-file is required: the safety frames are authenticated (absim keygen FILE writes "
-                          "a key file; absim run makes one per run)")
+        raise ConfigError(
+            "--key-file is required: the safety frames are authenticated (absim keygen FILE writes "
+            "a key file; absim run makes one per run)"
+        )
     return load_keys(key_file, SECURED)

@@ -2,7 +2,7 @@
 
 import sys
 
-from dbc.lean import node_process
+from dbc.node.lean import node_process
 
 node_process()  # before ecu.node brings python-can in: no asammdf in a node
 

@@ -20,8 +20,15 @@ M_ON, M_DELAY, M_DECAY, M_BUILD, M_DUMP = range(5)
 
 def actuator_params(c: ActuatorCalibration, dt: float) -> np.ndarray:
     on = c.dead_time > 0 or c.tau > 0 or math.isfinite(c.build_rate) or math.isfinite(c.dump_rate)
-    return np.array([1.0 if on else 0.0, int(round(c.dead_time / dt)), math.exp(-dt / c.tau) if c.tau > 0 else 0.0,
-                     c.build_rate * dt, c.dump_rate * dt])
+    return np.array(
+        [
+            1.0 if on else 0.0,
+            int(round(c.dead_time / dt)),
+            math.exp(-dt / c.tau) if c.tau > 0 else 0.0,
+            c.build_rate * dt,
+            c.dump_rate * dt,
+        ]
+    )
 
 
 def actuator_size(c: ActuatorCalibration, dt: float) -> int:
@@ -44,4 +51,3 @@ def modelled_pressure(st, i: int, command: float, m) -> float:
     target = command + (st[i] - command) * m[M_DECAY]
     st[i] = st[i] + min(max(target - st[i], -m[M_DUMP]), m[M_BUILD])
     return st[i]
-

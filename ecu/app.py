@@ -18,7 +18,11 @@ from ecu.firmware import ES_STARTED, FirmwareKernel, ecu_tick
 from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_TICK, Firmware
 from ecu.plausibility import Plausibility
 
-_BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = int(FaultFlag.BAD_CRC), int(FaultFlag.COUNTER_ERROR), int(FaultFlag.WRONG_LENGTH)
+_BAD_CRC, _COUNTER_ERROR, _WRONG_LENGTH = (
+    int(FaultFlag.BAD_CRC),
+    int(FaultFlag.COUNTER_ERROR),
+    int(FaultFlag.WRONG_LENGTH),
+)
 _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, not latched
 _AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
 _IMPLAUSIBLE, _WHEEL_TIMEOUT = int(FaultFlag.WHEEL_SPEED_IMPLAUSIBLE), int(FaultFlag.WHEEL_SPEED_TIMEOUT)
@@ -31,8 +35,13 @@ HEAD = ("t", "ecu_t", "sim_tick", "omega")
 #: (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa]; mode, faults.
 TAIL = ("pb_control", "pb_cmd", "mode", "faults")
 #: EcuStatus's signals and the firmware signal each carries (0 where the firmware has none)
-STATUS = {"VehicleSpeedEst": "v_hat", "RoadConditionEst": "theta_hat", "TargetSlip": "s_hat", "SlipEst": "slip_hat",
-          "SlidingSurface": "sigma"}
+STATUS = {
+    "VehicleSpeedEst": "v_hat",
+    "RoadConditionEst": "theta_hat",
+    "TargetSlip": "s_hat",
+    "SlipEst": "slip_hat",
+    "SlidingSurface": "sigma",
+}
 
 
 @functools.cache
@@ -58,8 +67,7 @@ class EcuApp:
         #: the firmware's signals (the last computed ones, when a tick had no new sample), the tick's results
         self.state, self._es, self._inp, self._sig, self._eo = self.kernel.new_state()
         self.Record = tick_record(self.fw.SIGNALS)
-        self._status_of = {msg: self.Record._fields.index(sig) for msg, sig in STATUS.items()
-                           if sig in self.fw.SIGNALS}
+        self._status_of = {msg: self.Record._fields.index(sig) for msg, sig in STATUS.items() if sig in self.fw.SIGNALS}
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
         self.k = 0  #: ECU ticks run
@@ -121,8 +129,13 @@ class EcuApp:
         omega, dt = 0.0, 0.0
         was = self.plausibility.implausible
         if d is not None and self.plausibility.update(d.signals["WheelSpeedFL"], d.signals["WheelSpeedFR"]) != was:
-            self.events.append((t_ns / 1e9, "WARN" if not was else "INFO", "wheel speed FL implausible against FR"
-                                if not was else "wheel speed FL plausible again"))
+            self.events.append(
+                (
+                    t_ns / 1e9,
+                    "WARN" if not was else "INFO",
+                    "wheel speed FL implausible against FR" if not was else "wheel speed FL plausible again",
+                )
+            )
         implausible = self.plausibility.implausible
         wheel_fresh = wheel_ok
         wheel_ok = wheel_ok and not implausible  # an implausible sensor is not a valid wheel speed
@@ -134,8 +147,18 @@ class EcuApp:
                 self.sim_tick = self.answer_tick
         inp, eo = self._inp, self._eo
         inp[I_TICK], inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB] = self.k, dt, omega, float(self.driver_pb)
-        self._tick(self.state, self._es, inp, d is not None, wheel_ok, driver_ok, self.kernel.p_ecu, self.kernel.p,
-                   self._sig, eo)
+        self._tick(
+            self.state,
+            self._es,
+            inp,
+            d is not None,
+            wheel_ok,
+            driver_ok,
+            self.kernel.p_ecu,
+            self.kernel.p,
+            self._sig,
+            eo,
+        )
         # mode and faults as plain ints on the tick's path (an IntFlag operation costs a microsecond)
         mode, faults, pb_cmd = int(eo[ek.EO_MODE]), int(eo[ek.EO_FAULTS]), float(eo[ek.EO_PB_CMD])
         self._note_changes(t_ns, mode, faults)
@@ -155,8 +178,9 @@ class EcuApp:
             frames.append(self._status())
         if self.k % self._every_diagnostic == 0:
             frames.append(self._diagnostic())
-        frames.append(codec.encode("BrakeCommand", {"BrakeMode": mode, "BrakePressureCmd": pb_cmd},
-                                   tick=max(self.answer_tick, 0)))
+        frames.append(
+            codec.encode("BrakeCommand", {"BrakeMode": mode, "BrakePressureCmd": pb_cmd}, tick=max(self.answer_tick, 0))
+        )
         self.k += 1
         return frames
 
@@ -191,8 +215,17 @@ class EcuApp:
         if not self.started:
             signals = [math.nan] * len(self.fw.SIGNALS)
             return self.Record(t, t_ns / 1e9, self.answer_tick, math.nan, *signals, 0.0, pb_cmd, int(mode), int(faults))
-        return self.Record(t, t_ns / 1e9, self.answer_tick, self.omega, *self._sig.tolist()[: len(self.fw.SIGNALS)],
-                           pb_control, pb_cmd, int(mode), int(faults))
+        return self.Record(
+            t,
+            t_ns / 1e9,
+            self.answer_tick,
+            self.omega,
+            *self._sig.tolist()[: len(self.fw.SIGNALS)],
+            pb_control,
+            pb_cmd,
+            int(mode),
+            int(faults),
+        )
 
     def _status(self) -> can.Message:
         p = self.last

@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from dbc.config import check_rates, check_ranges
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import check_ranges, check_rates
 
 #: the most observer substeps a tick may take (``tick / max_substep``): the default is 10, and 1e4 at 80 ns each
 #: is most of a 1 ms tick; a smaller max_substep is a calibration that never finishes its tick
@@ -37,8 +37,11 @@ class ModelCalibration:
     kb: float = 0.85  #: brake gain [N m/Pa]
 
     def __post_init__(self) -> None:
-        check_ranges(self, positive=("vs", "sigma0", "sigma1", "mu_c", "mu_s", "alpha", "r", "J", "m", "g", "kb"),
-                     nonnegative=("sigma2", "sigma_v", "sigma_w"))
+        check_ranges(
+            self,
+            positive=("vs", "sigma0", "sigma1", "mu_c", "mu_s", "alpha", "r", "J", "m", "g", "kb"),
+            nonnegative=("sigma2", "sigma_v", "sigma_w"),
+        )
 
     @property
     def Fn(self) -> float:
@@ -84,16 +87,20 @@ class ObserverCalibration:
     max_substep: float = 1e-4  #: the observer integrates in substeps no longer than this [s]
 
     def __post_init__(self) -> None:
-        check_ranges(self, positive=("k", "delta", "tau_eq", "tau_theta", "theta_init", "theta_min", "theta_max",
-                                     "max_substep"),
-                     nonnegative=("z_guard", "vr_guard"))
+        check_ranges(
+            self,
+            positive=("k", "delta", "tau_eq", "tau_theta", "theta_init", "theta_min", "theta_max", "max_substep"),
+            nonnegative=("z_guard", "vr_guard"),
+        )
         if not (self.gamma < 0 and math.isfinite(self.gamma)):
             raise ConfigError(f"gamma must be negative (eq 40), got {self.gamma}")
         if not self.theta_min < self.theta_max:
             raise ConfigError(f"theta_min ({self.theta_min}) must be below theta_max ({self.theta_max})")
         if not self.theta_min <= self.theta_init <= self.theta_max:
-            raise ConfigError(f"theta_init ({self.theta_init}) must be within [theta_min, theta_max] = "
-                              f"[{self.theta_min}, {self.theta_max}], where eq 49's estimate is clipped")
+            raise ConfigError(
+                f"theta_init ({self.theta_init}) must be within [theta_min, theta_max] = "
+                f"[{self.theta_min}, {self.theta_max}], where eq 49's estimate is clipped"
+            )
 
 
 @dataclass(frozen=True)
@@ -122,6 +129,8 @@ class Calibration:
 
     def __post_init__(self) -> None:
         if self.controller.tick / self.observer.max_substep > MAX_SUBSTEPS:
-            raise ConfigError(f"[ecu.observer] max_substep = {self.observer.max_substep} s makes "
-                              f"{self.controller.tick / self.observer.max_substep:.3g} observer substeps a tick of "
-                              f"{self.controller.tick} s; at most {MAX_SUBSTEPS} fit in a tick")
+            raise ConfigError(
+                f"[ecu.observer] max_substep = {self.observer.max_substep} s makes "
+                f"{self.controller.tick / self.observer.max_substep:.3g} observer substeps a tick of "
+                f"{self.controller.tick} s; at most {MAX_SUBSTEPS} fit in a tick"
+            )

@@ -32,16 +32,57 @@ def sliding_surface(x2: float, x3: float, s_hat: float) -> float:
 
 #: Layout of the controller's flat parameter vector (``control_params``): the model terms of eq 30, the
 #: friction curve of f(x3), then the tuning.
-(C_G, C_Q, C_SIGMA1, C_SIGMA12, C_SIGMA0, C_SIGMA_V, C_SIGMA_W, C_J, C_R, C_KB, C_MU_C, C_MU_S, C_VS, C_ALPHA,
- C_M1, C_M2, C_DELTA, C_PB_MAX, C_TICK) = range(19)
+(
+    C_G,
+    C_Q,
+    C_SIGMA1,
+    C_SIGMA12,
+    C_SIGMA0,
+    C_SIGMA_V,
+    C_SIGMA_W,
+    C_J,
+    C_R,
+    C_KB,
+    C_MU_C,
+    C_MU_S,
+    C_VS,
+    C_ALPHA,
+    C_M1,
+    C_M2,
+    C_DELTA,
+    C_PB_MAX,
+    C_TICK,
+) = range(19)
 C_SIZE = 19
 
 
 @functools.lru_cache(maxsize=64)  # calibrations are frozen: one vector each
 def control_params(mc: ModelCalibration, cc: ControllerCalibration) -> np.ndarray:
     """The flat parameter vector ``control_law`` takes (C_* layout), read-only."""
-    p = np.array([mc.g, mc.q, mc.sigma1, mc.sigma1 + mc.sigma2, mc.sigma0, mc.sigma_v, mc.sigma_w, mc.J, mc.r, mc.kb,
-                  mc.mu_c, mc.mu_s, mc.vs, mc.alpha, cc.m1, cc.m2, cc.delta, cc.pb_max, cc.tick], dtype=float)
+    p = np.array(
+        [
+            mc.g,
+            mc.q,
+            mc.sigma1,
+            mc.sigma1 + mc.sigma2,
+            mc.sigma0,
+            mc.sigma_v,
+            mc.sigma_w,
+            mc.J,
+            mc.r,
+            mc.kb,
+            mc.mu_c,
+            mc.mu_s,
+            mc.vs,
+            mc.alpha,
+            cc.m1,
+            cc.m2,
+            cc.delta,
+            cc.pb_max,
+            cc.tick,
+        ],
+        dtype=float,
+    )
     assert p.size == C_SIZE
     p.setflags(write=False)
     return p
@@ -61,8 +102,9 @@ def control(
     sigma / (|sigma| + delta) as in section 3, and the reaching law is met over the tick cc.tick (module
     docstring). The command is limited to [0, pb_max]: a brake can only push.
     """
-    pb, pb_unlimited, sigma = control_law(float(x[0]), float(x[1]), float(x[2]), float(theta), float(s_hat),
-                                          float(ds_hat_dt), control_params(mc, cc))
+    pb, pb_unlimited, sigma = control_law(
+        float(x[0]), float(x[1]), float(x[2]), float(theta), float(s_hat), float(ds_hat_dt), control_params(mc, cc)
+    )
     return ControlOutput(float(pb), float(pb_unlimited), float(sigma))
 
 

@@ -1,9 +1,9 @@
 """The ECU's tick around any firmware (``ecu.interface``): power-up, the firmware's step and the supervisor,
 as plain scalar code.
 
-``ecu_tick`` is the whole tick the ECU runs (``ecu.app``), the closed loop runs (``tools.closed_loop``) and
-replay's shadow runs (``tools.replay``). It calls the firmware by two bare names, ``fw_start`` and
-``fw_step``, that ``dbc.jit`` binds to the firmware's ``start`` and ``step`` (``FirmwareKernel``): compiled,
+``ecu_tick`` is the whole tick the ECU runs (``ecu.app``), the closed loop runs (``tools.loop.closed_loop``) and
+replay's shadow runs (``tools.replay.engine``). It calls the firmware by two bare names, ``fw_start`` and
+``fw_step``, that ``dbc.base.jit`` binds to the firmware's ``start`` and ``step`` (``FirmwareKernel``): compiled,
 the firmware is compiled into the tick; interpreted, the same source runs. The firmware's state lives in a
 float64 vector the tick updates in place (its ``STATE``), its recorded signals in another (its ``SIGNALS``);
 the tick's own state (``ECU_STATE``) and results (``ECU_OUT``) are declared once, here, by name.
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dbc.jit import is_cached, kernel, mark_cached
+from dbc.base.jit import is_cached, kernel, mark_cached
 from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_PB_APPLIED, INPUTS, Firmware
 from ecu.supervisor import ABS_ACTIVE, supervise_code
 
@@ -38,12 +38,12 @@ E_SIZE = 6
 
 
 def fw_start(st, inp, p) -> None:
-    """The firmware's ``start``, bound by ``dbc.jit`` (``FirmwareKernel``)."""
+    """The firmware's ``start``, bound by ``dbc.base.jit`` (``FirmwareKernel``)."""
     raise NotImplementedError("ecu_tick runs through FirmwareKernel, which binds the firmware")
 
 
 def fw_step(st, inp, p, out) -> float:
-    """The firmware's ``step``, bound by ``dbc.jit`` (``FirmwareKernel``)."""
+    """The firmware's ``step``, bound by ``dbc.base.jit`` (``FirmwareKernel``)."""
     raise NotImplementedError("ecu_tick runs through FirmwareKernel, which binds the firmware")
 
 
@@ -78,8 +78,9 @@ def ecu_tick(st, es, inp, have_sample: bool, wheel_ok: bool, driver_ok: bool, p_
         v_hat = sig[v_ref] if v_ref >= 0 else inp[I_OMEGA] * p_ecu[E_R]
     driver_pb = inp[I_DRIVER_PB]
     if p_ecu[E_SUPERVISE] != 0.0:
-        mode, pb, faults = supervise_code(wheel_ok, driver_ok, driver_pb, v_hat, pb_control,
-                                          p_ecu[E_DRIVER_THRESHOLD], p_ecu[E_V_MIN])
+        mode, pb, faults = supervise_code(
+            wheel_ok, driver_ok, driver_pb, v_hat, pb_control, p_ecu[E_DRIVER_THRESHOLD], p_ecu[E_V_MIN]
+        )
         if not computed and mode == ABS_ACTIVE and math.isfinite(es[ES_PB_CMD]):
             pb = min(es[ES_PB_CMD], driver_pb)
     else:
@@ -117,8 +118,16 @@ class FirmwareKernel:
         self.p = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in fw.params())
         v_ref = fw.SIGNALS.index(fw.V_REF) if fw.V_REF is not None else -1
         lim = fw.limits
-        self.p_ecu = np.array([fw.calibration.model.r, v_ref, 1.0 if self.supervise else 0.0, lim.driver_threshold,
-                               lim.v_min, self.pb_step])
+        self.p_ecu = np.array(
+            [
+                fw.calibration.model.r,
+                v_ref,
+                1.0 if self.supervise else 0.0,
+                lim.driver_threshold,
+                lim.v_min,
+                self.pb_step,
+            ]
+        )
         self.p_ecu.setflags(write=False)
 
     @property
@@ -140,5 +149,10 @@ class FirmwareKernel:
         """(firmware state, ECU state, inputs, signals, ECU outputs) before power-up."""
         es = np.zeros(len(ECU_STATE))
         es[ES_PB_CMD] = math.nan  # no command sent yet
-        return (self.fw.new_state(), es, np.zeros(len(INPUTS)), np.full(max(len(self.fw.SIGNALS), 1), math.nan),
-                np.zeros(len(ECU_OUT)))
+        return (
+            self.fw.new_state(),
+            es,
+            np.zeros(len(INPUTS)),
+            np.full(max(len(self.fw.SIGNALS), 1), math.nan),
+            np.zeros(len(ECU_OUT)),
+        )

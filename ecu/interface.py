@@ -1,7 +1,7 @@
 """The firmware interface: what ECU logic gets each tick, what it gives back, and how it is found.
 
 A firmware is a subclass of ``Firmware`` with two plain scalar functions (numba compiles them where it can,
-``dbc.jit``; the interpreted path runs the same source):
+``dbc.base.jit``; the interpreted path runs the same source):
 
 - ``start(st, inp, p)``: power-up on the first valid wheel speed (and again when the state is not finite);
   fills the state vector ``st`` (``STATE`` names its entries).
@@ -34,9 +34,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from dbc.config import build
-from dbc.errors import ConfigError
-from dbc.jit import register_module
+from dbc.base.errors import ConfigError
+from dbc.base.jit import register_module
+from dbc.base.scenario_file import build
 from ecu.calibration import Calibration
 from ecu.supervisor import SupervisorLimits
 
@@ -73,8 +73,9 @@ class Firmware:
     ENTITIES: ClassVar[dict[str, str]] = {}  #: further Rerun entities, as expressions over the signals
     Tuning: ClassVar[type] = NoTuning
 
-    def __init__(self, calibration: Calibration | None = None, limits: SupervisorLimits | None = None,
-                 tuning: Any = None) -> None:
+    def __init__(
+        self, calibration: Calibration | None = None, limits: SupervisorLimits | None = None, tuning: Any = None
+    ) -> None:
         self.calibration = calibration or Calibration()
         self.limits = limits or SupervisorLimits()
         self.tuning = tuning if tuning is not None else self.Tuning()
@@ -106,8 +107,10 @@ def firmware_class(spec: str, where: str = "firmware") -> type[Firmware]:
     spec = BUILTIN.get(spec, spec)
     module_name, sep, attr = spec.rpartition(":")
     if not sep or not module_name or not attr:
-        raise ConfigError(f"{where}: {spec!r} is not a firmware: expected package.module:Name, path/to/file.py:Name "
-                          f"or one of {', '.join(BUILTIN)}")
+        raise ConfigError(
+            f"{where}: {spec!r} is not a firmware: expected package.module:Name, path/to/file.py:Name "
+            f"or one of {', '.join(BUILTIN)}"
+        )
     if module_name.endswith(".py"):
         path = Path(module_name)
         if not path.is_file():
@@ -132,8 +135,13 @@ def firmware_class(spec: str, where: str = "firmware") -> type[Firmware]:
     return cls
 
 
-def load_firmware(spec: str | None, calibration: Calibration, limits: SupervisorLimits,
-                  tuning: dict[str, Any] | None = None, where: str = "firmware") -> Firmware:
+def load_firmware(
+    spec: str | None,
+    calibration: Calibration,
+    limits: SupervisorLimits,
+    tuning: dict[str, Any] | None = None,
+    where: str = "firmware",
+) -> Firmware:
     """The firmware ``spec`` names (the default: the paper's), flashed with the calibration, the supervisor's
     limits and its tuning (the keys of its ``Tuning``)."""
     cls = firmware_class(spec or DEFAULT, where)

@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 from ecu.calibration import ModelCalibration
 
 
@@ -26,7 +26,7 @@ def fbar(x3: float, c: ModelCalibration) -> float:
 
 
 # The two above on plain floats: the observer's substep loop calls these, interpreted in the ECU and
-# compiled by numba in replay (``tools.replay_kernel``), so they take no calibration object.
+# compiled by numba in replay (``tools.replay.kernel``), so they take no calibration object.
 def stribeck_value(vr: float, mu_c: float, mu_s: float, vs: float, alpha: float) -> float:
     """Eq 7 on plain floats [-]."""
     a = abs(vr) / vs

@@ -23,16 +23,17 @@ import threading
 import time
 from pathlib import Path
 
-from dbc.bus import LocalBus, add_bus_arguments, describe, open_bus
-from dbc.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
 from dbc import secoc
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
-from dbc.config import load_scenario
-from dbc.errors import ConfigError
-from dbc.lifeline import die_with_parent
-from dbc.faults import SendPath, add_fault_argument, all_faults
 from dbc.messages import unwrap_tick
-from dbc.runtime import (
+from dbc.node.bus import LocalBus, add_bus_arguments, describe, open_bus
+from dbc.node.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
+from dbc.node.faults import SendPath, add_fault_argument, all_faults
+from dbc.node.lifeline import die_with_parent
+from dbc.node.recorder import Recorder
+from dbc.node.runtime import (
     STOP,
     STOP_GRACE_S,
     TxLog,
@@ -42,11 +43,10 @@ from dbc.runtime import (
     stop_reason,
     write_json,
 )
-from dbc.recorder import Recorder
-from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
+from dbc.node.telemetry import RerunOptions, add_rerun_arguments, options_from
 from ecu.app import HEAD, TAIL, EcuApp
-from ecu.config import add_firmware_argument, ecu_firmware
 from ecu.interface import Firmware
+from ecu.scenario import add_firmware_argument, ecu_firmware
 
 NODE = "ECU"
 #: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
@@ -62,22 +62,31 @@ def trace_columns(fw: Firmware) -> tuple[str, ...]:
 def signals(fw: Firmware) -> dict[str, str]:
     """The Rerun entities /ecu/<name>, each an expression over the row's columns (computed by the recorder):
     the measured wheel speed, the firmware's signals and its further entities, the commands, mode and faults."""
-    return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES,
-            **{s: s for s in (*TAIL, "late_ms")}}
+    return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES, **{s: s for s in (*TAIL, "late_ms")}}
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
     add_firmware_argument(ap)
-    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
+    ap.add_argument(
+        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)"
+    )
     ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
     secoc.add_key_argument(ap)
     add_fault_argument(ap)
-    ap.add_argument("--interpreted", action="store_true",
-                    help="run the tick's maths interpreted (the same source, for debugging) instead of compiled")
-    ap.add_argument("--hang-at", type=float, default=None, metavar="S",
-                    help="fault: from simulated time S on, the firmware's task neither reads nor sends a frame "
-                         "(the process lives on)")
+    ap.add_argument(
+        "--interpreted",
+        action="store_true",
+        help="run the tick's maths interpreted (the same source, for debugging) instead of compiled",
+    )
+    ap.add_argument(
+        "--hang-at",
+        type=float,
+        default=None,
+        metavar="S",
+        help="fault: from simulated time S on, the firmware's task neither reads nor sends a frame "
+        "(the process lives on)",
+    )
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
@@ -91,30 +100,51 @@ def run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     fw = ecu_firmware(doc, origin, args.firmware)
     if fw.TRUTH:
-        raise ConfigError(f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
-                          f"closed loop (absim bench control), not on a bus")
+        raise ConfigError(
+            f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
+            f"closed loop (absim bench control), not on a bus"
+        )
     faults = all_faults(doc, origin, args.fault)
     codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=secoc.node_keys(args.key_file))
-    app = EcuApp(fw, codec,
-                 compiled=not args.interpreted)  # compiled (or loaded from the cache) before the node reports ready
+    app = EcuApp(
+        fw, codec, compiled=not args.interpreted
+    )  # compiled (or loaded from the cache) before the node reports ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, describe(args), rerun=options_from(args, "ecu"), priority=priority,
-              hang_at=args.hang_at, faults=faults)
+        serve(
+            app,
+            bus,
+            args.out,
+            args.mode,
+            describe(args),
+            rerun=options_from(args, "ecu"),
+            priority=priority,
+            hang_at=args.hang_at,
+            faults=faults,
+        )
     return 0
 
 
-def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", stop: threading.Event | None = None,
-          rerun: RerunOptions = RerunOptions(enabled=False), priority: str = "normal", hang_at: float | None = None,
-          faults=()) -> dict:
+def serve(
+    app: EcuApp,
+    bus,
+    out: Path | None,
+    mode: str,
+    bus_desc: str = "",
+    stop: threading.Event | None = None,
+    rerun: RerunOptions = RerunOptions(enabled=False),
+    priority: str = "normal",
+    hang_at: float | None = None,
+    faults=(),
+) -> dict:
     """Run the ECU on ``bus`` until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT); write
     ecu_trace.csv, ecu.json (and ecu.rrd) into ``out``. ``priority`` says how the process is scheduled (for the
     report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``hang_at``
     [s]: the task hangs from the first simulator tick at or after it (``--hang-at``). ``faults``
-    (``dbc.faults``): the frame faults on the ECU's own messages act in its send path."""
+    (``dbc.node.faults``): the frame faults on the ECU's own messages act in its send path."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
@@ -139,8 +169,17 @@ def serve(app: EcuApp, bus, out: Path | None, mode: str, bus_desc: str = "", sto
         return True
 
     ticker = None
-    rec = Recorder("ecu", out / "ecu_trace.csv" if out else None, trace_columns(app.fw), rerun, app.codec, NODE,
-                   mode == "realtime", signals=signals(app.fw), events=app.events)
+    rec = Recorder(
+        "ecu",
+        out / "ecu_trace.csv" if out else None,
+        trace_columns(app.fw),
+        rerun,
+        app.codec,
+        NODE,
+        mode == "realtime",
+        signals=signals(app.fw),
+        events=app.events,
+    )
     rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
     path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)

@@ -5,13 +5,14 @@ the injection's slope at e_y = 0 is k/delta = 5e4, and through C D it gives the 
 pole near -2e7 1/s: forward Euler at 1 ms (or at any step a processor could afford) diverges within a few
 samples. Each substep here is backward (implicit) Euler of the whole observer, eq 35: the linear part is a
 3x3 solve, and the implicit injection reduces to one scalar equation e + b nu(e) = a whose root has a closed
-form (``model.implicit_sigmoid_root``). Implicit Euler is L-stable, so the step is chosen for accuracy only: the step function splits any dt
+form (``model.implicit_sigmoid_root``). Implicit Euler is L-stable, so the step is chosen for accuracy only: the step
+function splits any dt
 into substeps of at most ``max_substep`` with the measurement interpolated linearly between samples, so
 the same function serves a 1 ms ECU tick and a 20 ms production wheel-speed rate.
 
 The substep loop (``observer_substeps``) and what it needs (``substep_matrices``, ``observer_rates``) are
 plain scalar code over a flat parameter vector: the ECU runs them interpreted, and replay compiles the very
-same functions with numba (``tools.replay_kernel``) to run a whole log in one call.
+same functions with numba (``tools.replay.kernel``) to run a whole log in one call.
 """
 
 from __future__ import annotations
@@ -70,8 +71,31 @@ class ObserverDesign:
         for name, value in (("A", A), ("B", B), ("C", C), ("D", D), ("Gl", Gl)):
             object.__setattr__(self, name, value)
         c, mc = self.cal, self.model
-        p = np.concatenate([A.ravel(), B, C, D, Gl, [c.k, c.delta, c.tau_eq, c.tau_theta, c.z_guard, c.vr_guard,
-                            c.theta_min, c.theta_max, c.max_substep, mc.sigma0, mc.mu_c, mc.mu_s, mc.vs, mc.alpha]])
+        p = np.concatenate(
+            [
+                A.ravel(),
+                B,
+                C,
+                D,
+                Gl,
+                [
+                    c.k,
+                    c.delta,
+                    c.tau_eq,
+                    c.tau_theta,
+                    c.z_guard,
+                    c.vr_guard,
+                    c.theta_min,
+                    c.theta_max,
+                    c.max_substep,
+                    mc.sigma0,
+                    mc.mu_c,
+                    mc.mu_s,
+                    mc.vs,
+                    mc.alpha,
+                ],
+            ]
+        )
         assert p.size == P_SIZE
         p.setflags(write=False)
         object.__setattr__(self, "p", p)
@@ -107,9 +131,15 @@ def substep_matrices(h: float, p) -> tuple:
     c02 = a[3] * a[7] - a[4] * a[6]
     inv_det = 1.0 / (a[0] * c00 + a[1] * c01 + a[2] * c02)
     m = (
-        c00 * inv_det, (a[2] * a[7] - a[1] * a[8]) * inv_det, (a[1] * a[5] - a[2] * a[4]) * inv_det,
-        c01 * inv_det, (a[0] * a[8] - a[2] * a[6]) * inv_det, (a[2] * a[3] - a[0] * a[5]) * inv_det,
-        c02 * inv_det, (a[1] * a[6] - a[0] * a[7]) * inv_det, (a[0] * a[4] - a[1] * a[3]) * inv_det,
+        c00 * inv_det,
+        (a[2] * a[7] - a[1] * a[8]) * inv_det,
+        (a[1] * a[5] - a[2] * a[4]) * inv_det,
+        c01 * inv_det,
+        (a[0] * a[8] - a[2] * a[6]) * inv_det,
+        (a[2] * a[3] - a[0] * a[5]) * inv_det,
+        c02 * inv_det,
+        (a[1] * a[6] - a[0] * a[7]) * inv_det,
+        (a[0] * a[4] - a[1] * a[3]) * inv_det,
     )
     mb0 = h * (m[0] * p[P_B] + m[1] * p[P_B + 1] + m[2] * p[P_B + 2])
     mb1 = h * (m[3] * p[P_B] + m[4] * p[P_B + 1] + m[5] * p[P_B + 2])
@@ -124,8 +154,21 @@ def substep_matrices(h: float, p) -> tuple:
     return (m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], mb0, mb1, mb2, mg0, mg1, mg2, md0, md1, md2, b)
 
 
-def observer_substeps(x0: float, x1: float, x2: float, nu_eq: float, th_raw: float, th: float, y_prev: float,
-                      y: float, u: float, n: int, h: float, m: tuple, p) -> tuple:
+def observer_substeps(
+    x0: float,
+    x1: float,
+    x2: float,
+    nu_eq: float,
+    th_raw: float,
+    th: float,
+    y_prev: float,
+    y: float,
+    u: float,
+    n: int,
+    h: float,
+    m: tuple,
+    p,
+) -> tuple:
     """n substeps of h [s] of eq 35 (implicit Euler), the wheel speed ramping from y_prev to y [rad/s] under
     brake pressure u [Pa]; m from ``substep_matrices(h, p)``. Returns (x0, x1, x2, nu_eq, theta_raw,
     theta_hat, e_y, nu) at the end."""
@@ -192,8 +235,20 @@ def observer_step(
     h = dt / n
     x = state.x_hat
     x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        float(x[0]), float(x[1]), float(x[2]), state.nu_eq, state.theta_raw, state.theta_hat, state.y_prev,
-        float(y), float(u), n, h, design.matrices(h), p)
+        float(x[0]),
+        float(x[1]),
+        float(x[2]),
+        state.nu_eq,
+        state.theta_raw,
+        state.theta_hat,
+        state.y_prev,
+        float(y),
+        float(u),
+        n,
+        h,
+        design.matrices(h),
+        p,
+    )
     dx = np.array(observer_rates(x0, x1, x2, u, e, nu, p))
     new = ObserverState(np.array((x0, x1, x2)), nu_eq, th_raw, th, float(y))
     return new, ObserverOutput(e, nu, dx, (th_raw - th) / p[P_TAU_THETA])

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dbc.config import check_ranges
+from dbc.base.scenario_file import check_ranges
 
 
 @dataclass(frozen=True)

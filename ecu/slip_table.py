@@ -17,8 +17,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dbc.errors import ConfigError
-from dbc.jit import bisect_right
+from dbc.base.errors import ConfigError
+from dbc.base.jit import bisect_right
 
 DEFAULT_TABLE = "slip_table.json"
 
@@ -122,7 +122,7 @@ class SlipTable:
         )
 
     @classmethod
-    def from_json(cls, text: str, origin: str = "<string>") -> "SlipTable":
+    def from_json(cls, text: str, origin: str = "<string>") -> SlipTable:
         try:
             d = json.loads(text)
             return cls(np.array(d["v_m_per_s"]), np.array(d["theta"]), np.array(d["s_hat"]))
@@ -130,7 +130,7 @@ class SlipTable:
             raise ConfigError(f"{origin}: not a slip table: {e}") from None
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "SlipTable":
+    def load(cls, path: str | Path | None = None) -> SlipTable:
         """Load a table file; with no path, the one shipped with the firmware."""
         if path is None:
             text = resources.files("ecu").joinpath("data", DEFAULT_TABLE).read_text()

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 from dbc.messages import BrakeMode, FaultFlag
 
 
@@ -36,13 +36,21 @@ def supervise(
 ) -> Decision:
     """Decide the mode. In ABS_ACTIVE the command never exceeds the driver's demand: a modulator can only
     take pressure away from what the master cylinder supplies."""
-    mode, pb, faults = supervise_code(wheel_ok, driver_ok, float(driver_pb), float(v_hat), float(pb_control),
-                                      lim.driver_threshold, lim.v_min)
+    mode, pb, faults = supervise_code(
+        wheel_ok, driver_ok, float(driver_pb), float(v_hat), float(pb_control), lim.driver_threshold, lim.v_min
+    )
     return Decision(BrakeMode(mode), float(pb), FaultFlag(faults))
 
 
-def supervise_code(wheel_ok: bool, driver_ok: bool, driver_pb: float, v_hat: float, pb_control: float,
-                   driver_threshold: float, v_min: float) -> tuple:
+def supervise_code(
+    wheel_ok: bool,
+    driver_ok: bool,
+    driver_pb: float,
+    v_hat: float,
+    pb_control: float,
+    driver_threshold: float,
+    v_min: float,
+) -> tuple:
     """``supervise`` on plain numbers, for the compiled tick: (BrakeMode as int, pb [Pa], FaultFlag as int)."""
     faults = 0
     if not wheel_ok:

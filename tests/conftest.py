@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from ecu.calibration import Calibration
-from tools.closed_loop import LoopConfig, paper_controller, run_loop
+from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.road import ThetaProfile
 
 
@@ -17,7 +17,10 @@ from vehicle_sim.road import ThetaProfile
 def observer_run_dry():
     """The observer-based loop on a dry road from 30 m/s for 2 s (observer started off by 0.1 m/s)."""
     cfg = LoopConfig(
-        mode="observer", t_end=2.0, theta=ThetaProfile.constant(1.0), calibration=Calibration(controller=paper_controller("observer"))
+        mode="observer",
+        t_end=2.0,
+        theta=ThetaProfile.constant(1.0),
+        calibration=Calibration(controller=paper_controller("observer")),
     )
     return run_loop(cfg)
 
@@ -39,8 +42,9 @@ def default_run(tmp_path_factory, absim):
         done = root / "shared-default-run.json"
         if not done.exists():
             res = subprocess.run([absim, "run", "--out", str(out)], capture_output=True, text=True, timeout=300)
-            done.write_text(json.dumps({"args": res.args, "returncode": res.returncode, "stdout": res.stdout,
-                                        "stderr": res.stderr}))
+            done.write_text(
+                json.dumps({"args": res.args, "returncode": res.returncode, "stdout": res.stdout, "stderr": res.stderr})
+            )
         d = json.loads(done.read_text())
     res = subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
     assert res.returncode == 0, res.stderr
@@ -71,8 +75,15 @@ def rerun_cli_without_analytics(tmp_path_factory):
     yield
 
 
-_NODE_MARKERS = ("-m ecu", "-m vehicle_sim", "-m tools.canlog", "-m can_remote", "-m tools.bus_server",
-                 "-m dbc.recorder", "rerun_cli")
+_NODE_MARKERS = (
+    "-m ecu",
+    "-m vehicle_sim",
+    "-m tools.run.canlog",
+    "-m can_remote",
+    "-m tools.run.bus_server",
+    "-m dbc.node.recorder",
+    "rerun_cli",
+)
 #: every process this test session starts inherits this mark, orphans too: tests running side by side in other
 #: xdist workers (or other sessions) are not taken for processes this one left behind
 _MARK = f"ABSIM_TEST_SESSION={os.getpid()}-{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
@@ -120,21 +131,23 @@ def ecu_on_bus(tmp_path):
     test's own on it: yields (bus, run folder, the ECU's Popen)."""
     import time
 
-    import can
-
-    from dbc.recorder import wait_recorded
-    from tools.run import start_bus_server
-
-    from tests.runs import bus_client, write_test_keys
+    from dbc.node.recorder import wait_recorded
+    from tests.support.runs import bus_client, write_test_keys
+    from tools.run.command import start_bus_server
 
     server, bus_args, _ = start_bus_server(tmp_path)
-    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--out", str(tmp_path), "--key-file",
-                            str(write_test_keys(tmp_path)), *bus_args],
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ecu = subprocess.Popen(
+        [sys.executable, "-m", "ecu", "--out", str(tmp_path), "--key-file", str(write_test_keys(tmp_path)), *bus_args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 30
         while not (tmp_path / ".ecu.ready").exists():
-            assert ecu.poll() is None and time.monotonic() < deadline, ecu.stdout.read() if ecu.poll() is not None else "timeout"
+            assert ecu.poll() is None and time.monotonic() < deadline, (
+                ecu.stdout.read() if ecu.poll() is not None else "timeout"
+            )
             time.sleep(0.02)
         with bus_client(bus_args) as bus:
             yield bus, tmp_path, ecu

@@ -18,8 +18,8 @@ import numpy as np
 from dbc.codec import Codec
 from dbc.e2e import crc
 from dbc.messages import MESSAGES, BrakeMode
-from dbc.runtime import read_trace
-from tests.runs import node_json, read_log
+from dbc.node.runtime import read_trace
+from tests.support.runs import node_json, read_log
 
 FRONT, COMMAND = 0x100, 0x110
 
@@ -42,9 +42,19 @@ def forge(bus: can.BusABC, stop: threading.Event, sent: list[int]) -> None:
         elif m.arbitration_id == FRONT:
             tick = m.data[2] | m.data[3] << 8
             counter = (counter + 1) % 16
-            data = bytearray(pdu.encode({"Crc": 0, "AliveCounter": counter, "BrakeMode": int(BrakeMode.ABS_ACTIVE),
-                                         "Tick": tick, "BrakePressureCmd": 0.0, "SecOCFreshness": tick,
-                                         "SecOCMac": 0}))
+            data = bytearray(
+                pdu.encode(
+                    {
+                        "Crc": 0,
+                        "AliveCounter": counter,
+                        "BrakeMode": int(BrakeMode.ABS_ACTIVE),
+                        "Tick": tick,
+                        "BrakePressureCmd": 0.0,
+                        "SecOCFreshness": tick,
+                        "SecOCMac": 0,
+                    }
+                )
+            )
             data[0] = crc(data, data_ids)  # a valid E2E: the CRC and Data IDs are public
             bus.send(can.Message(arbitration_id=COMMAND, data=data, is_fd=True, is_extended_id=False))
             sent[0] += 1
@@ -53,7 +63,9 @@ def forge(bus: can.BusABC, stop: threading.Event, sent: list[int]) -> None:
 def test_a_forger_with_the_bus_secret_but_no_key_changes_nothing(default_run, absim, tmp_path):
     baseline, _ = default_run
     out = tmp_path / "attacked"
-    proc = subprocess.Popen([absim, "run", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [absim, "run", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     stop, sent = threading.Event(), [0, 0]
     try:
         deadline = time.monotonic() + 120
@@ -87,7 +99,10 @@ def test_a_forger_with_the_bus_secret_but_no_key_changes_nothing(default_run, ab
     summary = node_json(out, "summary")
     auth = summary["authentication"]
     assert auth["on"] and auth["attack_detected"] and auth["auth_failures_at_s"] is not None
-    assert summary["driver_fallback"] is False and summary["stop_distance_m"] == node_json(baseline, "summary")["stop_distance_m"]
+    assert (
+        summary["driver_fallback"] is False
+        and summary["stop_distance_m"] == node_json(baseline, "summary")["stop_distance_m"]
+    )
     assert "frames failing SecOC authentication were rejected" in stderr and "AUTH_FAILURES raised" in stderr
     assert any("AUTH_FAILURES" in text for _, _, text in sim["events"])
     # the forged frames are on the bus and in the log: the log is the evidence

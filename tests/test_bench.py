@@ -9,9 +9,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from tools.limits import peak_table
-from tools.scoreboard import ROW_FIELDS, case, row_figures, run_row, score_case
-from tools.slip_study import stopping_distance
+from tools.loop.limits import peak_table
+from tools.paper.slip_study import stopping_distance
+from tools.scoreboard.board import ROW_FIELDS, case, row_figures, run_row, score_case
 from vehicle_sim.params import PlantParams
 
 
@@ -38,14 +38,31 @@ def test_the_peak_table_is_the_plants_steady_peak():
 
 
 def test_bench_control_writes_the_scoreboard(tmp_path, absim):
-    res = subprocess.run([absim, "bench", "control", "--scenarios", "dry", "--firmwares", "rule-based,peak-seeking",
-                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [
+            absim,
+            "bench",
+            "control",
+            "--scenarios",
+            "dry",
+            "--firmwares",
+            "rule-based,peak-seeking",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     board = json.loads((tmp_path / "scoreboard.json").read_text())
     rows = board["rows"]
     assert [(r["scenario"], r["variant"], r["firmware"]) for r in rows] == [
-        ("dry", "average", "rule-based"), ("dry", "average", "peak-seeking"),
-        ("dry", "lumped", "rule-based"), ("dry", "lumped", "peak-seeking")]
+        ("dry", "average", "rule-based"),
+        ("dry", "average", "peak-seeking"),
+        ("dry", "lumped", "rule-based"),
+        ("dry", "lumped", "peak-seeking"),
+    ]
     for r in rows:
         assert set(r) == set(ROW_FIELDS)
         assert r["ratio_to_limit"] == pytest.approx(r["stop_distance_m"] / r["limit_distance_m"])
@@ -63,8 +80,12 @@ def test_bench_control_writes_the_scoreboard(tmp_path, absim):
 
 def test_bench_control_checks_a_row_on_the_bus(tmp_path, absim):
     """The rule-based ABS through ``absim run`` (processes, the default bus) stops where the closed loop does."""
-    res = subprocess.run([absim, "bench", "control", "--bus", "start-15:rule-based", "--out", str(tmp_path)],
-                         capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [absim, "bench", "control", "--bus", "start-15:rule-based", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     assert "(match" in res.stdout
     summary = json.loads(next(tmp_path.glob("bus-start-15-rule-based/summary.json")).read_text())
@@ -72,11 +93,14 @@ def test_bench_control_checks_a_row_on_the_bus(tmp_path, absim):
     assert summary["stop_distance_m"] == pytest.approx(loop["stop_distance_m"], rel=1e-6)
 
 
-@pytest.mark.parametrize("args, match", [
-    (["--scenarios", "dry,nowhere"], "--scenarios: unknown nowhere"),
-    (["--bus", "dry"], "--bus: expected SCENARIO:FIRMWARE"),
-    (["--firmwares", "nothing"], "'nothing' is not a firmware"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--scenarios", "dry,nowhere"], "--scenarios: unknown nowhere"),
+        (["--bus", "dry"], "--bus: expected SCENARIO:FIRMWARE"),
+        (["--firmwares", "nothing"], "'nothing' is not a firmware"),
+    ],
+)
 def test_bench_control_names_a_bad_argument(tmp_path, absim, args, match):
     res = subprocess.run([absim, "bench", "control", "--out", str(tmp_path), *args], capture_output=True, text=True)
     assert res.returncode == 1

@@ -97,7 +97,9 @@ def random_raw(signal: Signal, rng: random.Random) -> list[int | float]:
     if signal.is_float:
         cast = np.float32 if n == 32 else np.float64
         special = [0.0, -0.0, 1.0, -1.5, math.inf, -math.inf, float(np.finfo(cast).max), float(np.finfo(cast).tiny)]
-        return special + [float(cast(rng.gauss(0, 1) * 10 ** rng.randrange(-30, 30))) for _ in range(ROWS - len(special))]
+        return special + [
+            float(cast(rng.gauss(0, 1) * 10 ** rng.randrange(-30, 30))) for _ in range(ROWS - len(special))
+        ]
     lo, hi = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if signal.is_signed else (0, (1 << n) - 1)
     edges = sorted({lo, hi, 0, -1 if signal.is_signed else 1})
     return edges + [rng.randint(lo, hi) for _ in range(ROWS - len(edges))]
@@ -105,7 +107,11 @@ def random_raw(signal: Signal, rng: random.Random) -> list[int | float]:
 
 def random_physical(signal: Signal, rng: random.Random) -> list[float]:
     """ROWS valid physical values: scale * raw + offset for raw values inside the DBC range, its ends first."""
-    bits_lo, bits_hi = (-(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1) if signal.is_signed else (0, (1 << signal.length) - 1)
+    bits_lo, bits_hi = (
+        (-(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1)
+        if signal.is_signed
+        else (0, (1 << signal.length) - 1)
+    )
     lo = max(bits_lo, math.ceil((signal.minimum - signal.offset) / signal.scale))
     hi = min(bits_hi, math.floor((signal.maximum - signal.offset) / signal.scale))
     raws = [lo, hi] + [rng.randint(lo, hi) for _ in range(ROWS - 2)]
@@ -125,7 +131,9 @@ def assert_matches_cantools(message: Message, frames: list[bytes]) -> None:
         raw_dtype = np.float64 if signal.is_float else np.int64 if signal.is_signed else np.uint64
         raw = bulk.raw_signal(data, signal)
         assert raw.dtype == raw_dtype, signal.name
-        np.testing.assert_array_equal(raw, np.array([r[signal.name] for r in raw_expected], dtype=raw_dtype), err_msg=signal.name)
+        np.testing.assert_array_equal(
+            raw, np.array([r[signal.name] for r in raw_expected], dtype=raw_dtype), err_msg=signal.name
+        )
         # both compute float(raw) * scale + offset in float64 (cantools in exact integers for integer scale and
         # offset, which the values here keep below 2**53): equal bit for bit, no tolerance needed
         values = decoded[signal.name]
@@ -222,7 +230,9 @@ def test_e2e_crc_equals_the_scalar_crc_on_random_payloads(length):
 def test_e2e_crc_of_codec_frames_is_their_byte_0():
     codec, rng = Codec.from_file(), random.Random(3)
     frames = [
-        codec.encode("WheelSpeedFront", {"WheelSpeedFL": rng.uniform(0, 300), "WheelSpeedFR": rng.uniform(0, 300)}, tick=k)
+        codec.encode(
+            "WheelSpeedFront", {"WheelSpeedFL": rng.uniform(0, 300), "WheelSpeedFR": rng.uniform(0, 300)}, tick=k
+        )
         for k in range(40)
     ]
     data = bulk.frame_matrix([f.data for f in frames], 16)

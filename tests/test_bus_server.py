@@ -1,4 +1,4 @@
-"""absim's bus server (``python -m tools.bus_server``) as a real process, with python-can's unmodified ``remote``
+"""absim's bus server (``python -m tools.run.bus_server``) as a real process, with python-can's unmodified ``remote``
 interface as its clients: the relay (every other client, in order, payload intact, the hub's timestamps, never
 the sender), clients that leave or break mid-stream, a client too slow to read, JSON clients, the refusals
 (files, non-loopback hosts, periodic tasks) and SIGTERM. No timing assertions."""
@@ -20,7 +20,7 @@ from can_remote.client import RemoteClientProtocol
 from can_remote.protocol import RemoteError, RemoteProtocolBase
 from can_remote.websocket import WebSocket, WebsocketClosed
 
-from dbc import bus_secret
+from dbc.node import bus_secret
 
 START_TIMEOUT_S = 30.0
 
@@ -34,10 +34,22 @@ class Server:
         self.secret_file = bus_secret.write_secret(tmp / "bus.secret")
         self.secret = bus_secret.read_secret(self.secret_file)
         with open(self.err_path, "w") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "tools.bus_server", "--port", "0",
-                                          "--secret-file", str(self.secret_file),
-                                          "--port-file", str(self.port_file), *extra],
-                                         stdout=subprocess.DEVNULL, stderr=err)
+            self.proc = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "tools.run.bus_server",
+                    "--port",
+                    "0",
+                    "--secret-file",
+                    str(self.secret_file),
+                    "--port-file",
+                    str(self.port_file),
+                    *extra,
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+            )
         deadline = time.monotonic() + START_TIMEOUT_S
         while not self.port_file.exists():
             assert self.proc.poll() is None, f"the bus server exited: {self.err()}"
@@ -91,15 +103,29 @@ def frames(n: int, base: int = 0x100) -> list[can.Message]:
     for i in range(n):
         kind = i % 5
         if kind == 3:
-            out.append(can.Message(arbitration_id=base + i, is_extended_id=False, is_remote_frame=True, dlc=4,
-                                   timestamp=1.0))
+            out.append(
+                can.Message(arbitration_id=base + i, is_extended_id=False, is_remote_frame=True, dlc=4, timestamp=1.0)
+            )
         elif kind == 4:
-            out.append(can.Message(arbitration_id=0x18DA0000 + i, is_extended_id=True, is_fd=True, bitrate_switch=True,
-                                   data=bytes((i + k) % 256 for k in range(64)), timestamp=1.0))
+            out.append(
+                can.Message(
+                    arbitration_id=0x18DA0000 + i,
+                    is_extended_id=True,
+                    is_fd=True,
+                    bitrate_switch=True,
+                    data=bytes((i + k) % 256 for k in range(64)),
+                    timestamp=1.0,
+                )
+            )
         else:
-            out.append(can.Message(arbitration_id=(base + i) if kind != 2 else 0x1ABC0000 + i,
-                                   is_extended_id=kind == 2, data=bytes((i * 7 + k) % 256 for k in range(i % 9)),
-                                   timestamp=1.0))
+            out.append(
+                can.Message(
+                    arbitration_id=(base + i) if kind != 2 else 0x1ABC0000 + i,
+                    is_extended_id=kind == 2,
+                    data=bytes((i * 7 + k) % 256 for k in range(i % 9)),
+                    timestamp=1.0,
+                )
+            )
     return out
 
 
@@ -114,9 +140,23 @@ def receive(bus: can.BusABC, n: int, timeout: float = 10.0) -> list[can.Message]
 
 
 def same_frame(got: can.Message, sent: can.Message) -> bool:
-    return (got.arbitration_id, got.is_extended_id, got.is_remote_frame, got.is_fd, got.bitrate_switch, got.dlc,
-            bytes(got.data)) == (sent.arbitration_id, sent.is_extended_id, sent.is_remote_frame, sent.is_fd,
-                                 sent.bitrate_switch, sent.dlc, bytes(sent.data))
+    return (
+        got.arbitration_id,
+        got.is_extended_id,
+        got.is_remote_frame,
+        got.is_fd,
+        got.bitrate_switch,
+        got.dlc,
+        bytes(got.data),
+    ) == (
+        sent.arbitration_id,
+        sent.is_extended_id,
+        sent.is_remote_frame,
+        sent.is_fd,
+        sent.bitrate_switch,
+        sent.dlc,
+        bytes(sent.data),
+    )
 
 
 def assert_stream(got: list[can.Message], sent: list[can.Message], t0: float, t1: float) -> None:
@@ -155,9 +195,11 @@ def raw_join(port: int, secret: str, rcvbuf: int | None = None) -> socket.socket
     if rcvbuf:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
     s.connect(("127.0.0.1", port))
-    s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-              b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-              b"Sec-WebSocket-Protocol: can.binary+json.v1\r\nAuthorization: Bearer " + secret.encode() + b"\r\n\r\n")
+    s.sendall(
+        b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        b"Sec-WebSocket-Protocol: can.binary+json.v1\r\nAuthorization: Bearer " + secret.encode() + b"\r\n\r\n"
+    )
 
     class Capture:
         data = b""
@@ -222,12 +264,22 @@ def test_clients_that_leave_or_break_mid_stream_are_removed_and_the_others_go_on
     a, b = server.bus(), server.bus()
     graceful = server.bus()
     # a client in a process of its own that never reads, killed mid-stream: its socket breaks, unread data in it
-    victim = subprocess.Popen([sys.executable, "-c", ("import can, sys, time\n"
-                                                      "bus = can.Bus(interface='absim', channel=sys.argv[1], "
-                                                      "secret_file=sys.argv[2])\n"
-                                                      "print('ready', flush=True)\ntime.sleep(120)\n"), server.url,
-                               str(server.secret_file)],
-                              stdout=subprocess.PIPE, text=True)
+    victim = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            (
+                "import can, sys, time\n"
+                "bus = can.Bus(interface='absim', channel=sys.argv[1], "
+                "secret_file=sys.argv[2])\n"
+                "print('ready', flush=True)\ntime.sleep(120)\n"
+            ),
+            server.url,
+            str(server.secret_file),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert victim.stdout is not None and victim.stdout.readline().strip() == "ready"
         server.wait_log("#4 ")
@@ -274,7 +326,7 @@ def test_frames_split_over_many_reads_and_pings_are_handled(server):
         wire = b"".join(masked(m) for m in sent)
         t0 = time.time()
         for k in range(0, len(wire), 3):
-            raw.sendall(wire[k:k + 3])
+            raw.sendall(wire[k : k + 3])
             time.sleep(0.001)  # separate segments, so that the hub reads partial frames
         assert_stream(receive(b, 5), sent, t0, time.time())
         mask = b"\x01\x02\x03\x04"
@@ -374,8 +426,10 @@ def test_periodic_tasks_are_refused_with_an_error(server):
 # -- refusals ------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("path", ["/", "/index.html", "/../../../../etc/passwd", "/..%2f..%2f..%2fetc%2fpasswd",
-                                  "/web/index.html", "//etc/passwd"])
+@pytest.mark.parametrize(
+    "path",
+    ["/", "/index.html", "/../../../../etc/passwd", "/..%2f..%2f..%2fetc%2fpasswd", "/web/index.html", "//etc/passwd"],
+)
 def test_no_file_is_ever_served(server, path):
     # not even to a client that has the run's secret
     for auth in (b"", f"Authorization: Bearer {server.secret}\r\n".encode()):
@@ -400,8 +454,11 @@ def test_other_requests_are_refused_and_the_server_goes_on(server):
     assert http(server.port, b"POST / HTTP/1.1\r\nContent-Length: 0\r\n\r\n").startswith(b"HTTP/1.1 404 ")
     assert http(server.port, b"not http at all\r\n\r\n").startswith(b"HTTP/1.1 400 ")
     # a web page's upgrade (a browser always sends Origin)
-    answer = http(server.port, b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: http://example.com\r\n\r\n")
+    answer = http(
+        server.port,
+        b"GET / HTTP/1.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: http://example.com\r\n\r\n",
+    )
     assert answer.startswith(b"HTTP/1.1 403 ") and answer.endswith(b"\r\n\r\n")
     assert_still_relays(server)
     log = server.err()
@@ -409,9 +466,11 @@ def test_other_requests_are_refused_and_the_server_goes_on(server):
 
 
 def test_a_client_without_the_runs_secret_is_refused_and_logged(server, tmp_path):
-    upgrade = (b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-               b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-               b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n")
+    upgrade = (
+        b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n"
+    )
     # python-can-remote's own client presents no secret; a forger who guesses one presents the wrong one
     with pytest.raises(AssertionError):
         can.Bus(interface="remote", channel=server.url)
@@ -430,17 +489,37 @@ def test_a_client_without_the_runs_secret_is_refused_and_logged(server, tmp_path
 def test_a_secret_file_others_can_read_is_refused(tmp_path):
     secret = bus_secret.write_secret(tmp_path / "bus.secret")
     secret.chmod(0o644)
-    res = subprocess.run([sys.executable, "-m", "tools.bus_server", "--port", "0", "--secret-file", str(secret)],
-                         capture_output=True, text=True, timeout=60, check=False)
+    res = subprocess.run(
+        [sys.executable, "-m", "tools.run.bus_server", "--port", "0", "--secret-file", str(secret)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert res.returncode == 2 and "must be 0600" in res.stderr
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "localhost"])
 def test_it_binds_loopback_only(tmp_path, host):
-    res = subprocess.run([sys.executable, "-m", "tools.bus_server", "--host", host, "--port", "0",
-                          "--secret-file", str(tmp_path / "bus.secret"),
-                          "--port-file", str(tmp_path / "port")], capture_output=True, text=True, timeout=60,
-                         check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.run.bus_server",
+            "--host",
+            host,
+            "--port",
+            "0",
+            "--secret-file",
+            str(tmp_path / "bus.secret"),
+            "--port-file",
+            str(tmp_path / "port"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert res.returncode == 2
     assert "127.0.0.1 only" in res.stderr
     assert not (tmp_path / "port").exists()

@@ -31,7 +31,7 @@ import can
 import pytest
 
 from dbc.codec import Codec
-from dbc.runtime import frame_digest
+from dbc.node.runtime import frame_digest
 
 DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "bus_short.toml"  # 0.5 s from 30 m/s: a run of a few seconds
@@ -65,8 +65,10 @@ def _netns_or_skip(preamble: str, what: str) -> None:
     except (OSError, subprocess.TimeoutExpired) as e:
         pytest.skip(f"{what}: cannot make a private network namespace: {e}")
     if res.returncode != 0:
-        pytest.skip(f"{what}: `unshare -n sh -c '{preamble}'` failed (exit {res.returncode}): "
-                    f"{(res.stderr or res.stdout).strip()}")
+        pytest.skip(
+            f"{what}: `unshare -n sh -c '{preamble}'` failed (exit {res.returncode}): "
+            f"{(res.stderr or res.stdout).strip()}"
+        )
 
 
 def _run(argv: list[str]) -> subprocess.CompletedProcess:
@@ -83,12 +85,17 @@ def _tx_of(frames: list[can.Message]) -> dict:
     for m in frames:
         crc = frame_digest(crc, m.arbitration_id, m.data)
         counts[m.arbitration_id] = counts.get(m.arbitration_id, 0) + 1
-    return {"frames": len(frames), "per_id": {f"0x{k:03X}": v for k, v in sorted(counts.items())}, "digest": f"{crc:08x}"}
+    return {
+        "frames": len(frames),
+        "per_id": {f"0x{k:03X}": v for k, v in sorted(counts.items())},
+        "digest": f"{crc:08x}",
+    }
 
 
 def _check_run(res: subprocess.CompletedProcess, out: Path, bus_words: tuple[str, ...]) -> None:
     assert res.returncode == 0, f"absim run failed (exit {res.returncode}):\n{res.stdout}\n{res.stderr}\n" + "\n".join(
-        f"--- {p.name}:\n{p.read_text()[-2000:]}" for p in sorted(out.glob("*.out")))
+        f"--- {p.name}:\n{p.read_text()[-2000:]}" for p in sorted(out.glob("*.out"))
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "lockstep"
     for word in bus_words:
@@ -147,6 +154,8 @@ def test_socketcan_vcan0(tmp_path, absim):
     elif Path("/sys/class/net/vcan0").exists():
         res = _run(argv)  # the machine's own vcan0: local to this host, like the namespace's
     else:
-        pytest.skip(f"socketcan: no vcan0 on this machine and none can be made in a private network namespace "
-                    f"({netns_error}); the kernel lacks the vcan module")
+        pytest.skip(
+            f"socketcan: no vcan0 on this machine and none can be made in a private network namespace "
+            f"({netns_error}); the kernel lacks the vcan module"
+        )
     _check_run(res, tmp_path, ("socketcan", "vcan0"))

@@ -1,10 +1,10 @@
-"""dbc.clock's figures: ordinary lateness and host stalls kept apart, on lateness series made up in ns."""
+"""dbc.node.clock's figures: ordinary lateness and host stalls kept apart, on lateness series made up in ns."""
 
 from __future__ import annotations
 
 import pytest
 
-from dbc.clock import STALL_NS, Lateness, percentiles_ms
+from dbc.node.clock import STALL_NS, Lateness, percentiles_ms
 
 MS = 1_000_000
 

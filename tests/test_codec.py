@@ -22,8 +22,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dbc import e2e
+from dbc.base.errors import ConfigError, DbcError, DecodeError
 from dbc.codec import Codec, Decoded, Packer, RxCounts, load_file
-from dbc.errors import ConfigError, DbcError, DecodeError
 from dbc.messages import MESSAGES, TICK_MODULUS, BrakeMode
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "dbc_golden.json").read_text())
@@ -125,7 +125,12 @@ def test_round_trip_every_message_within_its_resolution(db, name):
         tick = ticks[i % len(ticks)] if MESSAGES[name].tick else None
         msg = tx.encode(name, values, tick=tick)
         assert (msg.arbitration_id, msg.is_extended_id, msg.is_fd, msg.dlc, len(msg.data)) == (
-            m.frame_id, False, m.is_fd, m.length, m.length)
+            m.frame_id,
+            False,
+            m.is_fd,
+            m.length,
+            m.length,
+        )
         got = rx.decode(msg, i * m.cycle_time * MS)
         assert got is not None and (got.name, got.t_ns) == (name, i * m.cycle_time * MS)
         assert got.tick == (None if tick is None else tick % TICK_MODULUS)
@@ -720,8 +725,9 @@ def test_codec_decodes_any_authentic_payload_as_cantools(name, data):
     spec = MESSAGES[name]
     if spec.e2e is not None:
         payload[0] = e2e.crc(payload, spec.e2e.data_ids)
-    msg = can.Message(arbitration_id=ABSIM_DB.get_message_by_name(name).frame_id, data=payload, is_extended_id=False,
-                      is_fd=spec.secoc)
+    msg = can.Message(
+        arbitration_id=ABSIM_DB.get_message_by_name(name).frame_id, data=payload, is_extended_id=False, is_fd=spec.secoc
+    )
     rx = Codec(ABSIM_DB)
     raw_tick = None if spec.tick is None else ABSIM_DB.get_message_by_name(name).decode(bytes(payload))[spec.tick]
     assert rx.peek_tick(msg) == raw_tick
@@ -774,8 +780,18 @@ def test_frames_never_go_through_cantools_for_ints_floats_numpy_floats_and_enums
     assert [rx.peek_tick(f) for f in frames_] == [0, 1, 2]
     got = rx.decode(frames_[0], 0)
     assert got is not None and (exact(got.signals), got.tick) == expected_values
-    tx.encode("EcuDiagnostic", {"FaultFlags": 1, "RejectedCrc": 5000, "RejectedCounter": True, "RejectedLength": 0,
-                                "RejectedUnknownId": 3, "Timeouts": 2.6}, saturate=True)
+    tx.encode(
+        "EcuDiagnostic",
+        {
+            "FaultFlags": 1,
+            "RejectedCrc": 5000,
+            "RejectedCounter": True,
+            "RejectedLength": 0,
+            "RejectedUnknownId": 3,
+            "Timeouts": 2.6,
+        },
+        saturate=True,
+    )
 
 
 def test_a_range_wider_than_its_field_raises_what_cantools_raises(tmp_path):

@@ -10,10 +10,10 @@ from dbc.codec import Codec
 from ecu.app import EcuApp
 from ecu.calibration import Calibration
 from ecu.firmwares.observer_smc import ObserverSmc
-from tests.runs import CODEC, DATA, absim_run, read_log, write_test_keys
-from tools.closed_loop import LoopConfig, paper_controller, run_loop
-from vehicle_sim.plant import Plant
+from tests.support.runs import CODEC, DATA, absim_run, read_log, write_test_keys
+from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.params import PlantParams
+from vehicle_sim.plant import Plant
 from vehicle_sim.road import ThetaProfile
 from vehicle_sim.scenario import DEFAULT_THETA
 
@@ -23,15 +23,23 @@ TOL = 0.0
 
 @pytest.mark.parametrize("mode", ["observer", "full_state"])
 def test_the_closed_loop_compiled_and_interpreted_agree_over_a_whole_stop(mode):
-    cfg = dict(mode=mode, t_end=6.0, theta=ThetaProfile.parse(DEFAULT_THETA), observer_x0=None,
-               calibration=Calibration(controller=paper_controller(mode)), codec=Codec.from_file(tick_s=1e-3))
+    cfg = dict(
+        mode=mode,
+        t_end=6.0,
+        theta=ThetaProfile.parse(DEFAULT_THETA),
+        observer_x0=None,
+        calibration=Calibration(controller=paper_controller(mode)),
+        codec=Codec.from_file(tick_s=1e-3),
+    )
     fast, slow = run_loop(LoopConfig(**cfg)), run_loop(LoopConfig(**cfg, compiled=False))
     assert len(fast.t) == len(slow.t) > 4000  # the stop ends on the same tick
     for name in ("x", "x_hat", "theta_hat", "pb", "sigma", "s_hat", "omega"):
         a, b = getattr(fast, name), getattr(slow, name)
         np.testing.assert_allclose(a, b, rtol=TOL, atol=TOL, err_msg=name)
-    print(f"{mode}: largest difference in v {np.abs(fast.x[:, 1] - slow.x[:, 1]).max():.1e} m/s, "
-          f"in pb {np.abs(fast.pb - slow.pb).max():.1e} Pa")
+    print(
+        f"{mode}: largest difference in v {np.abs(fast.x[:, 1] - slow.x[:, 1]).max():.1e} m/s, "
+        f"in pb {np.abs(fast.pb - slow.pb).max():.1e} Pa"
+    )
 
 
 def test_the_plant_step_compiled_and_interpreted_agree():
@@ -56,8 +64,9 @@ def test_the_ecu_app_compiled_and_interpreted_send_the_same_frames():
             for f in batch:
                 app.receive(f, k * 1_000_000)
             answers.append(app.step(k * 1_000_000))
-        assert [(m.arbitration_id, bytes(m.data)) for m in answers[0]] == [(m.arbitration_id, bytes(m.data))
-                                                                          for m in answers[1]], k
+        assert [(m.arbitration_id, bytes(m.data)) for m in answers[0]] == [
+            (m.arbitration_id, bytes(m.data)) for m in answers[1]
+        ], k
     np.testing.assert_allclose(apps[0].state, apps[1].state, rtol=TOL, atol=TOL)
 
 

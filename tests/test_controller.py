@@ -9,8 +9,8 @@ from ecu.calibration import Calibration, ControllerCalibration, ModelCalibration
 from ecu.controller import control, sliding_surface
 from ecu.model import state_derivative
 from ecu.slip_table import SlipTable
-from tools.closed_loop import LoopConfig, run_loop
-from tools.metrics import time_to_sliding
+from tools.loop.closed_loop import LoopConfig, run_loop
+from tools.loop.metrics import time_to_sliding
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant, derivative, initial_state
 from vehicle_sim.road import ThetaProfile
@@ -26,7 +26,11 @@ def test_surface_is_eq_13():
 
 @pytest.mark.parametrize(
     "x,theta,s_hat,ds",
-    [((-0.006, 25.0, -5.0), 1.0, 0.3, 0.0), ((-0.0015, 12.0, -1.0), 4.0, 0.12, -0.02), ((-0.003, 18.0, -3.5), 2.5, 0.17, 0.03)],
+    [
+        ((-0.006, 25.0, -5.0), 1.0, 0.3, 0.0),
+        ((-0.0015, 12.0, -1.0), 4.0, 0.12, -0.02),
+        ((-0.003, 18.0, -3.5), 2.5, 0.17, 0.03),
+    ],
 )
 def test_eq_30_gives_the_reaching_law_on_the_plant(x, theta, s_hat, ds):
     """sigma' = x3' + s_hat x2' + s_hat' x2 (eq 27), evaluated with the *plant's* derivative under the
@@ -49,7 +53,9 @@ def test_pressure_limits():
 def test_full_state_loop_reaches_the_surface_as_eq_31_predicts():
     """Reaching time from eq 31 with the sigmoid's linear tail: (1/m1) ln(1 + m1 |sigma0| / m2)."""
     cc = ControllerCalibration(m1=5.0, m2=5.0)  # the 1 ms tick
-    cfg = LoopConfig(mode="full_state", t_end=1.5, theta=ThetaProfile.constant(2.5), calibration=Calibration(controller=cc))
+    cfg = LoopConfig(
+        mode="full_state", t_end=1.5, theta=ThetaProfile.constant(2.5), calibration=Calibration(controller=cc)
+    )
     r = run_loop(cfg)
     sigma0 = abs(r.sigma[0])
     predicted = math.log(1 + cc.m1 * sigma0 / cc.m2) / cc.m1

@@ -10,8 +10,8 @@ import canmatrix.formats
 import cantools
 import pytest
 
+from dbc.base.errors import ConfigError, DbcError
 from dbc.codec import Codec, load_file
-from dbc.errors import ConfigError, DbcError
 from dbc.messages import E2E, MESSAGES, TICK_MODULUS, BrakeMode, BrakeSource, FaultFlag, MessageSpec
 from ecu.calibration import ControllerCalibration
 
@@ -68,8 +68,13 @@ def test_secured_messages_are_16_byte_fd_frames_and_the_rest_classic_8_byte_inte
         assert all(s.byte_order == "little_endian" and s.start + s.length <= 64 for s in pdu), m.name
         if secured:  # the trailer as cantools.autosar.secoc packs it: big-endian, behind the 8-byte PDU
             attrs = {k: v.value for k, v in m.dbc.attributes.items() if k.startswith("SecOC")}
-            assert attrs == {"SecOCDataId": m.frame_id, "SecOCPayloadLength": 8, "SecOCFreshnessBits": 64,
-                             "SecOCFreshnessTxBits": 16, "SecOCAuthTxBits": 48}, m.name
+            assert attrs == {
+                "SecOCDataId": m.frame_id,
+                "SecOCPayloadLength": 8,
+                "SecOCFreshnessBits": 64,
+                "SecOCFreshnessTxBits": 16,
+                "SecOCAuthTxBits": 48,
+            }, m.name
             trailer = {s.name: (s.start, s.length, s.byte_order) for s in m.signals if s.name.startswith("SecOC")}
             assert trailer == {"SecOCFreshness": (71, 16, "big_endian"), "SecOCMac": (87, 48, "big_endian")}
 
@@ -169,8 +174,17 @@ def test_canmatrix_reads_the_same_layout_without_warnings(db, caplog):
         # canmatrix numbers a big-endian signal's start from its least significant bit in the frame's MSB-first
         # order (cantools: its most significant bit in DBC numbering), so the SecOC trailer's starts differ by 7
         ours = {
-            s.name: (s.start - 7 * (s.byte_order == "big_endian"), s.length, s.scale, s.offset, s.minimum, s.maximum,
-                     s.unit, s.is_signed, s.byte_order == "little_endian")
+            s.name: (
+                s.start - 7 * (s.byte_order == "big_endian"),
+                s.length,
+                s.scale,
+                s.offset,
+                s.minimum,
+                s.maximum,
+                s.unit,
+                s.is_signed,
+                s.byte_order == "little_endian",
+            )
             for s in m.signals
         }
         assert theirs == ours, frame.name

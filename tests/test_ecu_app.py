@@ -70,7 +70,9 @@ def test_a_bad_crc_is_rejected_counted_and_never_used():
     assert not b.ecu.last.faults & FaultFlag.BAD_CRC  # reported for the tick it happened in ...
     for k in range(12, 101):
         b.tick(k)
-    assert b.diags[-1]["FaultFlags"] & FaultFlag.BAD_CRC and b.diags[-1]["RejectedCrc"] == 1  # ... and in the diagnostic
+    assert (
+        b.diags[-1]["FaultFlags"] & FaultFlag.BAD_CRC and b.diags[-1]["RejectedCrc"] == 1
+    )  # ... and in the diagnostic
 
 
 def test_a_skipped_counter_is_rejected_and_counted():
@@ -129,7 +131,9 @@ def test_a_held_command_stays_under_the_driver_demand():
     assert held > 100.0
     # the driver eases off to 100 Pa and the next wheel-speed sample is late: the held command obeys
     b.tick(20, frames=[b.tx.encode("DriverBrakeDemand", {"DriverPressure": 100.0})])
-    assert b.answers[-1]["BrakeMode"] == BrakeMode.ABS_ACTIVE and b.answers[-1]["BrakePressureCmd"] == pytest.approx(100.0)
+    assert b.answers[-1]["BrakeMode"] == BrakeMode.ABS_ACTIVE and b.answers[-1]["BrakePressureCmd"] == pytest.approx(
+        100.0
+    )
 
 
 def test_a_long_tick_keeps_the_10ms_messages_fresh():
@@ -137,8 +141,12 @@ def test_a_long_tick_keeps_the_10ms_messages_fresh():
     tx, ecu = Codec.from_file(tick_s=0.01), EcuApp(ObserverSmc(), Codec.from_file(tick_s=0.01))
     for k in range(50):
         t = k * 10 * MS
-        for f in [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0}) if k % tx.every("DriverBrakeDemand") == 0 else None,
-                  tx.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k)]:
+        for f in [
+            tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})
+            if k % tx.every("DriverBrakeDemand") == 0
+            else None,
+            tx.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k),
+        ]:
             if f is not None:
                 ecu.receive(f, t)
         ecu.step(t)

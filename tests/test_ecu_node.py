@@ -9,8 +9,8 @@ import numpy as np
 
 from dbc.codec import Codec
 from dbc.messages import BrakeMode, FaultFlag
-from dbc.runtime import read_trace
-from tests.runs import KEYS, exchange
+from dbc.node.runtime import read_trace
+from tests.support.runs import KEYS, exchange
 
 
 def test_ecu_faults_when_wheel_speed_stops_and_recovers_when_it_returns(ecu_on_bus):

@@ -8,11 +8,11 @@ import subprocess
 
 import pytest
 
-from dbc import faults as fl
+from dbc.base.errors import ConfigError
 from dbc.codec import Codec
-from dbc.errors import ConfigError
+from dbc.node import faults as fl
 from ecu.plausibility import Plausibility, PlausibilityLimits
-from tests.runs import KEYS
+from tests.support.runs import KEYS
 
 BAD_SPECS = [
     ("wobble", "kind must be one of"),
@@ -45,8 +45,12 @@ def test_a_bad_spec_names_the_argument_and_the_key(spec, message):
 
 
 def test_a_scenario_entry_has_the_same_keys_and_its_error_names_file_and_entry():
-    doc = {"fault": [{"kind": "drop", "msg": "BrakeCommand", "rate": 0.5, "at": 0.3, "until": 0.5},
-                     {"kind": "bias", "offset": "big"}]}
+    doc = {
+        "fault": [
+            {"kind": "drop", "msg": "BrakeCommand", "rate": 0.5, "at": 0.3, "until": 0.5},
+            {"kind": "bias", "offset": "big"},
+        ]
+    }
     with pytest.raises(ConfigError, match=r"^x\.toml: \[\[fault\]\] #2: offset must be a number, got 'big'$"):
         fl.scenario_faults(doc, "x.toml")
     first = fl.scenario_faults({"fault": doc["fault"][:1]}, "x.toml")[0]
@@ -55,37 +59,59 @@ def test_a_scenario_entry_has_the_same_keys_and_its_error_names_file_and_entry()
         fl.scenario_faults({"fault": {"kind": "drop"}}, "x.toml")
 
 
-@pytest.mark.parametrize("spec", ["drop:msg=WheelSpeedFront,rate=0.25,burst=3,at=0.1,until=0.4,seed=7",
-                                  "stuck", "stuck:value=80.0", "attack:mode=forge,rate=2", "kill:node=logger,at=0.3",
-                                  "delay:msg=BrakeCommand,by=0.02"])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "drop:msg=WheelSpeedFront,rate=0.25,burst=3,at=0.1,until=0.4,seed=7",
+        "stuck",
+        "stuck:value=80.0",
+        "attack:mode=forge,rate=2",
+        "kill:node=logger,at=0.3",
+        "delay:msg=BrakeCommand,by=0.02",
+    ],
+)
 def test_a_spec_prints_as_it_parses(spec):
     f = fl.parse_spec(spec)
     assert fl.parse_spec(f.spec()) == f
 
 
 def test_absim_run_refuses_a_bad_fault_before_anything_starts(absim, tmp_path):
-    res = subprocess.run([absim, "run", "--out", str(tmp_path / "r"), "--fault", "corrupt:msg=BrakeCommand,bits=0"],
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [absim, "run", "--out", str(tmp_path / "r"), "--fault", "corrupt:msg=BrakeCommand,bits=0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode != 0
-    assert res.stderr.strip().splitlines() == ["absim run: error: --fault corrupt:msg=BrakeCommand,bits=0: "
-                                               "bits must be a finite number in [1, 64], got 0"]
+    assert res.stderr.strip().splitlines() == [
+        "absim run: error: --fault corrupt:msg=BrakeCommand,bits=0: bits must be a finite number in [1, 64], got 0"
+    ]
     assert not (tmp_path / "r" / "can.log").exists()
     bad = tmp_path / "bad.toml"
     bad.write_text('[[fault]]\nkind = "delay"\nmsg = "BrakeCommand"\nby = 0.0001\n')
-    res = subprocess.run([absim, "run", str(bad), "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [absim, "run", str(bad), "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=120
+    )
     assert res.returncode != 0
     assert res.stderr.strip() == f"absim run: error: {bad}: [[fault]] #1: by must be at least the tick (0.001 s)"
-    res = subprocess.run([absim, "run", "--in-process", "--out", str(tmp_path / "r"), "--fault", "kill:node=ecu"],
-                         capture_output=True, text=True, timeout=120)
-    assert res.returncode != 0 and res.stderr.strip() == ("absim run: error: --fault kill:node=ecu: bus and process "
-                                                          "faults need the nodes as processes (not --in-process)")
+    res = subprocess.run(
+        [absim, "run", "--in-process", "--out", str(tmp_path / "r"), "--fault", "kill:node=ecu"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode != 0 and res.stderr.strip() == (
+        "absim run: error: --fault kill:node=ecu: bus and process faults need the nodes as processes (not --in-process)"
+    )
 
 
 def test_absim_faults_names_a_row_it_does_not_have(absim, tmp_path):
-    res = subprocess.run([absim, "faults", "--out", str(tmp_path), "--only", "gremlins"], capture_output=True, text=True,
-                         timeout=120)
+    res = subprocess.run(
+        [absim, "faults", "--out", str(tmp_path), "--only", "gremlins"], capture_output=True, text=True, timeout=120
+    )
     assert res.returncode == 1 and res.stderr.strip().splitlines()[-1].startswith(
-        "absim faults: error: --only 'gremlins': no such row (rows: drop, drop burst, ")
+        "absim faults: error: --only 'gremlins': no such row (rows: drop, drop burst, "
+    )
 
 
 # ------------------------------------------------------------------- frame faults against a real receiving codec
@@ -135,9 +161,16 @@ def test_duplicates_and_reordered_frames_are_stale_to_secoc_corruption_is_a_bad_
 
 def test_a_delay_holds_frames_for_its_ticks_and_lets_them_all_out_when_it_ends():
     tx = Codec.from_file(tick_s=1e-3, keys=KEYS)
-    path = fl.SendPath([fl.parse_spec("delay:msg=BrakeCommand,by=0.005,at=0.01,until=0.02")], {"BrakeCommand": 0x110}, 1e-3)
-    sent = {k: [tx.peek_tick(m) for m in path.frames([tx.encode("BrakeCommand", {"BrakeMode": 1, "BrakePressureCmd": 0.0},
-                                                                   tick=k)], k)] for k in range(30)}
+    path = fl.SendPath(
+        [fl.parse_spec("delay:msg=BrakeCommand,by=0.005,at=0.01,until=0.02")], {"BrakeCommand": 0x110}, 1e-3
+    )
+    sent = {
+        k: [
+            tx.peek_tick(m)
+            for m in path.frames([tx.encode("BrakeCommand", {"BrakeMode": 1, "BrakePressureCmd": 0.0}, tick=k)], k)
+        ]
+        for k in range(30)
+    }
     assert sent[9] == [9] and all(sent[k] == [] for k in range(10, 15)) and sent[15] == [10] and sent[19] == [14]
     assert sent[20] == [15, 16, 17, 18, 19, 20] and sent[21] == [21]
 
@@ -152,9 +185,16 @@ def test_a_frozen_counter_is_sealed_so_only_e2e_sees_it():
     assert len([t for t in ticks if 51 <= t < 101]) == counts.timeouts
 
 
-@pytest.mark.parametrize("spec", ["drop:msg=BrakeCommand,rate=0.3,burst=2", "delay:msg=BrakeCommand,by=0.003",
-                                  "duplicate:msg=BrakeCommand,rate=0.4", "reorder:msg=BrakeCommand,rate=0.3",
-                                  "corrupt:msg=BrakeCommand,rate=0.3"])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "drop:msg=BrakeCommand,rate=0.3,burst=2",
+        "delay:msg=BrakeCommand,by=0.003",
+        "duplicate:msg=BrakeCommand,rate=0.4",
+        "reorder:msg=BrakeCommand,rate=0.3",
+        "corrupt:msg=BrakeCommand,rate=0.3",
+    ],
+)
 def test_the_lockstep_master_predicts_each_answer_from_placeholders(spec):
     """The simulator's premise in lockstep: the same faults on placeholders let out as many frames, tick by tick."""
     window = f"{spec},at=0.01,until=0.05"
@@ -182,8 +222,19 @@ def test_sensor_faults_act_on_the_measurement_in_their_window():
 
 def test_the_plausibility_check_raises_and_clears_after_its_debounce():
     p = Plausibility(PlausibilityLimits(abs_tol=2.0, rel_tol=0.02, debounce=3))
-    assert [p.update(fl_, 90.0) for fl_ in (90.0, 93.0, 95.0, 95.0, 95.0, 90.0, 90.0, 95.0, 90.0, 90.0, 90.0)] == \
-        [False, False, False, False, True, True, True, True, True, True, False]  # 93.0 is within 2 + 1.86
+    assert [p.update(fl_, 90.0) for fl_ in (90.0, 93.0, 95.0, 95.0, 95.0, 90.0, 90.0, 95.0, 90.0, 90.0, 90.0)] == [
+        False,
+        False,
+        False,
+        False,
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+        False,
+    ]  # 93.0 is within 2 + 1.86
 
 
 # ------------------------------------------------------------------------------------- the matrix, two rows live
@@ -192,7 +243,7 @@ def test_the_plausibility_check_raises_and_clears_after_its_debounce():
 def test_two_rows_of_the_matrix_on_live_runs(absim, tmp_path):
     """A burst of lost wheel-speed frames (the lockstep master's prediction, both nodes' timeouts) and a killed
     logger (the injector, a log that ends early): both detected, no frame lost, every file read back."""
-    from tools import fault_matrix as fm
+    from tools.faults import matrix as fm
 
     rows = [r for r in fm.ROWS if r[0] in ("drop burst", "kill logger")]
     procs = {name: fm.start(spec, tmp_path / fm.slug(name), absim) for name, spec in rows}
@@ -203,10 +254,12 @@ def test_two_rows_of_the_matrix_on_live_runs(absim, tmp_path):
     assert burst.exit_code == 0 and burst.detected and burst.frames_lost == 0 and burst.rrd_ok, burst
     assert "ECU FAULT" in burst.reaction and burst.recovered is True
     # the simulator falls back 5 cycles after the first lost wheel-speed frame: the ECU had nothing to answer since
-    from dbc.runtime import read_trace
-    from tests.runs import read_log
+    from dbc.node.runtime import read_trace
+    from tests.support.runs import read_log
 
-    sent = {m.data[2] | m.data[3] << 8 for m in read_log(tmp_path / "drop-burst" / "can.log") if m.arbitration_id == 0x100}
+    sent = {
+        m.data[2] | m.data[3] << 8 for m in read_log(tmp_path / "drop-burst" / "can.log") if m.arbitration_id == 0x100
+    }
     first_lost = min(k for k in range(300, 500) if k not in sent)
     st = read_trace(tmp_path / "drop-burst" / "sim_trace.csv")
     fallback = int(st["tick"][(st["tick"] >= 300) & (st["source"] == 1)][0])

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 from ecu.calibration import Calibration
 from ecu.firmwares.full_state_smc import FullStateSmc
 from ecu.firmwares.observer_smc import ObserverSmc
@@ -17,22 +17,25 @@ from ecu.firmwares.rule_based import BUILD, BUILD_SLOW, DUMP, HOLD, HOLD_AFTER_D
 from ecu.firmwares.speed_reference import speed_ref_start, speed_ref_step
 from ecu.interface import firmware_class, load_firmware
 from ecu.supervisor import SupervisorLimits
-from tests.runs import CODEC, DATA, absim_run, read_log, rrd_series
-from tools.closed_loop import run_loop
-from tools.scoreboard import case, row_figures, run_row
+from tests.support.runs import CODEC, DATA, absim_run, read_log, rrd_series
+from tools.loop.closed_loop import run_loop
+from tools.scoreboard.board import case, row_figures, run_row
 
 ROOT = Path(__file__).resolve().parents[1]
 USER = ROOT / "docs" / "examples" / "bang_bang.py"
 TINY = DATA / "tiny-average.toml"
 
 
-@pytest.mark.parametrize("spec, match", [
-    ("nothing", r"firmware: 'nothing' is not a firmware"),
-    ("no.such.module:X", r"cannot import no.such.module"),
-    ("ecu.interface:INPUTS", r"ecu.interface has no Firmware subclass INPUTS"),
-    ("missing.py:X", r"no firmware file missing.py"),
-    (f"{USER}:Nope", r"has no Firmware subclass Nope"),
-])
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ("nothing", r"firmware: 'nothing' is not a firmware"),
+        ("no.such.module:X", r"cannot import no.such.module"),
+        ("ecu.interface:INPUTS", r"ecu.interface has no Firmware subclass INPUTS"),
+        ("missing.py:X", r"no firmware file missing.py"),
+        (f"{USER}:Nope", r"has no Firmware subclass Nope"),
+    ],
+)
 def test_a_firmware_that_cannot_be_loaded_is_named(spec, match):
     with pytest.raises(ConfigError, match=match):
         firmware_class(spec)
@@ -61,14 +64,17 @@ def test_each_firmware_on_the_bus_commands_what_it_commands_in_the_closed_loop(t
     signals. (The rule-based ABS is checked the same way on the default bus: ``test_bench.py``.)"""
     res = absim_run(absim, tmp_path, str(TINY), "--in-process", "--firmware", firmware)
     assert res.returncode == 0, res.stderr
-    rows = [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
-            for m in read_log(tmp_path / "can.log") if m.arbitration_id == 0x110]
+    rows = [
+        CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+        for m in read_log(tmp_path / "can.log")
+        if m.arbitration_id == 0x110
+    ]
     sent = np.array([r["BrakePressureCmd"] for r in rows])
     c = case("tiny", "average", TINY)
     loop = run_row(c, firmware)
     expected = np.array([CODEC.quantize("BrakeCommand", {"BrakePressureCmd": p})["BrakePressureCmd"] for p in loop.pb])
     assert sent.size == 400 and expected.size >= sent.size
-    np.testing.assert_allclose(sent, expected[:sent.size], atol=0.01)
+    np.testing.assert_allclose(sent, expected[: sent.size], atol=0.01)
     fw = load_firmware(firmware, Calibration(), SupervisorLimits())
     header = (tmp_path / "ecu_trace.csv").read_text().splitlines()[0].split(",")
     assert set(fw.SIGNALS) <= set(header)
@@ -84,8 +90,8 @@ def test_the_full_state_smc_is_refused_on_a_bus(tmp_path, absim):
 
 
 def test_the_scenario_picks_the_firmware(tmp_path):
-    from dbc.config import load_scenario
-    from ecu.config import ecu_firmware
+    from dbc.base.scenario_file import load_scenario
+    from ecu.scenario import ecu_firmware
 
     p = tmp_path / "s.toml"
     p.write_text('[ecu]\nfirmware = "rule-based"\n[ecu.tuning]\nslip_threshold = 0.15\n')
@@ -128,7 +134,7 @@ def test_the_rule_based_abs_cycles_build_hold_dump_hold_slow_build():
     changes = [(int(a), int(b)) for a, b in zip(phase[:-1], phase[1:]) if a != b]
     assert changes[0] == (BUILD, HOLD)
     cycle = [(DUMP, HOLD_AFTER_DUMP), (HOLD_AFTER_DUMP, BUILD_SLOW), (BUILD_SLOW, DUMP)]
-    assert sum(changes[i:i + 3] == cycle for i in range(len(changes))) >= 3
+    assert sum(changes[i : i + 3] == cycle for i in range(len(changes))) >= 3
     tune = RuleBasedTuning()
     into_dump = np.flatnonzero((phase[1:] == DUMP) & (phase[:-1] != DUMP)) + 1
     assert into_dump.size >= 3
@@ -163,7 +169,7 @@ def test_peak_seeking_finds_a_peak_the_table_does_not_know():
 
 
 def test_the_full_state_smc_is_the_papers_full_state_loop():
-    from tools.closed_loop import LoopConfig, paper_controller
+    from tools.loop.closed_loop import LoopConfig, paper_controller
 
     cal = Calibration(controller=paper_controller("full_state"))
     a = run_loop(LoopConfig(mode="full_state", t_end=1.0, calibration=cal))

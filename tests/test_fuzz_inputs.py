@@ -28,16 +28,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dbc.base.errors import ConfigError, LogError
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec, load_file
-from dbc.config import load_scenario
-from dbc.errors import ConfigError, LogError
 from ecu.calibration import Calibration
-from ecu.config import ecu_config
 from ecu.firmwares.observer_smc import ObserverSmc
-from tools.logfile import MAX_TIMESTAMP, LogFile, Problems
-from tools.replay import ReplayOptions
-from tools.signalmap import load_signal_map
-from tools.synthetic import drive_frames, write_log
+from ecu.scenario import ecu_config
+from tests.support.synthetic import drive_frames, write_log
+from tools.replay.engine import ReplayOptions
+from tools.replay.logfile import MAX_TIMESTAMP, LogFile, Problems
+from tools.replay.signalmap import load_signal_map
 from vehicle_sim.scenario import sim_scenario
 
 ROOT = Path(__file__).parent.parent
@@ -47,16 +47,52 @@ EXAMPLES = {"scenario": 120, "signal_map": 100, "codec": 150, "log": 8, ".mf4": 
 #: every format replay reads, plain and gzipped
 LOG_FORMATS = (".log", ".asc", ".trc", ".csv", ".blf", ".db", ".mf4", ".log.gz", ".asc.gz", ".csv.gz", ".trc.gz")
 
-_SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                                        HealthCheck.function_scoped_fixture])
+_SETTINGS = dict(
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],
+)
 
 
 # -- mutations of a seed ------------------------------------------------------------------------------------
 
 #: what a careless edit or a hostile file puts in: numbers no parser expects, separators, control bytes
-TOKENS = [b"nan", b"inf", b"-inf", b"-1", b"0", b"1e308", b"1e400", b"99999999999999999999", b"0x", b"\x00", b"\xff",
-          b"\xef\xbb\xbf", b"\r\n", b"\n", b" ", b"#", b"=", b":", b",", b"[", b"]", b"{", b"}", b"\"", b"'", b"(", b")",
-          b"Rx", b"Tx", b"can0", b"FFFFFFFF", b"#R", b"e", b"\xc3\xa9", b"\xed\xa0\x80"]
+TOKENS = [
+    b"nan",
+    b"inf",
+    b"-inf",
+    b"-1",
+    b"0",
+    b"1e308",
+    b"1e400",
+    b"99999999999999999999",
+    b"0x",
+    b"\x00",
+    b"\xff",
+    b"\xef\xbb\xbf",
+    b"\r\n",
+    b"\n",
+    b" ",
+    b"#",
+    b"=",
+    b":",
+    b",",
+    b"[",
+    b"]",
+    b"{",
+    b"}",
+    b'"',
+    b"'",
+    b"(",
+    b")",
+    b"Rx",
+    b"Tx",
+    b"can0",
+    b"FFFFFFFF",
+    b"#R",
+    b"e",
+    b"\xc3\xa9",
+    b"\xed\xa0\x80",
+]
 
 _ops = st.one_of(
     st.tuples(st.just("flip"), st.integers(0, 1 << 30), st.integers(0, 255)),
@@ -76,15 +112,15 @@ def mutate(seed: bytes, ops: list[tuple]) -> bytes:
             b[op[1] % len(b)] = op[2]
         elif op[0] == "delete":
             i = op[1] % n
-            del b[i:i + op[2]]
+            del b[i : i + op[2]]
         elif op[0] == "insert":
             i = op[1] % n
             b[i:i] = op[2]
         elif op[0] == "copy":
             src = op[2] % n
-            b[op[1] % n:op[1] % n] = b[src:src + op[3]]
+            b[op[1] % n : op[1] % n] = b[src : src + op[3]]
         elif op[0] == "truncate":
-            del b[op[1] % n:]
+            del b[op[1] % n :]
     return bytes(b)
 
 
@@ -93,6 +129,7 @@ def mutated(seed: bytes) -> st.SearchStrategy[bytes]:
 
 
 # -- TOML documents ---------------------------------------------------------------------------------------
+
 
 def _toml_value(v) -> str:
     if isinstance(v, bool):
@@ -126,34 +163,69 @@ def to_toml(doc: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-_knot = st.tuples(st.floats(allow_nan=True, allow_infinity=True) | st.integers(-10, 10),
-                  st.floats(allow_nan=True, allow_infinity=True) | st.integers(-5, 10**6))
+_knot = st.tuples(
+    st.floats(allow_nan=True, allow_infinity=True) | st.integers(-10, 10),
+    st.floats(allow_nan=True, allow_infinity=True) | st.integers(-5, 10**6),
+)
 _knots = st.lists(_knot, max_size=6).map(lambda ks: ",".join(f"{t}:{y}" for t, y in ks)) | st.text(max_size=20)
-_scalar = (st.floats(allow_nan=True, allow_infinity=True) | st.floats(-1e3, 1e3) | st.integers(-10, 10)
-           | st.integers(-(10**400), 10**400) | st.booleans() | st.text(max_size=8) | st.dates()
-           | st.lists(st.integers(0, 3), max_size=3))
+_scalar = (
+    st.floats(allow_nan=True, allow_infinity=True)
+    | st.floats(-1e3, 1e3)
+    | st.integers(-10, 10)
+    | st.integers(-(10**400), 10**400)
+    | st.booleans()
+    | st.text(max_size=8)
+    | st.dates()
+    | st.lists(st.integers(0, 3), max_size=3)
+)
 
-VEHICLE_KEYS = ["v0", "vr0", "variant", "kappa", "r", "J", "m", "kb", "sigma0", "sigma1", "sigma2", "mu_c", "mu_s",
-                "vs", "L", "alpha", "g", "sigma_v", "sigma_w", "nonsense"]
-ECU_KEYS = {"model": ["kb", "m", "r", "J", "sigma0", "mu_s", "vs"],
-            "observer": ["k", "gamma", "theta_init", "theta_min", "theta_max", "max_substep", "tau_eq", "delta"],
-            "controller": ["m1", "m2", "delta", "pb_max", "tick"], "supervisor": ["driver_threshold", "v_min"]}
+VEHICLE_KEYS = [
+    "v0",
+    "vr0",
+    "variant",
+    "kappa",
+    "r",
+    "J",
+    "m",
+    "kb",
+    "sigma0",
+    "sigma1",
+    "sigma2",
+    "mu_c",
+    "mu_s",
+    "vs",
+    "L",
+    "alpha",
+    "g",
+    "sigma_v",
+    "sigma_w",
+    "nonsense",
+]
+ECU_KEYS = {
+    "model": ["kb", "m", "r", "J", "sigma0", "mu_s", "vs"],
+    "observer": ["k", "gamma", "theta_init", "theta_min", "theta_max", "max_substep", "tau_eq", "delta"],
+    "controller": ["m1", "m2", "delta", "pb_max", "tick"],
+    "supervisor": ["driver_threshold", "v_min"],
+}
 
 
 def _table(keys: list[str], values=_scalar) -> st.SearchStrategy[dict]:
     return st.dictionaries(st.sampled_from(keys), values, max_size=4)
 
 
-scenario_docs = st.fixed_dictionaries({}, optional={
-    "tick": _scalar | st.floats(1e-4, 0.1),
-    "name": _scalar,
-    "vehicle": _table(VEHICLE_KEYS, _scalar | st.sampled_from(["lumped", "average"])),
-    "road": st.fixed_dictionaries({}, optional={"theta": _knots | _scalar}),
-    "driver": st.fixed_dictionaries({}, optional={"pressure": _knots | _scalar}),
-    "end": _table(["t_max", "v_stop"], _scalar | st.floats(0, 20)),
-    "ecu": st.fixed_dictionaries({}, optional={k: _table(v) for k, v in ECU_KEYS.items()}),
-    "extra": _table(["x"]),
-})
+scenario_docs = st.fixed_dictionaries(
+    {},
+    optional={
+        "tick": _scalar | st.floats(1e-4, 0.1),
+        "name": _scalar,
+        "vehicle": _table(VEHICLE_KEYS, _scalar | st.sampled_from(["lumped", "average"])),
+        "road": st.fixed_dictionaries({}, optional={"theta": _knots | _scalar}),
+        "driver": st.fixed_dictionaries({}, optional={"pressure": _knots | _scalar}),
+        "end": _table(["t_max", "v_stop"], _scalar | st.floats(0, 20)),
+        "ecu": st.fixed_dictionaries({}, optional={k: _table(v) for k, v in ECU_KEYS.items()}),
+        "extra": _table(["x"]),
+    },
+)
 
 SCENARIO_SEEDS = [p.read_bytes() for p in sorted((ROOT / "tools" / "scenarios").glob("*.toml"))]
 
@@ -186,8 +258,20 @@ def check_scenario(raw: bytes) -> None:
         return
     finally:
         shutil.rmtree(path.parent)
-    numbers = [sc.v0, sc.vr0, sc.t_max, sc.v_stop, sc.tick, *sc.theta.times, *sc.theta.values, *sc.driver.times,
-               *sc.driver.values, limits.v_min, limits.driver_threshold, cal.observer.max_substep]
+    numbers = [
+        sc.v0,
+        sc.vr0,
+        sc.t_max,
+        sc.v_stop,
+        sc.tick,
+        *sc.theta.times,
+        *sc.theta.values,
+        *sc.driver.times,
+        *sc.driver.values,
+        limits.v_min,
+        limits.driver_threshold,
+        cal.observer.max_substep,
+    ]
     assert all(math.isfinite(x) for x in numbers), numbers
     assert sc.v0 > sc.v_stop and 0 <= sc.vr0 < sc.v0 and sc.tick <= sc.t_max
     assert cal.observer.theta_min <= cal.observer.theta_init <= cal.observer.theta_max
@@ -198,14 +282,35 @@ def check_scenario(raw: bytes) -> None:
 CAR_DB = load_file(DATA / "car.dbc")
 _names = st.sampled_from(["WHEEL_SPEEDS", "WHEEL_SPEED_FL", "BRAKE_PRESSURE", "BRAKE_PRESSURE_FL", "nope", ""])
 _units = st.sampled_from(["rad/s", "rpm", "km/h", "m/s", "Pa", "kPa", "bar", "psi", "Nm", "N·m", "N", "kN", "furlong"])
-signal_map_docs = st.fixed_dictionaries({}, optional={
-    "wheel_speed": st.fixed_dictionaries({}, optional={"message": _names | _scalar, "signal": _names | _scalar,
-                                                       "unit": _units | _scalar, "radius": _scalar, "gain": _scalar}),
-    **{table: st.fixed_dictionaries({}, optional={"message": _names | _scalar, "signal": _names | _scalar,
-                                                  "unit": _units | _scalar, "gain": _scalar, "radius": _scalar})
-       for table in ("brake_pressure", "brake_torque", "brake_force")},
-    "other": _table(["x"]),
-})
+signal_map_docs = st.fixed_dictionaries(
+    {},
+    optional={
+        "wheel_speed": st.fixed_dictionaries(
+            {},
+            optional={
+                "message": _names | _scalar,
+                "signal": _names | _scalar,
+                "unit": _units | _scalar,
+                "radius": _scalar,
+                "gain": _scalar,
+            },
+        ),
+        **{
+            table: st.fixed_dictionaries(
+                {},
+                optional={
+                    "message": _names | _scalar,
+                    "signal": _names | _scalar,
+                    "unit": _units | _scalar,
+                    "gain": _scalar,
+                    "radius": _scalar,
+                },
+            )
+            for table in ("brake_pressure", "brake_torque", "brake_force")
+        },
+        "other": _table(["x"]),
+    },
+)
 
 signal_map_inputs = st.one_of(
     st.binary(max_size=200),
@@ -232,10 +337,18 @@ def check_signal_map(raw: bytes) -> None:
 
 _CODEC = Codec.from_file(tick_s=1e-3)
 _ABSIM_IDS = [m.frame_id for m in _CODEC.db.messages]
-frames_in = st.lists(st.tuples(
-    st.sampled_from(_ABSIM_IDS) | st.integers(0, 0x7FF) | st.integers(0, 0x1FFFFFFF),
-    st.binary(max_size=64), st.booleans(), st.integers(0, 15) | st.none(), st.booleans(),
-    st.integers(-(2**40), 2**62)), min_size=1, max_size=40)
+frames_in = st.lists(
+    st.tuples(
+        st.sampled_from(_ABSIM_IDS) | st.integers(0, 0x7FF) | st.integers(0, 0x1FFFFFFF),
+        st.binary(max_size=64),
+        st.booleans(),
+        st.integers(0, 15) | st.none(),
+        st.booleans(),
+        st.integers(-(2**40), 2**62),
+    ),
+    min_size=1,
+    max_size=40,
+)
 
 
 def check_codec(frames: list[tuple]) -> None:
@@ -248,8 +361,13 @@ def check_codec(frames: list[tuple]) -> None:
             from dbc import e2e
 
             data = bytes([e2e.crc(data, slot.e2e.data_ids)]) + data[1:]
-        msg = can.Message(arbitration_id=frame_id & (0x1FFFFFFF if extended else 0x7FF), data=data,
-                          is_extended_id=extended, is_fd=len(data) > 8, check=False)
+        msg = can.Message(
+            arbitration_id=frame_id & (0x1FFFFFFF if extended else 0x7FF),
+            data=data,
+            is_extended_id=extended,
+            is_fd=len(data) > 8,
+            check=False,
+        )
         if dlc is not None:
             msg.dlc = dlc
         decoded = codec.decode(msg, t_ns)
@@ -266,7 +384,7 @@ DB = load_file()
 FW = ObserverSmc(Calibration())
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def log_seed(suffix: str) -> bytes:
     """A short drive (60 ticks of the absim DBC's frames) as python-can writes it in ``suffix``'s format."""
     with tempfile.TemporaryDirectory() as d:
@@ -283,8 +401,8 @@ def check_log(raw: bytes, suffix: str, chunk: int = 64) -> None:
     """A log of ``suffix``'s format, however garbled, replays into a folder that holds a summary saying how it
     ended and, if any sample was replayed, a table that reads back with that many rows, or nothing else; the
     only errors are absim's, naming the file. Its frames read one by one (``--to-bus``'s path) too."""
-    from tools.replay_cli import OUTPUTS, replay_log
-    from tools.signalmap import absim_map
+    from tools.replay.command import OUTPUTS, replay_log
+    from tools.replay.signalmap import absim_map
 
     path = _write(raw, f"fuzz{suffix}")
     out = path.parent / "out"
@@ -314,6 +432,7 @@ def check_log(raw: bytes, suffix: str, chunk: int = 64) -> None:
 
 
 # -- the tests ----------------------------------------------------------------------------------------------
+
 
 @settings(max_examples=EXAMPLES["scenario"], **_SETTINGS)
 @given(scenario_inputs)
@@ -358,8 +477,8 @@ def test_the_mutations_reach_the_parsers():
         p = _write(log_seed(suffix), f"seed{suffix}")
         out = p.parent / "out"
         out.mkdir()
-        from tools.replay_cli import replay_log
-        from tools.signalmap import absim_map
+        from tools.replay.command import replay_log
+        from tools.replay.signalmap import absim_map
 
         s = replay_log(LogFile(p, Problems()), FW, absim_map(DB), DB, True, ReplayOptions(), out, rerun=False)
         assert s["samples"] == 60 and s["outcome"] == "completed" and np.isfinite(s["final"]["v_hat"])

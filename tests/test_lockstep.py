@@ -9,11 +9,11 @@ import uuid
 
 import can
 
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
-from dbc.config import load_scenario
 from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
-from tests.runs import DATA
+from tests.support.runs import DATA
 from vehicle_sim import node as sim_node
 from vehicle_sim.app import SimApp
 from vehicle_sim.scenario import sim_scenario
@@ -53,7 +53,10 @@ def test_a_stalled_ecu_is_run_past_and_lockstep_resumes_when_it_is_heard_again()
     sc = sim_scenario(doc, origin)
     stop, answered = threading.Event(), []
     sim = WatchedSim(sc, Codec.from_file(tick_s=sc.tick))
-    with can.Bus(interface="virtual", channel=channel) as sim_bus, can.Bus(interface="virtual", channel=channel) as ecu_bus:
+    with (
+        can.Bus(interface="virtual", channel=channel) as sim_bus,
+        can.Bus(interface="virtual", channel=channel) as ecu_bus,
+    ):
         # the stall outlasts the simulator's wait by 20 ms: long enough to be run past, short enough for the
         # ECU to be heard again before the compiled simulator, not waiting, has run through the last ticks
         ecu = threading.Thread(target=slow_once_ecu, args=(ecu_bus, stop, 100, 0.07, answered))

@@ -1,8 +1,8 @@
-"""tools.logfile: every format python-can writes reads back frame for frame with absolute timestamps, a
+"""tools.replay.logfile: every format python-can writes reads back frame for frame with absolute timestamps, a
 file from another tool (can-utils' log2asc) reads as its source, and bad input is reported by kind and
 "FILE line N" / "FILE frame N" while everything else is still read.
 
-Real files, written by python-can's writers (tools.synthetic.write_log) or by can-utils, read back through
+Real files, written by python-can's writers (tests.support.synthetic.write_log) or by can-utils, read back through
 LogFile; nothing is mocked.
 """
 
@@ -23,9 +23,9 @@ import can
 import numpy as np
 import pytest
 
-from dbc.errors import LogError
-from tools.logfile import EXTENDED, FORMATS, Frames, LogFile, Problems
-from tools.synthetic import drive_frames, write_log
+from dbc.base.errors import LogError
+from tests.support.synthetic import drive_frames, write_log
+from tools.replay.logfile import EXTENDED, FORMATS, Frames, LogFile, Problems
 
 DATA = Path(__file__).parent / "data"
 
@@ -42,11 +42,19 @@ TEXT = (".log", ".asc", ".trc", ".csv")
 #: formats give back the very float: csv writes repr(), .db stores REAL, .mf4 float64 offsets from a start
 #: it keeps exactly, and .blf's whole nanoseconds after its (millisecond) start are far below one float64 step
 #: at today's epoch seconds, so the sum rounds back to the timestamp written.
-TOLERANCE = {".log": 0.5e-6 + ULP, ".asc": 0.5e-6 + ULP, ".trc": 0.5e-6 + ULP,
-             ".blf": 0.0, ".csv": 0.0, ".db": 0.0, ".mf4": 0.0}
+TOLERANCE = {
+    ".log": 0.5e-6 + ULP,
+    ".asc": 0.5e-6 + ULP,
+    ".trc": 0.5e-6 + ULP,
+    ".blf": 0.0,
+    ".csv": 0.0,
+    ".db": 0.0,
+    ".mf4": 0.0,
+}
 
 
 # -- helpers ------------------------------------------------------------------------------------------------
+
 
 def base(suffix: str) -> str:
     """The format of a suffix: '.log.gz' -> '.log'."""
@@ -62,13 +70,31 @@ def sample_frames(t0: float = T0, samples: int = 40) -> list[can.Message]:
     """The synthetic drive's frames from t0 as classic 8-byte frames (their PDUs: the readers' tests cover every
     format, and python-can's trc writer drops CAN FD frames; FD frames have tests of their own), then one 29-bit
     frame and one 3-byte frame (both a little off the microsecond grid, so the text formats' rounding shows)."""
-    frames = [can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id, is_extended_id=False,
-                          data=m.data[:8], channel=m.channel) for m in drive_frames(samples, t0=t0)]
+    frames = [
+        can.Message(
+            timestamp=m.timestamp,
+            arbitration_id=m.arbitration_id,
+            is_extended_id=False,
+            data=m.data[:8],
+            channel=m.channel,
+        )
+        for m in drive_frames(samples, t0=t0)
+    ]
     last = frames[-1].timestamp
-    frames.append(can.Message(timestamp=last + 1e-3 + 0.4e-6, arbitration_id=0x18DAF110, is_extended_id=True,
-                              data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 0, 1, 2, 3]), channel=0))
-    frames.append(can.Message(timestamp=last + 2e-3 + 0.3e-6, arbitration_id=0x123, is_extended_id=False,
-                              data=bytes([9, 8, 7]), channel=0))
+    frames.append(
+        can.Message(
+            timestamp=last + 1e-3 + 0.4e-6,
+            arbitration_id=0x18DAF110,
+            is_extended_id=True,
+            data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 0, 1, 2, 3]),
+            channel=0,
+        )
+    )
+    frames.append(
+        can.Message(
+            timestamp=last + 2e-3 + 0.3e-6, arbitration_id=0x123, is_extended_id=False, data=bytes([9, 8, 7]), channel=0
+        )
+    )
     return frames
 
 
@@ -91,8 +117,18 @@ def read(path: Path, size: int = 1 << 16, **problems) -> tuple[Frames, Problems,
     chunks = list(log.chunks(size))
     if not chunks:
         empty = np.zeros(0)
-        return Frames(empty, empty.astype(np.uint32), empty.astype(np.uint8), np.zeros((0, 8), np.uint8),
-                      empty.astype(np.int64), empty.astype(np.int16)), found, log
+        return (
+            Frames(
+                empty,
+                empty.astype(np.uint32),
+                empty.astype(np.uint8),
+                np.zeros((0, 8), np.uint8),
+                empty.astype(np.int64),
+                empty.astype(np.int16),
+            ),
+            found,
+            log,
+        )
     return Frames(*(np.concatenate(cols) for cols in zip(*chunks))), found, log
 
 
@@ -156,7 +192,7 @@ def blf_objects(raw: bytes) -> list[int]:
     """The byte offsets of a .blf's top-level objects (its LOG_CONTAINERs)."""
     pos, found = struct.unpack_from("<I", raw, 4)[0], []  # the file header's size
     while pos + 16 <= len(raw):
-        assert raw[pos:pos + 4] == b"LOBJ"
+        assert raw[pos : pos + 4] == b"LOBJ"
         found.append(pos)
         size = struct.unpack_from("<I", raw, pos + 8)[0]
         pos += size + size % 4
@@ -181,6 +217,7 @@ def garbler(kind: str):
 def local_tz(monkeypatch):
     """Set the local time zone (ASC dates carry none: python-can and log2asc both use local time); restored
     afterwards."""
+
     def set_tz(tz: str) -> None:
         monkeypatch.setenv("TZ", tz)
         time.tzset()
@@ -191,6 +228,7 @@ def local_tz(monkeypatch):
 
 
 # -- 1. every format python-can writes reads back -----------------------------------------------------------
+
 
 @pytest.mark.parametrize("suffix", PLAIN + GZIPPED)
 def test_round_trip(tmp_path, suffix):
@@ -215,8 +253,9 @@ def test_messages_match_chunks(tmp_path, suffix):
     got, _, _ = read(path)
     pairs = list(LogFile(path).messages())
     assert [loc for _, loc in pairs] == got.loc.tolist()
-    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m, _ in pairs] == \
-        [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in want]
+    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m, _ in pairs] == [
+        (m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in want
+    ]
 
 
 @pytest.mark.parametrize("tz", ["UTC", "XST-5:30"])
@@ -250,14 +289,19 @@ def test_start_off_the_millisecond(tmp_path, suffix):
     assert_frames(got, want, tol=None)
     written = np.array([m.timestamp for m in want])
     if suffix == ".asc":  # every frame 0.4567 ms early, as the start
-        np.testing.assert_allclose(got.t, written + (np.floor(t0 * 1e3) / 1e3 - t0), rtol=0, atol=TOLERANCE[suffix] + ULP)
+        np.testing.assert_allclose(
+            got.t, written + (np.floor(t0 * 1e3) / 1e3 - t0), rtol=0, atol=TOLERANCE[suffix] + ULP
+        )
     else:
         tol = 1e-6 + ULP if suffix == ".trc" else TOLERANCE[suffix]
         np.testing.assert_allclose(got.t, written, rtol=0, atol=tol)
 
 
-@pytest.mark.xfail(strict=True, reason="python-can 4.6's ASCWriter writes the start's millisecond without "
-                   "its leading zeros ('22:13:20.5' for 5 ms), which its reader takes for 500 ms")
+@pytest.mark.xfail(
+    strict=True,
+    reason="python-can 4.6's ASCWriter writes the start's millisecond without "
+    "its leading zeros ('22:13:20.5' for 5 ms), which its reader takes for 500 ms",
+)
 def test_asc_start_a_few_milliseconds_past_the_second(tmp_path):
     want = sample_frames(t0=T0 + 0.005)
     got, _, _ = read(write(tmp_path / "drive.asc", want))
@@ -282,6 +326,7 @@ def test_line_ends(tmp_path, suffix):
 
 
 # -- 2. a file written by another tool ----------------------------------------------------------------------
+
 
 def assert_same_as_candump(asc: Path, candump: Path) -> None:
     log_frames, log_found, _ = read(candump)
@@ -311,7 +356,9 @@ def test_log2asc_file(local_tz):
     assert asc_frames.loc[0] == 4  # after 'date', 'base', 'no internal events logged'
 
 
-@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils' log2asc is not installed (apt install can-utils)")
+@pytest.mark.skipif(
+    shutil.which("log2asc") is None, reason="can-utils' log2asc is not installed (apt install can-utils)"
+)
 @pytest.mark.parametrize("newline", ["lf", "crlf"])
 def test_log2asc_fresh(tmp_path, local_tz, newline):
     """log2asc run now on a candump log python-can wrote, starting half a second past a whole second (and,
@@ -328,6 +375,7 @@ def test_log2asc_fresh(tmp_path, local_tz, newline):
 
 
 # -- 3. bad input -------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", ["x.xyz", "x.db.gz", "x.mf4.gz", "noext"])
 def test_unknown_format(tmp_path, name):
@@ -347,17 +395,20 @@ def test_missing_file(tmp_path):
     assert str(path) in str(e.value)
 
 
-@pytest.mark.parametrize("suffix, garble, which", [
-    (".log", "text", "middle"),     # python-can raises: LogFile starts the reader again on the next line
-    (".log", "text", "first"),
-    (".csv", "text", "middle"),     # the restart replays the header line, so no data line is taken for it
-    (".csv", "text", "first"),
-    (".asc", "asc id", "middle"),   # skipped by python-can without a word: LogFile reports it
-    (".asc", "asc length", "middle"),  # raises: the restart replays the header and keeps the absolute start
-    (".asc", "asc length", "first"),
-    (".trc", "trc short", "middle"),
-    (".trc", "trc length", "middle"),
-])
+@pytest.mark.parametrize(
+    "suffix, garble, which",
+    [
+        (".log", "text", "middle"),  # python-can raises: LogFile starts the reader again on the next line
+        (".log", "text", "first"),
+        (".csv", "text", "middle"),  # the restart replays the header line, so no data line is taken for it
+        (".csv", "text", "first"),
+        (".asc", "asc id", "middle"),  # skipped by python-can without a word: LogFile reports it
+        (".asc", "asc length", "middle"),  # raises: the restart replays the header and keeps the absolute start
+        (".asc", "asc length", "first"),
+        (".trc", "trc short", "middle"),
+        (".trc", "trc length", "middle"),
+    ],
+)
 def test_garbled_line(tmp_path, suffix, garble, which):
     want = sample_frames(samples=10)
     good = write(tmp_path / f"drive{suffix}", want)
@@ -373,7 +424,7 @@ def test_garbled_line(tmp_path, suffix, garble, which):
     problem = only_problem(found, "garbled")
     assert problem.where == f"{path} line {line_no}"
     assert str(problem).startswith(f"{path} line {line_no}: cannot read ")
-    rest = want[:k] + want[k + 1:]
+    rest = want[:k] + want[k + 1 :]
     assert_frames(got, rest, TOLERANCE[suffix])
     np.testing.assert_array_equal(got.loc, np.delete(clean.loc, k))
     assert_locs(path, got, rest)
@@ -390,20 +441,27 @@ def test_garbled_lines_are_reported_as_they_come(tmp_path):
     assert_frames(got, want[:4] + want[5:20] + want[21:], TOLERANCE[".log"])
 
 
-@pytest.mark.parametrize("cut, outcome", [
-    ("payload, even digits", "short frame"),  # '110#5B190900F03BD7': a 7-byte frame
-    ("payload, odd digits", "short frame"),   # '110#5B19090': python-can reads the lone digit as a byte
-    ("id", "garbled"),                        # '(1700000000.009020) can0 110'
-    ("timestamp", "garbled"),                 # '(17000'
-])
+@pytest.mark.parametrize(
+    "cut, outcome",
+    [
+        ("payload, even digits", "short frame"),  # '110#5B190900F03BD7': a 7-byte frame
+        ("payload, odd digits", "short frame"),  # '110#5B19090': python-can reads the lone digit as a byte
+        ("id", "garbled"),  # '(1700000000.009020) can0 110'
+        ("timestamp", "garbled"),  # '(17000'
+    ],
+)
 def test_candump_cut_in_its_last_line(tmp_path, cut, outcome):
     want = sample_frames(samples=10)[:-2]  # all 8-byte frames
     good = write(tmp_path / "drive.log", want)
     lines = good.read_text().splitlines(keepends=True)
     last = lines[-1]
     hash_at = last.index("#")
-    keep = {"payload, even digits": hash_at + 1 + 14, "payload, odd digits": hash_at + 1 + 7,
-            "id": hash_at, "timestamp": 6}[cut]
+    keep = {
+        "payload, even digits": hash_at + 1 + 14,
+        "payload, odd digits": hash_at + 1 + 7,
+        "id": hash_at,
+        "timestamp": 6,
+    }[cut]
     path = tmp_path / "cut.log"
     path.write_text("".join(lines[:-1]) + last[:keep])
 
@@ -518,12 +576,15 @@ def test_strict_stops_at_the_first_problem(tmp_path, case):
     assert str(e.value).startswith(where + ": ")
 
 
-@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".csv", ".db", ".mf4"])  # python-can's trc writer drops them
+@pytest.mark.parametrize(
+    "suffix", [".log", ".asc", ".blf", ".csv", ".db", ".mf4"]
+)  # python-can's trc writer drops them
 def test_error_frames_are_counted_and_left_out(tmp_path, suffix):
     needs_reader(suffix)
     want = sample_frames(samples=5)
-    error = can.Message(timestamp=want[3].timestamp, is_error_frame=True, arbitration_id=0x20000004,
-                        data=bytes(8), channel=0)
+    error = can.Message(
+        timestamp=want[3].timestamp, is_error_frame=True, arbitration_id=0x20000004, data=bytes(8), channel=0
+    )
     path = write(tmp_path / f"drive{suffix}", want[:4] + [error] + want[4:])
     got, found, log = read(path)
     assert found.total() == 0

@@ -17,7 +17,9 @@ def test_firmware_model_equals_the_plant():
         v = rng.uniform(1, 40)
         x = (rng.uniform(-0.01, 0.0), v, -rng.uniform(0, 0.95) * v)  # a turning wheel (no lock)
         u, th = rng.uniform(0, 5000), rng.uniform(1, 4)
-        np.testing.assert_allclose(state_derivative(x, u, th, mc), derivative((*x, 0.0), u, th, p)[:3], rtol=1e-10, atol=1e-9)
+        np.testing.assert_allclose(
+            state_derivative(x, u, th, mc), derivative((*x, 0.0), u, th, p)[:3], rtol=1e-10, atol=1e-9
+        )
         assert stribeck(x[2], mc) == pytest.approx(float(plant_stribeck(x[2])))
     assert fbar(0.0, mc) == 0.0
 

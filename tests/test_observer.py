@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 from ecu.calibration import Calibration, ModelCalibration, ObserverCalibration
 from ecu.model import linear_model, observer_gain, sliding_poles
 from ecu.observer import ObserverDesign, observer_init, observer_step
-from tools.closed_loop import LoopConfig, paper_controller, run_loop
+from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.road import ThetaProfile
 
 MC = ModelCalibration()
@@ -74,7 +74,9 @@ def test_implicit_step_matches_continuous_time(observer_run_dry):
         dx = A @ x + B * pb[max(k - 1, 0)] + DESIGN.Gl * e + D * nu
         return [*dx, (nu - nu_eq) / OC.tau_eq]
 
-    ref = solve_ivp(rhs, (0, t[-1]), [0.0, 30.1, -0.1, 0.0], method="Radau", rtol=1e-8, atol=1e-10, t_eval=t[[100, 200, n - 1]])
+    ref = solve_ivp(
+        rhs, (0, t[-1]), [0.0, 30.1, -0.1, 0.0], method="Radau", rtol=1e-8, atol=1e-10, t_eval=t[[100, 200, n - 1]]
+    )
     st = observer_init(DESIGN, (0.0, 30.1, -0.1), y[0])
     got = []
     for k in range(1, n):
@@ -104,7 +106,10 @@ def test_estimates_converge_as_the_paper_says(observer_run_dry):
 @pytest.mark.parametrize("theta", [1.0, 2.5, 4.0])
 def test_theta_estimate_finds_the_road(theta):
     cfg = LoopConfig(
-        mode="observer", t_end=1.0, theta=ThetaProfile.constant(theta), calibration=Calibration(controller=paper_controller("observer"))
+        mode="observer",
+        t_end=1.0,
+        theta=ThetaProfile.constant(theta),
+        calibration=Calibration(controller=paper_controller("observer")),
     )
     r = run_loop(cfg)
     late = r.t >= 0.5

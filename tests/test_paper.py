@@ -8,8 +8,14 @@ import matplotlib.image as mpimg
 import pytest
 
 FIGURES = [
-    "fig1_mu_slip.png", "fig2_mu_slip_theta.png", "fig3_optimal_slip.png", "fig4_plant_states.png",
-    "fig5_brake_pressure.png", "fig6_observer_states.png", "fig7_estimation_errors.png", "fig8_ey.png",
+    "fig1_mu_slip.png",
+    "fig2_mu_slip_theta.png",
+    "fig3_optimal_slip.png",
+    "fig4_plant_states.png",
+    "fig5_brake_pressure.png",
+    "fig6_observer_states.png",
+    "fig7_estimation_errors.png",
+    "fig8_ey.png",
 ]
 
 
@@ -18,7 +24,9 @@ def paper_out(tmp_path_factory, absim):
     out = tmp_path_factory.mktemp("paper")
     # the default profile, spelt out with spaces: shows --theta is what the run uses
     theta = "0:1, 0.75:1, 1:4, 2.75:4, 3.5:2.5"
-    res = subprocess.run([absim, "paper", "--out", str(out), "--theta", theta], capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [absim, "paper", "--out", str(out), "--theta", theta], capture_output=True, text=True, timeout=600
+    )
     assert res.returncode == 0, res.stderr
     return out, res.stdout
 
@@ -62,7 +70,12 @@ def test_paper_json(paper_out):
 
 
 def test_bad_theta_option_is_one_line(tmp_path, absim):
-    res = subprocess.run([absim, "paper", "--out", str(tmp_path), "--theta", "0:1,1:1:2"], capture_output=True, text=True)
+    res = subprocess.run(
+        [absim, "paper", "--out", str(tmp_path), "--theta", "0:1,1:1:2"], capture_output=True, text=True
+    )
     assert res.returncode == 1
-    assert res.stderr.strip() == "absim paper: error: bad theta knot '1:1:2' in '0:1,1:1:2': expected time:theta, e.g. 2.25:4"
+    assert (
+        res.stderr.strip()
+        == "absim paper: error: bad theta knot '1:1:2' in '0:1,1:1:2': expected time:theta, e.g. 2.25:4"
+    )
     assert not (tmp_path / "paper.json").exists()

@@ -5,8 +5,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from ecu.calibration import Calibration
-from tools.closed_loop import LoopConfig, paper_controller, run_loop
-from tools.metrics import distance_at_speed
+from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
+from tools.loop.metrics import distance_at_speed
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant, derivative, initial_state, slip
 from vehicle_sim.road import ThetaProfile
@@ -29,13 +29,18 @@ def eq12_x3_dot(x, pb, theta):
     )
 
 
-@pytest.mark.parametrize("x,pb,theta", [((-0.005, 25.0, -4.0), 1500.0, 1.0), ((-0.001, 10.0, -1.0), 300.0, 4.0), ((0.0, 30.0, 0.0), 0.0, 2.5)])
+@pytest.mark.parametrize(
+    "x,pb,theta",
+    [((-0.005, 25.0, -4.0), 1500.0, 1.0), ((-0.001, 10.0, -1.0), 300.0, 4.0), ((0.0, 30.0, 0.0), 0.0, 2.5)],
+)
 def test_derivative_is_eq_8_10_12(x, pb, theta):
     dz, dv, dx3, dd = derivative((*x, 0.0), pb, theta, P)
     x1, x2, x3 = x
     f = theta * T.sigma0 * abs(x3) / float(stribeck(x3))
     assert dz == pytest.approx(x3 - f * x1)  # eq 8
-    assert dv == pytest.approx(V.g * (T.sigma0 * x1 + T.sigma1 * (x3 - f * x1) + T.sigma2 * x3 - V.sigma_v * x2))  # eq 10
+    assert dv == pytest.approx(
+        V.g * (T.sigma0 * x1 + T.sigma1 * (x3 - f * x1) + T.sigma2 * x3 - V.sigma_v * x2)
+    )  # eq 10
     assert dx3 == pytest.approx(eq12_x3_dot(x, pb, theta), rel=1e-12)  # eq 12
     assert dd == x2
 
@@ -103,8 +108,13 @@ def test_integrator_agrees_with_an_independent_solver():
 
 
 def test_halving_the_step_changes_stopping_distance_by_less_than_0_1_percent():
-    base = dict(mode="full_state", t_end=4.0, v0=20.0, theta=ThetaProfile.parse("0:1,0.5:1,0.75:4"),
-                calibration=Calibration(controller=paper_controller("full_state")))
+    base = dict(
+        mode="full_state",
+        t_end=4.0,
+        v0=20.0,
+        theta=ThetaProfile.parse("0:1,0.5:1,0.75:4"),
+        calibration=Calibration(controller=paper_controller("full_state")),
+    )
     d = []
     for step in (2.5e-4, 1.25e-4):
         r = run_loop(LoopConfig(**base, plant_max_step=step))

@@ -1,4 +1,4 @@
-"""tools.player on python-can's virtual bus, playing logs python-can itself wrote, on simulated time.
+"""tools.replay.player on python-can's virtual bus, playing logs python-can itself wrote, on simulated time.
 
 ``SimTime``'s sleep advances the simulated clock; before it does, it stamps every frame the receiving bus
 has got with the simulated time. The player sends only between sleeps and the virtual bus delivers inside
@@ -17,9 +17,9 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc.errors import BusError, ConfigError
-from tools.logfile import LogFile, Problems
-from tools.player import PlayOptions, PlayStats, add_play_arguments, options_from, play
+from dbc.base.errors import BusError, ConfigError
+from tools.replay.logfile import LogFile, Problems
+from tools.replay.player import PlayOptions, PlayStats, add_play_arguments, options_from, play
 
 T0 = 1_700_000_000.0  # [s] absolute start of the logs, as a recorder stamps them
 EPS = 1e-9  # [s]
@@ -56,8 +56,10 @@ class SimTime:
 def buses():
     """(player's bus, receiving bus) on a virtual channel of this test's own."""
     channel = f"absim-test-{uuid.uuid4().hex}"
-    with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as tx, \
-            can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx:
+    with (
+        can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as tx,
+        can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as rx,
+    ):
         yield tx, rx
 
 
@@ -95,8 +97,17 @@ def offsets(msgs: list[can.Message]) -> list[float]:
 
 def frame(m: can.Message) -> tuple:
     """What of a frame goes on the bus."""
-    return (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch,
-            m.error_state_indicator, m.dlc, bytes(m.data))
+    return (
+        m.arbitration_id,
+        m.is_extended_id,
+        m.is_remote_frame,
+        m.is_error_frame,
+        m.is_fd,
+        m.bitrate_switch,
+        m.error_state_indicator,
+        m.dlc,
+        bytes(m.data),
+    )
 
 
 def read_back(path: Path, error_frames: bool = False) -> list[can.Message]:
@@ -147,8 +158,14 @@ def test_error_frames_go_out_only_when_asked(tmp_path, buses):
     tx, rx = buses
     path = write_log(tmp_path / "drive.log", frames_50())
     sim = SimTime(rx)
-    stats = play(LogFile(path), tx, PlayOptions(include_error_frames=True), stop=threading.Event(), clock=sim.clock,
-                 sleep=sim.sleep)
+    stats = play(
+        LogFile(path),
+        tx,
+        PlayOptions(include_error_frames=True),
+        stop=threading.Event(),
+        clock=sim.clock,
+        sleep=sim.sleep,
+    )
     sim.collect()
     assert stats.frames == 50
     assert [frame(m) for _, m in sim.got] == [frame(m) for m in read_back(path, error_frames=True)]
@@ -161,15 +178,16 @@ def test_loop_plays_the_log_again_from_the_start_of_its_schedule(tmp_path, buses
     expected = read_back(path)
     n = len(expected)
     sim = SimTime(rx)
-    stats = play(LogFile(path), tx, PlayOptions(speed=2.0, loop=3), stop=threading.Event(), clock=sim.clock,
-                 sleep=sim.sleep)
+    stats = play(
+        LogFile(path), tx, PlayOptions(speed=2.0, loop=3), stop=threading.Event(), clock=sim.clock, sleep=sim.sleep
+    )
     sim.collect()
 
     assert stats.frames == 3 * n and stats.loops == 3
     assert [frame(m) for _, m in sim.got] == [frame(m) for m in expected] * 3
     times = sim.times()
     for k in range(3):
-        passed = times[k * n:(k + 1) * n]
+        passed = times[k * n : (k + 1) * n]
         assert [t - passed[0] for t in passed] == pytest.approx([o / 2.0 for o in offsets(expected)], abs=EPS)
         if k:  # the next pass starts as the last one ends
             assert passed[0] == pytest.approx(times[k * n - 1], abs=EPS)
@@ -179,22 +197,36 @@ def test_loop_plays_the_log_again_from_the_start_of_its_schedule(tmp_path, buses
 def silence_log(path: Path) -> Path:
     """Frames at 0, 0.1, 0.2 s, then 10 s of silence, then 10.2, 10.3 s."""
     ts = (0.0, 0.1, 0.2, 10.2, 10.3)
-    return write_log(path, [can.Message(timestamp=T0 + t, arbitration_id=0x10 + k, is_extended_id=False, data=b"\x01")
-                            for k, t in enumerate(ts)])
+    return write_log(
+        path,
+        [
+            can.Message(timestamp=T0 + t, arbitration_id=0x10 + k, is_extended_id=False, data=b"\x01")
+            for k, t in enumerate(ts)
+        ],
+    )
 
 
-@pytest.mark.parametrize(("max_pause", "speed", "sent"), [
-    (1.0, 1.0, [0.0, 0.1, 0.2, 1.2, 1.3]),  # the default cuts the 10 s to 1 s
-    (0.5, 2.0, [0.0, 0.05, 0.1, 0.35, 0.4]),  # the cut is in log time, then played at speed
-    (math.inf, 1.0, [0.0, 0.1, 0.2, 10.2, 10.3]),
-    (0.0, 1.0, [0.0] * 5),
-])
+@pytest.mark.parametrize(
+    ("max_pause", "speed", "sent"),
+    [
+        (1.0, 1.0, [0.0, 0.1, 0.2, 1.2, 1.3]),  # the default cuts the 10 s to 1 s
+        (0.5, 2.0, [0.0, 0.05, 0.1, 0.35, 0.4]),  # the cut is in log time, then played at speed
+        (math.inf, 1.0, [0.0, 0.1, 0.2, 10.2, 10.3]),
+        (0.0, 1.0, [0.0] * 5),
+    ],
+)
 def test_max_pause_cuts_a_long_silence(tmp_path, buses, max_pause, speed, sent):
     tx, rx = buses
     path = silence_log(tmp_path / "silence.log")
     sim = SimTime(rx)
-    stats = play(LogFile(path), tx, PlayOptions(speed=speed, max_pause=max_pause), stop=threading.Event(),
-                 clock=sim.clock, sleep=sim.sleep)
+    stats = play(
+        LogFile(path),
+        tx,
+        PlayOptions(speed=speed, max_pause=max_pause),
+        stop=threading.Event(),
+        clock=sim.clock,
+        sleep=sim.sleep,
+    )
     sim.collect()
     assert [t - sim.got[0][0] for t in sim.times()] == pytest.approx(sent, abs=1e-6)  # the log keeps microseconds
     assert stats.frames == 5
@@ -204,13 +236,16 @@ def test_max_pause_cuts_a_long_silence(tmp_path, buses, max_pause, speed, sent):
 def test_a_frame_whose_timestamp_goes_back_goes_out_at_once(tmp_path, buses):
     tx, rx = buses
     ts = (0.0, 1.0, 2.0, 1.5, 2.5)
-    path = write_log(tmp_path / "back.log", [can.Message(timestamp=T0 + t, arbitration_id=k, is_extended_id=False)
-                                             for k, t in enumerate(ts)])
+    path = write_log(
+        tmp_path / "back.log",
+        [can.Message(timestamp=T0 + t, arbitration_id=k, is_extended_id=False) for k, t in enumerate(ts)],
+    )
     seen = []
     problems = Problems(report=seen.append)
     sim = SimTime(rx)
-    stats = play(LogFile(path, problems), tx, PlayOptions(loop=2), stop=threading.Event(), clock=sim.clock,
-                 sleep=sim.sleep)
+    stats = play(
+        LogFile(path, problems), tx, PlayOptions(loop=2), stop=threading.Event(), clock=sim.clock, sleep=sim.sleep
+    )
     sim.collect()
     assert [t - sim.got[0][0] for t in sim.times()] == pytest.approx([0, 1, 2, 2, 3] + [3, 4, 5, 5, 6], abs=1e-6)
     assert [m.arbitration_id for _, m in sim.got] == [0, 1, 2, 3, 4] * 2
@@ -228,7 +263,7 @@ def test_stop_ends_the_play_early_and_counts_what_went_out(tmp_path, buses):
     sim.collect()
     assert 20 <= stats.frames == len(sim.got) < 49
     assert stats.loops == 0
-    assert [frame(m) for _, m in sim.got] == [frame(m) for m in read_back(path)[:stats.frames]]
+    assert [frame(m) for _, m in sim.got] == [frame(m) for m in read_back(path)[: stats.frames]]
 
 
 def test_loop_0_plays_until_stopped(tmp_path, buses):
@@ -246,8 +281,9 @@ def test_an_empty_log_plays_once_even_until_stopped(tmp_path, buses):
     path = tmp_path / "empty.log"
     path.write_text("")
     sim = SimTime(rx)
-    assert play(LogFile(path), tx, PlayOptions(loop=0), stop=threading.Event(), clock=sim.clock,
-                sleep=sim.sleep) == PlayStats(0, 1, 0.0, 0.0, 0.0)
+    assert play(
+        LogFile(path), tx, PlayOptions(loop=0), stop=threading.Event(), clock=sim.clock, sleep=sim.sleep
+    ) == PlayStats(0, 1, 0.0, 0.0, 0.0)
 
 
 def test_a_refused_frame_is_a_bus_error_naming_it(tmp_path, buses):
@@ -258,8 +294,18 @@ def test_a_refused_frame_is_a_bus_error_naming_it(tmp_path, buses):
         play(LogFile(path), tx, stop=threading.Event(), clock=lambda: 0.0, sleep=lambda d: None)
 
 
-@pytest.mark.parametrize("kw", [{"speed": 0.0}, {"speed": -1.0}, {"speed": math.nan}, {"loop": -1}, {"loop": 1.5},
-                                {"max_pause": -0.1}, {"max_pause": math.nan}])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"speed": 0.0},
+        {"speed": -1.0},
+        {"speed": math.nan},
+        {"loop": -1},
+        {"loop": 1.5},
+        {"max_pause": -0.1},
+        {"max_pause": math.nan},
+    ],
+)
 def test_bad_options_are_config_errors(kw):
     with pytest.raises(ConfigError):
         PlayOptions(**kw)
@@ -269,8 +315,9 @@ def test_command_line_flags():
     ap = argparse.ArgumentParser()
     add_play_arguments(ap)
     assert options_from(ap.parse_args([])) == PlayOptions()
-    assert options_from(ap.parse_args(["--speed", "2", "--loop", "0", "--max-pause", "inf"])) == \
-        PlayOptions(speed=2.0, loop=0, max_pause=math.inf)
+    assert options_from(ap.parse_args(["--speed", "2", "--loop", "0", "--max-pause", "inf"])) == PlayOptions(
+        speed=2.0, loop=0, max_pause=math.inf
+    )
     help_text = ap.format_help()
     assert "(default: 1)" in help_text and "(default: 1 s)" in help_text
     with pytest.raises(ConfigError, match="speed"):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ecu.calibration import ModelCalibration
-from tools.proposition1 import (
+from tools.paper.proposition1 import (
     PAPER_Q0,
     PAPER_Q1,
     check_certificate,
@@ -27,7 +27,9 @@ def test_sliding_matrix_is_eq_16_in_the_new_coordinates(s):
     np.testing.assert_allclose(sliding_matrix(s, MC), T @ eq16 @ np.linalg.inv(T), rtol=1e-12)
     assert (T @ np.array([-1.0, -g * s1]))[1] == pytest.approx(0.0)
     e = 1e-6
-    np.testing.assert_allclose(sliding_matrix_slope(MC), (sliding_matrix(s + e, MC) - sliding_matrix(s - e, MC)) / (2 * e), rtol=1e-6)
+    np.testing.assert_allclose(
+        sliding_matrix_slope(MC), (sliding_matrix(s + e, MC) - sliding_matrix(s - e, MC)) / (2 * e), rtol=1e-6
+    )
 
 
 def test_printed_certificate_fails_by_a_hair_at_the_low_slip_corner():

@@ -1,4 +1,4 @@
-"""The recorder process (``dbc.recorder``): what a node's ticks become in its trace and .rrd, read back with
+"""The recorder process (``dbc.node.recorder``): what a node's ticks become in its trace and .rrd, read back with
 ``read_trace`` and rerun's RrdReader; a node killed with SIGKILL still leaves both readable; a recorder that
 dies or stalls never stops or slows the node."""
 
@@ -18,13 +18,13 @@ import numpy as np
 from rerun.chunk import RrdReader
 
 from dbc.codec import Codec
-from dbc.recorder import Recorder, _alive, wait_recorded
-from dbc.runtime import TxLog, read_trace
-from dbc.telemetry import RerunOptions
+from dbc.node.recorder import Recorder, _alive, wait_recorded
+from dbc.node.runtime import TxLog, read_trace
+from dbc.node.telemetry import RerunOptions
 from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, signals, trace_columns
-from tests.runs import KEYS, exchange, rrd_series, rrd_texts
+from tests.support.runs import KEYS, exchange, rrd_series, rrd_texts
 
 MS = 1_000_000
 
@@ -45,8 +45,15 @@ def rows_of(n: int, before: int = 0) -> list[tuple]:
 
 def test_a_trace_and_an_rrd_that_read_back(tmp_path):
     events: list = []
-    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields, RerunOptions("absim-test", tmp_path / "sim.rrd"),
-                   realtime=True, signals={"v": "v", "vr": "-x3", "r_omega": "v + x3", "mode": "mode"}, events=events)
+    rec = Recorder(
+        "sim",
+        tmp_path / "trace.csv",
+        Row._fields,
+        RerunOptions("absim-test", tmp_path / "sim.rrd"),
+        realtime=True,
+        signals={"v": "v", "vr": "-x3", "r_omega": "v + x3", "mode": "mode"},
+        events=events,
+    )
     rec.event(0.0, 0, "INFO", "started")
     rows = rows_of(1000, before=5)
     for i, r in enumerate(rows):
@@ -73,11 +80,14 @@ def test_a_trace_and_an_rrd_that_read_back(tmp_path):
     timelines = {tl for c in reader.stream() if c.entity_path == "/sim/v" for tl in c.timeline_names}
     assert {"sim_time", "tick", "wall_time"} <= timelines  # real time: the wall clock too
     texts = rrd_texts(tmp_path / "sim.rrd")
-    assert [x for x in texts if x[0] == "/sim/events"] == [("/sim/events", "INFO", "started"),
-                                                          ("/sim/events", "WARN", "halfway"),
-                                                          ("/sim/events", "INFO", "stopped")]
-    res = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "sim.rrd")],
-                         capture_output=True, text=True)
+    assert [x for x in texts if x[0] == "/sim/events"] == [
+        ("/sim/events", "INFO", "started"),
+        ("/sim/events", "WARN", "halfway"),
+        ("/sim/events", "INFO", "stopped"),
+    ]
+    res = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "sim.rrd")], capture_output=True, text=True
+    )
     assert res.returncode == 0, res.stderr
     marker = json.loads((tmp_path / ".sim.recorded").read_text())
     assert marker["rows"] == len(rows) and marker["closed"]
@@ -86,8 +96,16 @@ def test_a_trace_and_an_rrd_that_read_back(tmp_path):
 
 def test_the_bus_health_and_its_rejections(tmp_path):
     sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
-    rec = Recorder("ecu", None, trace_columns(app.fw), RerunOptions("absim-test", tmp_path / "ecu.rrd"), app.codec, NODE,
-                   signals=signals(app.fw), events=app.events)
+    rec = Recorder(
+        "ecu",
+        None,
+        trace_columns(app.fw),
+        RerunOptions("absim-test", tmp_path / "ecu.rrd"),
+        app.codec,
+        NODE,
+        signals=signals(app.fw),
+        events=app.events,
+    )
     for k in range(200):
         frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
         frames.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k))

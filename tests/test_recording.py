@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from dbc.runtime import read_trace
-from tests.runs import CODEC, absim_run, read_log, rrd_series, rrd_texts
+from dbc.node.runtime import read_trace
+from tests.support.runs import CODEC, absim_run, read_log, rrd_series, rrd_texts
 
 DATA = Path(__file__).parent / "data"
 
@@ -27,7 +27,11 @@ def run_dir(tmp_path_factory, absim):
 
 
 def decoded(log, frame_id: int) -> list[dict]:
-    return [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in log if m.arbitration_id == frame_id]
+    return [
+        CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+        for m in log
+        if m.arbitration_id == frame_id
+    ]
 
 
 def test_one_recording_with_both_processes_and_the_blueprint(run_dir):
@@ -36,8 +40,24 @@ def test_one_recording_with_both_processes_and_the_blueprint(run_dir):
     assert len(recs) == 1 and recs[0].application_id == "absim" and recs[0].recording_id.startswith("absim-")
     assert r.blueprints(), "the default blueprint is in the file"
     entities = {c.entity_path for c in r.stream()}
-    assert {"/sim/v", "/sim/omega", "/sim/slip", "/sim/pb_applied", "/sim/pb_source", "/sim/distance", "/sim/accel"} <= entities
-    assert {"/ecu/v_hat", "/ecu/theta_hat", "/ecu/e_y", "/ecu/nu_eq", "/ecu/sigma", "/ecu/pb_cmd", "/ecu/mode"} <= entities
+    assert {
+        "/sim/v",
+        "/sim/omega",
+        "/sim/slip",
+        "/sim/pb_applied",
+        "/sim/pb_source",
+        "/sim/distance",
+        "/sim/accel",
+    } <= entities
+    assert {
+        "/ecu/v_hat",
+        "/ecu/theta_hat",
+        "/ecu/e_y",
+        "/ecu/nu_eq",
+        "/ecu/sigma",
+        "/ecu/pb_cmd",
+        "/ecu/mode",
+    } <= entities
     assert {"/sim/bus/tx/WheelSpeedFront", "/ecu/bus/rx/WheelSpeedFront", "/ecu/bus/rejected/crc"} <= entities
     assert {"/analysis/error/v", "/analysis/error/theta_rel"} <= entities
 
@@ -74,7 +94,9 @@ def test_events_with_levels(run_dir):
 
 
 def test_rrd_verify(run_dir):
-    res = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(run_dir / "run.rrd")], capture_output=True, text=True)
+    res = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(run_dir / "run.rrd")], capture_output=True, text=True
+    )
     assert res.returncode == 0, res.stderr
 
 
@@ -87,7 +109,9 @@ def test_absim_view_prints_the_command_without_a_display(run_dir, absim, monkeyp
 
 
 def test_a_missing_viewer_degrades_to_the_file(tmp_path, absim):
-    res = absim_run(absim, tmp_path, str(DATA / "short.toml"), "--in-process", "--rerun-connect", "rerun+http://127.0.0.1:9/proxy")
+    res = absim_run(
+        absim, tmp_path, str(DATA / "short.toml"), "--in-process", "--rerun-connect", "rerun+http://127.0.0.1:9/proxy"
+    )
     assert res.returncode == 0, res.stderr
     assert "no Rerun viewer at rerun+http://127.0.0.1:9/proxy" in res.stderr
     assert rrd_series(tmp_path / "run.rrd", "/ecu/pb_cmd")[0].size == 1000

@@ -17,19 +17,19 @@ import pyarrow.parquet as pq
 import pytest
 from rerun.chunk import RrdReader
 
+from dbc.base.errors import ConfigError
 from dbc.codec import Codec, load_file
-from dbc.errors import ConfigError
-from dbc.runtime import read_trace
+from dbc.node.runtime import read_trace
 from ecu.calibration import Calibration
 from ecu.firmwares.observer_smc import ObserverSmc
-from tests.runs import DATA, blueprint_rows, bus_client, rrd_series, rrd_texts, write_test_keys
-from tools.blueprint import OPEN_SPEED
-from tools.closed_loop import LoopConfig, paper_controller, run_loop
-from tools.logfile import LogFile, Problems
-from tools.replay import Replay, ReplayOptions
-from tools.replay_reference import replay_reference
-from tools.signalmap import absim_map, load_signal_map
-from tools.synthetic import drive_frames, write_log
+from tests.support.replay_reference import replay_reference
+from tests.support.runs import DATA, blueprint_rows, bus_client, rrd_series, rrd_texts, write_test_keys
+from tests.support.synthetic import drive_frames, write_log
+from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
+from tools.replay.engine import Replay, ReplayOptions
+from tools.replay.logfile import LogFile, Problems
+from tools.replay.signalmap import absim_map, load_signal_map
+from tools.run.blueprint import OPEN_SPEED
 from vehicle_sim.road import ThetaProfile
 
 CAR_DBC, CAR_MAP = DATA / "car.dbc", DATA / "car_signals.toml"
@@ -37,7 +37,9 @@ T0 = 1.7e9
 
 
 def replay(absim: str, log: Path, out: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([absim, "replay", str(log), "--out", str(out), *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [absim, "replay", str(log), "--out", str(out), *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def summary(out: Path) -> dict:
@@ -99,13 +101,20 @@ def test_the_shadow_controller_commands_what_the_ecu_did(replayed_run):
 def test_the_replay_recording_holds_the_estimates(replayed_run):
     _, out, _ = replayed_run
     est = estimates(out)
-    for entity, column in (("/ecu/v_hat", "v_hat"), ("/ecu/theta_hat", "theta_hat"), ("/ecu/omega_meas", "omega_meas"),
-                           ("/ecu/pb_cmd", "pb"), ("/shadow/pb_cmd", "pb_shadow")):
+    for entity, column in (
+        ("/ecu/v_hat", "v_hat"),
+        ("/ecu/theta_hat", "theta_hat"),
+        ("/ecu/omega_meas", "omega_meas"),
+        ("/ecu/pb_cmd", "pb"),
+        ("/shadow/pb_cmd", "pb_shadow"),
+    ):
         ticks, times, values = rrd_series(out / "replay.rrd", entity)
         np.testing.assert_array_equal(ticks, est["tick"])
         np.testing.assert_allclose(times, est["t"], atol=1e-9)
         np.testing.assert_array_equal(values, est[column])
-    subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True
+    )
 
 
 def test_the_replay_recording_opens_like_a_runs(replayed_run):
@@ -132,7 +141,9 @@ def test_replay_prints_one_line_and_quiet_prints_nothing(replayed_run, absim, tm
 # -- the fast path against the naive one -----------------------------------------------------------------
 
 
-def _fast(log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions(), chunk: int = 997) -> dict[str, np.ndarray]:
+def _fast(
+    log: Path, smap, db, absim: bool, opts: ReplayOptions = ReplayOptions(), chunk: int = 997
+) -> dict[str, np.ndarray]:
     rp = Replay(ObserverSmc(), smap, LogFile(log), Problems(), opts, db, absim)
     cols = [rp.feed(c)[0] for c in LogFile(log).chunks(chunk)]  # small chunks: state carried across many
     return {k: np.concatenate([c[k] for c in cols]) for k in cols[0]}
@@ -156,8 +167,14 @@ def test_fast_and_naive_paths_agree_on_an_absim_log(tmp_path):
 def car_drive():
     """The observer loop on the plant at 1 ms (the truth), and what a car's bus would carry of it: wheel speed
     in km/h every 20 ms (+-1 ms jitter), brake pressure in bar every 10 ms on an extended id."""
-    r = run_loop(LoopConfig(mode="observer", t_end=2.0, theta=ThetaProfile.constant(1.0),
-                            calibration=Calibration(controller=paper_controller("observer"))))
+    r = run_loop(
+        LoopConfig(
+            mode="observer",
+            t_end=2.0,
+            theta=ThetaProfile.constant(1.0),
+            calibration=Calibration(controller=paper_controller("observer")),
+        )
+    )
     db = cantools.database.load_file(CAR_DBC)
     ws, bp = db.get_message_by_name("WHEEL_SPEEDS"), db.get_message_by_name("BRAKE_PRESSURE")
     rng = np.random.default_rng(3)
@@ -169,14 +186,27 @@ def car_drive():
     for j in range(r.t.size):
         if j % 10 == 0 and j > 0:  # the pressure applied over the millisecond before, 1 bar = 50 Pa of the model
             bar = r.pb[j - 1] / 50.0
-            msgs.append(can.Message(timestamp=T0 + r.t[j], arbitration_id=bp.frame_id, is_extended_id=True,
-                                    data=bp.encode({"BRAKE_PRESSURE_FL": bar, "BRAKE_PRESSURE_FR": bar})))
+            msgs.append(
+                can.Message(
+                    timestamp=T0 + r.t[j],
+                    arbitration_id=bp.frame_id,
+                    is_extended_id=True,
+                    data=bp.encode({"BRAKE_PRESSURE_FL": bar, "BRAKE_PRESSURE_FR": bar}),
+                )
+            )
         if samples and j == samples[0]:
             samples.pop(0)
             kmh = r.omega[j] * 0.323 * 3.6
-            msgs.append(can.Message(timestamp=T0 + r.t[j] + 1e-5, arbitration_id=ws.frame_id, is_extended_id=False,
-                                    data=ws.encode({"WHEEL_SPEED_FL": kmh, "WHEEL_SPEED_FR": kmh, "WHEEL_SPEED_RL": kmh,
-                                                    "COUNTER": j % 16})))
+            msgs.append(
+                can.Message(
+                    timestamp=T0 + r.t[j] + 1e-5,
+                    arbitration_id=ws.frame_id,
+                    is_extended_id=False,
+                    data=ws.encode(
+                        {"WHEEL_SPEED_FL": kmh, "WHEEL_SPEED_FR": kmh, "WHEEL_SPEED_RL": kmh, "COUNTER": j % 16}
+                    ),
+                )
+            )
     return r, msgs
 
 
@@ -220,13 +250,16 @@ def test_a_foreign_dbc_needs_a_mapping(absim, tmp_path):
 @pytest.mark.parametrize(
     "change, message",
     [
-        (('gain = 0.0005', ''), "[brake_pressure]: missing gain"),
+        (("gain = 0.0005", ""), "[brake_pressure]: missing gain"),
         (('unit = "km/h"', 'unit = "mph"'), "[wheel_speed] unit: 'mph' is not one of rad/s, rpm, km/h, m/s"),
-        (('radius = 0.323', ''), "[wheel_speed] radius: expected a positive number (needed to read km/h)"),
-        (('gain = 0.0005', 'gain = -1'), "[brake_pressure] gain: expected a positive number"),
-        (('signal = "WHEEL_SPEED_FL"', 'signal = "WHEEL_SPEED_XX"'), "message WHEEL_SPEEDS has no signal 'WHEEL_SPEED_XX'"),
+        (("radius = 0.323", ""), "[wheel_speed] radius: expected a positive number (needed to read km/h)"),
+        (("gain = 0.0005", "gain = -1"), "[brake_pressure] gain: expected a positive number"),
+        (
+            ('signal = "WHEEL_SPEED_FL"', 'signal = "WHEEL_SPEED_XX"'),
+            "message WHEEL_SPEEDS has no signal 'WHEEL_SPEED_XX'",
+        ),
         (('message = "BRAKE_PRESSURE"', 'message = "BRAKES"'), "the DBC has no message 'BRAKES'"),
-        (('[wheel_speed]', '[wheel]'), "unknown table [wheel]"),
+        (("[wheel_speed]", "[wheel]"), "unknown table [wheel]"),
     ],
 )
 def test_a_bad_mapping_is_named(tmp_path, change, message):
@@ -242,8 +275,12 @@ def test_a_bad_mapping_is_named(tmp_path, change, message):
 
 def test_mapping_units_convert_to_the_models(tmp_path):
     db = cantools.database.load_file(CAR_DBC)
-    for unit, radius, factor in (("rad/s", None, 1.0), ("rpm", None, 2 * np.pi / 60), ("km/h", 0.3, 1 / 3.6 / 0.3),
-                                 ("m/s", 0.3, 1 / 0.3)):
+    for unit, radius, factor in (
+        ("rad/s", None, 1.0),
+        ("rpm", None, 2 * np.pi / 60),
+        ("km/h", 0.3, 1 / 3.6 / 0.3),
+        ("m/s", 0.3, 1 / 0.3),
+    ):
         text = CAR_MAP.read_text().replace('unit = "km/h"', f'unit = "{unit}"')
         text = text.replace("radius = 0.323", f"radius = {radius}" if radius else "")
         (tmp_path / "m.toml").write_text(text)
@@ -260,7 +297,9 @@ def _drive(n: int) -> list[can.Message]:
     return list(drive_frames(n))
 
 
-def _replay_frames(tmp_path: Path, frames: list[can.Message], *args: str, absim: str) -> tuple[subprocess.CompletedProcess, Path]:
+def _replay_frames(
+    tmp_path: Path, frames: list[can.Message], *args: str, absim: str
+) -> tuple[subprocess.CompletedProcess, Path]:
     log = tmp_path / "bad.log"
     write_log(str(log), frames)
     out = tmp_path / "out"
@@ -282,7 +321,10 @@ def test_frames_of_the_wrong_length_are_skipped_and_named(tmp_path, absim):
     frames[i].dlc = 5
     res, out = _replay_frames(tmp_path, frames, absim=absim)
     assert res.returncode == 0, res.stderr
-    assert f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 16; skipped" in res.stderr
+    assert (
+        f"bad.log line {_line_of(frames, i)}: WheelSpeedFront (0x100) has 5 bytes, the DBC says 16; skipped"
+        in res.stderr
+    )
     s = summary(out)
     assert s["problems"]["counts"] == {"length": 1} and s["samples"] == 299
 
@@ -306,7 +348,7 @@ def test_timestamps_that_go_backwards_and_gaps(tmp_path, absim):
     # a wheel-speed frame stamped 50 ms in the past (with a fresh alive counter), then a 300 ms silence
     old = codec.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=10)
     old.timestamp, old.channel = frames[w[200]].timestamp - 0.05, 0
-    kept = frames[: w[200] + 1] + [old] + [f for f in frames[w[200] + 1:] if not (w[200] < frames.index(f) < w[500])]
+    kept = frames[: w[200] + 1] + [old] + [f for f in frames[w[200] + 1 :] if not (w[200] < frames.index(f) < w[500])]
     res, out = _replay_frames(tmp_path, kept, "--time-base", "stamps", absim=absim)
     assert res.returncode == 0, res.stderr
     s = summary(out)
@@ -357,24 +399,31 @@ def test_problems_reach_the_recording(tmp_path, absim):
 def test_a_recorded_drive_drives_a_live_ecu(tmp_path, absim):
     """``absim replay --to-bus`` plays the simulator's frames of a drive onto the default bus's server; a live
     ``absim ecu`` answers each wheel-speed frame with a brake command for the same tick."""
-    from tools.run import start_bus_server
+    from tools.run.command import start_bus_server
 
     frames = [f for f in drive_frames(200, t0=0.0) if f.arbitration_id in (0x100, 0x101, 0x120)]
     log = tmp_path / "sim_only.blf"
     write_log(str(log), frames)
     server, bus_args, _ = start_bus_server(tmp_path)
     keys = write_test_keys(tmp_path)
-    ecu = subprocess.Popen([absim, "ecu", *bus_args, "--key-file", str(keys), "--out", str(tmp_path / "ecu")],
-                           stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
+    ecu = subprocess.Popen(
+        [absim, "ecu", *bus_args, "--key-file", str(keys), "--out", str(tmp_path / "ecu")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         with bus_client(bus_args) as listener:
             deadline = time.monotonic() + 120
             while not (tmp_path / "ecu" / ".ecu.ready").exists():  # the ECU is on the bus
                 assert ecu.poll() is None and time.monotonic() < deadline, "the ECU did not start"
                 time.sleep(0.05)
-            res = subprocess.run([absim, "replay", str(log), "--to-bus", *bus_args, "--key-file", str(keys), "--speed", "1"],
-                                 capture_output=True, text=True, timeout=120)
+            res = subprocess.run(
+                [absim, "replay", str(log), "--to-bus", *bus_args, "--key-file", str(keys), "--speed", "1"],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
             assert res.returncode == 0, res.stderr
             assert f"played {len(frames)} frames" in res.stdout
             answers = []
@@ -410,8 +459,12 @@ def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim,
     log = long_log
     out = tmp_path / "out"
     # --shadow makes the replay take seconds (about 0.1 ms a sample), so the signal lands in the middle of it
-    proc = subprocess.Popen([absim, "replay", str(log), "--out", str(out), "--shadow"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [absim, "replay", str(log), "--out", str(out), "--shadow"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not any(out.glob(".estimates.parquet.*.partial")):  # written under a partial name until it ends
         assert proc.poll() is None and time.monotonic() < deadline
@@ -424,7 +477,9 @@ def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim,
     assert "the outputs hold what was replayed until then" in err
     assert 0 < s["samples"] < 60000
     assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
-    subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True
+    )
 
 
 def test_a_log_without_brake_frames_or_with_a_first_chunk_without_wheel_speed(tmp_path):
@@ -433,8 +488,20 @@ def test_a_log_without_brake_frames_or_with_a_first_chunk_without_wheel_speed(tm
     db = load_file()
     frames = [f for f in drive_frames(400) if f.arbitration_id != 0x110]
     codec = Codec.from_file()
-    lead = [codec.encode("EcuDiagnostic", {"FaultFlags": 0, "RejectedCrc": 0, "RejectedCounter": 0, "RejectedLength": 0,
-                                           "RejectedUnknownId": 0, "Timeouts": 0}) for _ in range(30)]
+    lead = [
+        codec.encode(
+            "EcuDiagnostic",
+            {
+                "FaultFlags": 0,
+                "RejectedCrc": 0,
+                "RejectedCounter": 0,
+                "RejectedLength": 0,
+                "RejectedUnknownId": 0,
+                "Timeouts": 0,
+            },
+        )
+        for _ in range(30)
+    ]
     for f in lead:
         f.timestamp = frames[0].timestamp - 0.1
     log = tmp_path / "nobrake.log"
@@ -449,17 +516,28 @@ def test_a_log_without_wheel_speed_is_an_error(tmp_path, absim):
     write_log(str(log), [f for f in drive_frames(100) if f.arbitration_id == 0x110])
     res = replay(absim, log, tmp_path / "out", "--no-rerun")
     assert res.returncode == 1
-    assert f"{log} has no usable WheelSpeedFront frame (0x100) to run the observer on; messages in it: BrakeCommand" in res.stderr
+    assert (
+        f"{log} has no usable WheelSpeedFront frame (0x100) to run the observer on; messages in it: BrakeCommand"
+        in res.stderr
+    )
     assert summary(tmp_path / "out")["span_s"] is None
 
 
 def test_two_channels_need_a_choice(tmp_path, absim):
-    two = [can.Message(timestamp=f.timestamp, arbitration_id=f.arbitration_id, is_extended_id=False, data=f.data,
-                       channel=ch) for f in drive_frames(300) for ch in (0, 1)]  # candump writes them as can0, can1
+    two = [
+        can.Message(
+            timestamp=f.timestamp, arbitration_id=f.arbitration_id, is_extended_id=False, data=f.data, channel=ch
+        )
+        for f in drive_frames(300)
+        for ch in (0, 1)
+    ]  # candump writes them as can0, can1
     log = tmp_path / "two.log"
     write_log(str(log), two)
     res = replay(absim, log, tmp_path / "out", "--no-rerun")
-    assert res.returncode == 1 and f"{log}: 0x100 comes on channels can0, can1; choose one with --log-channel" in res.stderr
+    assert (
+        res.returncode == 1
+        and f"{log}: 0x100 comes on channels can0, can1; choose one with --log-channel" in res.stderr
+    )
     res = replay(absim, log, tmp_path / "out", "--no-rerun", "--log-channel", "can1")
     assert res.returncode == 0, res.stderr
     s = summary(tmp_path / "out")
@@ -485,8 +563,10 @@ def test_a_silence_of_the_brake_pressure_is_reported(tmp_path, absim):
     res, out = _replay_frames(tmp_path, kept, absim=absim)
     assert res.returncode == 0, res.stderr
     line = kept.index(frames[brakes[150]]) + 1
-    assert (f"bad.log line {line}: BrakeCommand: 0.051 s since the frame before (cycle 0.001 s); the pressure before "
-            f"it was held meanwhile") in res.stderr
+    assert (
+        f"bad.log line {line}: BrakeCommand: 0.051 s since the frame before (cycle 0.001 s); the pressure before "
+        f"it was held meanwhile"
+    ) in res.stderr
     assert summary(out)["problems"]["counts"] == {"gap": 1}
 
 
@@ -505,6 +585,7 @@ def test_the_shadow_runs_any_firmware(tmp_path, absim, default_run):
 
 # -- outputs: atomic, never stale, always saying how the replay ended ---------------------------------------
 
+
 def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim, long_log):
     """SIGKILL in the middle of a replay into a folder that holds an earlier replay: neither the earlier summary
     nor the killed one's table (a Parquet file without its footer) is left to be read; the next replay into the
@@ -514,8 +595,12 @@ def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim
     write_log(str(short), drive_frames(200))
     assert replay(absim, short, out, "--no-rerun").returncode == 0
     assert summary(out)["outcome"] == "completed"
-    proc = subprocess.Popen([absim, "replay", str(long_log), "--out", str(out), "--shadow"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [absim, "replay", str(long_log), "--out", str(out), "--shadow"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
     while not any(out.glob(".estimates.parquet.*.partial")):
         assert proc.poll() is None and time.monotonic() < deadline
@@ -531,8 +616,8 @@ def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim
 
 
 def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_path):
-    from dbc.errors import LogError
-    from tools.replay_cli import replay_log
+    from dbc.base.errors import LogError
+    from tools.replay.command import replay_log
 
     frames = _drive(300)
     i = _wheel_indexes(frames)[200]
@@ -542,8 +627,17 @@ def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_
     db, out = load_file(), tmp_path / "out"
     out.mkdir()
     with pytest.raises(LogError, match=f"{log} line {i + 1}: WheelSpeedFront"):
-        replay_log(LogFile(log, Problems(strict=True)), ObserverSmc(Calibration()), absim_map(db), db, True,
-                   ReplayOptions(), out, rerun=False, chunk=100)
+        replay_log(
+            LogFile(log, Problems(strict=True)),
+            ObserverSmc(Calibration()),
+            absim_map(db),
+            db,
+            True,
+            ReplayOptions(),
+            out,
+            rerun=False,
+            chunk=100,
+        )
     s = summary(out)
     assert s["outcome"] == "failed" and "--strict" in s["stopped"] and 0 < s["samples"] < 300
     assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
@@ -551,14 +645,15 @@ def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_
 
 
 def test_logs_with_one_stem_get_folders_of_their_own(tmp_path, absim):
-    from tools.replay_cli import default_out
+    from tools.replay.command import default_out
 
     logs = [tmp_path / "a" / "can.log", tmp_path / "b" / "can.log"]
     for log in logs:
         log.parent.mkdir()
         write_log(str(log), drive_frames(50))
-        res = subprocess.run([absim, "replay", str(log), "--no-rerun", "--quiet"], cwd=tmp_path, capture_output=True,
-                             text=True)
+        res = subprocess.run(
+            [absim, "replay", str(log), "--no-rerun", "--quiet"], cwd=tmp_path, capture_output=True, text=True
+        )
         assert res.returncode == 0, res.stderr
     folders = sorted((tmp_path / "runs" / "replay").iterdir())
     assert len(folders) == 2 and all(f.name.startswith("can.log-") for f in folders)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 from vehicle_sim.road import ThetaProfile
 
 

@@ -13,14 +13,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
-from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
-from ecu.config import ecu_config
-from dbc.runtime import read_trace
-from tests.runs import (CODEC, absim_run, alive, assert_authentic, node_json, pids, read_log, rrd_series, start_run,
-                        tx_of_log)
-from tools.closed_loop import LoopConfig, run_loop
+from dbc.node.runtime import read_trace
+from ecu.scenario import ecu_config
+from tests.support.runs import (
+    CODEC,
+    absim_run,
+    alive,
+    assert_authentic,
+    node_json,
+    pids,
+    read_log,
+    rrd_series,
+    start_run,
+    tx_of_log,
+)
+from tools.loop.closed_loop import LoopConfig, run_loop
 from vehicle_sim.scenario import sim_scenario
 
 DATA = Path(__file__).parent / "data"
@@ -34,16 +44,34 @@ def reference(scenario: Path | None):
     doc, origin = load_scenario(scenario)
     sc = sim_scenario(doc, origin)
     cal, limits = ecu_config(doc, origin)
-    cfg = LoopConfig(mode="observer", t_end=sc.t_max, v0=sc.v0, vr0=sc.vr0, observer_x0=None, v_stop=sc.v_stop,
-                     theta=sc.theta, plant=sc.plant, calibration=cal, driver=sc.driver, limits=limits,
-                     codec=Codec.from_file(tick_s=sc.tick))
+    cfg = LoopConfig(
+        mode="observer",
+        t_end=sc.t_max,
+        v0=sc.v0,
+        vr0=sc.vr0,
+        observer_x0=None,
+        v_stop=sc.v_stop,
+        theta=sc.theta,
+        plant=sc.plant,
+        calibration=cal,
+        driver=sc.driver,
+        limits=limits,
+        codec=Codec.from_file(tick_s=sc.tick),
+    )
     return run_loop(cfg)
 
 
 def brake_commands(log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    rows = [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in log if m.arbitration_id == 0x110]
-    return (np.array([r["Tick"] for r in rows]), np.array([r["BrakePressureCmd"] for r in rows]),
-            np.array([r["BrakeMode"] for r in rows]))
+    rows = [
+        CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+        for m in log
+        if m.arbitration_id == 0x110
+    ]
+    return (
+        np.array([r["Tick"] for r in rows]),
+        np.array([r["BrakePressureCmd"] for r in rows]),
+        np.array([r["BrakeMode"] for r in rows]),
+    )
 
 
 def test_same_brake_command_as_the_numerical_core_tick_for_tick(default_run):
@@ -74,8 +102,20 @@ def test_every_frame_the_nodes_sent_is_in_the_log(default_run):
 def test_summary_and_plot(default_run):
     out, res = default_run
     s = json.loads((out / "summary.json").read_text())
-    for key in ("stop_distance_m", "stop_time_s", "v_final", "time_to_sliding_s", "theta_hat_final", "theta_final",
-                "ticks", "frames_logged", "frames_rejected", "deadline_misses", "mode", "bus"):
+    for key in (
+        "stop_distance_m",
+        "stop_time_s",
+        "v_final",
+        "time_to_sliding_s",
+        "theta_hat_final",
+        "theta_final",
+        "ticks",
+        "frames_logged",
+        "frames_rejected",
+        "deadline_misses",
+        "mode",
+        "bus",
+    ):
         assert key in s and s[key] is not None, key
     assert s["mode"] == "lockstep" and s["bus"].startswith("absim ws://127.0.0.1:")
     assert s["v_final"] < 0.5 and 60 < s["stop_distance_m"] < 80
@@ -110,8 +150,9 @@ def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, defaul
 def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, absim):
     # the default stop (5.2 s): its traces come through the recorders, which may lag the compiled run by a second
     # on a busy machine: the kill at 1 s must still find the stop under way
-    proc = subprocess.Popen([absim, "run", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [absim, "run", "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     trace = tmp_path / "sim_trace.csv"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -131,7 +172,11 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
     sim = node_json(tmp_path, "sim")
     assert any(level == "WARN" and "falling back to the driver" in text for _, level, text in sim["events"])
     log = read_log(tmp_path / "can.log")
-    status = [CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False) for m in log if m.arbitration_id == 0x210]
+    status = [
+        CODEC.db.decode_message(m.arbitration_id, m.data, decode_choices=False)
+        for m in log
+        if m.arbitration_id == 0x210
+    ]
     sources = [r["BrakeSource"] for r in status]
     assert sources[0] == BrakeSource.ECU and sources[-1] == BrakeSource.DRIVER_FALLBACK
     applied = [r["AppliedPressure"] for r in status]

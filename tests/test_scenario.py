@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from dbc.config import load_scenario
-from dbc.errors import ConfigError
-from ecu.config import ecu_config
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import load_scenario
+from ecu.scenario import ecu_config
 from vehicle_sim.scenario import sim_scenario
 
 SHIPPED = sorted((Path(__file__).parents[1] / "tools" / "scenarios").glob("*.toml"))
@@ -30,8 +30,10 @@ def test_the_paper_scenario_is_the_default():
 
 def test_values_reach_both_sides(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text('tick = 0.002\n[vehicle]\nv0 = 20\nkb = 0.9\nvariant = "average"\n[ecu.model]\nkb = 1.1\n'
-                 '[ecu.observer]\nk = 60\n[driver]\npressure = "0:0,0.1:3000"\n')
+    p.write_text(
+        'tick = 0.002\n[vehicle]\nv0 = 20\nkb = 0.9\nvariant = "average"\n[ecu.model]\nkb = 1.1\n'
+        '[ecu.observer]\nk = 60\n[driver]\npressure = "0:0,0.1:3000"\n'
+    )
     doc, origin = load_scenario(p)
     sc = sim_scenario(doc, origin)
     cal, _ = ecu_config(doc, origin)
@@ -110,7 +112,7 @@ def test_absim_run_refuses_a_bad_scenario_before_starting_anything(tmp_path, abs
 
 
 def test_a_trace_cut_by_a_crash_reads_back_without_its_last_line(tmp_path):
-    from dbc.runtime import Trace, read_trace
+    from dbc.node.runtime import Trace, read_trace
 
     tr = Trace(tmp_path / "t.csv", ["t", "v"])
     for k in range(10):
@@ -139,10 +141,16 @@ def test_a_trace_cut_by_a_crash_reads_back_without_its_last_line(tmp_path):
         (b"[ecu.observer]\ngamma = -inf\n", r"\[ecu.observer\]: gamma must be a finite number"),
         (b"name = 3\n", r"name must be a string"),
         # values that contradict others
-        (b"[vehicle]\nkappa = 5.0\n", r"\[vehicle\]: kappa is the average-lumped plant's; it needs variant = \"average\""),
+        (
+            b"[vehicle]\nkappa = 5.0\n",
+            r"\[vehicle\]: kappa is the average-lumped plant's; it needs variant = \"average\"",
+        ),
         (b"[ecu.observer]\ntheta_init = 7.0\n", r"theta_init \(7.0\) must be within \[theta_min, theta_max\]"),
-        (b"[ecu.observer]\nmax_substep = 1e-300\n", r"\[ecu.observer\] max_substep = 1e-300 s makes 1e\+297 observer "
-                                                    r"substeps a tick"),
+        (
+            b"[ecu.observer]\nmax_substep = 1e-300\n",
+            r"\[ecu.observer\] max_substep = 1e-300 s makes 1e\+297 observer "
+            r"substeps a tick",
+        ),
         (b"tick = 0.01\n[end]\nt_max = 0.005\n", r"\[end\]: t_max must be at least one tick \(0.01 s\)"),
         (b"[end]\nt_max = 1e9\nv_stop = 0\n", r"\[end\]: t_max must be at least one tick .* and at most 3600 s"),
     ],

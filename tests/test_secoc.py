@@ -11,11 +11,11 @@ import cantools.autosar.secoc as cantools_secoc
 import pytest
 
 from dbc import secoc
+from dbc.base.errors import ConfigError
 from dbc.codec import Codec
 from dbc.e2e import crc
-from dbc.errors import ConfigError
 from dbc.messages import MESSAGES, SECURED
-from tests.runs import KEYS
+from tests.support.runs import KEYS
 
 MS = 1_000_000
 WHEELS = {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.5}
@@ -140,9 +140,11 @@ def test_key_files_are_private_never_overwritten_and_checked(tmp_path):
     with pytest.raises(ConfigError, match=r"k\.key: key file has mode 0640; it must be 0600"):
         secoc.load_keys(path)
     bad = tmp_path / "bad.key"
-    for text, match in (("{}", "not an absim key file"), ('{"absim_secoc_keys": 1, "keys": {"BrakeCommand": "00"}}',
-                                                           "key of BrakeCommand is not 32 hex digits"),
-                        ("\xff\xfe", "not an absim key file")):
+    for text, match in (
+        ("{}", "not an absim key file"),
+        ('{"absim_secoc_keys": 1, "keys": {"BrakeCommand": "00"}}', "key of BrakeCommand is not 32 hex digits"),
+        ("\xff\xfe", "not an absim key file"),
+    ):
         bad.unlink(missing_ok=True)
         fd = os.open(bad, os.O_WRONLY | os.O_CREAT, 0o600)
         os.write(fd, text.encode("latin-1"))

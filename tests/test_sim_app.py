@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
-from dbc.config import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
 from vehicle_sim.app import SimApp
 from vehicle_sim.scenario import sim_scenario
@@ -20,21 +20,30 @@ def test_applies_the_command_holds_it_and_falls_back_when_it_stops():
     for k in range(20):
         names = [sim.codec.db.get_message_by_frame_id(f.arbitration_id).name for f in sim.frames()]
         if k < 10:  # the ECU answers ticks 0..9, then dies
-            sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0}, tick=k), sim.t_ns())
+            sim.receive(
+                ecu_tx.encode(
+                    "BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0}, tick=k
+                ),
+                sim.t_ns(),
+            )
         rec = sim.advance()
         if k < 15:
             assert rec.source == BrakeSource.ECU and rec.pb_applied == pytest.approx(1500.0), k  # held for 5 ticks
         else:
             assert rec.source == BrakeSource.DRIVER_FALLBACK and rec.pb_applied == 5000.0, k
     assert names[-1] == "WheelSpeedFront"  # the frame the ECU answers closes the batch
-    assert sim.events == [(pytest.approx(0.015), "WARN", "no valid brake command from the ECU: falling back to the driver's pressure")]
+    assert sim.events == [
+        (pytest.approx(0.015), "WARN", "no valid brake command from the ECU: falling back to the driver's pressure")
+    ]
 
 
 def test_pass_through_applies_the_driver_pressure():
     doc, origin = load_scenario(None)
     sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
     sim.frames()
-    sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0)
+    sim.receive(
+        ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.PASS_THROUGH), "BrakePressureCmd": 0.0}, tick=0), 0
+    )
     assert sim.advance().pb_applied == 5000.0
 
 
@@ -44,8 +53,9 @@ def test_the_plant_never_applies_more_than_the_drivers_pressure(asked, applied):
     doc, origin = load_scenario(None)
     sim, ecu_tx = SimApp(sim_scenario(doc, origin), Codec.from_file(tick_s=1e-3)), Codec.from_file()
     sim.frames()
-    sim.receive(ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": asked},
-                              tick=0), 0)
+    sim.receive(
+        ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": asked}, tick=0), 0
+    )
     rec = sim.advance()
     assert (rec.source, rec.driver_pb, rec.pb_applied) == (BrakeSource.ECU, 5000.0, applied)
 
@@ -59,8 +69,9 @@ def test_says_when_the_ecu_went_silent_and_not_when_its_frames_are_rejected():
         for k in range(30):
             sim.frames()
             if k < 10 or rejected:
-                frame = ecu_tx.encode("BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0},
-                                      tick=k)
+                frame = ecu_tx.encode(
+                    "BrakeCommand", {"BrakeMode": int(BrakeMode.ABS_ACTIVE), "BrakePressureCmd": 1500.0}, tick=k
+                )
                 if k >= 10:
                     frame.data[0] ^= 0xFF  # the CRC (byte 0) no longer fits
                 sim.receive(frame, sim.t_ns())

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
 from ecu.slip_table import SlipTable
-from tools.slip_table import THETA_GRID, V_GRID, build_table, first_peak_slip
+from tools.paper.make_slip_table import THETA_GRID, V_GRID, build_table, first_peak_slip
 from vehicle_sim.tyre import pseudo_static_mu
 
 TABLE = SlipTable.load()
@@ -89,7 +89,7 @@ def test_bad_table_files_name_the_file(tmp_path, doc, match):
 
 
 def test_slip_table_command_writes_a_loadable_table(tmp_path):
-    from tools.cli import main
+    from tools.cli.main import main
 
     out = tmp_path / "t.json"
     assert main(["slip-table", "--out", str(out)]) == 0

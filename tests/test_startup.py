@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from dbc.errors import ConfigError
-from dbc.lean import needs_mf4
-from tools import cli
+from dbc.base.errors import ConfigError
+from dbc.node.lean import needs_mf4
+from tools.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,8 +41,13 @@ atexit.register(lambda: json.dump([m for m, v in list(sys.modules.items()) if v 
 def modules_after(code: str, tmp_path: Path, returncode: int = 0) -> set[str]:
     """The modules a fresh interpreter (in the checkout, like CI's) has loaded once ``code`` has run."""
     out = tmp_path / "modules.json"
-    res = subprocess.run([sys.executable, "-c", PROBE + code, str(out)], cwd=ROOT, capture_output=True, text=True,
-                         env={**os.environ, "RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"})
+    res = subprocess.run(
+        [sys.executable, "-c", PROBE + code, str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "RERUN_ANALYTICS": "0", "MPLBACKEND": "Agg"},
+    )
     assert res.returncode == returncode, res.stderr[-2000:]
     return set(json.loads(out.read_text()))
 
@@ -54,18 +59,19 @@ def loaded(modules: set[str], names: tuple[str, ...]) -> list[str]:
 
 def absim(*argv: str) -> str:
     """Code that runs ``absim ARGV`` as the console script does."""
-    return f"from tools.cli import main\nsys.exit(main({list(argv)!r}))\n"
+    return f"from tools.cli.main import main\nsys.exit(main({list(argv)!r}))\n"
 
 
 def module_main(module: str, *argv: str) -> str:
     """Code that runs ``python -m MODULE ARGV``."""
-    return (f"sys.argv = [{module!r}, *{list(argv)!r}]\n"
-            f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n")
+    return (
+        f"sys.argv = [{module!r}, *{list(argv)!r}]\nrunpy.run_module({module!r}, run_name='__main__', alter_sys=True)\n"
+    )
 
 
 def node_import(module: str) -> str:
-    """Code that imports a node's module as its process does: dbc.lean first, as every entry point."""
-    return f"import dbc.lean\ndbc.lean.node_process([])\nimport {module}\n"
+    """Code that imports a node's module as its process does: dbc.node.lean first, as every entry point."""
+    return f"import dbc.node.lean\ndbc.node.lean.node_process([])\nimport {module}\n"
 
 
 def test_top_level_help_imports_no_subcommand(tmp_path):
@@ -79,12 +85,29 @@ def test_an_unknown_command_imports_no_subcommand(tmp_path):
     assert not loaded(mods, HELP_FORBIDDEN)
 
 
-@pytest.mark.parametrize("case", [
-    absim("ecu", "--help"), absim("sim", "--help"),
-    module_main("ecu", "--help"), module_main("vehicle_sim", "--help"), module_main("tools.canlog", "--help"),
-    node_import("ecu.node"), node_import("vehicle_sim.node"), "import tools.canlog\n",
-], ids=["absim ecu --help", "absim sim --help", "python -m ecu --help", "python -m vehicle_sim --help",
-        "python -m tools.canlog --help", "import ecu.node", "import vehicle_sim.node", "import tools.canlog"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        absim("ecu", "--help"),
+        absim("sim", "--help"),
+        module_main("ecu", "--help"),
+        module_main("vehicle_sim", "--help"),
+        module_main("tools.run.canlog", "--help"),
+        node_import("ecu.node"),
+        node_import("vehicle_sim.node"),
+        "import tools.run.canlog\n",
+    ],
+    ids=[
+        "absim ecu --help",
+        "absim sim --help",
+        "python -m ecu --help",
+        "python -m vehicle_sim --help",
+        "python -m tools.run.canlog --help",
+        "import ecu.node",
+        "import vehicle_sim.node",
+        "import tools.run.canlog",
+    ],
+)
 def test_a_node_imports_only_what_a_node_needs(case, tmp_path):
     mods = modules_after(case, tmp_path)
     assert not loaded(mods, NODE_FORBIDDEN)
@@ -92,7 +115,7 @@ def test_a_node_imports_only_what_a_node_needs(case, tmp_path):
 
 @pytest.mark.skipif(find_spec("asammdf") is None, reason="asammdf is not installed (python-can's mf4 extra)")
 def test_the_logger_keeps_asammdf_for_a_mf4_log(tmp_path):
-    mods = modules_after(module_main("tools.canlog", "--log", str(tmp_path / "run.MF4"), "--help"), tmp_path)
+    mods = modules_after(module_main("tools.run.canlog", "--log", str(tmp_path / "run.MF4"), "--help"), tmp_path)
     assert "asammdf" in mods and "can.io.mf4" in mods
 
 

@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 import uuid
 import warnings
@@ -21,10 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from dbc.lifeline import PARENT_ENV
-from dbc.runtime import read_trace
-from tests.runs import DATA, node_json, read_log, tx_of_log
-from tools.run_lock import is_locked
+from dbc.node.lifeline import PARENT_ENV
+from dbc.node.runtime import read_trace
+from tests.support.runs import DATA, node_json, read_log, tx_of_log
+from tools.run.lock import is_locked
 
 #: the killed-at-random campaign: how many kills (ABSIM_TEARDOWN_KILLS for a longer one), from which seed
 KILLS = int(os.environ.get("ABSIM_TEARDOWN_KILLS", "5"))
@@ -69,8 +68,13 @@ def wait_gone(mark: str, within_s: float = GONE_WITHIN_S) -> list[tuple[int, str
 def start(absim: str, out: Path, *args: str) -> tuple[subprocess.Popen, str]:
     """``absim run --out out ARGS`` in the background, its processes marked; (the Popen, the mark)."""
     mark = uuid.uuid4().hex
-    proc = subprocess.Popen([absim, "run", "--out", str(out), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, MARK: mark})
+    proc = subprocess.Popen(
+        [absim, "run", "--out", str(out), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, MARK: mark},
+    )
     return proc, mark
 
 
@@ -143,8 +147,10 @@ def test_sigkill_at_random_moments_leaves_no_process_and_every_log_readable(tmp_
     with ThreadPoolExecutor(2) as pool:
         done = list(pool.map(lambda t: kill_at(absim, scenario, t), trials))
     for t in done:
-        print(f"kill {t.delay_s:.2f} s after {t.phase or 'the start'}: {'killed' if t.killed else 'ended first'}, "
-              f"all gone {t.gone_s:.2f} s later")
+        print(
+            f"kill {t.delay_s:.2f} s after {t.phase or 'the start'}: {'killed' if t.killed else 'ended first'}, "
+            f"all gone {t.gone_s:.2f} s later"
+        )
     for t in done:
         assert not t.left, f"kill after {t.phase} + {t.delay_s:.2f} s left {t.left}"
         read_back(t.out)
@@ -177,8 +183,9 @@ def _signalled(absim: str, out: Path, scenario: Path, sig: int, probe: bool) -> 
         assert wait_for(out / ".sim.ready", proc), proc.communicate()[1]
         time.sleep(0.3)
         if probe:
-            run.second = subprocess.run([absim, "run", str(DATA / "short.toml"), "--out", str(out)],
-                                        capture_output=True, text=True, timeout=120)
+            run.second = subprocess.run(
+                [absim, "run", str(DATA / "short.toml"), "--out", str(out)], capture_output=True, text=True, timeout=120
+            )
         assert proc.poll() is None, "the run ended before the signal"
         proc.send_signal(sig)
         run.stdout, run.stderr = proc.communicate(timeout=120)
@@ -231,8 +238,10 @@ def test_a_second_run_into_a_folder_in_use_fails_at_once(stopped_runs):
     second = run.second
     assert second.returncode == 1
     lines = second.stderr.strip().splitlines()
-    assert lines == [f"absim run: error: --out {run.out}: in use by another absim run (pid {run.proc.pid}); "
-                     "wait for it to end or choose another folder"]
+    assert lines == [
+        f"absim run: error: --out {run.out}: in use by another absim run (pid {run.proc.pid}); "
+        "wait for it to end or choose another folder"
+    ]
     # the first run's folder is its own: every frame its nodes sent is in its log, nothing of the second's
     log = read_log(run.out / "can.log")
     assert tx_of_log(log, "VEHICLE_SIM") == node_json(run.out, "sim")["tx"]
@@ -248,7 +257,7 @@ def test_an_ecu_that_stops_answering_is_detected(stopped_runs):
     assert s["driver_fallback"] and s["ticks"] == 1000 and s["ecu_ticks"] == 300
     assert node_json(run.out, "ecu")["hung_at_s"] == pytest.approx(0.3)
     # on the bus: the ECU's last BrakeCommand answers tick 299, and nothing it sends comes after
-    from tests.runs import CODEC
+    from tests.support.runs import CODEC
 
     log = read_log(run.out / "can.log")
     ecu_ids = CODEC.ids_sent_by("ECU")
@@ -262,8 +271,8 @@ def test_an_ecu_that_stops_answering_is_detected(stopped_runs):
 CHILD = textwrap.dedent("""
     import os, sys, threading
     from pathlib import Path
-    from dbc.lifeline import die_with_parent
-    from dbc.runtime import install_stop_handlers
+    from dbc.node.lifeline import die_with_parent
+    from dbc.node.runtime import install_stop_handlers
     install_stop_handlers(grace_s=0.5)
     die_with_parent()
     Path(sys.argv[1]).write_text(str(os.getpid()))
@@ -271,13 +280,16 @@ CHILD = textwrap.dedent("""
     lock.acquire()
     lock.acquire()  # for ever: a stop that never comes to its clean point
 """)
-PARENT = textwrap.dedent("""
+PARENT = textwrap.dedent(
+    """
     import os, subprocess, sys, time
     out = open(sys.argv[3], "w")
     subprocess.Popen([sys.executable, "-c", sys.argv[1], sys.argv[2]], stderr=out,
                      env={**os.environ, "%s": str(os.getpid())})
     time.sleep(60)
-""" % PARENT_ENV)
+"""
+    % PARENT_ENV
+)
 
 
 def test_a_child_blocked_on_a_lock_still_dies_with_its_parent(tmp_path):
@@ -298,7 +310,7 @@ def test_a_child_whose_parent_died_before_it_tied_itself_dies_at_once(tmp_path):
     code = textwrap.dedent(f"""
         import os, sys, time
         from pathlib import Path
-        from dbc.lifeline import die_with_parent
+        from dbc.node.lifeline import die_with_parent
         Path(sys.argv[1]).write_text(str(os.getpid()))
         while os.getppid() == int(os.environ["{PARENT_ENV}"]):
             time.sleep(0.01)  # the parent dies first
@@ -312,8 +324,9 @@ def test_a_child_whose_parent_died_before_it_tied_itself_dies_at_once(tmp_path):
 def _kill_the_parent_of(child_code: str, pid_file: Path, err: Path) -> int:
     """Start ``PARENT`` with ``child_code`` as its child, SIGKILL the parent once the child wrote its pid, and
     give the child 10 s to die; returns the child's pid."""
-    parent = subprocess.Popen([sys.executable, "-c", PARENT, child_code, str(pid_file), str(err)],
-                              cwd=Path(__file__).parents[1])
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT, child_code, str(pid_file), str(err)], cwd=Path(__file__).parents[1]
+    )
     deadline = time.monotonic() + 30
     while not pid_file.exists() or not pid_file.read_text():
         assert parent.poll() is None and time.monotonic() < deadline

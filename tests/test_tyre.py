@@ -42,7 +42,9 @@ def distributed_mu(s: float, v: float, theta: float) -> float:
     return P.sigma0 * sol.y[1, -1] / P.L + P.sigma2 * vr
 
 
-@pytest.mark.parametrize("s,v,theta", [(0.05, 13.41, 1.0), (0.3, 13.41, 1.0), (0.15, 30.0, 2.5), (0.6, 45.0, 4.0), (0.9, 5.0, 1.5)])
+@pytest.mark.parametrize(
+    "s,v,theta", [(0.05, 13.41, 1.0), (0.3, 13.41, 1.0), (0.15, 30.0, 2.5), (0.6, 45.0, 4.0), (0.9, 5.0, 1.5)]
+)
 def test_pseudo_static_matches_distributed_model(s, v, theta):
     assert pseudo_static_mu(s, v, theta) == pytest.approx(distributed_mu(s, v, theta), rel=1e-7)
 
@@ -77,7 +79,9 @@ def _steady_mu_from_plant(s: float, v: float, theta: float, plant: PlantParams) 
 def test_steady_state_formula_matches_plant(variant):
     plant = PlantParams(variant=variant)
     for s, v, th in [(0.05, 13.41, 1.0), (0.3, 25.0, 2.5), (0.7, 8.0, 4.0)]:
-        assert plant_steady_mu(s, v, th, kappa=plant.kappa_eff) == pytest.approx(_steady_mu_from_plant(s, v, th, plant), rel=1e-9)
+        assert plant_steady_mu(s, v, th, kappa=plant.kappa_eff) == pytest.approx(
+            _steady_mu_from_plant(s, v, th, plant), rel=1e-9
+        )
 
 
 def test_average_lumped_has_interior_peak_and_matches_small_slip_stiffness():

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from dbc.errors import ConfigError
-from tests.runs import blueprint_rows
-from tools import screenshot
-from tools.blueprint import OPEN_SPEED, TAB_NAMES, TIMELINE
-from tools.view import tab_index
+from dbc.base.errors import ConfigError
+from tests.support.runs import blueprint_rows
+from tools.cli import screenshot
+from tools.cli.view import tab_index
+from tools.run.blueprint import OPEN_SPEED, TAB_NAMES, TIMELINE
 
 INFINITE = 3  # the type code of TimeRangeBoundary's Infinite in the blueprint's arrow union
 PLAYING, LOOP_OFF = 2, 1  # PlayState and LoopMode as the blueprint stores them (1-based enum values)
@@ -34,8 +34,11 @@ def test_the_layout_opens_on_sim_time_over_the_whole_run_at_its_end(default_run)
     assert panel["TimePanelBlueprint:loop_mode"].to_pylist() == [[LOOP_OFF]]
     assert panel["TimePanelBlueprint:playback_speed"].to_pylist() == [[OPEN_SPEED]]
     views = {p: c for p, c in rows.items() if "ViewBlueprint:class_identifier" in c}
-    series = {p: c["ViewBlueprint:display_name"].to_pylist()[0][0] for p, c in views.items()
-              if c["ViewBlueprint:class_identifier"].to_pylist() == [["TimeSeries"]]}
+    series = {
+        p: c["ViewBlueprint:display_name"].to_pylist()[0][0]
+        for p, c in views.items()
+        if c["ViewBlueprint:class_identifier"].to_pylist() == [["TimeSeries"]]
+    }
     assert len(series) == 23
     for path, name in series.items():
         assert name.endswith(")") and "(" in name, f"view {name!r} names its unit"
@@ -66,8 +69,8 @@ def test_the_viewer_opens_the_run_at_its_end_paused(default_run, tmp_path):
 
     from rerun.experimental import ViewerClient
 
-    from dbc.telemetry import viewer_reachable
-    from tools.recording import rerun_cli
+    from dbc.node.telemetry import viewer_reachable
+    from tools.run.recording import rerun_cli
 
     rrd = default_run[0] / "run.rrd"
     recording_id = RrdReader(rrd).recordings()[0].recording_id
@@ -77,8 +80,12 @@ def test_the_viewer_opens_the_run_at_its_end_paused(default_run, tmp_path):
         port = s.getsockname()[1]
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     with open(tmp_path / "viewer.out", "w") as log:
-        viewer = subprocess.Popen([*rerun_cli(), "--headless", "--bind", "127.0.0.1", "--port", str(port)],
-                                  env={**os.environ, "RUST_LOG": "error"}, stdout=log, stderr=log)
+        viewer = subprocess.Popen(
+            [*rerun_cli(), "--headless", "--bind", "127.0.0.1", "--port", str(port)],
+            env={**os.environ, "RUST_LOG": "error"},
+            stdout=log,
+            stderr=log,
+        )
     try:
         deadline = time.monotonic() + 60
         while not viewer_reachable(url) and time.monotonic() < deadline:
@@ -118,8 +125,12 @@ def test_absim_view_screenshot_draws_every_view_of_the_open_tab(default_run, abs
 
     out = tmp_path / "run.png"
     # a smaller window than the default 1280x800: a third less to render in software
-    res = subprocess.run([absim, "view", str(default_run[0]), "--screenshot", str(out), "--size", "1024x640"],
-                         capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [absim, "view", str(default_run[0]), "--screenshot", str(out), "--size", "1024x640"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr
     img = np.asarray(Image.open(out).convert("RGB"))
     assert img.shape == (1280, 2048, 3)
@@ -127,8 +138,16 @@ def test_absim_view_screenshot_draws_every_view_of_the_open_tab(default_run, abs
     lines = colored(img)
     h, w = img.shape[:2]
     top, bottom, right = int(0.085 * h), int(0.96 * h), int(0.795 * w)
-    counts = [int(lines[top + (bottom - top) * r // 2: top + (bottom - top) * (r + 1) // 2,
-                        right * c // 3: right * (c + 1) // 3].sum()) for r in range(2) for c in range(3)]
+    counts = [
+        int(
+            lines[
+                top + (bottom - top) * r // 2 : top + (bottom - top) * (r + 1) // 2,
+                right * c // 3 : right * (c + 1) // 3,
+            ].sum()
+        )
+        for r in range(2)
+        for c in range(3)
+    ]
     # a line across a view is 1700 to 2800 pixels at this size (measured); a view still loading has none
     assert min(counts) > 1000, counts
 
@@ -136,14 +155,21 @@ def test_absim_view_screenshot_draws_every_view_of_the_open_tab(default_run, abs
 def test_a_missing_renderer_is_named(default_run, absim, tmp_path):
     venv_bin = str(Path(sys.executable).parent)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    res = subprocess.run([absim, "view", str(default_run[0]), "--screenshot", str(tmp_path / "x.png")],
-                         env={**env, "PATH": venv_bin}, capture_output=True, text=True)
+    res = subprocess.run(
+        [absim, "view", str(default_run[0]), "--screenshot", str(tmp_path / "x.png")],
+        env={**env, "PATH": venv_bin},
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 1
     assert res.stderr.startswith("absim view: error: no display and no Xvfb") and "install Debian's xvfb" in res.stderr
     if screenshot.unavailable() is None and not screenshot.has_display():
-        res = subprocess.run([absim, "view", str(default_run[0]), "--screenshot", str(tmp_path / "x.png")],
-                             env={**env, "VK_DRIVER_FILES": str(tmp_path / "none.json")}, capture_output=True,
-                             text=True)
+        res = subprocess.run(
+            [absim, "view", str(default_run[0]), "--screenshot", str(tmp_path / "x.png")],
+            env={**env, "VK_DRIVER_FILES": str(tmp_path / "none.json")},
+            capture_output=True,
+            text=True,
+        )
         assert res.returncode == 1 and "install Debian's mesa-vulkan-drivers" in res.stderr, res.stderr
     assert not (tmp_path / "x.png").exists()
 

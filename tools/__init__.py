@@ -1,1 +1,13 @@
-"""The command line and the offline tools of absim: ``absim --help``."""
+"""The command line and the offline tools of absim (``absim --help``), one subpackage per job:
+
+- ``tools.cli``: the ``absim`` command (subcommands imported only when they run), the single nodes, keygen, view;
+- ``tools.run``: ``absim run``: the processes of a run, the bus server, the logger and injector nodes, the
+  recording and the summary;
+- ``tools.replay``: ``absim replay``: CAN logs of any format through the observer, user DBCs, the player;
+- ``tools.loop``: the compiled closed loop in one process, the physical limit and the figures of merit;
+- ``tools.paper``: ``absim paper`` and ``absim slip-table``: the paper's figures and Proposition 1;
+- ``tools.scoreboard``: ``absim bench control``: every firmware on every scenario;
+- ``tools.faults``: ``absim faults``: the fault matrix.
+
+May import: ``dbc``, ``ecu``, ``vehicle_sim`` and itself. Never ``tests``.
+"""

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.config import check_rates, check_ranges
+from dbc.base.scenario_file import check_ranges, check_rates
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,15 @@ def actuator_state(params: ActuatorParams, dt: float) -> tuple[np.ndarray, np.nd
     """(state, parameter vector) of the actuator for a tick dt [s]. The state is the pressure [Pa], the
     position in the delay line, then the delay line of commands."""
     delay = int(round(params.dead_time / dt))
-    pa = np.array([1.0 if params.enabled else 0.0, delay, math.exp(-dt / params.tau) if params.tau > 0 else 0.0,
-                   params.build_rate * dt, params.dump_rate * dt])
+    pa = np.array(
+        [
+            1.0 if params.enabled else 0.0,
+            delay,
+            math.exp(-dt / params.tau) if params.tau > 0 else 0.0,
+            params.build_rate * dt,
+            params.dump_rate * dt,
+        ]
+    )
     return np.zeros(2 + delay + 1), pa
 
 

@@ -5,8 +5,8 @@ No clock and no bus: the simulator's node asks ``expected(sent)`` after each sen
 
 from __future__ import annotations
 
-from dbc.faults import SendPath
 from dbc.messages import TICK_MODULUS, unwrap_tick
+from dbc.node.faults import SendPath
 from vehicle_sim.app import SimApp
 
 

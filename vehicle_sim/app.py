@@ -12,15 +12,14 @@ from typing import NamedTuple
 import can
 import numpy as np
 
+from dbc.base.errors import ConfigError
 from dbc.codec import Codec, Decoded
-from dbc.errors import ConfigError
-from dbc.faults import Fault, Sensor
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
+from dbc.node.faults import Fault, Sensor
 from vehicle_sim.actuator import actuator_apply, actuator_state
 from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
 from vehicle_sim.sensor import sensor_measure, sensor_state
-
 
 
 class SimTick(NamedTuple):
@@ -47,7 +46,7 @@ class SimApp:
     scenario: SimScenario
     codec: Codec
     compiled: bool = True
-    faults: tuple[Fault, ...] = ()  #: the run's faults (``dbc.faults``): the sensor faults act on the measurement
+    faults: tuple[Fault, ...] = ()  #: the run's faults (``dbc.node.faults``): the sensor faults act on the measurement
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -98,7 +97,9 @@ class SimApp:
         if self.k % self._every_driver == 0:  # and SimStatus: both on a 10 ms cycle
             out.append(self.codec.encode("DriverBrakeDemand", {"DriverPressure": self.scenario.driver(self.t)}))
             pb = self.last.pb_applied if self.last is not None else 0.0
-            out.append(self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True))
+            out.append(
+                self.codec.encode("SimStatus", {"BrakeSource": int(self.source), "AppliedPressure": pb}, saturate=True)
+            )
         # a quarter-car: one wheel's dynamics, reported for all four
         out.append(self.codec.encode("WheelSpeedRear", {"WheelSpeedRL": w, "WheelSpeedRR": w}, tick=self.k))
         fl = min(self.sensor.read(w, self.k), self._wheel_max) if self.sensor else w
@@ -110,8 +111,12 @@ class SimApp:
         omega, sn = self.omega_of(self.x), self.scenario.sensor
         if sn.teeth:
             before, self._omega_before = self._omega_before, omega
-            omega = sensor_measure(self._sensor, 0.5 * (omega + before) if self.k else omega,
-                                   self.scenario.tick if self.k else 0.0, float(sn.teeth))
+            omega = sensor_measure(
+                self._sensor,
+                0.5 * (omega + before) if self.k else omega,
+                self.scenario.tick if self.k else 0.0,
+                float(sn.teeth),
+            )
         if self._noise is not None:
             omega += self._noise.normal(0.0, sn.noise)
         return max(omega, 0.0)
@@ -146,7 +151,9 @@ class SimApp:
         if source != self.source:
             self.fallback_k = self.k if source == BrakeSource.DRIVER_FALLBACK else None
             if source == BrakeSource.DRIVER_FALLBACK:
-                self.events.append((t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure"))
+                self.events.append(
+                    (t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure")
+                )
             else:
                 self.events.append((t, "INFO", "valid brake commands again: the ECU has the brake"))
             self.source = source
@@ -161,9 +168,21 @@ class SimApp:
             pb = actuator_apply(self._actuator, pb, sc.tick, self._actuator_p)  # the modulator's pressure
         z, v, x3, d = self.x.tolist()
         self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
-        rec = SimTick(t=t, tick=self.k, z=z, v=v, x3=x3, distance=d, omega=(v + x3) / self._r,
-                      slip=-x3 / v if v > 0.0 else 0.0, theta=sc.theta(t), driver_pb=driver, pb_applied=pb,
-                      source=int(source), accel=(float(self.x[1]) - v) / sc.tick)
+        rec = SimTick(
+            t=t,
+            tick=self.k,
+            z=z,
+            v=v,
+            x3=x3,
+            distance=d,
+            omega=(v + x3) / self._r,
+            slip=-x3 / v if v > 0.0 else 0.0,
+            theta=sc.theta(t),
+            driver_pb=driver,
+            pb_applied=pb,
+            source=int(source),
+            accel=(float(self.x[1]) - v) / sc.tick,
+        )
         self.last = rec
         self.k += 1
         return rec

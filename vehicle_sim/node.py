@@ -17,18 +17,17 @@ import signal
 import time
 from pathlib import Path
 
-from dbc.bus import add_bus_arguments, describe, open_bus
-from dbc.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
-from dbc.messages import TICK_MODULUS
 from dbc import secoc
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
-from dbc.config import load_scenario
-from dbc.errors import ConfigError
-from dbc.faults import SendPath, add_fault_argument, all_faults
-from dbc.recorder import Recorder
-from dbc.telemetry import RerunOptions, add_rerun_arguments, options_from
-from dbc.lifeline import die_with_parent
-from dbc.runtime import (
+from dbc.messages import TICK_MODULUS
+from dbc.node.bus import add_bus_arguments, describe, open_bus
+from dbc.node.clock import Lateness, Ticker, freeze_heap, percentiles_ms, precise_timers, realtime_priority
+from dbc.node.faults import SendPath, add_fault_argument, all_faults
+from dbc.node.lifeline import die_with_parent
+from dbc.node.recorder import Recorder
+from dbc.node.runtime import (
     STOP,
     STOP_GRACE_S,
     TxLog,
@@ -38,6 +37,7 @@ from dbc.runtime import (
     stop_reason,
     write_json,
 )
+from dbc.node.telemetry import RerunOptions, add_rerun_arguments, options_from
 from vehicle_sim.answers import Answers
 from vehicle_sim.app import SimApp, SimTick
 from vehicle_sim.scenario import sim_scenario
@@ -46,23 +46,50 @@ NODE = "VEHICLE_SIM"
 
 
 #: the Rerun entities /sim/<signal>, each an expression over sim_trace.csv's columns (computed by the recorder)
-SIGNALS = {"z": "z", "v": "v", "omega": "omega", "r_omega": "v + x3", "vr": "-x3", "slip": "slip", "theta": "theta",
-           "pb_applied": "pb_applied", "pb_source": "source", "distance": "distance", "accel": "accel",
-           "driver_pb": "driver_pb"}
+SIGNALS = {
+    "z": "z",
+    "v": "v",
+    "omega": "omega",
+    "r_omega": "v + x3",
+    "vr": "-x3",
+    "slip": "slip",
+    "theta": "theta",
+    "pb_applied": "pb_applied",
+    "pb_source": "source",
+    "distance": "distance",
+    "accel": "accel",
+    "driver_pb": "driver_pb",
+}
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML); default: the built-in scenario")
-    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)")
+    ap.add_argument(
+        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)"
+    )
     ap.add_argument("--out", type=Path, default=None, help="folder for sim_trace.csv and sim.json")
-    ap.add_argument("--answer-timeout", type=float, default=2.0, metavar="S",
-                    help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)")
-    ap.add_argument("--start-after", type=Path, action="append", default=[], metavar="FILE",
-                    help="wait until FILE exists before the first tick (absim run: the other nodes' ready files)")
+    ap.add_argument(
+        "--answer-timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="lockstep: wall seconds to wait for the ECU's answer to a tick (default: 2)",
+    )
+    ap.add_argument(
+        "--start-after",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="wait until FILE exists before the first tick (absim run: the other nodes' ready files)",
+    )
     secoc.add_key_argument(ap)
     add_fault_argument(ap)
-    ap.add_argument("--interpreted", action="store_true",
-                    help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled")
+    ap.add_argument(
+        "--interpreted",
+        action="store_true",
+        help="integrate with the plant step interpreted (the same source, for debugging) instead of compiled",
+    )
     add_bus_arguments(ap)
     add_rerun_arguments(ap)
 
@@ -76,31 +103,59 @@ def run(args: argparse.Namespace) -> int:
     doc, origin = load_scenario(args.scenario)
     sc = sim_scenario(doc, origin)
     codec = Codec.from_file(tick_s=sc.tick, keys=secoc.node_keys(args.key_file))
-    app = SimApp(sc, codec, compiled=not args.interpreted,
-                 faults=tuple(all_faults(doc, origin, args.fault)))  # compiles before ready
+    app = SimApp(
+        sc, codec, compiled=not args.interpreted, faults=tuple(all_faults(doc, origin, args.fault))
+    )  # compiles before ready
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(app, bus, args.out, args.mode, args.answer_timeout, describe(args), options_from(args, "sim"),
-              start_after=args.start_after, priority=priority)
+        serve(
+            app,
+            bus,
+            args.out,
+            args.mode,
+            args.answer_timeout,
+            describe(args),
+            options_from(args, "sim"),
+            start_after=args.start_after,
+            priority=priority,
+        )
     return 0
 
 
-def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float = 2.0, bus_desc: str = "",
-          rerun: RerunOptions = RerunOptions(enabled=False), start_after: list[Path] = (), priority: str = "normal"
-          ) -> dict:
+def serve(
+    app: SimApp,
+    bus,
+    out: Path | None,
+    mode: str,
+    answer_timeout: float = 2.0,
+    bus_desc: str = "",
+    rerun: RerunOptions = RerunOptions(enabled=False),
+    start_after: list[Path] = (),
+    priority: str = "normal",
+) -> dict:
     """Run the simulation on ``bus`` to its end; write sim_trace.csv, sim.json (and sim.rrd) into ``out``.
     The first tick waits until every file of ``start_after`` exists (or a stop). ``priority`` says how the
     process is scheduled (the process entry point asks for SCHED_FIFO; a thread of another program never does)."""
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     tx = TxLog()
-    path = SendPath(app.faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders},
-                    app.scenario.tick)
-    rec = Recorder("sim", out / "sim_trace.csv" if out else None, SimTick._fields, rerun, app.codec, NODE,
-                   mode == "realtime", signals=SIGNALS, events=app.events)
+    path = SendPath(
+        app.faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.scenario.tick
+    )
+    rec = Recorder(
+        "sim",
+        out / "sim_trace.csv" if out else None,
+        SimTick._fields,
+        rerun,
+        app.codec,
+        NODE,
+        mode == "realtime",
+        signals=SIGNALS,
+        events=app.events,
+    )
     rec.event(0.0, 0, "INFO", f"simulator started ({mode}, {bus_desc})")
     record = _recorder(rec, tx)
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
@@ -132,8 +187,11 @@ def serve(app: SimApp, bus, out: Path | None, mode: str, answer_timeout: float =
             "authenticated": app.codec.authenticated,
             "auth_alarms_s": app.auth_alarms,
             "stale_command_ticks": app.stale_command_ticks,
-            **({"faults_dropped": {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}}
-               if path or path.freeze else {}),
+            **(
+                {"faults_dropped": {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}}
+                if path or path.freeze
+                else {}
+            ),
             "events": app.events,
         }
         if out:
@@ -223,8 +281,11 @@ def _realtime(app: SimApp, bus, record, tx: TxLog, path: SendPath | None = None)
             del sent[next(iter(sent))]
         ticker.wait(bus, handle, own)
         record(app.advance())
-    return {"lateness": Lateness.of(ticker.lateness_ns, period)._asdict(), "round_trip_ms": percentiles_ms(round_trips),
-            "answers_missed": app.k - len(round_trips)}
+    return {
+        "lateness": Lateness.of(ticker.lateness_ns, period)._asdict(),
+        "round_trip_ms": percentiles_ms(round_trips),
+        "answers_missed": app.k - len(round_trips),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from dbc.config import check_ranges
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import check_ranges
 
 #: The plant variants: the paper's lumped LuGre (eq 3) or Canudas-de-Wit's average-lumped one.
 LuGreVariant = Literal["lumped", "average"]

@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dbc.errors import SimulationError
-from dbc.jit import is_cached, kernel, mark_cached
+from dbc.base.errors import SimulationError
+from dbc.base.jit import is_cached, kernel, mark_cached
 from vehicle_sim.params import PlantParams
 from vehicle_sim.road import Profile, profile_value
 
@@ -29,15 +29,44 @@ N_STATES = 4  #: z, v, x3, distance
 
 #: Layout of the plant's flat parameter vector (``plant_params``): the Stribeck curve (eq 7), the LuGre
 #: bristles (eqs 3, 6), the vehicle (eq 10) and the wheel (eq 12 with eq 4 corrected).
-(PP_MU_C, PP_MU_S, PP_VS, PP_ALPHA, PP_SIGMA0, PP_SIGMA1, PP_SIGMA2, PP_G, PP_SIGMA_V, PP_KAPPA, PP_FN_R2_J,
- PP_SIGMA_W_J, PP_R_KB_J) = range(13)
+(
+    PP_MU_C,
+    PP_MU_S,
+    PP_VS,
+    PP_ALPHA,
+    PP_SIGMA0,
+    PP_SIGMA1,
+    PP_SIGMA2,
+    PP_G,
+    PP_SIGMA_V,
+    PP_KAPPA,
+    PP_FN_R2_J,
+    PP_SIGMA_W_J,
+    PP_R_KB_J,
+) = range(13)
 
 
 def plant_params(p: PlantParams) -> np.ndarray:
     """The flat parameter vector the plant's scalar code takes (PP_* layout), read-only."""
     tp, vp = p.tyre, p.vehicle
-    a = np.array([tp.mu_c, tp.mu_s, tp.vs, tp.alpha, tp.sigma0, tp.sigma1, tp.sigma2, vp.g, vp.sigma_v, p.kappa_eff,
-                  vp.Fn * vp.r**2 / vp.J, vp.sigma_w / vp.J, vp.r * vp.kb / vp.J], dtype=float)
+    a = np.array(
+        [
+            tp.mu_c,
+            tp.mu_s,
+            tp.vs,
+            tp.alpha,
+            tp.sigma0,
+            tp.sigma1,
+            tp.sigma2,
+            vp.g,
+            vp.sigma_v,
+            p.kappa_eff,
+            vp.Fn * vp.r**2 / vp.J,
+            vp.sigma_w / vp.J,
+            vp.r * vp.kb / vp.J,
+        ],
+        dtype=float,
+    )
     a.setflags(write=False)
     return a
 
@@ -72,8 +101,10 @@ def derivative(
     None decides it from the state.
     """
     lock = -1 if locked is None else int(bool(locked))
-    return [float(r) for r in plant_rates(float(x[0]), float(x[1]), float(x[2]), float(pb), float(theta),
-                                          _params_of(p), lock)]
+    return [
+        float(r)
+        for r in plant_rates(float(x[0]), float(x[1]), float(x[2]), float(pb), float(theta), _params_of(p), lock)
+    ]
 
 
 def slip(x: np.ndarray) -> np.ndarray:
@@ -119,14 +150,36 @@ def newton_matrix(z: float, v: float, x3: float, pb: float, theta: float, hg: fl
     c01 = a12 * a20 - a10 * a22
     c02 = a10 * a21 - a11 * a20
     inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-    return (c00 * inv_det, (a02 * a21 - a01 * a22) * inv_det, (a01 * a12 - a02 * a11) * inv_det,
-            c01 * inv_det, (a00 * a22 - a02 * a20) * inv_det, (a02 * a10 - a00 * a12) * inv_det,
-            c02 * inv_det, (a01 * a20 - a00 * a21) * inv_det, (a00 * a11 - a01 * a10) * inv_det,
-            hg * (fv[3] - f0[3]) / e1)
+    return (
+        c00 * inv_det,
+        (a02 * a21 - a01 * a22) * inv_det,
+        (a01 * a12 - a02 * a11) * inv_det,
+        c01 * inv_det,
+        (a00 * a22 - a02 * a20) * inv_det,
+        (a02 * a10 - a00 * a12) * inv_det,
+        c02 * inv_det,
+        (a01 * a20 - a00 * a21) * inv_det,
+        (a00 * a11 - a01 * a10) * inv_det,
+        hg * (fv[3] - f0[3]) / e1,
+    )
 
 
-def solve_stage(b0: float, b1: float, b2: float, b3: float, y0: float, y1: float, y2: float, y3: float, pb: float,
-                theta: float, hg: float, m: tuple, pp, locked: int) -> tuple:
+def solve_stage(
+    b0: float,
+    b1: float,
+    b2: float,
+    b3: float,
+    y0: float,
+    y1: float,
+    y2: float,
+    y3: float,
+    pb: float,
+    theta: float,
+    hg: float,
+    m: tuple,
+    pp,
+    locked: int,
+) -> tuple:
     """Simplified Newton on the stage equation Y = base + hg f(Y), from the guess y. Returns (Y0..Y3,
     iterations), iterations = -1 if it did not converge."""
     for it in range(1, NEWTON_MAX):
@@ -172,8 +225,9 @@ def plant_advance(x, t: float, dt: float, pb: float, th_times, th_values, max_st
         c = h * (1.0 - GAMMA)
         th2 = profile_value(ti + h, th_times, th_values)
         # stage 2 at t + h; stiffly accurate, so the stage value is the new state
-        s2 = solve_stage(z + c * k0, v + c * k1, x3 + c * k2, d + c * k3, s1[0], s1[1], s1[2], s1[3], pb, th2, hg, m,
-                         pp, locked)
+        s2 = solve_stage(
+            z + c * k0, v + c * k1, x3 + c * k2, d + c * k3, s1[0], s1[1], s1[2], s1[3], pb, th2, hg, m, pp, locked
+        )
         if s2[4] < 0:
             return i, -1
         iters += s1[4] + s2[4]
@@ -227,9 +281,11 @@ class Plant:
     def advance(self, x: np.ndarray, t: float, dt: float, pb: float, theta: Profile) -> tuple[np.ndarray, StepStats]:
         """Integrate from t to t + dt [s] with brake pressure pb [Pa] held and theta(t) the road profile."""
         y = np.array(x, dtype=float)
-        n, iters = self._advance(y, float(t), float(dt), float(pb), theta.times, theta.values, float(self.max_step),
-                                 self.pp)
+        n, iters = self._advance(
+            y, float(t), float(dt), float(pb), theta.times, theta.values, float(self.max_step), self.pp
+        )
         if iters < 0:
-            raise SimulationError(f"plant integrator did not converge at state {y} (pb {pb} Pa, "
-                                  f"theta {theta(t)}, t {t} s)")
+            raise SimulationError(
+                f"plant integrator did not converge at state {y} (pb {pb} Pa, theta {theta(t)}, t {t} s)"
+            )
         return y, StepStats(n, iters)

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.errors import ConfigError
-from dbc.jit import bisect_right
+from dbc.base.errors import ConfigError
+from dbc.base.jit import bisect_right
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,9 @@ class Profile:
                 t, y = item.split(":")
                 knots.append((float(t), float(y)))
             except ValueError:
-                raise ConfigError(f"bad {quantity} knot {item!r} in {text!r}: expected time:{quantity}, e.g. 2.25:4") from None
+                raise ConfigError(
+                    f"bad {quantity} knot {item!r} in {text!r}: expected time:{quantity}, e.g. 2.25:4"
+                ) from None
         return cls(tuple(knots))
 
     def __call__(self, t: float) -> float:

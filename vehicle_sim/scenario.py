@@ -1,12 +1,12 @@
 """The simulator's part of a scenario file: the vehicle, the road, the driver and the end condition.
 
-    [vehicle]  v0 = 30.0 (m/s), vr0 = 0.0 (m/s), variant = "lumped" | "average", kappa (1/m), any of
-               VehicleParams (r, J, m, kb, ...) and TyreParams (sigma0, mu_s, ...)
-    [road]     theta = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"   (time:theta knots)
-    [driver]   pressure = "0:5000"                       (time:Pa knots, the driver's brake demand)
-    [end]      t_max = 10.0 (s), v_stop = 0.5 (m/s)
-    [actuator] dead_time = 0.0 (s), tau = 0.0 (s), build_rate = inf, dump_rate = inf (Pa/s)  (``actuator``)
-    [sensor]   teeth = 0, noise = 0.0 (rad/s), seed = 0                                 (``sensor``)
+[vehicle]  v0 = 30.0 (m/s), vr0 = 0.0 (m/s), variant = "lumped" | "average", kappa (1/m), any of
+           VehicleParams (r, J, m, kb, ...) and TyreParams (sigma0, mu_s, ...)
+[road]     theta = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"   (time:theta knots)
+[driver]   pressure = "0:5000"                       (time:Pa knots, the driver's brake demand)
+[end]      t_max = 10.0 (s), v_stop = 0.5 (m/s)
+[actuator] dead_time = 0.0 (s), tau = 0.0 (s), build_rate = inf, dump_rate = inf (Pa/s)  (``actuator``)
+[sensor]   teeth = 0, noise = 0.0 (rad/s), seed = 0                                 (``sensor``)
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from dbc.config import build, check_ranges, number, table, tick_of
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import build, check_ranges, number, table, tick_of
 from vehicle_sim.actuator import ActuatorParams
 from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
@@ -44,7 +44,7 @@ class SimScenario:
 def _profile(cls: type[ThetaProfile] | type[PressureProfile], value: Any, where: str):
     """A profile from its knots' text, or ConfigError naming ``where`` (file, table and key)."""
     if not isinstance(value, str):
-        raise ConfigError(f"{where}: expected a string of time:value knots such as \"0:1,1:4\", got {value!r}")
+        raise ConfigError(f'{where}: expected a string of time:value knots such as "0:1,1:4", got {value!r}')
     try:
         return cls.parse(value)
     except ConfigError as e:
@@ -52,7 +52,7 @@ def _profile(cls: type[ThetaProfile] | type[PressureProfile], value: Any, where:
 
 
 def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
-    """Build the simulator's scenario from a loaded scenario file (``dbc.config.load_scenario``)."""
+    """Build the simulator's scenario from a loaded scenario file (``dbc.base.scenario_file.load_scenario``)."""
     veh = dict(table(doc, "vehicle", origin))
     where = f"{origin} [vehicle]"
     v0 = number(veh.pop("v0", 30.0), "v0", where)
@@ -70,7 +70,11 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
     road = table(doc, "road", origin)
     driver = table(doc, "driver", origin)
     end = table(doc, "end", origin)
-    for name, t, allowed in (("road", road, {"theta"}), ("driver", driver, {"pressure"}), ("end", end, {"t_max", "v_stop"})):
+    for name, t, allowed in (
+        ("road", road, {"theta"}),
+        ("driver", driver, {"pressure"}),
+        ("end", end, {"t_max", "v_stop"}),
+    ):
         if extra := set(t) - allowed:
             raise ConfigError(f"{origin} [{name}]: unknown key {', '.join(sorted(extra))}")
     theta = _profile(ThetaProfile, road.get("theta", DEFAULT_THETA), f"{origin} [road] theta")
@@ -95,10 +99,12 @@ def sim_scenario(doc: dict[str, Any], origin: str) -> SimScenario:
     except ConfigError as e:
         raise ConfigError(f"{origin} [end]: {e}") from None
     if not sc.tick <= sc.t_max <= MAX_T_MAX:
-        raise ConfigError(f"{origin} [end]: t_max must be at least one tick ({sc.tick} s) and at most {MAX_T_MAX:g} s "
-                          f"of simulated time, got {sc.t_max}")
+        raise ConfigError(
+            f"{origin} [end]: t_max must be at least one tick ({sc.tick} s) and at most {MAX_T_MAX:g} s "
+            f"of simulated time, got {sc.t_max}"
+        )
     if variant == "lumped" and kappa is not None:
-        raise ConfigError(f"{origin} [vehicle]: kappa is the average-lumped plant's; it needs variant = \"average\"")
+        raise ConfigError(f'{origin} [vehicle]: kappa is the average-lumped plant\'s; it needs variant = "average"')
     if not sc.v0 > sc.v_stop:
         raise ConfigError(f"{origin}: v0 ({sc.v0} m/s) must exceed [end] v_stop ({sc.v_stop} m/s)")
     if not 0.0 <= sc.vr0 < sc.v0:

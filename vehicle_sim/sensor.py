@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dbc.config import check_ranges
-from dbc.errors import ConfigError
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import check_ranges
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ def stribeck(vr: ArrayLike, p: TyreParams = TyreParams()) -> np.ndarray:
     vr : relative velocity [m/s]; returns h [-].
     """
     vr = np.asarray(vr, dtype=float)
-    return p.mu_c + (p.mu_s - p.mu_c) * np.exp(-np.abs(vr / p.vs) ** p.alpha)
+    return p.mu_c + (p.mu_s - p.mu_c) * np.exp(-(np.abs(vr / p.vs) ** p.alpha))
 
 
 def pseudo_static_mu(s: ArrayLike, v: ArrayLike, theta: ArrayLike, p: TyreParams = TyreParams()) -> np.ndarray:

@@ -39,7 +39,7 @@ def full_state_step(st, inp, p, out) -> float:
 
 @dataclass(frozen=True)
 class FullStateTuning:
-    #: a constant target slip instead of the table's (0: the table); the oracle of ``tools.limits`` searches it
+    #: a constant target slip instead of the table's (0: the table); the oracle of ``tools.loop.limits`` searches it
     constant_slip: float = 0.0
 
 
@@ -54,5 +54,11 @@ class FullStateSmc(Firmware):
 
     def params(self) -> tuple:
         c, t = self.calibration, SlipTable.load()
-        return (ObserverDesign(c.model, c.observer).p, control_params(c.model, c.controller), t.v, t.theta, t.padded,
-                np.array([self.tuning.constant_slip]))
+        return (
+            ObserverDesign(c.model, c.observer).p,
+            control_params(c.model, c.controller),
+            t.v,
+            t.theta,
+            t.padded,
+            np.array([self.tuning.constant_slip]),
+        )

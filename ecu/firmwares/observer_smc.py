@@ -14,8 +14,15 @@ import numpy as np
 from ecu.calibration import Calibration
 from ecu.controller import control_law, control_params
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, Firmware
-from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
-                          substep_matrices)
+from ecu.observer import (
+    P_MAX_SUBSTEP,
+    P_TAU_THETA,
+    ObserverDesign,
+    observer_rates,
+    observer_substeps,
+    substep_count,
+    substep_matrices,
+)
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 
@@ -53,14 +60,34 @@ def observer_smc_step(st, inp, p, out) -> float:
     n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
     h = dt / n
     x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u, n, h,
-        substep_matrices(h, p_obs), p_obs)
+        st[S_Z],
+        st[S_V],
+        st[S_X3],
+        st[S_NU_EQ],
+        st[S_THETA_RAW],
+        st[S_THETA],
+        st[S_Y_PREV],
+        omega,
+        u,
+        n,
+        h,
+        substep_matrices(h, p_obs),
+        p_obs,
+    )
     dv = observer_rates(x0, x1, x2, u, e, nu, p_obs)[1]
     dth = (th_raw - th) / p_obs[P_TAU_THETA]
     s, ds_dv, ds_dth = slip_lookup(x1, th, v_grid, theta_grid, padded)
     ds_dt = ds_dv * dv + ds_dth * dth  # chain rule for eq 28
     pb, pb_unlimited, sigma = control_law(x0, x1, x2, th, s, ds_dt, p_ctl)
-    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = x0, x1, x2, nu_eq, th_raw, th, omega
+    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = (
+        x0,
+        x1,
+        x2,
+        nu_eq,
+        th_raw,
+        th,
+        omega,
+    )
     out[G_Z], out[G_V], out[G_X3], out[G_THETA], out[G_THETA_RAW] = x0, x1, x2, th, th_raw
     out[G_E_Y], out[G_NU], out[G_NU_EQ] = e, nu, nu_eq
     out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = s, -x2 / x1 if x1 > 0.0 else 0.0, sigma
@@ -84,8 +111,13 @@ class ObserverSmc(Firmware):
     start = staticmethod(observer_smc_start)
     step = staticmethod(observer_smc_step)
 
-    def __init__(self, calibration: Calibration | None = None, limits: SupervisorLimits | None = None,
-                 tuning: ObserverSmcTuning | None = None, table: SlipTable | None = None) -> None:
+    def __init__(
+        self,
+        calibration: Calibration | None = None,
+        limits: SupervisorLimits | None = None,
+        tuning: ObserverSmcTuning | None = None,
+        table: SlipTable | None = None,
+    ) -> None:
         super().__init__(calibration, limits, tuning)
         self.table = table or SlipTable.load()
         c = self.calibration

@@ -33,21 +33,71 @@ from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
 from ecu.firmwares.observer_smc import observer_smc_start
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, Firmware
-from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
-                          substep_matrices)
+from ecu.observer import (
+    P_MAX_SUBSTEP,
+    P_TAU_THETA,
+    ObserverDesign,
+    observer_rates,
+    observer_substeps,
+    substep_count,
+    substep_matrices,
+)
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 
 #: the observer's, the search's, then the modulator model's pressure, position and delay line (``actuator_model``)
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "t", "delta", "j_low", "slope",
-         "pb_model", "delay_at")
+STATE = (
+    "z_hat",
+    "v_hat",
+    "x3_hat",
+    "nu_eq",
+    "theta_raw",
+    "theta_hat",
+    "y_prev",
+    "t",
+    "delta",
+    "j_low",
+    "slope",
+    "pb_model",
+    "delay_at",
+)
 S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE, S_ACT = range(len(STATE) - 1)
-SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat", "slip_hat", "sigma",
-           "mu_hat", "delta", "slope")
-(G_Z, G_V, G_X3, G_THETA, G_THETA_RAW, G_E_Y, G_NU, G_NU_EQ, G_S_HAT, G_SLIP_HAT, G_SIGMA, G_MU, G_DELTA,
- G_SLOPE) = range(len(SIGNALS))
-Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G, \
-    Q_SIGMA_V, Q_DELTA0 = range(15)
+SIGNALS = (
+    "z_hat",
+    "v_hat",
+    "x3_hat",
+    "theta_hat",
+    "theta_raw",
+    "e_y",
+    "nu",
+    "nu_eq",
+    "s_hat",
+    "slip_hat",
+    "sigma",
+    "mu_hat",
+    "delta",
+    "slope",
+)
+(G_Z, G_V, G_X3, G_THETA, G_THETA_RAW, G_E_Y, G_NU, G_NU_EQ, G_S_HAT, G_SLIP_HAT, G_SIGMA, G_MU, G_DELTA, G_SLOPE) = (
+    range(len(SIGNALS))
+)
+(
+    Q_R,
+    Q_THETA_INIT,
+    Q_X0,
+    Q_A,
+    Q_W,
+    Q_TAU_HP,
+    Q_TAU_SLOPE,
+    Q_GAIN,
+    Q_DELTA_MIN,
+    Q_DELTA_MAX,
+    Q_S_MIN,
+    Q_S_MAX,
+    Q_G,
+    Q_SIGMA_V,
+    Q_DELTA0,
+) = range(15)
 
 
 @dataclass(frozen=True)
@@ -81,8 +131,20 @@ def peak_seeking_step(st, inp, p, out) -> float:
     n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
     h = dt / n
     x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u, n, h,
-        substep_matrices(h, p_obs), p_obs)
+        st[S_Z],
+        st[S_V],
+        st[S_X3],
+        st[S_NU_EQ],
+        st[S_THETA_RAW],
+        st[S_THETA],
+        st[S_Y_PREV],
+        omega,
+        u,
+        n,
+        h,
+        substep_matrices(h, p_obs),
+        p_obs,
+    )
     dv = observer_rates(x0, x1, x2, u, e, nu, p_obs)[1]
     dth = (th_raw - th) / p_obs[P_TAU_THETA]
     # the friction the wheel gets (eq 10 for mu), high-passed and demodulated by the dither
@@ -102,7 +164,15 @@ def peak_seeking_step(st, inp, p, out) -> float:
     if s > q[Q_S_MAX] or s < q[Q_S_MIN]:
         s, ds_dt = min(max(s, q[Q_S_MIN]), q[Q_S_MAX]), 0.0
     pb, _, sigma = control_law(x0, x1, x2, th_raw, s, ds_dt, p_ctl)  # eq 49 unfiltered: the road as it is now
-    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = x0, x1, x2, nu_eq, th_raw, th, omega
+    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = (
+        x0,
+        x1,
+        x2,
+        nu_eq,
+        th_raw,
+        th,
+        omega,
+    )
     st[S_T], st[S_DELTA], st[S_J_LOW], st[S_SLOPE] = t, delta, j_low, slope
     out[G_Z], out[G_V], out[G_X3], out[G_THETA], out[G_THETA_RAW] = x0, x1, x2, th, th_raw
     out[G_E_Y], out[G_NU], out[G_NU_EQ] = e, nu, nu_eq
@@ -122,21 +192,50 @@ class PeakSeekingSmc(Firmware):
     start = staticmethod(peak_seeking_start)
     step = staticmethod(peak_seeking_step)
 
-    def __init__(self, calibration: Calibration | None = None, limits: SupervisorLimits | None = None,
-                 tuning: PeakSeekingTuning | None = None) -> None:
+    def __init__(
+        self,
+        calibration: Calibration | None = None,
+        limits: SupervisorLimits | None = None,
+        tuning: PeakSeekingTuning | None = None,
+    ) -> None:
         super().__init__(calibration, limits, tuning)
         c, t = self.calibration, self.tuning
         self.design = ObserverDesign(c.model, c.observer)
-        cc = ControllerCalibration(m1=t.m1, m2=t.m2, delta=c.controller.delta, pb_max=c.controller.pb_max,
-                                   tick=c.controller.tick)
+        cc = ControllerCalibration(
+            m1=t.m1, m2=t.m2, delta=c.controller.delta, pb_max=c.controller.pb_max, tick=c.controller.tick
+        )
         self.p_ctl = control_params(c.model, cc)
 
     def params(self) -> tuple:
         c, t, table = self.calibration, self.tuning, SlipTable.load()
-        q = np.array([c.model.r, c.observer.theta_init, 0.0, t.dither, t.frequency, t.tau_highpass, t.tau_slope,
-                      t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start])
-        return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
-                actuator_params(c.actuator, c.controller.tick))
+        q = np.array(
+            [
+                c.model.r,
+                c.observer.theta_init,
+                0.0,
+                t.dither,
+                t.frequency,
+                t.tau_highpass,
+                t.tau_slope,
+                t.gain,
+                t.delta_min,
+                t.delta_max,
+                t.s_min,
+                t.s_max,
+                c.model.g,
+                c.model.sigma_v,
+                t.delta_start,
+            ]
+        )
+        return (
+            self.design.p,
+            self.p_ctl,
+            q,
+            table.v,
+            table.theta,
+            table.padded,
+            actuator_params(c.actuator, c.controller.tick),
+        )
 
     def new_state(self) -> np.ndarray:
         c = self.calibration

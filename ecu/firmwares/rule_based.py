@@ -35,8 +35,7 @@ STATE = ("phase", "pb", "omega_prev", "a_w", "v_ref", "a_ref", "v_anchor", "t_an
 S_PHASE, S_PB, S_OMEGA_PREV, S_A_W, S_REF = range(5)
 SIGNALS = ("v_hat", "slip_hat", "a_w", "phase", "a_ref")
 G_V, G_SLIP, G_A_W, G_PHASE, G_A_REF = range(len(SIGNALS))
-(Q_R, Q_A, Q_A_PLUS, Q_A_BIG, Q_LAMBDA1, Q_BUILD, Q_SLOW, Q_DUMP, Q_TAU_A, Q_A_MIN, Q_A_MAX, Q_MARGIN,
- Q_A0) = range(13)
+(Q_R, Q_A, Q_A_PLUS, Q_A_BIG, Q_LAMBDA1, Q_BUILD, Q_SLOW, Q_DUMP, Q_TAU_A, Q_A_MIN, Q_A_MAX, Q_MARGIN, Q_A0) = range(13)
 
 
 @dataclass(frozen=True)
@@ -118,6 +117,22 @@ class RuleBasedAbs(Firmware):
 
     def params(self) -> tuple:
         t = self.tuning
-        return (np.array([self.calibration.model.r, t.decel_threshold, t.accel_threshold, t.accel_high,
-                          t.slip_threshold, t.build_rate, t.slow_rate, t.dump_rate, t.tau_accel, t.ref_decel_min,
-                          t.ref_decel_max, t.ref_margin, t.ref_decel_start]),)
+        return (
+            np.array(
+                [
+                    self.calibration.model.r,
+                    t.decel_threshold,
+                    t.accel_threshold,
+                    t.accel_high,
+                    t.slip_threshold,
+                    t.build_rate,
+                    t.slow_rate,
+                    t.dump_rate,
+                    t.tau_accel,
+                    t.ref_decel_min,
+                    t.ref_decel_max,
+                    t.ref_margin,
+                    t.ref_decel_start,
+                ]
+            ),
+        )

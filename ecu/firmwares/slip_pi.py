@@ -66,5 +66,17 @@ class SlipPi(Firmware):
 
     def params(self) -> tuple:
         t = self.tuning
-        return (np.array([self.calibration.model.r, t.target, t.kp, t.ki, t.ref_decel_min, t.ref_decel_max,
-                          t.ref_margin, t.ref_decel_start]),)
+        return (
+            np.array(
+                [
+                    self.calibration.model.r,
+                    t.target,
+                    t.kp,
+                    t.ki,
+                    t.ref_decel_min,
+                    t.ref_decel_max,
+                    t.ref_margin,
+                    t.ref_decel_start,
+                ]
+            ),
+        )

@@ -1,0 +1,7 @@
+"""The platform both node processes run on: attaching to the bus (``bus``, ``bus_secret``), the deadline
+ticker (``clock``), the lean import policy (``lean``), ties to the run that started the node (``lifeline``),
+the recorder process (``recorder``), traces and clean stops (``runtime``), telemetry options (``telemetry``),
+fault injection (``faults``) and the node shell (``shell``: arguments, keys, the serve loop).
+
+May import: ``dbc`` and ``dbc.base``. Never ``ecu``, ``vehicle_sim`` or ``tools``.
+"""

@@ -1,0 +1,133 @@
+"""How a node attaches to the bus: python-can's own bus flags, config file and environment.
+
+``add_bus_arguments`` and ``open_bus`` reuse ``can.cli``, so ``-i/--interface``, ``-c/--channel``,
+``-b/--bitrate`` and ``--bus-kwargs`` mean what they mean to python-can's tools; with none of them python-can
+reads its config file and CAN_INTERFACE / CAN_CHANNEL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+import can
+import can.cli
+import can.util
+
+from dbc.base.errors import BusError
+
+_BUS_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing", "bus_kwargs")
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add python-can's bus flags to ``parser``."""
+    can.cli.add_bus_arguments(parser, group_title="CAN bus (python-can's flags, config file and environment)")
+
+
+def bus_given(ns: argparse.Namespace) -> bool:
+    """Whether a bus is chosen: any of python-can's flags (they leave absent ones out of the namespace), or
+    an interface in python-can's config file or CAN_INTERFACE environment."""
+    if any(k in ns for k in _BUS_KEYS):
+        return True
+    try:
+        return bool(can.util.load_config().get("interface"))
+    except can.CanError:  # python-can raises when nothing names an interface
+        return False
+
+
+def bus_argv(ns: argparse.Namespace) -> list[str]:
+    """The bus flags of ``ns`` as a command line, to start a child process on the same bus."""
+    argv: list[str] = []
+    if "interface" in ns:
+        argv += ["-i", ns.interface]
+    if "channel" in ns:
+        argv += ["-c", str(ns.channel)]
+    if "bitrate" in ns:
+        argv += ["-b", str(ns.bitrate)]
+    if "fd" in ns and ns.fd:
+        argv.append("--fd")
+    if "data_bitrate" in ns:
+        argv += ["--data-bitrate", str(ns.data_bitrate)]
+    if "bus_kwargs" in ns and ns.bus_kwargs:
+        argv += ["--bus-kwargs", *(f"{k}={v}" for k, v in ns.bus_kwargs.items())]
+    return argv
+
+
+def describe(ns: argparse.Namespace) -> str:
+    """A short description of the bus the flags select, for logs and summaries."""
+    parts = [f"{k}={getattr(ns, k)}" for k in _BUS_KEYS if k in ns]
+    return " ".join(parts) if parts else "python-can config/environment"
+
+
+def open_bus(ns: argparse.Namespace, **kwargs) -> can.BusABC:
+    """Open the bus the flags (or python-can's config and environment) select; BusError says why not."""
+    try:
+        return can.cli.create_bus_from_namespace(ns, **kwargs)
+    except argparse.ArgumentError as e:
+        cause = e.__cause__ or e
+        raise BusError(f"cannot open the CAN bus ({describe(ns)}): {cause}") from cause
+
+
+_SEGMENT_LOCK = threading.RLock()  #: sends and hand-overs on local segments, one at a time
+
+
+class LocalBus(can.BusABC):
+    """An in-process CAN segment for ``absim run --in-process``: every bus made with the same ``segment``
+    list hears every frame the others send, in order, never its own (as python-can's virtual bus with
+    receive_own_messages=False). Where python-can's virtual bus deep-copies a frame for each receiver, this
+    one stamps the sender's frame and shares it: nodes only read frames, and at three frames a tick the
+    copies cost more than the rest of the tick."""
+
+    def __init__(self, segment: list, channel: str = "local", **kwargs) -> None:
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._deliver: Callable[[can.Message], None] | None = None
+        self._segment = segment
+        self._channel = channel  #: stamped on every frame: one word, as the log writers want it
+        segment.append(self)
+        self.channel_info = f"absim local segment {channel}"
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
+        # sending it or changes one it received, and a copy costs more than the rest of a send
+        frame = msg
+        frame.timestamp, frame.channel, frame.is_rx = time.time(), self._channel, True
+        with _SEGMENT_LOCK:
+            handlers = []
+            for bus in self._segment:
+                if bus is self:
+                    continue
+                if bus._deliver is None:
+                    bus._queue.put(frame)
+                else:
+                    handlers.append(bus._deliver)
+        # queues first, so that every queued receiver (the logger) has the frame before a synchronous receiver's
+        # answer to it
+        for handler in handlers:
+            handler(frame)
+
+    def deliver_to(self, handler: Callable[[can.Message], None]) -> None:
+        """From now on hand each frame sent to this bus to ``handler`` at once, on the sender's thread, instead
+        of queueing it. A lockstep ECU on the same segment then answers within the simulator's send, with no
+        thread to wake: the same frames in the same order, without two thread switches a tick."""
+        with _SEGMENT_LOCK:  # no frame slips between the queue and the handler
+            while True:
+                try:
+                    handler(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            self._deliver = handler
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self in self._segment:
+            self._segment.remove(self)
+        super().shutdown()

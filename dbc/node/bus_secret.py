@@ -1,0 +1,105 @@
+"""The default bus's admission secret, and the python-can interface that presents it.
+
+absim's bus server (``tools.run.bus_server``) admits a client only if its websocket upgrade carries the run's
+secret, ``Authorization: Bearer <hex>``. The secret lives in a file of mode 0600 in the run folder; clients name
+the file, never the secret, so it appears on no command line that ``ps`` shows. python-can-remote's ``remote``
+interface cannot send a header, so absim registers its own interface, ``absim`` (an entry point of the
+``can.interface`` group): ``-i absim -c ws://127.0.0.1:PORT/ --bus-kwargs secret_file=RUN/bus.secret``, or the
+environment variable ``ABSIM_BUS_SECRET_FILE``.
+"""
+
+from __future__ import annotations
+
+import hmac
+import os
+import secrets
+import stat
+from pathlib import Path
+
+from dbc.base.errors import ConfigError
+
+SECRET_ENV = "ABSIM_BUS_SECRET_FILE"
+SECRET_BYTES = 32
+
+
+def write_secret(path: str | os.PathLike[str]) -> Path:
+    """A new random secret in a new file at ``path``, created with mode 0600 (an old file is replaced)."""
+    path = Path(path)
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(SECRET_BYTES) + "\n")
+    return path
+
+
+def read_secret(path: str | os.PathLike[str]) -> str:
+    """The secret in ``path``; ConfigError if it cannot be read, is readable by others or is malformed."""
+    path = Path(path)
+    try:
+        st = path.stat()
+        text = path.read_text("ascii").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the bus secret: {getattr(exc, 'strerror', None) or exc}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigError(f"{path}: bus secret has mode {stat.S_IMODE(st.st_mode):04o}; it must be 0600")
+    if len(text) != 2 * SECRET_BYTES or any(ch not in "0123456789abcdef" for ch in text):
+        raise ConfigError(f"{path}: not a bus secret ({2 * SECRET_BYTES} hex digits)")
+    return text
+
+
+def matches(secret: str, header: str | None) -> bool:
+    """Whether an ``Authorization`` header value presents ``secret`` (constant-time comparison)."""
+    if not header or not header.startswith("Bearer "):
+        return False
+    return hmac.compare_digest(header[len("Bearer ") :].strip().encode(), secret.encode())
+
+
+def _remote_bus_class():
+    import can
+    from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
+    from can_remote.websocket import WebSocket
+
+    class SecretRemoteBus(RemoteBus):
+        """python-can-remote's RemoteBus, presenting the run's secret on the websocket upgrade."""
+
+        def __init__(self, channel: str, secret_file: str | None = None, ssl_context=None, **config) -> None:
+            path = secret_file or os.environ.get(SECRET_ENV)
+            if not path:
+                raise ConfigError(f"the absim bus needs its secret: --bus-kwargs secret_file=FILE or {SECRET_ENV}")
+            url = channel if "://" in channel else "ws://" + channel
+            try:
+                websocket = WebSocket(
+                    url,
+                    ["can.binary+json.v1", "can.json.v1"],
+                    headers={"Authorization": f"Bearer {read_secret(path)}"},
+                    ssl_context=ssl_context or DEFAULT_SSL_CONTEXT,
+                )
+            except AssertionError:  # python-can-remote asserts on the upgrade's answer
+                raise can.CanInitializationError(
+                    f"{url} refused the connection: not absim's bus server, or not this run's secret ({path})"
+                ) from None
+            self.remote_protocol = RemoteClientProtocol(config, websocket)
+            self.socket = websocket.socket
+            self.channel_info = self.remote_protocol.channel_info
+            self.channel = channel
+            super(RemoteBus, self).__init__(channel)
+
+        def shutdown(self) -> None:
+            # RemoteBus.shutdown waits for the server's close; a server already gone (a run's bus stopped, or
+            # killed) leaves a closed socket that it would select on and fail
+            try:
+                super().shutdown()
+            except (OSError, ValueError):
+                can.BusABC.shutdown(self)
+
+    return SecretRemoteBus
+
+
+def __getattr__(name: str):
+    # the entry point names dbc.node.bus_secret:SecretRemoteBus; built on first use, so that importing this module
+    # (the bus server does) does not import python-can-remote's client
+    if name == "SecretRemoteBus":
+        cls = _remote_bus_class()
+        globals()[name] = cls
+        return cls
+    raise AttributeError(name)

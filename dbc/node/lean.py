@@ -1,0 +1,40 @@
+"""A node process imports only what a node needs: ``node_process()``, first thing in every node entry point.
+
+python-can imports asammdf at import time (``can/io/mf4.py``, ``try: import asammdf``), and asammdf brings
+pandas: about half a second and hundreds of modules, only to read and write .mf4 files, which the
+simulator and the ECU never do. A ``None`` in ``sys.modules`` makes that ``import asammdf`` raise
+ImportError, which python-can takes as "asammdf is not installed": everything but .mf4 works as before,
+and ``can.Logger("x.mf4")`` says asammdf is missing. It works only if it happens before ``can`` is first
+imported, so entry points call it before their other imports (``python -m ecu``, ``python -m vehicle_sim``,
+``python -m tools.run.canlog``, ``absim sim`` and ``absim ecu``). Library imports never call it: a process that
+merely imports a node module keeps every format python-can has.
+
+This module imports nothing but ``sys`` and ``os``, and must stay so.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Sequence
+
+#: What python-can imports eagerly and a node never uses.
+BLOCKED = ("asammdf",)
+#: The suffix whose files need asammdf (python-can's MF4Reader and MF4Writer).
+MF4 = ".mf4"
+
+
+def needs_mf4(argv: Sequence[str]) -> bool:
+    """Whether any argument names a .mf4 file (``--log run.mf4``, ``--log=run.MF4``, or any other way argparse
+    accepts): then asammdf stays importable. Looser than the logger's parser on purpose: letting asammdf
+    load costs time, blocking it when a .mf4 is to be written would fail the run."""
+    return any(os.fspath(a).lower().endswith(MF4) for a in argv)
+
+
+def node_process(argv: Sequence[str] | None = None) -> None:
+    """Keep asammdf (and pandas behind it) out of this process unless ``argv`` (default: ``sys.argv[1:]``)
+    names a .mf4 file. Call it before ``can`` is imported; a package already imported stays as it is."""
+    if needs_mf4(sys.argv[1:] if argv is None else argv):
+        return
+    for name in BLOCKED:
+        sys.modules.setdefault(name, None)  # type: ignore[arg-type]  # None: "import name" raises ImportError

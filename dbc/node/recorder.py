@@ -1,0 +1,711 @@
+"""A node's CSV trace and Rerun telemetry, written by a recorder process of its own: recording costs the
+tick next to nothing and never waits.
+
+The node's side, ``Recorder``, keeps each tick's row as it comes (a tuple appended to a list) and every
+``flush_rows`` rows or ``flush_s`` of simulated time packs the rows (``marshal``) and writes them to a
+pipe, the recorder's stdin. The pipe is non-blocking and enlarged: a slow recorder makes the node keep the
+bytes and try again at the next flush, never wait; a dead one costs a warning and the recording, never the
+node. The recorder, ``python -m dbc.node.recorder`` (the only process that imports rerun and pyarrow), writes
+the trace (what ``dbc.node.runtime.read_trace`` reads) and the .rrd (``send_columns`` per batch, text logs on
+``/<node>/events``) and finishes both on end of file, whether the node closed the pipe or died: even a
+SIGKILLed node leaves a complete trace and .rrd up to its last flush. Last, the recorder writes
+``.<node>.recorded`` beside the trace; ``wait_recorded`` (``absim run``) waits for it before reading.
+
+A row holds the trace's columns. The Rerun signals are expressions over them (``"vr_hat": "-x3_hat"``),
+computed by the recorder on whole batches; rows of tick < 0 (no place on the simulator's timeline yet)
+go to the trace only. The bus health (frames sent and accepted per message, rejections) is sampled every
+``health_every`` ticks; the recorder turns new rejections into WARN events.
+
+Wire format: messages of a header (kind, payload size [B]: two little-endian u32) and a payload in
+``marshal``'s format 2 (the same interpreter at both ends; it packs a batch of floats twice as fast as
+``struct``, and format 2 has no back-references to look up): CONFIG, a dict, first; ROWS and HEALTH, lists
+of records (t [s], tick, wall [ns after the config's ``wall_base_ns``, 0 in lockstep], values); EVENT,
+(t, tick, level, text); CLOSE, None (the node closed the recording: without it the recorder notes that the
+node died). The recorder polls the pipe (``POLL_S``) rather than wait on it: a write that has to wake a
+waiting reader costs the node more than twice as much.
+"""
+
+from __future__ import annotations
+
+import csv
+import faulthandler
+import fcntl
+import json
+import marshal
+import os
+import select
+import signal
+import struct
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from dbc.node.lifeline import held_fds
+from dbc.node.telemetry import APP_ID, LEVELS, RerunOptions, sim_time_ns, viewer_reachable
+
+CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
+HEADER = struct.Struct("<II")
+MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B] (minutes of a 1 kHz node)
+#: The recorder sends its batches to Rerun every EMIT_ROWS rows or EMIT_S of wall time, whichever comes first:
+#: one ``send_columns`` costs about 0.4 ms whatever its length, so 1000 rows a call cost 40 entities 15 us a
+#: row, 100 rows 150 us (at a 1 kHz tick a live viewer sees the data a second late, then)
+EMIT_ROWS = 1000
+EMIT_S = 1.0
+POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
+#: From the end of its input (or a SIGTERM), how long the recorder may take to finish its files [s]: past it,
+#: it exits with its traceback in its output, so that nothing in Rerun can keep it (and the run's lock) for ever
+FINISH_S = 20.0
+MARSHAL = 2  #: marshal's format on the pipe
+REASONS = (
+    ("crc", "bad CRC"),
+    ("counter", "unexpected alive counter"),
+    ("length", "wrong length"),
+    ("unknown_id", "unknown id"),
+    ("timeouts", "message timeout"),
+    ("auth", "bad MAC (SecOC)"),
+    ("freshness", "stale freshness (SecOC)"),
+)
+
+
+def _warn(name: str, text: str) -> None:
+    print(f"{name}: warning: {text}", file=sys.stderr, flush=True)
+
+
+class _BusHealth:
+    """A node's view of the bus, cumulative: frames sent per message, frames accepted per message, the
+    rejected ones by reason (``REASONS``' order)."""
+
+    def __init__(self, codec, node: str) -> None:
+        msgs = codec.db.messages
+        self.codec = codec
+        self.sent = [m.frame_id for m in msgs if node in m.senders]
+        received = [m.name for m in msgs if node not in m.senders]
+        self.fields = (
+            [f"bus/tx/{m.name}" for m in msgs if node in m.senders]
+            + [f"bus/rx/{n}" for n in received]
+            + [f"bus/rejected/{r}" for r, _ in REASONS]
+        )
+        # the codec's own per-message counters: its public counts() builds a dataclass per message, ~1 us each
+        self._slots = [codec._slot(n) for n in received]
+
+    def values(self, tx_counts: Mapping[int, int]) -> tuple:
+        get = tx_counts.get
+        # totals(): accepted, then the rejections in REASONS' order
+        return (*[get(i, 0) for i in self.sent], *[s.accepted for s in self._slots], *self.codec.totals()[1:])
+
+
+class Recorder:
+    """One node's trace and telemetry: ``tick`` once per tick (cheap), ``event`` for a text log, ``close``
+    at the end (the files are complete when it returns).
+
+    ``columns`` names the values of a row (the trace's columns, in order); ``signals`` maps each Rerun
+    entity ``/<name>/<signal>`` to an expression over the columns (default: every column as itself).
+    ``rerun`` None or disabled: the trace only; no trace either: nothing runs and ``tick`` costs nothing.
+    ``codec`` and ``dbc_node`` give the bus health, ``events`` a list the node's app appends
+    (t, level, text) to; ``realtime`` adds the ``wall_time`` timeline."""
+
+    def __init__(
+        self,
+        name: str,
+        trace: Path | None,
+        columns: Sequence[str],
+        rerun: RerunOptions | None = None,
+        codec=None,
+        dbc_node: str | None = None,
+        realtime: bool = False,
+        *,
+        signals: Mapping[str, str] | None = None,
+        events: list | None = None,
+        flush_rows: int = 50,
+        flush_s: float = 0.05,
+        health_every: int = 10,
+        close_timeout_s: float = 10.0,
+    ) -> None:
+        self.name = name
+        self.columns = tuple(columns)
+        rerun = rerun if rerun is not None and rerun.enabled else None
+        self.signals = dict(signals) if signals is not None else {c: c for c in self.columns}
+        _check_signals(self.signals, self.columns)
+        self._rerun = rerun is not None
+        self._health = _BusHealth(codec, dbc_node) if rerun is not None and codec is not None else None
+        self._events = events if rerun is not None and events is not None else []
+        self._seen = len(self._events)
+        self._realtime = realtime
+        self._base_ns = time.time_ns()
+        self._flush_rows, self._flush_s, self._flush_at = flush_rows, flush_s, flush_s
+        self._every = health_every
+        self._left = 1  #: ticks to the next bus health sample and flush check
+        self._close_timeout_s = close_timeout_s
+        self._rows: list[tuple] = []
+        self._samples: list[tuple] = []
+        self._tx: Mapping[int, int] = {}
+        self._parts: list[bytes] = []  #: events and the like, for the next flush
+        self._queue: deque[memoryview] = deque()  #: packed, not yet taken by the pipe
+        self._queued = 0
+        self._said: set[str] = set()
+        self._closed = False
+        self._fd = -1
+        self._proc: subprocess.Popen | None = None
+        self._off = trace is None and rerun is None  # nothing to record: no process, ticks cost nothing
+        if self._off:
+            return
+        folder = trace.parent if trace is not None else None
+        cfg = {
+            "name": name,
+            "trace": str(trace) if trace else None,
+            "columns": list(self.columns),
+            "signals": self.signals,
+            "health": self._health.fields if self._health else [],
+            "realtime": realtime,
+            "wall_base_ns": self._base_ns,
+            "marker": str(folder / f".{name}.recorded") if folder else None,
+            "rerun": None
+            if rerun is None
+            else {
+                "recording_id": rerun.recording_id,
+                "connect": rerun.connect,
+                "save": str(rerun.save) if rerun.save else None,
+            },
+        }
+        self._start(cfg, folder)
+
+    def _start(self, cfg: dict, folder: Path | None) -> None:
+        if folder is not None:
+            (folder / f".{self.name}.recorded").unlink(missing_ok=True)  # a previous run's
+        r, w = os.pipe()
+        _enlarge(w)
+        try:
+            # a session of its own: a Ctrl-C or a signal to the node's group must not cut the files short;
+            # no PR_SET_PDEATHSIG either: it has to outlive a killed node to finish them. It holds the run
+            # folder's lock (dbc.node.lifeline) while it writes there.
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "dbc.node.recorder"], stdin=r, start_new_session=True, pass_fds=held_fds()
+            )
+        except OSError as e:
+            os.close(w)
+            self._off = True
+            _warn(self.name, f"could not start the recorder ({e}); no trace, no telemetry")
+            return
+        finally:
+            os.close(r)
+        self._fd = w
+        if folder is not None:  # before the node says it is ready: absim run then knows there is one to wait for
+            (folder / f".{self.name}.recorder").write_text(str(self._proc.pid))
+        config = _message(CONFIG, cfg)
+        self._queue.append(memoryview(config))
+        self._queued += len(config)
+        os.set_blocking(w, False)
+        self._write()
+
+    def tick(self, t_s: float, tick: int, values: Sequence[float], tx_counts: Mapping[int, int] | None = None) -> None:
+        """One tick's row: ``values`` in the order of ``columns``, kept until the next flush (so a tuple, or
+        a sequence the caller leaves alone); t_s is the simulated time [s], ``tick`` the simulator's tick
+        (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
+        if self._off:
+            return
+        self._rows.append((t_s, tick, time.time_ns() if self._realtime else 0, values))
+        self._left -= 1
+        if self._left <= 0:
+            self._every_few(t_s, tick, tx_counts)
+        if len(self._events) > self._seen and tick >= 0:
+            self._forward(t_s, tick)
+
+    def _every_few(self, t_s: float, tick: int, tx_counts: Mapping[int, int] | None) -> None:
+        """Every health_every ticks: a bus health sample (one costs as much as ten rows), the flush when due."""
+        self._left = self._every
+        if self._health is not None:
+            self._tx = tx_counts if tx_counts is not None else {}
+            self._samples.append((t_s, tick, self._rows[-1][2], self._health.values(self._tx)))
+        if len(self._rows) >= self._flush_rows or t_s >= self._flush_at:
+            self._flush(t_s)
+
+    def event(self, t_s: float, tick: int, level: str, text: str) -> None:
+        """A text log entry (start, stop, mode change, fault) at simulated time t_s [s] and ``tick``."""
+        if self._off or not self._rerun:
+            return
+        self._parts.append(_message(EVENT, (float(t_s), int(tick), str(level), str(text))))
+
+    def close(self, t_s: float = 0.0, tick: int = 0, text: str | None = None) -> None:
+        """Log ``text`` (INFO) at t_s [s] and ``tick``, hand the recorder everything and wait (at most
+        ``close_timeout_s``) until it has finished the files."""
+        if self._closed:
+            return
+        self._closed = True
+        deadline = time.monotonic() + self._close_timeout_s
+        if not self._off:
+            if len(self._events) > self._seen:
+                self._forward(t_s, tick)
+            if self._health is not None and tick >= 0:  # the final counts
+                wall = time.time_ns() if self._realtime else 0
+                self._samples.append((t_s, tick, wall, self._health.values(self._tx)))
+            if text:
+                self.event(t_s, tick, "INFO", text)
+            self._parts.append(_message(CLOSE, None))
+            self._flush(t_s)
+            while self._queue and not self._off:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    _warn(
+                        self.name,
+                        f"the recorder did not take the last {self._queued} bytes in time; the trace ends early",
+                    )
+                    break
+                select.select([], [self._fd], [], left)
+                self._write()
+            self._shut()
+        if self._proc is not None:
+            try:
+                self._proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _warn(self.name, f"the recorder did not finish within {self._close_timeout_s:.0f} s; stopped it")
+                self._proc.kill()
+                self._proc.wait()
+
+    def _forward(self, t_s: float, tick: int) -> None:
+        for _, level, text in self._events[self._seen :]:
+            self.event(t_s, tick, level, text)
+        self._seen = len(self._events)
+
+    def _flush(self, t_s: float) -> None:
+        self._flush_at = t_s + self._flush_s
+        rows, self._rows = self._rows, []
+        samples, self._samples = self._samples, []
+        parts, self._parts = self._parts, []
+        if self._queued > MAX_QUEUED:  # the recorder is far behind: drop ticks, never the node's memory
+            self._say("behind", f"the recorder falls behind; {len(rows)} ticks and more dropped from the recording")
+        else:
+            if rows:
+                parts.insert(0, self._pack(ROWS, rows))
+            if samples:
+                parts.insert(1 if rows else 0, self._pack(HEALTH, samples))
+        if parts:
+            chunk = b"".join(parts)
+            self._queue.append(memoryview(chunk))
+            self._queued += len(chunk)
+        self._write()
+
+    def _pack(self, kind: int, records: list[tuple]) -> bytes:
+        base = self._base_ns
+        if self._realtime:
+            records = [(t, k, w - base, v) for t, k, w, v in records]
+        if type(records[0][3]) is not tuple:  # a NamedTuple: marshal takes plain tuples only
+            records = [(t, k, w, tuple(v)) for t, k, w, v in records]
+        # marshal writes a numpy number as bytes, without a word: only rows of plain numbers go its way (the
+        # first and the last stand for the batch; the recorder drops, and says so, a row that slips through)
+        if _plain(records[0]) and _plain(records[-1]):
+            try:
+                return _message(kind, records)
+            except ValueError:  # an enum, ...
+                pass
+        plain = []
+        for t, k, w, v in records:
+            try:
+                plain.append((float(t), int(k), w, tuple(map(float, v))))
+            except (TypeError, ValueError):
+                self._say("row", f"dropped a row at tick {k} that is not numbers: {v!r:.80}")
+        return _message(kind, plain)
+
+    def _write(self) -> None:
+        q = self._queue
+        try:
+            while q:
+                n = os.write(self._fd, q[0])
+                self._queued -= n
+                if n < len(q[0]):
+                    q[0] = q[0][n:]
+                    break  # the pipe is full: the rest at the next flush
+                q.popleft()
+        except BlockingIOError:
+            pass
+        except OSError as e:  # EPIPE: the recorder is gone
+            self._say(
+                "gone", f"the recorder process is gone ({e.strerror}); no more trace or telemetry, the node runs on"
+            )
+            self._shut()
+
+    def _shut(self) -> None:
+        self._off = True
+        self._rows, self._samples, self._parts = [], [], []
+        self._queue.clear()
+        self._queued = 0
+        if self._fd >= 0:
+            os.close(self._fd)  # end of file for the recorder: it finishes the files
+            self._fd = -1
+
+    def _say(self, key: str, text: str) -> None:
+        if key not in self._said:
+            self._said.add(key)
+            _warn(self.name, text)
+
+
+_PLAIN = frozenset((float, int, bool))
+
+
+def _plain(record: tuple) -> bool:
+    """Whether a record (t, tick, wall, values) holds Python's own numbers only."""
+    return {type(record[0]), type(record[1]), *map(type, record[3])} <= _PLAIN
+
+
+def _message(kind: int, obj) -> bytes:
+    """One message of the wire format: header and marshalled payload."""
+    payload = marshal.dumps(obj, MARSHAL)
+    return HEADER.pack(kind, len(payload)) + payload
+
+
+def _check_signals(signals: Mapping[str, str], columns: Sequence[str]) -> None:
+    """Each signal an expression over the columns only (no calls, no attributes): fail at the node's start,
+    not in the recorder."""
+    for sig, expr in signals.items():
+        unknown = set(compile(expr, f"<signal {sig}>", "eval").co_names) - set(columns)
+        if unknown:
+            raise ValueError(f"signal {sig} = {expr!r}: not a column: {', '.join(sorted(unknown))}")
+
+
+def _enlarge(fd: int) -> None:
+    """The pipe as large as this system lets a user make it (1 MiB by default on Linux: ~5 s of a node)."""
+    try:
+        size = min(int(Path("/proc/sys/fs/pipe-max-size").read_text()), 4 << 20)
+        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
+    except (OSError, ValueError, AttributeError):
+        pass  # the default pipe: the node keeps more in memory instead
+
+
+def wait_recorded(out: Path, timeout_s: float = 15.0) -> list[str]:
+    """Wait until each recorder started in ``out`` (its ``.<node>.recorder``) has finished its files
+    (``.<node>.recorded``) or is gone, at most ``timeout_s`` [s] in all; warn about and return the
+    nodes whose recorder was still running then."""
+    deadline = time.monotonic() + timeout_s
+    late = []
+    for pidfile in sorted(out.glob(".*.recorder")):
+        name = pidfile.name[1 : -len(".recorder")]
+        try:
+            pid = int(pidfile.read_text())
+        except (OSError, ValueError):
+            continue
+        while not (out / f".{name}.recorded").exists() and _alive(pid):
+            if time.monotonic() > deadline:
+                late.append(name)
+                print(
+                    f"warning: {name}'s recorder was still writing after {timeout_s:.0f} s; its files may end early",
+                    file=sys.stderr,
+                )
+                break
+            time.sleep(0.02)
+    return late
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+# --- the recorder process --------------------------------------------------------------------------------
+
+
+PREFIX = 3  #: t, tick, wall: a record's columns before its values
+
+
+class _Files:
+    """The recorder's side: the node's CSV trace and its Rerun recording."""
+
+    def __init__(self, cfg: dict) -> None:
+        self.name = cfg["name"]
+        self.columns = cfg["columns"]
+        self.fields = cfg["health"]
+        self.realtime = cfg["realtime"]
+        self.wall_base_ns = int(cfg["wall_base_ns"])
+        self.marker = Path(cfg["marker"]) if cfg["marker"] else None
+        self.rows = 0
+        self.closed = False  #: the node closed the recording (else it died)
+        self.last = (0.0, 0)  #: (t [s], tick) of the newest row on the timeline
+        self._rejected = [0] * len(REASONS)
+        self._pending: list[np.ndarray] = []
+        self.pending_rows = 0  #: rows waiting for ``emit``
+        self._pending_health: list[np.ndarray] = []
+        self._said: set[str] = set()
+        self._dirty = False  #: trace rows not flushed to the file yet
+        self._f = None
+        if cfg["trace"]:
+            self._f = open(cfg["trace"], "w", newline="")
+            self._csv = csv.writer(self._f)
+            self._csv.writerow(self.columns)
+            self._f.flush()
+        self.rr = self.rec = None
+        if cfg["rerun"]:
+            self._open_rerun(cfg["rerun"])
+        self.signals = {sig: compile(expr, f"<signal {sig}>", "eval") for sig, expr in cfg["signals"].items()}
+
+    def _open_rerun(self, opts: dict) -> None:
+        try:
+            import rerun as rr
+
+            rec = rr.RecordingStream(APP_ID, recording_id=opts["recording_id"])
+            sinks = []
+            if opts["save"]:
+                sinks.append(rr.FileSink(opts["save"]))
+            if opts["connect"]:
+                if viewer_reachable(opts["connect"]):
+                    sinks.append(rr.GrpcSink(opts["connect"]))
+                else:
+                    _warn(
+                        self.name,
+                        f"no Rerun viewer at {opts['connect']}; recording to {opts['save'] or 'nothing'} only",
+                    )
+            rec.set_sinks(*sinks)
+            self.rr, self.rec = rr, rec
+        except Exception as e:  # the trace still gets written
+            _warn(self.name, f"no Rerun recording ({e})")
+
+    def block(self, records: list, width: int) -> np.ndarray:
+        """Records (t, tick, wall, values) as an array of PREFIX + width columns; a record of another length
+        or not of numbers is dropped, and said once."""
+        if not records:
+            return np.zeros((0, PREFIX + width))
+        try:
+            a = np.array([(t, k, w, *v) for t, k, w, v in records], dtype=float)
+            if a.shape == (len(records), PREFIX + width):
+                return a
+        except (TypeError, ValueError):
+            pass
+        good = []
+        for r in records:
+            try:
+                row = np.array((r[0], r[1], r[2], *r[3]), dtype=float)
+            except (TypeError, ValueError, IndexError):
+                continue
+            if row.shape == (PREFIX + width,):
+                good.append(row)
+        self._say(
+            "width",
+            f"dropped {len(records) - len(good)} record(s) not of {width} plain numbers (a numpy "
+            "number comes as bytes)",
+        )
+        return np.array(good, dtype=float).reshape(-1, PREFIX + width)
+
+    def on_rows(self, block: np.ndarray) -> None:
+        if self._f is not None:
+            self._csv.writerows(block[:, PREFIX:].tolist())
+            self._dirty = True
+        self.rows += len(block)
+        if self.rec is not None:
+            self._pending.append(block)
+            self.pending_rows += len(block)
+        on = block[block[:, 1] >= 0]
+        if len(on):
+            self.last = (float(on[-1, 0]), int(on[-1, 1]))
+
+    def on_health(self, block: np.ndarray) -> None:
+        if self.rec is None:
+            return
+        block = block[block[:, 1] >= 0]  # before the first tick on the timeline: counted at the next sample
+        self._pending_health.append(block)
+        for row in block.tolist():  # the rejections by reason are the last columns, in REASONS' order
+            for i, n in enumerate(row[-len(REASONS) :]):
+                if n > self._rejected[i]:
+                    reason, what = REASONS[i]
+                    text = (
+                        f"a message timed out ({n:.0f} so far)"
+                        if reason == "timeouts"
+                        else f"rejected {n - self._rejected[i]:.0f} frame(s): {what} ({n:.0f} so far)"
+                    )
+                    self.on_event(row[0], int(row[1]), "WARN", text)
+                    self._rejected[i] = n
+
+    def on_event(self, t_s: float, tick: int, level: str, text: str) -> None:
+        if self.rec is None:
+            return
+        if tick < 0:
+            t_s, tick = 0.0, 0
+        try:
+            self.rec.set_time("sim_time", duration=sim_time_ns(np.array([t_s]))[0])
+            self.rec.set_time("tick", sequence=tick)
+            self.rec.log(f"/{self.name}/events", self.rr.TextLog(text, level=LEVELS.get(level, "INFO")))
+        except Exception as e:  # one bad entry must not end the recording
+            self._say("event", f"Rerun logging failed: {e}")
+
+    def pending(self) -> bool:
+        """Whether something waits for ``emit``."""
+        return bool(self._dirty or self._pending or self._pending_health)
+
+    def flush_trace(self) -> None:
+        """The trace's rows down to the file: as they come, so that the CSV follows the node closely."""
+        if self._f is not None and self._dirty:
+            self._f.flush()
+            self._dirty = False
+
+    def emit(self) -> None:
+        """The trace down to the file, the batches to Rerun."""
+        self.flush_trace()
+        rows, self._pending, self.pending_rows = self._pending, [], 0
+        health, self._pending_health = self._pending_health, []
+        try:
+            if rows:
+                self._send(np.concatenate(rows), self.signals, dict(zip(self.columns, range(len(self.columns)))))
+            if health:
+                self._send(
+                    np.concatenate(health), {f: f for f in self.fields}, {f: i for i, f in enumerate(self.fields)}
+                )
+        except Exception as e:  # Rerun's trouble is no reason to stop the trace
+            self._say("send", f"Rerun logging failed: {e}")
+
+    def _send(self, block: np.ndarray, signals: Mapping, index: Mapping[str, int]) -> None:
+        rr = self.rr
+        block = block[block[:, 1] >= 0]
+        if not len(block):
+            return
+        indexes = [
+            rr.TimeColumn("sim_time", duration=sim_time_ns(block[:, 0])),
+            rr.TimeColumn("tick", sequence=block[:, 1].astype(np.int64)),
+        ]
+        if self.realtime:
+            wall = (self.wall_base_ns + block[:, 2].astype(np.int64)).astype("datetime64[ns]")
+            indexes.append(rr.TimeColumn("wall_time", timestamp=wall))
+        values = np.ascontiguousarray(block[:, PREFIX:].T)
+        cols = {name: values[i] for name, i in index.items()}
+        for sig, expr in signals.items():
+            # an expression over whole columns: the node's own code, names checked at its start
+            v = cols[expr] if isinstance(expr, str) else eval(expr, {"__builtins__": {}}, cols)
+            v = np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float), (len(block),)))
+            self.rec.send_columns(f"/{self.name}/{sig}", indexes=indexes, columns=rr.Scalars.columns(scalars=v))
+
+    def finish(self) -> None:
+        """Everything to the files and the files closed, each step whatever the others did; then the marker."""
+        try:
+            self.emit()
+            if self.rec is not None:
+                if not self.closed:
+                    self.on_event(
+                        *self.last,
+                        "WARN",
+                        f"{self.name}'s recording ends here: the node stopped without closing it (killed?)",
+                    )
+                self.rec.flush(timeout_sec=5.0)
+                self.rec.disconnect()
+        except Exception as e:
+            _warn(self.name, f"could not finish the Rerun recording: {e}")
+        try:
+            if self._f is not None:
+                self._f.close()
+        except OSError as e:
+            _warn(self.name, f"could not finish the trace: {e}")
+        if self.marker is not None:
+            tmp = self.marker.with_name(self.marker.name + ".tmp")
+            tmp.write_text(json.dumps({"pid": os.getpid(), "rows": self.rows, "closed": self.closed}) + "\n")
+            os.replace(tmp, self.marker)  # atomically: whoever sees it sees finished files
+
+    def _say(self, key: str, text: str) -> None:
+        if key not in self._said:
+            self._said.add(key)
+            _warn(self.name, text)
+
+
+class _Stream:
+    """The messages on a file descriptor, as they arrive."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.buf = bytearray()
+        self.eof = False
+
+    def read(self) -> bool:
+        """Take what the pipe holds, without waiting; whether anything came (or the end)."""
+        got = False
+        while True:
+            try:
+                data = os.read(self.fd, 1 << 20)
+            except BlockingIOError:
+                return got
+            if not data:
+                self.eof = True
+                return True
+            self.buf += data
+            got = True
+
+    def messages(self, limit: int | None = None) -> list[tuple[int, object]]:
+        """The complete messages read so far (at most ``limit``), taken off the buffer: (kind, payload)."""
+        buf, pos, out = self.buf, 0, []
+        while len(buf) - pos >= HEADER.size and (limit is None or len(out) < limit):
+            kind, size = HEADER.unpack_from(buf, pos)
+            if not CONFIG <= kind <= CLOSE:
+                raise ValueError(f"not a recorder stream (message kind {kind})")
+            end = pos + HEADER.size + size
+            if end > len(buf):
+                break  # the rest is still on its way (or, at the end, was cut off by the node's death)
+            out.append((kind, marshal.loads(buf[pos + HEADER.size : end])))
+            pos = end
+        del buf[:pos]
+        return out
+
+
+def _main() -> int:
+    """The recorder process: the config, then batches until end of file, then the files finished."""
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        faulthandler.dump_traceback_later(FINISH_S, exit=True)
+        raise SystemExit(0)  # through the finally below: the files are finished all the same
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the node stops first and closes the pipe: that ends us
+    try:  # an ordinary process, whatever the node runs as: a real-time one (SCHED_FIFO) would compete with it
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.nice(10)  # and a polite one: on two cores the nodes' ticks go first, the recording catches up
+    except (OSError, AttributeError):
+        pass
+    stream = _Stream(sys.stdin.fileno())
+    os.set_blocking(stream.fd, False)
+    while not (first := stream.messages(limit=1)) and not stream.eof:
+        if not stream.read():
+            time.sleep(POLL_S)
+    if not first:
+        return 0  # the node went before it said anything
+    kind, cfg = first[0]
+    if kind != CONFIG:
+        raise SystemExit(f"recorder: expected the config first, got message kind {kind}")
+    files = _Files(cfg)
+    try:
+        emitted = time.monotonic()
+        while True:
+            for kind, payload in stream.messages():
+                if kind == ROWS:
+                    files.on_rows(files.block(payload, len(files.columns)))
+                elif kind == HEALTH:
+                    files.on_health(files.block(payload, len(files.fields)))
+                elif kind == EVENT:
+                    files.on_event(*payload)
+                elif kind == CLOSE:
+                    files.closed = True
+            if stream.eof:
+                break
+            files.flush_trace()
+            # large batches to Rerun: few, long chunks, whatever the node's flush rate
+            if files.pending() and (files.pending_rows >= EMIT_ROWS or time.monotonic() - emitted >= EMIT_S):
+                files.emit()
+                emitted = time.monotonic()
+            if not stream.read():
+                time.sleep(POLL_S)
+    except ValueError as e:
+        _warn(files.name, f"recorder: {e}; recording stops here")
+    finally:
+        faulthandler.dump_traceback_later(FINISH_S, exit=True)
+        files.finish()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

@@ -1,0 +1,179 @@
+"""What every node process needs besides its maths: a deadline ticker, a crash-safe trace, clean stops.
+
+Only node modules (``ecu.node``, ``vehicle_sim.node``, ``tools.run.canlog``) use this; the maths never does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import faulthandler
+import glob
+import json
+import os
+import signal
+import threading
+import zlib
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+
+class Trace:
+    """A CSV time series, flushed every ``flush_every`` rows so a killed process leaves a readable file
+    (at most the last unflushed rows are lost)."""
+
+    def __init__(self, path: Path, columns: list[str], flush_every: int = 50) -> None:
+        self.path = path
+        self._f = open(path, "w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(columns)
+        self._f.flush()
+        self._n = 0
+        self._flush_every = flush_every
+
+    def row(self, values) -> None:
+        self._w.writerow(values)
+        self._n += 1
+        if self._n % self._flush_every == 0:
+            self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+
+def read_trace(path: Path) -> dict[str, np.ndarray]:
+    """A trace as columns of floats; a last line cut short by a crash (no newline yet) is dropped."""
+    text = path.read_text()
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.reader(text.splitlines()))
+    if not rows:
+        return {}
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    data = np.array(body, dtype=float) if body else np.zeros((0, len(header)))
+    return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def write_json(path: Path, doc: dict) -> None:
+    """Write JSON atomically: a reader sees the old file or the new one, never half of one."""
+    write_text_atomic(path, json.dumps(doc, indent=1) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically: to a temporary name beside it, then renamed."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def partial_name(path: Path) -> Path:
+    """Where ``atomic_output`` writes ``path`` until it is complete: a hidden name in the same folder (so the
+    rename is atomic), unique to this process, that no reader of ``path`` looks at."""
+    return path.with_name(f".{path.name}.{os.getpid()}.partial")
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path) -> Iterator[Path]:
+    """Yield a temporary path to write ``path``'s content to; renamed to ``path`` when the block ends, deleted
+    if it raises. A failed or killed writer leaves the old file or the new one whole, never half of one (a
+    SIGKILL may leave the hidden ``partial_name``, which ``remove_partials`` clears)."""
+    tmp = partial_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def remove_partials(folder: Path, names: Iterable[str]) -> None:
+    """Delete what killed writers left of ``names`` in ``folder`` (``partial_name`` of any process)."""
+    for name in names:
+        for stale in folder.glob(f".{glob.escape(name)}.*.partial"):
+            stale.unlink(missing_ok=True)
+
+
+def signal_ready(out: Path | None, node: str) -> None:
+    """Tell the supervising ``absim run`` that this node is on the bus (a file, so no pipe can block)."""
+    if out is not None:
+        (out / f".{node}.ready").write_text(str(os.getpid()))
+
+
+#: Set by SIGTERM, SIGINT or SIGHUP: a node's loops check it between ticks and stop at a clean point, so every
+#: frame it sent is also in its report and its ``finally`` blocks run to the end.
+STOP = threading.Event()
+_stopped_by: list[str] = []
+#: How long a node may take to stop once told [s]: past it, the process ends (exit 1) with every thread's
+#: traceback in its output. ``absim run`` sends SIGKILL 5 s after SIGTERM in any case.
+STOP_GRACE_S = 4.0
+
+
+def install_stop_handlers(grace_s: float | None = None) -> None:
+    """SIGTERM, SIGINT and SIGHUP set ``STOP``. With ``grace_s`` [s], the first of them also arms faulthandler's
+    exit timer: a thread of the interpreter's own that needs no lock of Python's, so that a stop which blocks
+    (a lock, a socket, a wait that never ends) still ends the process, and its output says where it was."""
+
+    def _stop(signum, frame):
+        _stopped_by.append(signal.Signals(signum).name)
+        STOP.set()
+        if grace_s is not None and len(_stopped_by) == 1:
+            faulthandler.dump_traceback_later(grace_s, exit=True)
+
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, _stop)
+
+
+def stop_reason() -> str:
+    """How the node was told to stop (e.g. ``stopped by SIGTERM``), or ``stopped``."""
+    return f"stopped by {_stopped_by[0]}" if _stopped_by else "stopped"
+
+
+class TxLog:
+    """What a node put on the bus: frames per id and a digest of (id, data) in order, so a test can check
+    that the CAN log holds every frame, in order, byte for byte."""
+
+    def __init__(self) -> None:
+        self.counts: dict[int, int] = {}
+        self._crc = 0
+
+    def send(self, bus, frames) -> None:
+        """Put ``frames`` on ``bus`` in order, each noted as it goes out."""
+        for f in frames:
+            bus.send(f)
+            self.add(f)
+
+    def add(self, msg) -> None:
+        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
+        self._crc = frame_digest(self._crc, msg.arbitration_id, msg.data)
+
+    def summary(self) -> dict:
+        return {
+            "frames": sum(self.counts.values()),
+            "per_id": {f"0x{k:03X}": v for k, v in sorted(self.counts.items())},
+            "digest": f"{self._crc:08x}",
+        }
+
+
+def frame_digest(crc: int, frame_id: int, data: bytes) -> int:
+    """Running CRC-32 over frames: fold one frame's id and payload into ``crc``."""
+    return zlib.crc32(frame_id.to_bytes(4, "little") + bytes(data), crc)
+
+
+def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = None) -> int:
+    """A node's command line: its arguments, then ``run``; an absim error is one ``error:`` line."""
+    import argparse
+    import sys
+
+    from dbc.base.errors import AbsimError, one_line
+
+    ap = argparse.ArgumentParser(prog=prog, description=doc.splitlines()[0])
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except AbsimError as e:
+        print(f"{prog}: error: {one_line(str(e))}", file=sys.stderr)
+        return 1

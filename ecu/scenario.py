@@ -1,0 +1,73 @@
+"""The ECU's part of a scenario file: calibration ([ecu.model], [ecu.observer], [ecu.controller]) and the
+supervisor's limits ([ecu.supervisor]); the top-level ``tick`` is the ECU tick.
+
+    [ecu.model]       kb = 0.85 ...   the firmware's own model: set it wrong to test a mis-calibrated ECU
+    [ecu.observer]    k = 50.0, gamma = -1.0, theta_init = 2.5 ...
+    [ecu.controller]  m1 = 10.0, m2 = 10.0, pb_max = 2e7 ...
+    [ecu.supervisor]  driver_threshold = 50.0, v_min = 0.3
+    [ecu.actuator]    dead_time, tau, build_rate, dump_rate: the firmware's model of its modulator
+    [ecu]             firmware = "package.module:Name" | "path/to/file.py:Name" | a built-in name
+    [ecu.tuning]      the firmware's own tuning (the fields of its ``Tuning``)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from dbc.base.errors import ConfigError
+from dbc.base.scenario_file import build, table, tick_of
+from ecu.calibration import (
+    ActuatorCalibration,
+    Calibration,
+    ControllerCalibration,
+    ModelCalibration,
+    ObserverCalibration,
+)
+from ecu.interface import Firmware, load_firmware
+from ecu.supervisor import SupervisorLimits
+
+
+def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, SupervisorLimits]:
+    """Calibration and supervisor limits from a loaded scenario (``dbc.base.scenario_file.load_scenario``)."""
+    ecu = table(doc, "ecu", origin)
+    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "actuator", "firmware", "tuning"}:
+        raise ConfigError(f"{origin} [ecu]: unknown key {', '.join(sorted(extra))}")
+    if "firmware" in ecu and not isinstance(ecu["firmware"], str):
+        raise ConfigError(
+            f"{origin} [ecu] firmware: firmware must be a string (package.module:Name, "
+            f"path/to/file.py:Name or a built-in name), got {ecu['firmware']!r}"
+        )
+    where = lambda t: f"{origin} [ecu.{t}]"  # noqa: E731
+    model = build(ModelCalibration, table(ecu, "model", origin), where("model"))
+    observer = build(ObserverCalibration, table(ecu, "observer", origin), where("observer"))
+    controller = build(
+        ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin)
+    )
+    limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
+    actuator = build(ActuatorCalibration, table(ecu, "actuator", origin), where("actuator"))
+    try:
+        cal = Calibration(model=model, observer=observer, controller=controller, actuator=actuator)
+    except ConfigError as e:
+        raise ConfigError(f"{origin}: {e}") from None
+    return cal, limits
+
+
+def add_firmware_argument(ap, what: str = "the firmware to run") -> None:
+    """The ``--firmware SPEC`` flag (argparse) that ``ecu_firmware`` reads; ``what`` starts its help."""
+    ap.add_argument(
+        "--firmware",
+        default=None,
+        metavar="SPEC",
+        help=f"{what}: package.module:Name, path/to/file.py:Name or a built-in name (default: the "
+        "scenario's [ecu] firmware, else the paper's, observer-smc)",
+    )
+
+
+def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:
+    """The firmware a scenario flashes (``[ecu] firmware``, or ``spec``, which overrides it: ``--firmware``),
+    with its calibration, limits and ``[ecu.tuning]``."""
+    cal, limits = ecu_config(doc, origin)
+    ecu = table(doc, "ecu", origin)
+    name = spec if spec is not None else ecu.get("firmware")
+    where = "--firmware" if spec is not None else f"{origin} [ecu] firmware"
+    return load_firmware(name, cal, limits, table(ecu, "tuning", origin), where)

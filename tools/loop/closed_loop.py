@@ -1,0 +1,261 @@
+"""The closed loop in one process, no bus: the plant integrated accurately between ECU ticks, any firmware.
+
+The firmware (``ecu.interface``) runs in the ECU's own tick (``ecu.firmware.ecu_tick``), bound into the loop
+by ``dbc.base.jit``, so that the whole stop is one compiled call. The paper's two loops are two firmwares:
+``full_state`` (section 3: the controller sees the true states and theta; figures 4-5) and ``observer``
+(section 4: the ECU sees only wheel speed; figures 6-8); ``LoopConfig.firmware`` runs any other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from dbc.base.errors import ConfigError, SimulationError
+from dbc.codec import Codec
+from ecu.calibration import Calibration, ControllerCalibration
+from ecu.firmware import EO_PB_CMD, EO_PB_LIMITED, FirmwareKernel, ecu_tick, quantize
+from ecu.firmwares.full_state_smc import FullStateSmc
+from ecu.firmwares.observer_smc import ObserverSmc, ObserverSmcTuning
+from ecu.interface import I_DRIVER_PB, I_DT, I_DTHETA, I_OMEGA, I_THETA, I_TICK, I_V, I_X3, I_Z, Firmware
+from ecu.supervisor import SupervisorLimits
+from vehicle_sim.actuator import ActuatorParams, actuator_apply, actuator_state
+from vehicle_sim.params import PlantParams
+from vehicle_sim.plant import Plant, initial_state, plant_advance
+from vehicle_sim.road import PressureProfile, ThetaProfile, profile_slope, profile_value
+from vehicle_sim.sensor import SensorParams, sensor_measure, sensor_state
+
+LoopMode = Literal["full_state", "observer"]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    mode: LoopMode = "observer"
+    t_end: float = 5.0  #: [s]
+    v0: float = 30.0  #: initial speed [m/s]
+    vr0: float = 0.0  #: initial relative velocity v - r omega [m/s]
+    #: (z, v, r omega - v) the observer starts from; None starts it as the ECU does, from the first
+    #: wheel speed: (0, r omega, 0)
+    observer_x0: tuple[float, float, float] | None = (0.0, 30.1, -0.1)
+    v_stop: float = 0.5  #: the run ends when the vehicle is slower than this [m/s]
+    theta: ThetaProfile = ThetaProfile.constant(1.0)
+    plant: PlantParams = PlantParams()
+    actuator: ActuatorParams = ActuatorParams()  #: the brake's hydraulics (off by default: Pb as commanded)
+    calibration: Calibration = field(default_factory=Calibration)
+    plant_max_step: float = 2.5e-4  #: [s]
+    #: the driver's demand; with one, the loop runs the ECU's supervisor (mode, command <= demand) as
+    #: ``ecu.app`` does, the demand sampled at its 10 ms cycle
+    driver: PressureProfile | None = None
+    limits: SupervisorLimits = SupervisorLimits()
+    #: quantize wheel speed, driver demand and brake command through the DBC, as the bus does
+    codec: Codec | None = None
+    #: the whole loop as one numba-compiled call (the default); False runs the same source interpreted
+    compiled: bool = True
+    #: the firmware to run; None: the paper's for ``mode`` (``paper_firmware``), flashed with ``calibration``
+    firmware: Firmware | None = None
+    sensor: SensorParams = SensorParams()  #: the wheel-speed sensor (off by default: the speed itself)
+
+
+#: The loop's record per tick, sampled at the tick (before the command of that tick is applied), by name; the
+#: firmware's signals follow (``LoopResult.signals``).
+COLUMNS = ("t", "z", "v", "x3", "distance", "theta", "omega", "pb", "pb_applied")
+C_T, C_Z, C_V, C_X3, C_DISTANCE, C_THETA, C_OMEGA, C_PB, C_PB_APPLIED = range(len(COLUMNS))
+
+#: The loop's flat settings vector (``_settings``)
+(
+    L_DT,
+    L_V_STOP,
+    L_MAX_STEP,
+    L_R,
+    L_DRIVER,
+    L_DRIVER_EVERY,
+    L_QUANTIZE,
+    L_Q_WHEEL,
+    L_Q_DRIVER,
+    L_Q_BRAKE,
+    L_NOISE,
+    L_TEETH,
+) = range(12)
+L_SIZE = 12
+
+
+class LoopResult(NamedTuple):
+    """One row per tick, sampled at the tick (before the command of that tick is applied)."""
+
+    t: np.ndarray  #: [s]
+    x: np.ndarray  #: (n, 4) plant state z [m], v [m/s], r omega - v [m/s], distance [m]
+    theta: np.ndarray  #: true road condition [-]
+    omega: np.ndarray  #: wheel speed as the ECU measured it [rad/s]
+    pb: np.ndarray  #: brake command computed at the tick [Pa]
+    pb_applied: np.ndarray  #: the pressure the brake applied over the tick (the actuator's output) [Pa]
+    signals: dict  #: the firmware's signals by name, each (n,)
+    sigma: np.ndarray  #: switching function the controller used [m/s] (NaN where the firmware has none)
+    s_hat: np.ndarray  #: target slip [-] (NaN where the firmware has none)
+    x_hat: np.ndarray  #: (n, 3) estimates z, v, x3 (the true states with true states; NaN where none)
+    theta_hat: np.ndarray  #: road estimate (the true theta with true states; NaN where none) [-]
+    e_y: np.ndarray  #: observer output error [rad/s] (NaN without an observer)
+    nu_eq: np.ndarray  #: low-pass injection [m/s] (NaN without an observer)
+
+    @classmethod
+    def of(cls, rows: np.ndarray, signals: tuple[str, ...]) -> LoopResult:
+        """From the loop's rows (``COLUMNS``, then the firmware's signals), by name."""
+        col = {name: rows[:, i] for i, name in enumerate(COLUMNS)}
+        sig = {name: rows[:, len(COLUMNS) + i] for i, name in enumerate(signals)}
+        nan = np.full(rows.shape[0], math.nan)
+        get = lambda name: sig.get(name, nan)  # noqa: E731
+        return cls(
+            t=col["t"],
+            x=rows[:, C_Z : C_DISTANCE + 1],
+            theta=col["theta"],
+            omega=col["omega"],
+            pb=col["pb"],
+            pb_applied=col["pb_applied"],
+            signals=sig,
+            sigma=get("sigma"),
+            s_hat=get("s_hat"),
+            x_hat=np.column_stack([get("z_hat"), get("v_hat"), get("x3_hat")]),
+            theta_hat=get("theta_hat"),
+            e_y=get("e_y"),
+            nu_eq=get("nu_eq"),
+        )
+
+    @property
+    def slip(self) -> np.ndarray:
+        v = self.x[:, 1]
+        return np.where(v > 0, -self.x[:, 2] / np.where(v > 0, v, 1.0), 0.0)
+
+
+def closed_loop(
+    x, st, es, inp, n_max: int, s, th_t, th_v, drv_t, drv_v, pp, act, pa, sn, noise, p_ecu, p, sig, eo, rows
+) -> int:
+    """The closed loop from the plant state x (updated in place) for up to n_max ticks: at each tick the wheel
+    speed (as the sensor measures it, state ``sn``, ``noise`` [rad/s] per tick; quantized as the bus does, with
+    ``s[L_QUANTIZE]``), the ECU's tick with the firmware bound into it (the supervisor when there is a driver
+    demand), the brake's actuator (state ``act``, parameters ``pa``), then the plant over the tick. Rows
+    (``COLUMNS``, then the firmware's signals) go into ``rows``. Returns the number of rows, or -(rows + 1)
+    if the plant's integrator failed after them. ``st``, ``es``, ``inp``, ``sig``, ``eo``: the ECU tick's
+    vectors (``ecu.firmware``)."""
+    dt = s[L_DT]
+    quant = s[L_QUANTIZE] != 0.0
+    driver_every = int(s[L_DRIVER_EVERY])
+    teeth = s[L_TEETH]
+    driver = 0.0
+    n_sig = rows.shape[1] - C_PB_APPLIED - 1  # the firmware's signals (sig has one entry at least)
+    omega_before = (x[1] + x[2]) / s[L_R]
+    for k in range(n_max):
+        t = k * dt
+        th = profile_value(t, th_t, th_v)
+        omega = (x[1] + x[2]) / s[L_R]  # measured with the plant's true radius
+        if teeth > 0.0:
+            omega = sensor_measure(sn, 0.5 * (omega + omega_before) if k else omega, dt if k else 0.0, teeth)
+            omega_before = (x[1] + x[2]) / s[L_R]
+        if s[L_NOISE] != 0.0:
+            omega = max(omega + noise[k], 0.0)
+        if quant:
+            omega = quantize(omega, s[L_Q_WHEEL])
+        if s[L_DRIVER] != 0.0 and k % driver_every == 0:
+            driver = profile_value(t, drv_t, drv_v)
+            if quant:
+                driver = quantize(driver, s[L_Q_DRIVER])
+        inp[I_TICK], inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB] = k, dt if k else 0.0, omega, driver
+        inp[I_Z], inp[I_V], inp[I_X3], inp[I_THETA] = x[0], x[1], x[2], th
+        inp[I_DTHETA] = profile_slope(t, th_t, th_v)
+        ecu_tick(st, es, inp, True, True, True, p_ecu, p, sig, eo)
+        pbq = eo[EO_PB_CMD]
+        applied = actuator_apply(act, pbq, dt, pa) if pa[0] != 0.0 else pbq
+        row = rows[k]
+        row[C_T], row[C_Z], row[C_V], row[C_X3], row[C_DISTANCE] = t, x[0], x[1], x[2], x[3]
+        row[C_THETA], row[C_OMEGA], row[C_PB], row[C_PB_APPLIED] = th, omega, eo[EO_PB_LIMITED], applied
+        for i in range(n_sig):
+            row[C_PB_APPLIED + 1 + i] = sig[i]
+        if x[1] < s[L_V_STOP] or k == n_max - 1:
+            return k + 1
+        if plant_advance(x, t, dt, applied, th_t, th_v, s[L_MAX_STEP], pp)[1] < 0:
+            return -(k + 2)
+    return n_max
+
+
+def _settings(cfg: LoopConfig, fw: Firmware) -> np.ndarray:
+    """The loop's flat settings vector (L_* layout)."""
+    s = np.zeros(L_SIZE)
+    s[L_DT] = fw.calibration.controller.tick  # the ECU tick is part of the firmware's calibration
+    s[L_V_STOP], s[L_MAX_STEP], s[L_R] = cfg.v_stop, cfg.plant_max_step, cfg.plant.vehicle.r
+    if cfg.driver is not None:
+        s[L_DRIVER] = 1.0
+        s[L_DRIVER_EVERY] = cfg.codec.every("DriverBrakeDemand") if cfg.codec else 1
+    s[L_DRIVER_EVERY] = max(s[L_DRIVER_EVERY], 1)
+    s[L_NOISE], s[L_TEETH] = cfg.sensor.noise, cfg.sensor.teeth
+    if cfg.codec is not None:
+        s[L_QUANTIZE] = 1.0
+        for i, (msg, sig) in (
+            (L_Q_WHEEL, ("WheelSpeedFront", "WheelSpeedFL")),
+            (L_Q_DRIVER, ("DriverBrakeDemand", "DriverPressure")),
+            (L_Q_BRAKE, ("BrakeCommand", "BrakePressureCmd")),
+        ):
+            signal = cfg.codec.db.get_message_by_name(msg).get_signal_by_name(sig)
+            if signal.offset != 0 or signal.is_float:
+                raise ConfigError(f"{msg}.{sig}: the closed loop quantizes unsigned scaled signals without offset")
+            s[i] = signal.scale
+    return s
+
+
+def paper_firmware(cfg: LoopConfig) -> Firmware:
+    """The paper's firmware for ``cfg.mode``: the SMC on true states, or the observer-based one starting from
+    ``observer_x0``."""
+    if cfg.mode == "full_state":
+        return FullStateSmc(cfg.calibration, cfg.limits)
+    return ObserverSmc(cfg.calibration, cfg.limits, ObserverSmcTuning(initial_estimate=cfg.observer_x0))
+
+
+def run_loop(cfg: LoopConfig) -> LoopResult:
+    """Simulate the closed loop from t = 0 to t_end (or until v < v_stop)."""
+    if cfg.mode not in ("full_state", "observer"):
+        raise ConfigError(f"unknown loop mode {cfg.mode!r}")
+    fw = cfg.firmware if cfg.firmware is not None else paper_firmware(cfg)
+    settings = _settings(cfg, fw)
+    fk = FirmwareKernel(fw, cfg.compiled, supervise=cfg.driver is not None, pb_step=settings[L_Q_BRAKE])
+    plant = Plant(cfg.plant, cfg.plant_max_step)
+    n_max = int(round(cfg.t_end / settings[L_DT])) + 1
+    x = initial_state(cfg.v0, cfg.vr0)
+    rows = np.zeros((n_max, len(COLUMNS) + len(fw.SIGNALS)))
+    drv = cfg.driver or PressureProfile.constant(0.0)
+    st, es, inp, sig, eo = fk.new_state()
+    act, pa = actuator_state(cfg.actuator, settings[L_DT])
+    n = fk.of(closed_loop)(
+        x,
+        st,
+        es,
+        inp,
+        n_max,
+        settings,
+        cfg.theta.times,
+        cfg.theta.values,
+        drv.times,
+        drv.values,
+        plant.pp,
+        act,
+        pa,
+        sensor_state(),
+        cfg.sensor.noise_samples(n_max),
+        fk.p_ecu,
+        fk.p,
+        sig,
+        eo,
+        rows,
+    )
+    if n < 0:
+        k = -n - 1
+        raise SimulationError(
+            f"plant integrator did not converge in the tick from t = {rows[k - 1, C_T]:.4f} s "
+            f"(state {x}, pb {rows[k - 1, C_PB]} Pa)"
+        )
+    return LoopResult.of(rows[:n], fw.SIGNALS)
+
+
+def paper_controller(mode: LoopMode) -> ControllerCalibration:
+    """The paper's gains: m1 = m2 = 5 with true states, 10 with the observer (sections 3 and 4)."""
+    m = 5.0 if mode == "full_state" else 10.0
+    return ControllerCalibration(m1=m, m2=m)

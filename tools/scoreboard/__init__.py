@@ -1,0 +1,1 @@
+"""`absim bench control`: every firmware on every scenario of the library, on the compiled closed loop."""
