@@ -1,7 +1,7 @@
 """The input fuzzers of tests/test_fuzz_inputs.py, run for many more examples than the suite runs.
 
-    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N] [--write
-    FILE]
+    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...]
+        [--seed N] [--write FILE]
 
 Each target (the scenario loader, the signal map, the codec's parser, and every log format through the whole
 replay) gets ``--examples`` inputs from the same strategies (random bytes, generated TOML documents, mutated

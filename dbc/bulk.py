@@ -138,8 +138,7 @@ def e2e_crc(data: np.ndarray, data_ids: Sequence[int]) -> np.ndarray:
     """The E2E profile 2 CRC (uint8) of every row of ``data`` ((N, L) uint8, L >= 2), as ``dbc.e2e.crc``.
 
     CRC-8H2F over bytes 1..min(L, 8)-1 (the PDU, not a SecOC trailer) and then the one of the 16 ``data_ids`` that the
-    row's alive counter
-    (low nibble of byte 1) selects; byte 0, where the CRC goes, is ignored.
+    row's alive counter (low nibble of byte 1) selects; byte 0, where the CRC goes, is ignored.
     """
     if data.ndim != 2 or data.dtype != np.uint8 or data.shape[1] < 2:
         raise ValueError(f"data must be an (N, L >= 2) uint8 array, got {data.dtype} of shape {data.shape}")

@@ -12,8 +12,7 @@ As opendbc's CANPacker and CANParser do, the codec is built once from the DBC an
   messages, checked first, so that a forgery cannot disturb the E2E state), a bad CRC, or an alive counter
   other than the previous one + 1 mod 16. Rejections for authentication also count in a sliding window:
   ``auth_alarm`` says when they reach a threshold (the nodes' ``AUTH_FAILURES`` diagnostic). The first frame of a
-  message, and the first after it went stale, is
-  accepted whatever its counter. Rejections never raise.
+  message, and the first after it went stale, is accepted whatever its counter. Rejections never raise.
 * A message is valid from its first accepted frame (power-up) and stays valid until no frame was accepted
   for ``timeout_cycles`` cycle times; after such a timeout it is valid again once ``debounce``
   consecutive frames were accepted (recovery is debounced, start-up is not: a node that has never heard

@@ -7,15 +7,14 @@ freshness value, laid out as ``cantools.autosar.secoc`` lays it out (its ``apply
 bytes; the tests hold the codec to it). The layout is the DBC's (``SecOC*`` message attributes); which messages
 are secured is declared in ``dbc.messages``.
 
-Freshness (AUTOSAR leaves the scheme to the OEM; absim's decision): each sender counts its frames of a message
-from 0 at power-up, one per frame; the receiver rebuilds the full value from the transmitted low bits as the
-smallest value above the last one it accepted, accepts a frame only if that verifies, and never accepts a value
-twice (nor, after a timeout, a smaller one: a sender restarted within a run is not accepted again). A replayed or
-re-ordered frame therefore fails, as ``freshness`` when its low bits lie behind the last
-accepted value and as ``auth`` otherwise. Keys are per run by default (``absim run`` writes a new key file into
-the run folder): frames recorded in another run carry another key. A key file reused across sessions (``absim
-keygen``) lets frames recorded in an earlier session be replayed before the receiver has seen the genuine ones;
-use a new key per session where that matters.
+Freshness (AUTOSAR leaves the scheme to the OEM; absim's decision): each sender counts its frames of a message from 0 at
+power-up, one per frame; the receiver rebuilds the full value from the transmitted low bits as the smallest value above
+the last one it accepted, accepts a frame only if that verifies, and never accepts a value twice (nor, after a timeout,
+a smaller one: a sender restarted within a run is not accepted again). A replayed or re-ordered frame therefore fails,
+as ``freshness`` when its low bits lie behind the last accepted value and as ``auth`` otherwise. Keys are per run by
+default (``absim run`` writes a new key file into the run folder): frames recorded in another run carry another key. A
+key file reused across sessions (``absim keygen``) lets frames recorded in an earlier session be replayed before the
+receiver has seen the genuine ones; use a new key per session where that matters.
 
 Key files are JSON, ``{"absim_secoc_keys": 1, "keys": {"<message>": "<32 hex digits>", ...}}``, mode 0600; a key
 file any other user can read is refused.

@@ -4,6 +4,6 @@ The maths modules (model, slip_table, observer, controller, firmware, supervisor
 pure functions of state, measurement and calibration: no clock, no bus, no logging. The firmware carries its
 own model and calibration (``calibration``); ``app`` is the tick with frames in and out, ``node`` the process.
 
-May import: ``dbc`` (the maths only ``dbc.base`` and the contract, never ``dbc.node``). Never ``vehicle_sim``,
-``tools`` or ``tests``.
+May import: ``dbc`` (the maths only ``dbc.base`` and the contract, never ``dbc.node``). Never ``vehicle_sim``, ``tools``
+or ``tests``.
 """

@@ -1,14 +1,13 @@
 """The sliding-mode observer of section 4 (eqs 32-35) and the road estimate of eq 49.
 
-Discretization (README, "Where the paper is wrong or silent"). With the sigmoid nu = k e_y/(|e_y| + delta)
-the injection's slope at e_y = 0 is k/delta = 5e4, and through C D it gives the output-error channel a
-pole near -2e7 1/s: forward Euler at 1 ms (or at any step a processor could afford) diverges within a few
-samples. Each substep here is backward (implicit) Euler of the whole observer, eq 35: the linear part is a
-3x3 solve, and the implicit injection reduces to one scalar equation e + b nu(e) = a whose root has a closed
-form (``model.implicit_sigmoid_root``). Implicit Euler is L-stable, so the step is chosen for accuracy only: the step
-function splits any dt
-into substeps of at most ``max_substep`` with the measurement interpolated linearly between samples, so
-the same function serves a 1 ms ECU tick and a 20 ms production wheel-speed rate.
+Discretization (README, "Where the paper is wrong or silent"). With the sigmoid nu = k e_y/(|e_y| + delta) the
+injection's slope at e_y = 0 is k/delta = 5e4, and through C D it gives the output-error channel a pole near -2e7 1/s:
+forward Euler at 1 ms (or at any step a processor could afford) diverges within a few samples. Each substep here is
+backward (implicit) Euler of the whole observer, eq 35: the linear part is a 3x3 solve, and the implicit injection
+reduces to one scalar equation e + b nu(e) = a whose root has a closed form (``model.implicit_sigmoid_root``). Implicit
+Euler is L-stable, so the step is chosen for accuracy only: the step function splits any dt into substeps of at most
+``max_substep`` with the measurement interpolated linearly between samples, so the same function serves a 1 ms ECU tick
+and a 20 ms production wheel-speed rate.
 
 The substep loop (``observer_substeps``) and what it needs (``substep_matrices``, ``observer_rates``) are
 plain scalar code over a flat parameter vector: the ECU runs them interpreted, and replay compiles the very

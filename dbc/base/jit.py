@@ -8,11 +8,10 @@ functions in place of some of those names (the firmware an ECU tick runs: ``ecu.
 of the tree that reaches a bound name is compiled (or, interpreted, cloned) once per binding, the others are
 shared.
 
-numba is imported on the first ``compiled`` call only, so nothing that stays interpreted pays for it.
-Compiled code is cached on disk (numba's cache) under ``~/.cache/absim/numba/<hash>``, the hash taken over
-the source of every module the kernel's tree of functions comes from: numba's own cache notices an edit only in the
-file of
-the outermost function. ``NUMBA_CACHE_DIR`` overrides the place (and then the hash is the user's business).
+numba is imported on the first ``compiled`` call only, so nothing that stays interpreted pays for it. Compiled code is
+cached on disk (numba's cache) under ``~/.cache/absim/numba/<hash>``, the hash taken over the source of every module the
+kernel's tree of functions comes from: numba's own cache notices an edit only in the file of the outermost function.
+``NUMBA_CACHE_DIR`` overrides the place (and then the hash is the user's business).
 """
 
 from __future__ import annotations

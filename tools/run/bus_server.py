@@ -24,15 +24,14 @@ binary frame once, on receipt, and frames for them are turned into one ``message
 ``periodic_start``/``periodic_stop`` are refused with an ``error`` event (python-can's RemoteBus raises it as
 a ``RemoteError`` from its next ``recv``): a node sends its periodic frames itself.
 
-Security: it admits only a client whose websocket upgrade presents the run's secret (``Authorization: Bearer
-<hex>``, the secret read from ``--secret-file``, a 0600 file: ``dbc.node.bus_secret``; python-can's ``-i absim``
-interface sends it); any other upgrade gets ``401`` and is logged. It binds 127.0.0.1 only (any other ``--host`` is
-refused), serves no files (any request
-that is not a websocket upgrade gets ``404`` with an empty body, and no path is ever joined to a folder),
-refuses an upgrade that carries an ``Origin`` header (a web page in a browser; python-can sends none) with
-``403``, bounds a request's header (8 KiB) and a websocket message (64 KiB), and drops a connection that has
-not sent its bus_request 10 s after connecting. Connections, departures and refusals are logged to stderr, one
-line each. SIGTERM and SIGINT close every client and exit 0.
+Security: it admits only a client whose websocket upgrade presents the run's secret (``Authorization: Bearer <hex>``,
+the secret read from ``--secret-file``, a 0600 file: ``dbc.node.bus_secret``; python-can's ``-i absim`` interface sends
+it); any other upgrade gets ``401`` and is logged. It binds 127.0.0.1 only (any other ``--host`` is refused), serves no
+files (any request that is not a websocket upgrade gets ``404`` with an empty body, and no path is ever joined to a
+folder), refuses an upgrade that carries an ``Origin`` header (a web page in a browser; python-can sends none) with
+``403``, bounds a request's header (8 KiB) and a websocket message (64 KiB), and drops a connection that has not sent
+its bus_request 10 s after connecting. Connections, departures and refusals are logged to stderr, one line each. SIGTERM
+and SIGINT close every client and exit 0.
 """
 
 from __future__ import annotations

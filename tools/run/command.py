@@ -1,11 +1,11 @@
 """``absim run``: a braking run end to end, each node a process of its own on a real CAN bus.
 
-With no bus flags the bus is absim's bus server (``tools.run.bus_server``) bound to 127.0.0.1 on a free port,
-which relays python-can-remote's frames between the nodes (reliable and ordered, like a CAN segment; no root,
-no kernel CAN), and which the run starts and stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i
-udp_multicast -c 239.74.163.2``, ...) the
-nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the logger as threads of one
-process on an in-process CAN segment (``dbc.node.bus.LocalBus``), frames still packed and checked by the DBC codec.
+With no bus flags the bus is absim's bus server (``tools.run.bus_server``) bound to 127.0.0.1 on a free port, which
+relays python-can-remote's frames between the nodes (reliable and ordered, like a CAN segment; no root, no kernel CAN),
+and which the run starts and stops. With python-can's flags (``-i socketcan -c vcan0``, ``-i udp_multicast -c
+239.74.163.2``, ...) the nodes use that bus instead. ``--in-process`` runs the simulator, the ECU and the logger as
+threads of one process on an in-process CAN segment (``dbc.node.bus.LocalBus``), frames still packed and checked by the
+DBC codec.
 
 Teardown: when the simulator ends (the vehicle stopped, or the scenario's time is up) the ECU, the logger
 and the server are stopped in that order, each with SIGTERM, then SIGKILL after 5 s. Ctrl-C, SIGTERM and
