@@ -4,7 +4,7 @@
 
 1. **One worker against a plain loop.** N 5-s observer stops (``observer-smc`` on the default scenario, the
    ECU's kb drawn per run, so each run is a point of its own with its own limit): the plain loop calls the
-   runs' work (``tools.campaign_runs.run_batch``: the case, the closed loop, the figures, the limit) in this
+   runs' work (``tools.campaign.runs.run_batch``: the case, the closed loop, the figures, the limit) in this
    process; the campaign runs the same spec on a LocalCluster of one worker, rows written to Parquet as
    they come. Runs per second of each, the campaign's counted from the first batch sent to the last row
    (the cluster's start and its kernels' loading are its fixed cost, printed beside). Goal >= 0.9x.
@@ -13,7 +13,7 @@
    dry, wet and icy patches per point, the paper's observer SMC and the peak-seeking SMC on each (5,000
    points x 2 firmwares), on the default LocalCluster, then ``absim campaign report``. Goal <= 10 min.
 4. **Fleet replay**: L logs of a 5-s stop each (candump .log; one written, copied), replayed one after
-   another in this process (``tools.fleet_replay.replay_one``, which ``absim replay LOG`` runs) and by
+   another in this process (``tools.replay.fleet.replay_one``, which ``absim replay LOG`` runs) and by
    ``absim replay FOLDER --workers 2`` (the cluster's start included). Goal >= 1.6x faster.
 
 Everything is compiled (and cached) before anything is timed. The machine's load (``uptime``) is printed
@@ -72,9 +72,15 @@ def uptime() -> str:
 
 
 def machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor())
-    from tools.dask_engine import cores
+    cpu = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        ),
+        platform.processor(),
+    )
+    from tools.campaign.engine import cores
 
     return f"{platform.node()}: {cpu}, {cores()} cores, Python {platform.python_version()}, {platform.system()}"
 
@@ -87,11 +93,11 @@ def main() -> None:
     ap.add_argument("--docs", action="store_true", help="write docs/figures/campaign.md")
     args = ap.parse_args()
 
-    from tools.campaign import run_campaign
-    from tools.campaign_report import write_report
-    from tools.campaign_runs import run_batch, warm_up
-    from tools.campaign_spec import load_spec
-    from tools.dask_engine import EngineOptions
+    from tools.campaign.driver import run_campaign
+    from tools.campaign.engine import EngineOptions
+    from tools.campaign.report import write_report
+    from tools.campaign.runs import run_batch, warm_up
+    from tools.campaign.spec import load_spec
 
     load_before = uptime()
     print(f"bench_campaign: {machine()}\n  {load_before}", flush=True)
@@ -114,15 +120,21 @@ def main() -> None:
             s = run_campaign(spec, tmp / f"one-{w}", EngineOptions(workers=w))
             assert s["rows"] == len(runs) and s["failed"] == 0
             per[w] = s
-            print(f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
-                  f"cluster's start and warm-up {s['start_s']:.1f} s)", flush=True)
+            print(
+                f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
+                f"cluster's start and warm-up {s['start_s']:.1f} s)",
+                flush=True,
+            )
         rate_plain, rate1, rate2 = len(runs) / plain, len(runs) / per[1]["run_s"], len(runs) / per[2]["run_s"]
         print(f"  plain loop: {rate_plain:.1f} runs/s ({plain:.1f} s)", flush=True)
-        fig["one"] = (f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
-                      f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
-                      f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |")
-        fig["two"] = (f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** "
-                      f"| >= 1.7x |")
+        fig["one"] = (
+            f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
+            f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
+            f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |"
+        )
+        fig["two"] = (
+            f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** | >= 1.7x |"
+        )
         # 4 --------------------------------------------------------------------------------------------------
         fig["fleet"] = fleet(tmp, args.logs)
         # 3 --------------------------------------------------------------------------------------------------
@@ -134,11 +146,16 @@ def main() -> None:
             s = run_campaign(mc, tmp / "mc", EngineOptions())
             write_report(tmp / "mc")
             wall = time.perf_counter() - t
-            print(f"  Monte Carlo: {s['rows']} runs ({s['failed']} failed) on {s['workers']} workers in {wall:.0f} s "
-                  f"with the report", flush=True)
-            fig["mc"] = (f"| a {s['rows']}-run Monte Carlo (the ECU's kb, mass, sigma0 each +-20 %, random roads; "
-                         f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
-                         f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |")
+            print(
+                f"  Monte Carlo: {s['rows']} runs ({s['failed']} failed) on {s['workers']} workers in {wall:.0f} s "
+                f"with the report",
+                flush=True,
+            )
+            fig["mc"] = (
+                f"| a {s['rows']}-run Monte Carlo (the ECU's kb, mass, sigma0 each +-20 %, random roads; "
+                f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
+                f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |"
+            )
             if args.docs:
                 report_into_docs(tmp / "mc")
     finally:
@@ -151,9 +168,9 @@ def main() -> None:
 
 def fleet(tmp: Path, n: int) -> str:
     """Figure 4: n logs one after another in this process, then by `absim replay FOLDER --workers 2`."""
-    from tools.cli import build_parser
-    from tools.fleet_replay import options_of, out_name, replay_one
-    from tools.synthetic import drive_frames, write_log
+    from tests.support.synthetic import drive_frames, write_log
+    from tools.cli.main import build_parser
+    from tools.replay.fleet import options_of, out_name, replay_one
 
     logs = tmp / "logs"
     logs.mkdir()
@@ -178,13 +195,17 @@ def fleet(tmp: Path, n: int) -> str:
     parallel = time.perf_counter() - t
     s = json.loads((tmp / "fleet" / "fleet.json").read_text())
     assert s["failed"] == 0 and s["replayed"] == n
-    print(f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
-          f"({serial / parallel:.2f}x; {s['run_s']:.1f} s once the cluster was up, {serial / s['run_s']:.2f}x)",
-          flush=True)
-    return (f"| fleet replay of {n} logs of 5 s each (replay.rrd, estimates.parquet, summary.json each), 2 workers "
-            f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s: "
-            f"**{serial / parallel:.2f}x** with the cluster's start and warm-up ({s['start_s']:.1f} s); "
-            f"{serial / s['run_s']:.2f}x once it is up | >= 1.6x |")
+    print(
+        f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
+        f"({serial / parallel:.2f}x; {s['run_s']:.1f} s once the cluster was up, {serial / s['run_s']:.2f}x)",
+        flush=True,
+    )
+    return (
+        f"| fleet replay of {n} logs of 5 s each (replay.rrd, estimates.parquet, summary.json each), 2 workers "
+        f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s: "
+        f"**{serial / parallel:.2f}x** with the cluster's start and warm-up ({s['start_s']:.1f} s); "
+        f"{serial / s['run_s']:.2f}x once it is up | >= 1.6x |"
+    )
 
 
 MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py --docs -->", "<!-- /report -->")
@@ -200,17 +221,25 @@ def report_into_docs(folder: Path) -> None:
     body = (folder / "report.md").read_text().split("\n", 2)[2]  # without its title
     body = "\n".join(line for line in body.splitlines() if not line.startswith("Spec `"))
     head, rest = text.split(start, 1)
-    doc.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end):])
+    doc.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end) :])
 
 
 def write_doc(fig: dict, before: str, after: str, args) -> None:
     cmd = "benchmarks/bench_campaign.py " + " ".join(a for a in sys.argv[1:])
-    lines = ["# Campaign and fleet figures", "",
-             f"Written by `.venv/bin/python {cmd.strip()}` on {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} "
-             f"UTC, on {machine()}.", "",
-             "The machine was shared with other work while it ran; its load (`uptime`) before and after:", "",
-             f"    {before}", f"    {after}", "",
-             "| figure | measured | goal |", "|---|---|---|"]
+    lines = [
+        "# Campaign and fleet figures",
+        "",
+        f"Written by `.venv/bin/python {cmd.strip()}` on {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} "
+        f"UTC, on {machine()}.",
+        "",
+        "The machine was shared with other work while it ran; its load (`uptime`) before and after:",
+        "",
+        f"    {before}",
+        f"    {after}",
+        "",
+        "| figure | measured | goal |",
+        "|---|---|---|",
+    ]
     lines += [fig[k] for k in ("one", "two", "mc", "fleet") if k in fig]
     lines += ["", "How each is measured: the docstring of `benchmarks/bench_campaign.py`."]
     out = ROOT / "docs" / "figures" / "campaign.md"

@@ -15,12 +15,12 @@ import psutil
 import pyarrow.parquet as pq
 import pytest
 
-from dbc.errors import ConfigError
-from tools.campaign import run_campaign
-from tools.campaign_report import write_report
-from tools.campaign_spec import load_spec
-from tools.campaign_table import PARTS, read_table
-from tools.dask_engine import EngineOptions
+from dbc.base.errors import ConfigError
+from tools.campaign.driver import run_campaign
+from tools.campaign.engine import EngineOptions
+from tools.campaign.report import write_report
+from tools.campaign.spec import load_spec
+from tools.campaign.table import PARTS, read_table
 
 SERIAL = EngineOptions(serial=True)
 
@@ -60,22 +60,44 @@ BAD = [
     ("[campaign]\nscenario = 'dry'\n[grids]\n", r"unknown table or key grids"),
     ("[campaign]\nscenario = 'dry'\nsed = 1\n", r"\[campaign\]: unknown key sed"),
     ("[campaign]\nscenario = 'nowhere'\n", r"\[campaign\]: no scenario 'nowhere'"),
-    ("[campaign]\nscenario = 'dry'\nfirmwares = ['abs-9000']\n", r"\[campaign\] firmwares: 'abs-9000' is not a firmware"),
-    ("[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'beta', low = 1, high = 2}\n",
-     r"\[random\] ecu.model.kb: unknown distribution 'beta'"),
-    ("[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'uniform', low = 2, high = 1}\n",
-     r"\[random\] ecu.model.kb: low must be below high"),
-    ("[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'log-uniform', low = 0, high = 1}\n",
-     r"\[random\] ecu.model.kb: a log-uniform distribution needs low > 0"),
-    ("[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'normal', mean = 1}\n",
-     r"\[random\] ecu.model.kb: dist = \"normal\" needs std"),
-    ("[campaign]\nscenario = 'dry'\n[grid]\n'ecu.model.kbb' = [1.0]\n",
-     r"\[grid\] ecu.model.kbb = 1.0: .*\[ecu.model\]: unknown key kbb"),
-    ("[campaign]\nscenario = 'dry'\n[grid]\n'vehicle.m' = ['heavy']\n", r"\[grid\] vehicle.m = 'heavy': .*m must be a number"),
-    ("[campaign]\nscenario = 'dry'\n[grid]\n'vehicle.m' = [-5.0]\n", r"\[grid\] vehicle.m = -5.0: .*m must be a positive"),
+    (
+        "[campaign]\nscenario = 'dry'\nfirmwares = ['abs-9000']\n",
+        r"\[campaign\] firmwares: 'abs-9000' is not a firmware",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'beta', low = 1, high = 2}\n",
+        r"\[random\] ecu.model.kb: unknown distribution 'beta'",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'uniform', low = 2, high = 1}\n",
+        r"\[random\] ecu.model.kb: low must be below high",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'log-uniform', low = 0, high = 1}\n",
+        r"\[random\] ecu.model.kb: a log-uniform distribution needs low > 0",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[random]\n'ecu.model.kb' = {dist = 'normal', mean = 1}\n",
+        r"\[random\] ecu.model.kb: dist = \"normal\" needs std",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[grid]\n'ecu.model.kbb' = [1.0]\n",
+        r"\[grid\] ecu.model.kbb = 1.0: .*\[ecu.model\]: unknown key kbb",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[grid]\n'vehicle.m' = ['heavy']\n",
+        r"\[grid\] vehicle.m = 'heavy': .*m must be a number",
+    ),
+    (
+        "[campaign]\nscenario = 'dry'\n[grid]\n'vehicle.m' = [-5.0]\n",
+        r"\[grid\] vehicle.m = -5.0: .*m must be a positive",
+    ),
     ("[campaign]\nscenario = 'dry'\n[grid]\n'wheel.m' = [1.0]\n", r"\[grid\] wheel.m: not a scenario key"),
     ("[campaign]\nscenario = 'dry'\n[grid]\n'ecu.firmware' = ['no-abs']\n", r"\[grid\] ecu.firmware: cannot be varied"),
-    ("[campaign]\nscenario = 'dry'\n[road]\ngenerator = 'zigzag'\n", r"\[road\]: generator must be one of patches, ramps"),
+    (
+        "[campaign]\nscenario = 'dry'\n[road]\ngenerator = 'zigzag'\n",
+        r"\[road\]: generator must be one of patches, ramps",
+    ),
     ("[campaign]\nscenario = 'dry'\n[road]\ngenerator = 'ramps'\nvalues = [1.0]\n", r"\[road\]: unknown key values"),
     ("[campaign]\nscenario = 'dry'\ndraws = 0\n", r"draws >= 1"),
 ]
@@ -99,11 +121,18 @@ def test_the_command_prints_one_error_line(tmp_path, absim):
 
 # -- the runs ------------------------------------------------------------------------------------------------
 
+
 def test_a_run_that_fails_is_a_row_with_its_error(tmp_path):
     """Drawn masses that go negative fail their runs, as rows; the others run and score."""
-    spec = load_spec(write(tmp_path, SMALL.format(draws=3, batch=0).replace(
-        '"ecu.model.kb" = { dist = "uniform", low = 0.68, high = 1.02 }',
-        '"vehicle.m" = { dist = "normal", mean = 100.0, std = 400.0 }')))
+    spec = load_spec(
+        write(
+            tmp_path,
+            SMALL.format(draws=3, batch=0).replace(
+                '"ecu.model.kb" = { dist = "uniform", low = 0.68, high = 1.02 }',
+                '"vehicle.m" = { dist = "normal", mean = 100.0, std = 400.0 }',
+            ),
+        )
+    )
     s = run_campaign(spec, tmp_path / "out", SERIAL)
     got = rows(tmp_path / "out")
     assert s["outcome"] == "completed" and len(got) == spec.size == 12
@@ -117,8 +146,12 @@ def test_a_run_that_fails_is_a_row_with_its_error(tmp_path):
         assert r["ratio_to_limit"] == pytest.approx(r["stop_distance_m"] / r["limit_distance_m"])
     # one point's firmwares share its draws, seed, road and limit
     for a, b in zip(got[::2], got[1::2]):
-        assert (a["point"], a["vehicle.m"], a["seed"], a["road.theta"]) == (b["point"], b["vehicle.m"], b["seed"],
-                                                                             b["road.theta"])
+        assert (a["point"], a["vehicle.m"], a["seed"], a["road.theta"]) == (
+            b["point"],
+            b["vehicle.m"],
+            b["seed"],
+            b["road.theta"],
+        )
         assert a["limit_distance_m"] == b["limit_distance_m"]
     assert s["failed"] == len(failed)
 
@@ -126,14 +159,19 @@ def test_a_run_that_fails_is_a_row_with_its_error(tmp_path):
 def test_the_grid_values_and_the_ecu_calibration_apart_from_the_plant(tmp_path):
     """ecu.model.kb is the ECU's belief, vehicle.kb the plant's: a miscalibrated ECU stops otherwise than a
     heavier brake, and each grid value reaches the run that names it."""
-    spec = load_spec(write(tmp_path, """
+    spec = load_spec(
+        write(
+            tmp_path,
+            """
 [campaign]
 scenario = "dry"
 firmwares = ["observer-smc"]
 [grid]
 "ecu.model.kb" = [0.85, 1.02]
 "vehicle.kb" = [0.85, 1.02]
-"""))
+""",
+        )
+    )
     run_campaign(spec, tmp_path / "out", SERIAL)
     got = {(r["ecu.model.kb"], r["vehicle.kb"]): r for r in rows(tmp_path / "out")}
     assert len(got) == 4
@@ -143,6 +181,7 @@ firmwares = ["observer-smc"]
 
 
 # -- a real cluster ------------------------------------------------------------------------------------------
+
 
 def _listening(pids: list[int]) -> set[str]:
     """The addresses the processes and their children listen on."""
@@ -173,8 +212,9 @@ def test_a_dask_cluster_the_local_cluster_and_the_serial_run_give_one_table(tmp_
     from distributed import Client
     from distributed.security import Security
 
-    example = subprocess.run([absim, "campaign", "--print-example"], capture_output=True, text=True, timeout=60,
-                             check=True).stdout
+    example = subprocess.run(
+        [absim, "campaign", "--print-example"], capture_output=True, text=True, timeout=60, check=True
+    ).stdout
     spec_path = write(tmp_path, example, "example.toml")
     limit = "10"
     sec = Security.temporary()
@@ -188,9 +228,24 @@ def test_a_dask_cluster_the_local_cluster_and_the_serial_run_give_one_table(tmp_
     sched_file = tmp_path / "scheduler.json"
     # --dashboard-address: the status server each starts even with --no-dashboard binds 127.0.0.1 too
     loopback = ["--host", "127.0.0.1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0"]
-    procs = [subprocess.Popen([str(bin_dir / "dask"), "scheduler", *loopback, "--port", "0", "--protocol", "tls",
-                               "--scheduler-file", str(sched_file), *tls_args],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [
+                str(bin_dir / "dask"),
+                "scheduler",
+                *loopback,
+                "--port",
+                "0",
+                "--protocol",
+                "tls",
+                "--scheduler-file",
+                str(sched_file),
+                *tls_args,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         deadline = time.monotonic() + 30
         while not sched_file.exists() and time.monotonic() < deadline:
@@ -198,16 +253,36 @@ def test_a_dask_cluster_the_local_cluster_and_the_serial_run_give_one_table(tmp_
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tls://127.0.0.1:")
         for _ in range(2):
-            procs.append(subprocess.Popen([str(bin_dir / "dask"), "worker", address, *loopback, "--nthreads", "1",
-                                           *tls_args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [str(bin_dir / "dask"), "worker", address, *loopback, "--nthreads", "1", *tls_args],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         with Client(address, security=sec, timeout="20s") as c:
             c.wait_for_workers(2, timeout=60)
             assert len(c.scheduler_info()["workers"]) == 2
         # a client without the run's certificate is refused
         with pytest.raises(Exception, match="TLS|ssl|certificate"):
             Client(address, security=Security.temporary(), timeout="3s")
-        res = subprocess.run([absim, "campaign", str(spec_path), "--limit", limit, "--out", str(tmp_path / "cluster"),
-                              "--scheduler", address, *tls_args], capture_output=True, text=True, timeout=300)
+        res = subprocess.run(
+            [
+                absim,
+                "campaign",
+                str(spec_path),
+                "--limit",
+                limit,
+                "--out",
+                str(tmp_path / "cluster"),
+                "--scheduler",
+                address,
+                *tls_args,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert res.returncode == 0, res.stderr
         assert "on 2 worker(s)" in res.stdout
         assert _listening([p.pid for p in procs]) == {"127.0.0.1"}
@@ -235,8 +310,12 @@ def test_a_killed_campaign_keeps_its_rows_and_resumes_to_the_same_table(tmp_path
     row is readable; --resume runs only the others, and the table equals the serial run's."""
     spec_path = write(tmp_path, SMALL.format(draws=8, batch=2))
     out = tmp_path / "killed"
-    p = subprocess.Popen([absim, "campaign", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    p = subprocess.Popen(
+        [absim, "campaign", str(spec_path), "--out", str(out), "--workers", "1", "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 120
         while len(list((out / PARTS).glob("part-*.parquet"))) < 2 and time.monotonic() < deadline:
@@ -250,15 +329,21 @@ def test_a_killed_campaign_keeps_its_rows_and_resumes_to_the_same_table(tmp_path
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
     deadline = time.monotonic() + 10
-    while any(psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE for pid in group) \
-            and time.monotonic() < deadline:
+    while (
+        any(psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE for pid in group)
+        and time.monotonic() < deadline
+    ):
         time.sleep(0.05)
     kept = rows(out)
     spec = load_spec(spec_path)
     assert 4 <= len(kept) < spec.size == 32
     assert not (out / "runs.parquet").exists()  # killed: the parts are the table
-    res = subprocess.run([absim, "campaign", str(spec_path), "--out", str(out), "--workers", "1", "--resume"],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [absim, "campaign", str(spec_path), "--out", str(out), "--workers", "1", "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     assert f"{spec.size - len(kept)} runs to do ({len(kept)} done before)" in res.stderr
     assert not (out / PARTS).exists()
@@ -279,12 +364,16 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
     from distributed.comm import connect
     from distributed.security import Security
 
-    from tools.dask_engine import Engine
+    from tools.campaign.engine import Engine
 
     with Engine(EngineOptions(workers=1)) as eng:
         me = psutil.Process()
-        ports = {c.laddr for proc in [me, *me.children(recursive=True)]
-                 for c in proc.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+        ports = {
+            c.laddr
+            for proc in [me, *me.children(recursive=True)]
+            for c in proc.net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN
+        }
         assert {ip for ip, _ in ports} == {"127.0.0.1"}
         assert len(ports) == 3  # the scheduler, the nanny, the worker: no HTTP server
         addresses = [eng.cluster.scheduler_address, *eng.client.scheduler_info()["workers"]]
@@ -293,16 +382,17 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
         with pytest.raises(Exception, match="TLS|ssl|certificate"):
             Client(eng.cluster.scheduler_address, security=stranger, timeout="3s")
         for a in addresses:
-            with pytest.raises(Exception):
+            with pytest.raises(OSError):  # distributed's CommClosedError, or a timeout
                 eng.client.sync(connect, a, timeout=3, **stranger.get_connection_args("client"))
 
 
 # -- fleet replay --------------------------------------------------------------------------------------------
 
+
 def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):
     """Three logs and a bad one in a folder: one row each in fleet.parquet beside the per-log outputs, the bad
     log's with its problem; each good log's row as its own replay's summary says."""
-    from tools.synthetic import drive_frames, write_log
+    from tests.support.synthetic import drive_frames, write_log
 
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -311,8 +401,12 @@ def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):
     (logs / "broken.log").write_text("(1700000000.0) can0 100#zz\nnot a candump line\n")
     (logs / "notes.txt").write_text("not a log")
     out = tmp_path / "fleet"
-    res = subprocess.run([absim, "replay", str(logs), "--out", str(out), "--workers", "2", "--no-rerun"],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [absim, "replay", str(logs), "--out", str(out), "--workers", "2", "--no-rerun"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr
     table = pq.read_table(out / "fleet.parquet").to_pylist()
     assert [Path(r["log"]).name for r in table] == ["broken.log", "car0.log", "car1.log", "car2.log"]
@@ -328,7 +422,7 @@ def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):
 
 
 def test_the_docs_show_the_example_as_print_example_writes_it():
-    from tools.campaign_spec import EXAMPLE
+    from tools.campaign.spec import EXAMPLE
 
     docs = (Path(__file__).resolve().parents[1] / "docs" / "campaigns.md").read_text()
     assert "```toml\n" + EXAMPLE.read_text() + "```" in docs
