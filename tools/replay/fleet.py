@@ -40,7 +40,7 @@ COLUMNS = (
     "elapsed_s",
 )
 TASKS_PER_WORKER = 4
-MAX_BATCH = 16  #: logs per task at most
+MAX_BATCH = 8  #: logs per task at most (small: the last batches balance the workers)
 
 
 @dataclass(frozen=True)
