@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# the test helpers (tests.support: the synthetic drive) are not installed: the repository root on the path
+sys.path.insert(0, str(ROOT))
 
 ONE = """
 [campaign]

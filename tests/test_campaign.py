@@ -328,12 +328,14 @@ def test_a_killed_campaign_keeps_its_rows_and_resumes_to_the_same_table(tmp_path
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+    def alive() -> list[int]:
+        return [pid for pid in group if psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE]
+
     deadline = time.monotonic() + 10
-    while (
-        any(psutil.pid_exists(pid) and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE for pid in group)
-        and time.monotonic() < deadline
-    ):
+    while alive() and time.monotonic() < deadline:
         time.sleep(0.05)
+    assert not alive(), "the campaign's client, nanny and worker all died with the SIGKILL"
     kept = rows(out)
     spec = load_spec(spec_path)
     assert 4 <= len(kept) < spec.size == 32
