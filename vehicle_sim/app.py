@@ -13,6 +13,7 @@ import can
 import numpy as np
 
 from dbc.base.errors import ConfigError
+from dbc.base.slip import longitudinal_slip
 from dbc.codec import Codec, Decoded
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
 from dbc.node.faults import Fault, Sensor
@@ -176,7 +177,7 @@ class SimApp:
             x3=x3,
             distance=d,
             omega=(v + x3) / self._r,
-            slip=-x3 / v if v > 0.0 else 0.0,
+            slip=longitudinal_slip(v, x3, 0.0),
             theta=sc.theta(t),
             driver_pb=driver,
             pb_applied=pb,

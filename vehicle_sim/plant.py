@@ -21,6 +21,7 @@ import numpy as np
 
 from dbc.base.errors import SimulationError
 from dbc.base.jit import is_cached, kernel, mark_cached
+from dbc.base.slip import longitudinal_slip_array
 from vehicle_sim.params import PlantParams
 from vehicle_sim.road import Profile, profile_value
 
@@ -108,11 +109,10 @@ def derivative(
 
 
 def slip(x: np.ndarray) -> np.ndarray:
-    """Longitudinal slip s = -x3 / x2 (eq 2) [-]; 0 where the vehicle stands."""
+    """Longitudinal slip s = -x3 / x2 (eq 2, ``dbc.base.slip``) [-] of plant states x (..., 4); 0 where the vehicle
+    stands."""
     x = np.asarray(x, dtype=float)
-    v = x[..., 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(v > 0.0, -x[..., 2] / np.where(v > 0.0, v, 1.0), 0.0)
+    return longitudinal_slip_array(x[..., 1], x[..., 2])
 
 
 def initial_state(v0: float, vr0: float = 0.0, z0: float = 0.0) -> np.ndarray:

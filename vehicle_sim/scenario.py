@@ -21,6 +21,9 @@ from vehicle_sim.params import PlantParams, TyreParams, VehicleParams
 from vehicle_sim.road import PressureProfile, ThetaProfile
 from vehicle_sim.sensor import SensorParams
 
+#: The paper does not print its theta profile. This one is like figure 4's: dry, onto ice over 0.75-1 s (a steep
+#: ramp, so the target slip and sigma stay smooth), ice until 2.75 s, then wet by 3.5 s; v(5 s) is near 2 m/s. The
+#: default scenario's road and ``absim paper``'s default --theta.
 DEFAULT_THETA = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"
 #: the longest run a scenario may ask for [s of simulated time]: an hour of 1 ms ticks writes traces of
 #: hundreds of MB; a longer t_max is a typo (or a run that, with v_stop = 0, would never end)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbc.base.slip import longitudinal_slip
 from ecu.controller import control_law, control_params
 from ecu.interface import I_DTHETA, I_THETA, I_V, I_X3, I_Z, Firmware
 from ecu.observer import ObserverDesign, model_rates
@@ -33,7 +34,7 @@ def full_state_step(st, inp, p, out) -> float:
         ds_dt = ds_dv * dv + ds_dth * inp[I_DTHETA]
     pb, _, sig = control_law(x0, x1, x2, th, tgt, ds_dt, p_ctl)
     out[G_Z], out[G_V], out[G_X3], out[G_THETA] = x0, x1, x2, th
-    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = tgt, -x2 / x1 if x1 > 0.0 else 0.0, sig
+    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = tgt, longitudinal_slip(x1, x2, 0.0), sig
     return pb
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbc.base.slip import longitudinal_slip
 from ecu.calibration import Calibration
 from ecu.controller import control_law, control_params
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, Firmware
@@ -90,8 +91,13 @@ def observer_smc_step(st, inp, p, out) -> float:
     )
     out[G_Z], out[G_V], out[G_X3], out[G_THETA], out[G_THETA_RAW] = x0, x1, x2, th, th_raw
     out[G_E_Y], out[G_NU], out[G_NU_EQ] = e, nu, nu_eq
-    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = s, -x2 / x1 if x1 > 0.0 else 0.0, sigma
+    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = s, longitudinal_slip(x1, x2, 0.0), sigma
     return pb
+
+
+#: The initial estimate of the paper's figures 6-8 (section 4): z = 0, v = 30.1 m/s, r omega - v = -0.1 m/s, off the
+#: plant's true start (30 m/s, rolling) by 0.1 m/s in v and in vr.
+PAPER_INITIAL_ESTIMATE = (0.0, 30.1, -0.1)
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbc.base.slip import longitudinal_slip
 from ecu.firmwares.speed_reference import speed_ref_start, speed_ref_step
 from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, Firmware
 
@@ -70,7 +71,7 @@ def rule_based_step(st, inp, p, out) -> float:
         st[S_A_W] += k * (raw - st[S_A_W])
     st[S_OMEGA_PREV] = omega
     v_ref = speed_ref_step(st, S_REF, omega * r, dt, q[Q_A_MIN], q[Q_A_MAX], q[Q_MARGIN])
-    slip = (v_ref - omega * r) / v_ref if v_ref > 0.1 else 0.0
+    slip = longitudinal_slip(v_ref, omega * r - v_ref, 0.1)  # against the speed reference
     a_w, phase, pb = st[S_A_W], st[S_PHASE], st[S_PB]
     if phase == BUILD:
         if a_w < -q[Q_A]:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbc.base.slip import longitudinal_slip
 from ecu.firmwares.speed_reference import speed_ref_start, speed_ref_step
 from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, Firmware
 
@@ -44,7 +45,7 @@ def slip_pi_step(st, inp, p, out) -> float:
     q = p[0]
     dt, omega, driver = inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB]
     v_ref = speed_ref_step(st, S_REF, omega * q[Q_R], dt, q[Q_A_MIN], q[Q_A_MAX], q[Q_MARGIN])
-    slip = (v_ref - omega * q[Q_R]) / v_ref if v_ref > 0.1 else 0.0
+    slip = longitudinal_slip(v_ref, omega * q[Q_R] - v_ref, 0.1)  # against the speed reference
     e = q[Q_TARGET] - slip  # more pressure, more slip
     integral = st[S_I] + q[Q_KI] * e * dt
     integral = min(max(integral, 0.0), driver)  # anti-windup: the integral stays within what can be applied

@@ -10,17 +10,14 @@ import numpy as np
 
 from dbc.node.runtime import write_json
 from ecu.calibration import Calibration, ModelCalibration
+from ecu.firmwares.observer_smc import PAPER_INITIAL_ESTIMATE
 from ecu.model import observer_gain
 from ecu.slip_table import SlipTable
 from tools.loop import metrics
 from tools.loop.closed_loop import LoopConfig, LoopResult, paper_controller, run_loop
 from tools.paper.make_slip_table import first_peak_slip
 from vehicle_sim.road import ThetaProfile
-
-#: The paper does not print its theta profile. This one is like figure 4's: dry, onto ice over 0.75-1 s
-#: (a steep ramp, so the target slip and sigma stay smooth), ice until 2.75 s, then wet by 3.5 s; v(5 s) is near 2 m/s.
-DEFAULT_THETA = "0:1,0.75:1,1:4,2.75:4,3.5:2.5"
-OBSERVER_X0 = (0.0, 30.1, -0.1)  # section 4: z = 0, v = 30.1, vr = 0.1
+from vehicle_sim.scenario import DEFAULT_THETA
 
 
 def loop_metrics(res: LoopResult, with_observer: bool) -> dict:
@@ -60,7 +57,7 @@ def reproduce(out: Path, theta: ThetaProfile) -> dict:
         cfg = LoopConfig(
             mode=mode,
             theta=theta,
-            observer_x0=OBSERVER_X0,
+            observer_x0=PAPER_INITIAL_ESTIMATE,
             calibration=Calibration(controller=paper_controller(mode)),
             v_stop=0.0,
         )

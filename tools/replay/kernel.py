@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from dbc.base.jit import compiled
+from ecu.firmwares.observer_smc import STATE, power_up  # the observer's state between calls, and its start
 from ecu.observer import (
     P_MAX_SUBSTEP,
     P_TAU_THETA,
@@ -25,9 +26,6 @@ from ecu.observer import (
 #: columns of ``run_observer``'s result, per sample
 COLUMNS = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "e_y", "nu", "dv_hat", "dtheta_hat")
 
-#: the observer's state between calls of ``run_observer``: x_hat (3), nu_eq, theta_raw, theta_hat, y_prev
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev")
-
 
 def _loop(dt, y, u, restart, p, r, theta_init, state, out):
     """The ECU's tick per sample over a chunk; ``dbc.base.jit.compiled`` compiles it with its calls bound to the
@@ -39,8 +37,8 @@ def _loop(dt, y, u, restart, p, r, theta_init, state, out):
     for k in range(y.shape[0]):
         step = dt[k]
         if restart[k]:
-            # power-up, as the ECU does: the rolling wheel, z = 0, no slip, theta_init; then a tick of dt = 0
-            x0, x1, x2, nu_eq, th_raw, th, y_prev = 0.0, y[k] * r, 0.0, 0.0, theta_init, theta_init, y[k]
+            power_up(state, y[k], r, theta_init)  # as the ECU does; then a tick of dt = 0
+            x0, x1, x2, nu_eq, th_raw, th, y_prev = state[0], state[1], state[2], state[3], state[4], state[5], state[6]
             step = 0.0
         n = substep_count(step, max_substep)
         h = step / n
