@@ -14,10 +14,8 @@ import numpy as np
 import pytest
 
 from dbc.base.scenario_file import load_scenario
-from dbc.codec import Codec
 from dbc.messages import BrakeMode, BrakeSource
 from dbc.node.runtime import read_trace
-from ecu.scenario import ecu_config
 from tests.support.runs import (
     CODEC,
     absim_run,
@@ -30,8 +28,8 @@ from tests.support.runs import (
     start_run,
     tx_of_log,
 )
-from tools.loop.closed_loop import LoopConfig, run_loop
-from vehicle_sim.scenario import sim_scenario
+from tools.loop.closed_loop import run_loop
+from tools.loop.scenario import scenario_loop
 
 DATA = Path(__file__).parent / "data"
 #: the whole default stop (5.2 s simulated) for the tests that stop a run in its middle: the compiled run is
@@ -41,24 +39,7 @@ MID_STOP = Path(__file__).parents[1] / "tools" / "scenarios" / "paper.toml"
 
 def reference(scenario: Path | None):
     """The in-process closed loop of the numerical core, with the DBC's quantization and the supervisor."""
-    doc, origin = load_scenario(scenario)
-    sc = sim_scenario(doc, origin)
-    cal, limits = ecu_config(doc, origin)
-    cfg = LoopConfig(
-        mode="observer",
-        t_end=sc.t_max,
-        v0=sc.v0,
-        vr0=sc.vr0,
-        observer_x0=None,
-        v_stop=sc.v_stop,
-        theta=sc.theta,
-        plant=sc.plant,
-        calibration=cal,
-        driver=sc.driver,
-        limits=limits,
-        codec=Codec.from_file(tick_s=sc.tick),
-    )
-    return run_loop(cfg)
+    return run_loop(scenario_loop(*load_scenario(scenario)))
 
 
 def brake_commands(log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

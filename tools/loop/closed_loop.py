@@ -19,12 +19,12 @@ from dbc.codec import Codec
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.firmware import EO_PB_CMD, EO_PB_LIMITED, FirmwareKernel, ecu_tick, quantize
 from ecu.firmwares.full_state_smc import FullStateSmc
-from ecu.firmwares.observer_smc import ObserverSmc, ObserverSmcTuning
+from ecu.firmwares.observer_smc import PAPER_INITIAL_ESTIMATE, ObserverSmc, ObserverSmcTuning
 from ecu.interface import I_DRIVER_PB, I_DT, I_DTHETA, I_OMEGA, I_THETA, I_TICK, I_V, I_X3, I_Z, Firmware
 from ecu.supervisor import SupervisorLimits
 from vehicle_sim.actuator import ActuatorParams, actuator_apply, actuator_state
 from vehicle_sim.params import PlantParams
-from vehicle_sim.plant import Plant, initial_state, plant_advance
+from vehicle_sim.plant import Plant, initial_state, plant_advance, slip
 from vehicle_sim.road import PressureProfile, ThetaProfile, profile_slope, profile_value
 from vehicle_sim.sensor import SensorParams, sensor_measure, sensor_state
 
@@ -39,7 +39,7 @@ class LoopConfig:
     vr0: float = 0.0  #: initial relative velocity v - r omega [m/s]
     #: (z, v, r omega - v) the observer starts from; None starts it as the ECU does, from the first
     #: wheel speed: (0, r omega, 0)
-    observer_x0: tuple[float, float, float] | None = (0.0, 30.1, -0.1)
+    observer_x0: tuple[float, float, float] | None = PAPER_INITIAL_ESTIMATE
     v_stop: float = 0.5  #: the run ends when the vehicle is slower than this [m/s]
     theta: ThetaProfile = ThetaProfile.constant(1.0)
     plant: PlantParams = PlantParams()
@@ -63,6 +63,10 @@ class LoopConfig:
 #: firmware's signals follow (``LoopResult.signals``).
 COLUMNS = ("t", "z", "v", "x3", "distance", "theta", "omega", "pb", "pb_applied")
 C_T, C_Z, C_V, C_X3, C_DISTANCE, C_THETA, C_OMEGA, C_PB, C_PB_APPLIED = range(len(COLUMNS))
+N_COLUMNS = len(COLUMNS)  #: where the firmware's signals begin in a row
+#: ``LoopResult``'s fields that stack several columns or signals; each other field is the column, else the firmware's
+#: signal, of its own name (NaN where the firmware has none)
+STACKED = {"x": ("z", "v", "x3", "distance"), "x_hat": ("z_hat", "v_hat", "x3_hat")}
 
 #: The loop's flat settings vector (``_settings``)
 (
@@ -101,31 +105,21 @@ class LoopResult(NamedTuple):
 
     @classmethod
     def of(cls, rows: np.ndarray, signals: tuple[str, ...]) -> LoopResult:
-        """From the loop's rows (``COLUMNS``, then the firmware's signals), by name."""
-        col = {name: rows[:, i] for i, name in enumerate(COLUMNS)}
-        sig = {name: rows[:, len(COLUMNS) + i] for i, name in enumerate(signals)}
+        """From the loop's rows (``COLUMNS``, then the firmware's ``signals``), each field by its name (``STACKED``)."""
+        sig = {name: rows[:, N_COLUMNS + i] for i, name in enumerate(signals)}
+        named = {**sig, **{name: rows[:, i] for i, name in enumerate(COLUMNS)}}
         nan = np.full(rows.shape[0], math.nan)
-        get = lambda name: sig.get(name, nan)  # noqa: E731
-        return cls(
-            t=col["t"],
-            x=rows[:, C_Z : C_DISTANCE + 1],
-            theta=col["theta"],
-            omega=col["omega"],
-            pb=col["pb"],
-            pb_applied=col["pb_applied"],
-            signals=sig,
-            sigma=get("sigma"),
-            s_hat=get("s_hat"),
-            x_hat=np.column_stack([get("z_hat"), get("v_hat"), get("x3_hat")]),
-            theta_hat=get("theta_hat"),
-            e_y=get("e_y"),
-            nu_eq=get("nu_eq"),
-        )
+        fields = {
+            f: np.column_stack([named.get(n, nan) for n in STACKED[f]]) if f in STACKED else named.get(f, nan)
+            for f in cls._fields
+            if f != "signals"
+        }
+        return cls(signals=sig, **fields)
 
     @property
     def slip(self) -> np.ndarray:
-        v = self.x[:, 1]
-        return np.where(v > 0, -self.x[:, 2] / np.where(v > 0, v, 1.0), 0.0)
+        """The true longitudinal slip at each tick (eq 2) [-]."""
+        return slip(self.x)
 
 
 def closed_loop(
@@ -143,7 +137,7 @@ def closed_loop(
     driver_every = int(s[L_DRIVER_EVERY])
     teeth = s[L_TEETH]
     driver = 0.0
-    n_sig = rows.shape[1] - C_PB_APPLIED - 1  # the firmware's signals (sig has one entry at least)
+    n_sig = rows.shape[1] - N_COLUMNS  # the firmware's signals (sig has one entry at least)
     omega_before = (x[1] + x[2]) / s[L_R]
     for k in range(n_max):
         t = k * dt
@@ -170,7 +164,7 @@ def closed_loop(
         row[C_T], row[C_Z], row[C_V], row[C_X3], row[C_DISTANCE] = t, x[0], x[1], x[2], x[3]
         row[C_THETA], row[C_OMEGA], row[C_PB], row[C_PB_APPLIED] = th, omega, eo[EO_PB_LIMITED], applied
         for i in range(n_sig):
-            row[C_PB_APPLIED + 1 + i] = sig[i]
+            row[N_COLUMNS + i] = sig[i]
         if x[1] < s[L_V_STOP] or k == n_max - 1:
             return k + 1
         if plant_advance(x, t, dt, applied, th_t, th_v, s[L_MAX_STEP], pp)[1] < 0:

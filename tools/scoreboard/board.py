@@ -29,14 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from dbc.base.scenario_file import load_scenario
-from dbc.codec import Codec
 from dbc.node.runtime import atomic_output, write_text_atomic
 from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
 from ecu.interface import load_firmware
-from ecu.scenario import ecu_config
 from tools.loop.closed_loop import LoopConfig, LoopResult, run_loop
 from tools.loop.limits import limit_distance, oracle
-from vehicle_sim.scenario import sim_scenario
+from tools.loop.scenario import scenario_loop
 
 SCENARIOS_DIR = Path(__file__).parents[1] / "scenarios"
 #: The scenario library (``tools/scenarios/<name>.toml``), each run on the average-lumped plant ...
@@ -101,24 +99,7 @@ def case(name: str, variant: str, path: Path | None = None) -> Case:
     path = path or SCENARIOS_DIR / f"{name}.toml"
     doc, origin = load_scenario(path)
     doc = {**doc, "vehicle": {**doc.get("vehicle", {}), "variant": variant}}
-    sc = sim_scenario(doc, origin)
-    cal, limits = ecu_config(doc, origin)
-    cfg = LoopConfig(
-        t_end=sc.t_max,
-        v0=sc.v0,
-        vr0=sc.vr0,
-        observer_x0=None,
-        v_stop=sc.v_stop,
-        theta=sc.theta,
-        plant=sc.plant,
-        actuator=sc.actuator,
-        sensor=sc.sensor,
-        calibration=cal,
-        driver=sc.driver,
-        limits=limits,
-        codec=Codec.from_file(tick_s=sc.tick),
-    )
-    return Case(name, variant, path, cfg, doc, origin)
+    return Case(name, variant, path, scenario_loop(doc, origin), doc, origin)
 
 
 def run_row(c: Case, firmware: str) -> LoopResult:
