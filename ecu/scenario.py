@@ -71,3 +71,15 @@ def ecu_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> F
     name = spec if spec is not None else ecu.get("firmware")
     where = "--firmware" if spec is not None else f"{origin} [ecu] firmware"
     return load_firmware(name, cal, limits, table(ecu, "tuning", origin), where)
+
+
+def bus_firmware(doc: dict[str, Any], origin: str, spec: str | None = None) -> Firmware:
+    """``ecu_firmware``, refused (ConfigError) where it reads the plant's true state: no frame carries that, so
+    such a firmware runs in the closed loop only, never on a bus."""
+    fw = ecu_firmware(doc, origin, spec)
+    if fw.TRUTH:
+        raise ConfigError(
+            f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
+            f"closed loop (absim bench control), not on a bus"
+        )
+    return fw

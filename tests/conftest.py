@@ -133,7 +133,7 @@ def ecu_on_bus(tmp_path):
 
     from dbc.node.recorder import wait_recorded
     from tests.support.runs import bus_client, write_test_keys
-    from tools.run.command import start_bus_server
+    from tools.run.processes import start_bus_server
 
     server, bus_args, _ = start_bus_server(tmp_path)
     ecu = subprocess.Popen(

@@ -399,7 +399,7 @@ def test_problems_reach_the_recording(tmp_path, absim):
 def test_a_recorded_drive_drives_a_live_ecu(tmp_path, absim):
     """``absim replay --to-bus`` plays the simulator's frames of a drive onto the default bus's server; a live
     ``absim ecu`` answers each wheel-speed frame with a brake command for the same tick."""
-    from tools.run.command import start_bus_server
+    from tools.run.processes import start_bus_server
 
     frames = [f for f in drive_frames(200, t0=0.0) if f.arbitration_id in (0x100, 0x101, 0x120)]
     log = tmp_path / "sim_only.blf"
