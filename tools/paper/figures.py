@@ -74,12 +74,17 @@ def plant_states(res: LoopResult, r: float, out: Path, name: str, title: str, es
     return _save(fig, out / name)
 
 
-def brake_pressure(res: LoopResult, out: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(res.t, res.pb)
-    ax.set(title="Figure 5: brake input Pb (Pa)", xlabel="Time (seconds)")
+def _time_plot(t: np.ndarray, y: np.ndarray, title: str, height: float, path: Path) -> Path:
+    """One quantity over time [s], ``height`` inches tall."""
+    fig, ax = plt.subplots(figsize=(8, height))
+    ax.plot(t, y)
+    ax.set(title=title, xlabel="Time (seconds)")
     ax.grid(True)
-    return _save(fig, out / "fig5_brake_pressure.png")
+    return _save(fig, path)
+
+
+def brake_pressure(res: LoopResult, out: Path) -> Path:
+    return _time_plot(res.t, res.pb, "Figure 5: brake input Pb (Pa)", 3.5, out / "fig5_brake_pressure.png")
 
 
 def estimation_errors(res: LoopResult, out: Path) -> Path:
@@ -99,8 +104,4 @@ def estimation_errors(res: LoopResult, out: Path) -> Path:
 
 
 def output_error(res: LoopResult, out: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 3))
-    ax.plot(res.t, res.e_y)
-    ax.set(title="Figure 8: observer switching function e_y (rad/s)", xlabel="Time (seconds)")
-    ax.grid(True)
-    return _save(fig, out / "fig8_ey.png")
+    return _time_plot(res.t, res.e_y, "Figure 8: observer switching function e_y (rad/s)", 3, out / "fig8_ey.png")
