@@ -159,9 +159,10 @@ def test_sigkill_at_random_moments_leaves_no_process_and_every_log_readable(tmp_
 
 
 def long_stop(tmp_path: Path) -> Path:
-    """A stop long enough to outlast another command's start: a light pedal from 30 m/s."""
+    """A stop long enough to outlast another command's start on a loaded host: a pedal so light (200 Pa, about
+    0.3 m/s^2) that the car would take over a minute of simulated time to stop from 30 m/s."""
     path = tmp_path / "long.toml"
-    path.write_text('name = "long"\n[driver]\npressure = "0:1500"\n[end]\nt_max = 30.0\n')
+    path.write_text('name = "long"\n[driver]\npressure = "0:200"\n[end]\nt_max = 600.0\n')
     return path
 
 
