@@ -37,7 +37,7 @@ from dbc.codec import load_file
 from ecu.firmwares.observer_smc import ObserverSmc
 from tests.support.replay_reference import replay_reference
 from tests.support.synthetic import drive_frames, write_log
-from tools.replay.command import replay_log
+from tools.replay.driver import replay_log
 from tools.replay.engine import Replay, ReplayOptions
 from tools.replay.logfile import LogFile, Problems, reader_options
 from tools.replay.output import RecordingSink

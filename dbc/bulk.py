@@ -7,7 +7,8 @@ offset). The values are those ``Message.decode(..., decode_choices=False)`` give
 raw integers and the same float64 ``raw * scale + offset`` (for integer scale and offset cantools computes
 in exact integers; the two agree while the physical value stays below 2**53).
 
-``e2e_crc`` is the vectorised ``dbc.e2e.crc`` (AUTOSAR E2E profile 2), to check a log's CRCs in bulk.
+``e2e_crc`` is the vectorised ``dbc.e2e.crc`` (AUTOSAR E2E profile 2), to check a log's CRCs in bulk, and
+``unwrap_ticks`` the vectorised ``dbc.messages.unwrap_tick``.
 
 Multiplexed messages are not supported: ``decode_message`` raises NotImplementedError for them rather
 than decode signals that a frame may not carry.
@@ -21,6 +22,7 @@ import numpy as np
 from cantools.database.can import Message, Signal
 
 from dbc import e2e
+from dbc.messages import tick_step
 
 _WORD = 8  #: bytes in the uint64 a signal is cut from
 #: CRC-8H2F lookup table of dbc.e2e as a read-only numpy array (the very bytes the scalar CRC uses)
@@ -152,3 +154,13 @@ def e2e_crc(data: np.ndarray, data_ids: Sequence[int]) -> np.ndarray:
     for column in range(1, min(data.shape[1], e2e.PDU_BYTES)):
         value = _CRC_TABLE[value ^ data[:, column]]
     return _CRC_TABLE[value ^ ids[data[:, 1] & 0x0F]] ^ np.uint8(0xFF)
+
+
+def unwrap_ticks(last: int, ticks16: np.ndarray) -> np.ndarray:
+    """The wire's ticks (modulo ``TICK_MODULUS``) of consecutive frames as int64 counts, each the nearest to the
+    one before (``dbc.messages.unwrap_tick``, frame by frame), given the last unwrapped tick (-1 before the first)."""
+    raw = np.asarray(ticks16, dtype=np.int64)
+    if not raw.size:
+        return raw
+    start = int(raw[0]) if last < 0 else last
+    return start + np.cumsum(tick_step(np.concatenate(([start], raw[:-1])), raw))

@@ -28,15 +28,17 @@ from dbc.base.errors import ConfigError
 TICK_MODULUS = 1 << 16
 
 
+def tick_step(prev: int, tick16: int) -> int:
+    """The step from tick ``prev`` to the wire's ``tick16``: the nearest one, in [-TICK_MODULUS/2, TICK_MODULUS/2)
+    (back in time rather than 65535 ahead). Ints or numpy int arrays alike (``dbc.bulk.unwrap_ticks``)."""
+    return (tick16 - prev + TICK_MODULUS // 2) % TICK_MODULUS - TICK_MODULUS // 2
+
+
 def unwrap_tick(last: int, tick16: int) -> int:
     """The tick on the wire (modulo TICK_MODULUS) as a count that keeps growing, given the last unwrapped
-    tick (-1 before the first)."""
-    if last < 0:
-        return tick16
-    t = last - last % TICK_MODULUS + tick16
-    if t < last - TICK_MODULUS // 2:
-        t += TICK_MODULUS
-    return t
+    tick (-1 before the first): the tick nearest the last one (``tick_step``), so a late frame from just
+    before a wrap, read just after it, is a few ticks back, not a wrap ahead."""
+    return tick16 if last < 0 else last + tick_step(last, tick16)
 
 
 @dataclass(frozen=True)

@@ -401,7 +401,7 @@ def check_log(raw: bytes, suffix: str, chunk: int = 64) -> None:
     """A log of ``suffix``'s format, however garbled, replays into a folder that holds a summary saying how it
     ended and, if any sample was replayed, a table that reads back with that many rows, or nothing else; the
     only errors are absim's, naming the file. Its frames read one by one (``--to-bus``'s path) too."""
-    from tools.replay.command import OUTPUTS, replay_log
+    from tools.replay.driver import OUTPUTS, replay_log
     from tools.replay.signalmap import absim_map
 
     path = _write(raw, f"fuzz{suffix}")
@@ -477,7 +477,7 @@ def test_the_mutations_reach_the_parsers():
         p = _write(log_seed(suffix), f"seed{suffix}")
         out = p.parent / "out"
         out.mkdir()
-        from tools.replay.command import replay_log
+        from tools.replay.driver import replay_log
         from tools.replay.signalmap import absim_map
 
         s = replay_log(LogFile(p, Problems()), FW, absim_map(DB), DB, True, ReplayOptions(), out, rerun=False)

@@ -617,7 +617,7 @@ def test_a_killed_replay_leaves_no_earlier_output_beside_its_own(tmp_path, absim
 
 def test_strict_in_a_later_chunk_keeps_what_was_replayed_and_says_it_failed(tmp_path):
     from dbc.base.errors import LogError
-    from tools.replay.command import replay_log
+    from tools.replay.driver import replay_log
 
     frames = _drive(300)
     i = _wheel_indexes(frames)[200]

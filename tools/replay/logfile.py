@@ -106,6 +106,18 @@ class Problems:
         return {"counts": dict(self.counts), "examples": [str(p) for p in self.examples]}
 
 
+@dataclass(frozen=True)
+class Reporter:
+    """Problems at frames of one log: ``Problems.add`` with the frame's place (``LogFile.where``) named."""
+
+    log: LogFile
+    problems: Problems
+
+    def __call__(self, kind: str, loc: int, text: str) -> None:
+        """Report a problem of ``kind`` (a key of KINDS) at the frame with location ``loc`` (line or frame)."""
+        self.problems.add(kind, self.log.where(int(loc)), text)
+
+
 class Frames(NamedTuple):
     """A chunk of data frames in file order."""
 
