@@ -1,7 +1,7 @@
 """Fleet replay: ``absim replay LOG LOG ...`` or ``absim replay FOLDER``, the logs replayed on the Dask engine
 (``tools.campaign.engine``: a LocalCluster, or ``--scheduler``), one summary row per log.
 
-Each log is replayed as ``absim replay LOG`` replays one (``tools.replay.command.replay_log``: the same --dbc,
+Each log is replayed as ``absim replay LOG`` replays one (``tools.replay.driver.replay_log``: the same --dbc,
 --signals, --scenario, --shadow and the rest), into a folder of its own under ``--out`` (named as a single
 replay names its default folder), and its summary becomes one row of ``OUT/fleet.parquet``. A log that cannot
 be replayed (unreadable, unknown format, no wheel-speed frame, a problem under ``--strict``) is a row with
@@ -92,8 +92,9 @@ def _setup(o: FleetOptions):
     from dbc.base.scenario_file import load_scenario
     from ecu.scenario import ecu_config
     from tools.replay.command import _database, _signal_map
-    from tools.replay.engine import ReplayOptions, check_time_base
+    from tools.replay.engine import ReplayOptions
     from tools.replay.signalmap import read_signal_map
+    from tools.replay.timebase import check_time_base
 
     doc, origin = load_scenario(o.scenario)
     cal, limits = ecu_config(doc, origin)
@@ -109,7 +110,8 @@ def replay_one(log: Path, out: Path, o: FleetOptions) -> dict:
     """One log's replay into ``out``, as its summary row (failed, with its error and problems, if it failed)."""
     from ecu.firmwares.observer_smc import ObserverSmc
     from ecu.scenario import ecu_firmware
-    from tools.replay.command import replay_log, writable_folder
+    from tools.replay.command import writable_folder
+    from tools.replay.driver import replay_log
     from tools.replay.logfile import LogFile, Problems
 
     row = dict.fromkeys(COLUMNS)

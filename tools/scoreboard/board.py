@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import io
 import json
 import math
@@ -30,14 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from dbc.base.scenario_file import load_scenario
-from dbc.codec import Codec
 from dbc.node.runtime import atomic_output, write_text_atomic
 from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
 from ecu.interface import load_firmware
-from ecu.scenario import ecu_config
 from tools.loop.closed_loop import LoopConfig, LoopResult, run_loop
 from tools.loop.limits import limit_distance, oracle
-from vehicle_sim.scenario import sim_scenario
+from tools.loop.scenario import scenario_loop
 
 SCENARIOS_DIR = Path(__file__).parents[1] / "scenarios"
 #: The scenario library (``tools/scenarios/<name>.toml``), each run on the average-lumped plant ...
@@ -107,30 +104,8 @@ def case(name: str, variant: str, path: Path | None = None) -> Case:
 
 def case_of(name: str, path: Path, doc: dict, origin: str) -> Case:
     """The case a loaded scenario document describes (its own plant variant); ``absim campaign``'s runs."""
-    sc = sim_scenario(doc, origin)
-    cal, limits = ecu_config(doc, origin)
-    cfg = LoopConfig(
-        t_end=sc.t_max,
-        v0=sc.v0,
-        vr0=sc.vr0,
-        observer_x0=None,
-        v_stop=sc.v_stop,
-        theta=sc.theta,
-        plant=sc.plant,
-        actuator=sc.actuator,
-        sensor=sc.sensor,
-        calibration=cal,
-        driver=sc.driver,
-        limits=limits,
-        codec=_codec(sc.tick),
-    )
-    return Case(name, sc.plant.variant, path, cfg, doc, origin)
-
-
-@functools.lru_cache(maxsize=8)
-def _codec(tick: float) -> Codec:
-    """The closed loop reads only the DBC's scales and periods from its codec: one per tick serves every case."""
-    return Codec.from_file(tick_s=tick)
+    cfg = scenario_loop(doc, origin)
+    return Case(name, cfg.plant.variant, path, cfg, doc, origin)
 
 
 def run_row(c: Case, firmware: str) -> LoopResult:
