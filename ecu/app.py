@@ -27,13 +27,24 @@ _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, n
 _AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
 _IMPLAUSIBLE, _WHEEL_TIMEOUT = int(FaultFlag.WHEEL_SPEED_IMPLAUSIBLE), int(FaultFlag.WHEEL_SPEED_TIMEOUT)
 
-#: A tick's record around the firmware's signals: before them ...
-HEAD = ("t", "ecu_t", "sim_tick", "omega")
-#: ... and after them. t: simulated time of the tick this tick answers [s] (the ECU's own clock before the
-#: first); ecu_t: the ECU's own clock [s] (t in lockstep, the wall clock in real time); sim_tick: the simulator
-#: tick it answers (-1: none yet); omega: measured wheel speed [rad/s]; pb_control: the firmware's command
-#: (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa]; mode, faults.
-TAIL = ("pb_control", "pb_cmd", "mode", "faults")
+
+def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb_cmd, mode, faults) -> tuple:
+    """One tick's ``record`` (``tick_record``), built by name; its signature is the record's declaration.
+
+    t: simulated time of the tick this tick answers [s] (the ECU's own clock before the first); ecu_t: the
+    ECU's own clock [s] (t in lockstep, the wall clock in real time); sim_tick: the simulator tick it answers
+    (-1: none yet); omega: measured wheel speed [rad/s]; signals: the firmware's, in its ``SIGNALS``' order;
+    pb_control: the firmware's command (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa];
+    mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints."""
+    return record._make((t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults))
+
+
+_NAMED = tick_row.__code__.co_varnames[1 : 1 + tick_row.__code__.co_kwonlyargcount]
+#: A tick's record around the firmware's signals, as ``tick_row`` names them: before them ...
+HEAD = _NAMED[: _NAMED.index("signals")]
+#: ... and after them
+TAIL = _NAMED[_NAMED.index("signals") + 1 :]
+
 #: EcuStatus's signals and the firmware signal each carries (0 where the firmware has none)
 STATUS = {
     "VehicleSpeedEst": "v_hat",
@@ -67,6 +78,8 @@ class EcuApp:
         #: the firmware's signals (the last computed ones, when a tick had no new sample), the tick's results
         self.state, self._es, self._inp, self._sig, self._eo = self.kernel.new_state()
         self.Record = tick_record(self.fw.SIGNALS)
+        self._n_signals = len(self.fw.SIGNALS)
+        self._no_signals = (math.nan,) * self._n_signals  #: before the firmware has started
         self._status_of = {msg: self.Record._fields.index(sig) for msg, sig in STATUS.items() if sig in self.fw.SIGNALS}
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
@@ -211,20 +224,19 @@ class EcuApp:
         return f
 
     def _record(self, t_ns: int, pb_control: float, pb_cmd: float, mode: int, faults: int):
-        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and self.started else t_ns / 1e9
-        if not self.started:
-            signals = [math.nan] * len(self.fw.SIGNALS)
-            return self.Record(t, t_ns / 1e9, self.answer_tick, math.nan, *signals, 0.0, pb_cmd, int(mode), int(faults))
-        return self.Record(
-            t,
-            t_ns / 1e9,
-            self.answer_tick,
-            self.omega,
-            *self._sig.tolist()[: len(self.fw.SIGNALS)],
-            pb_control,
-            pb_cmd,
-            int(mode),
-            int(faults),
+        started = self.started
+        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and started else t_ns / 1e9
+        return tick_row(
+            self.Record,
+            t=t,
+            ecu_t=t_ns / 1e9,
+            sim_tick=self.answer_tick,
+            omega=self.omega if started else math.nan,
+            signals=self._sig.tolist()[: self._n_signals] if started else self._no_signals,
+            pb_control=pb_control if started else 0.0,
+            pb_cmd=pb_cmd,
+            mode=int(mode),
+            faults=int(faults),
         )
 
     def _status(self) -> can.Message:

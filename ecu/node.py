@@ -16,39 +16,30 @@ told, and ecu.json says when the task hung (``hung_at_s``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
-import signal
 import threading
 import time
 from pathlib import Path
 
-from dbc import secoc
 from dbc.base.errors import ConfigError
-from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec
 from dbc.messages import unwrap_tick
-from dbc.node.bus import LocalBus, add_bus_arguments, describe, open_bus
-from dbc.node.clock import Lateness, Ticker, freeze_heap, precise_timers, realtime_priority
-from dbc.node.faults import SendPath, add_fault_argument, all_faults
-from dbc.node.lifeline import die_with_parent
-from dbc.node.recorder import Recorder
-from dbc.node.runtime import (
-    STOP,
-    STOP_GRACE_S,
-    TxLog,
-    install_stop_handlers,
-    node_main,
-    signal_ready,
-    stop_reason,
-    write_json,
-)
-from dbc.node.telemetry import RerunOptions, add_rerun_arguments, options_from
+from dbc.node import shell
+from dbc.node.bus import LocalBus
+from dbc.node.clock import Lateness, Ticker
+from dbc.node.runtime import STOP, node_main, stop_reason
+from dbc.node.telemetry import RerunOptions
 from ecu.app import HEAD, TAIL, EcuApp
 from ecu.interface import Firmware
 from ecu.scenario import add_firmware_argument, ecu_firmware
 
-NODE = "ECU"
+NODE = "ECU"  #: the node in the DBC
+SPEC = shell.Node(
+    name="ecu",  # its files: ecu_trace.csv, ecu.json, ecu.rrd; its Rerun entities /ecu/...
+    sender=NODE,
+    scenario_help="scenario file (TOML) with the [ecu] calibration",
+    interpreted_help="run the tick's maths interpreted (the same source, for debugging) instead of compiled",
+)
 #: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
 ALIGN_PHASE = 0.1
 ALIGN_FRAMES = 200  #: wheel-speed frames between two adjustments of the tick's phase
@@ -65,20 +56,8 @@ def signals(fw: Firmware) -> dict[str, str]:
     return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES, **{s: s for s in (*TAIL, "late_ms")}}
 
 
-def add_arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--scenario", type=Path, default=None, help="scenario file (TOML) with the [ecu] calibration")
+def _own_arguments(ap: argparse.ArgumentParser) -> None:
     add_firmware_argument(ap)
-    ap.add_argument(
-        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode (default: lockstep)"
-    )
-    ap.add_argument("--out", type=Path, default=None, help="folder for ecu_trace.csv and ecu.json")
-    secoc.add_key_argument(ap)
-    add_fault_argument(ap)
-    ap.add_argument(
-        "--interpreted",
-        action="store_true",
-        help="run the tick's maths interpreted (the same source, for debugging) instead of compiled",
-    )
     ap.add_argument(
         "--hang-at",
         type=float,
@@ -87,45 +66,43 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="fault: from simulated time S on, the firmware's task neither reads nor sends a frame "
         "(the process lives on)",
     )
-    add_bus_arguments(ap)
-    add_rerun_arguments(ap)
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    shell.add_arguments(ap, SPEC, _own_arguments)
 
 
 def run(args: argparse.Namespace) -> int:
-    """The process: signals, the scenario's calibration, the bus, then ``serve`` until stopped."""
-    install_stop_handlers(STOP_GRACE_S)
-    die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
+    """The process (``dbc.node.shell.run``): the scenario's calibration and firmware, then ``serve``."""
+    return shell.run(args, SPEC, _start)
+
+
+def _start(args: argparse.Namespace, setup: shell.Setup):
     if args.hang_at is not None and not math.isfinite(args.hang_at):
         raise ConfigError(f"--hang-at {args.hang_at}: not a time")
-    doc, origin = load_scenario(args.scenario)
-    fw = ecu_firmware(doc, origin, args.firmware)
+    fw = ecu_firmware(setup.doc, setup.origin, args.firmware)
     if fw.TRUTH:
         raise ConfigError(
             f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
             f"closed loop (absim bench control), not on a bus"
         )
-    faults = all_faults(doc, origin, args.fault)
-    codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=secoc.node_keys(args.key_file))
-    app = EcuApp(
-        fw, codec, compiled=not args.interpreted
-    )  # compiled (or loaded from the cache) before the node reports ready
-    precise_timers()
-    # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
-    # which runs as fast as it can and would leave the recorders no core)
-    priority = realtime_priority() if args.mode == "realtime" else "normal"
-    with open_bus(args) as bus:
-        serve(
+    codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=setup.keys)
+    app = EcuApp(fw, codec, compiled=not args.interpreted)  # compiled (or loaded from the cache) before ready
+
+    def serve_on(bus, launch: shell.Launch) -> dict:
+        return serve(
             app,
             bus,
-            args.out,
-            args.mode,
-            describe(args),
-            rerun=options_from(args, "ecu"),
-            priority=priority,
+            launch.out,
+            launch.mode,
+            launch.bus_desc,
+            rerun=launch.rerun,
+            priority=launch.priority,
             hang_at=args.hang_at,
-            faults=faults,
+            faults=setup.faults,
         )
-    return 0
+
+    return serve_on
 
 
 def serve(
@@ -145,9 +122,18 @@ def serve(
     report: the process entry point asks for SCHED_FIFO, a thread of another program never does). ``hang_at``
     [s]: the task hangs from the first simulator tick at or after it (``--hang-at``). ``faults``
     (``dbc.node.faults``): the frame faults on the ECU's own messages act in its send path."""
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-    tx = TxLog()
+    node = shell.Shell(
+        SPEC,
+        app.codec,
+        out,
+        mode,
+        app.tick_s,
+        columns=trace_columns(app.fw),
+        signals=signals(app.fw),
+        events=app.events,
+        rerun=rerun,
+        faults=faults,
+    )
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "firmware": app.fw.name, "end": "stopped"}
     stop = STOP if stop is None else stop
@@ -165,36 +151,19 @@ def serve(
         if not hung:
             hung.append(tick)
             stats["hung_at_s"] = tick * app.tick_s
-            rec.event(tick * app.tick_s, tick, "ERROR", f"ECU task hung at {tick * app.tick_s:.3f} s (--hang-at)")
+            node.event(tick * app.tick_s, tick, "ERROR", f"ECU task hung at {tick * app.tick_s:.3f} s (--hang-at)")
         return True
 
     ticker = None
-    rec = Recorder(
-        "ecu",
-        out / "ecu_trace.csv" if out else None,
-        trace_columns(app.fw),
-        rerun,
-        app.codec,
-        NODE,
-        mode == "realtime",
-        signals=signals(app.fw),
-        events=app.events,
-    )
-    rec.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
-
-    path = SendPath(faults, {m.name: m.frame_id for m in app.codec.db.messages if NODE in m.senders}, app.tick_s)
+    node.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
-        tick = t_ns // period if mode == "lockstep" else max(app.answer_tick, 0)
-        for name in path.freeze:
-            app.codec.freeze_counter(name, path.frozen(name, tick))
-        tx.send(bus, path.frames(app.step(t_ns), tick))  # what the faults let out is what the ECU sent
+        node.send(bus, t_ns // period if mode == "lockstep" else max(app.answer_tick, 0), app.step, t_ns)
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
-        rec.tick(p.t, p.sim_tick, (*p, late_ms), tx.counts)
+        node.record(p.t, p.sim_tick, (*p, late_ms))
 
-    signal_ready(out, "ecu")
-    freeze_heap()
+    node.ready()
     stats["priority"] = priority
     try:
         if mode == "lockstep":
@@ -204,18 +173,13 @@ def serve(
             _realtime(app, bus, answer, ticker, running, hangs, align_ns=round(ALIGN_PHASE * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
-        # the report first: it must survive whatever closing the other files does
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
-        stats.update(ticks=app.k, tx=tx.summary(), rx=dataclasses.asdict(app.codec.counts()))
-        if path or path.freeze:
-            stats["faults_dropped"] = {f"0x{k:03X}": v for k, v in sorted(path.dropped.items())}
+        stats.update(ticks=app.k, **node.report())
         if app.last is not None:
             stats["last"] = app.last._asdict()
-        if out:
-            write_json(out / "ecu.json", stats)
         tick = max(app.answer_tick, 0)
-        rec.close(tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")  # the trace and .rrd complete
+        node.finish(stats, tick * app.tick_s, tick, f"ECU {stats['end']} after {app.k} ticks")
     return stats
 
 

@@ -38,6 +38,17 @@ class SimTick(NamedTuple):
     accel: float  #: vehicle acceleration [m/s^2]
 
 
+#: The Rerun entities /sim/<name>, each an expression over sim_trace.csv's columns (``SimTick``'s fields,
+#: computed by the recorder). Every field is an entity of its own name, but for the timeline (t, tick) and
+#: the fields shown under other names: adding a field to ``SimTick`` (and its value to ``SimApp.advance``)
+#: adds its entity.
+RENAMED = {"r_omega": "v + x3", "vr": "-x3", "pb_source": "source"}
+SIGNALS = {
+    **{f: f for f in SimTick._fields if f not in ("t", "tick", "x3", "source")},
+    **RENAMED,
+}
+
+
 @dataclass
 class SimApp:
     """The simulator between frames. ``compiled`` integrates with the numba-compiled plant step (the

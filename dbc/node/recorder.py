@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from dbc.node.lifeline import held_fds
-from dbc.node.telemetry import APP_ID, LEVELS, RerunOptions, sim_time_ns, viewer_reachable
+from dbc.node.telemetry import APP_ID, RerunOptions, log_event, sim_time_ns, viewer_reachable
 
 CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
 HEADER = struct.Struct("<II")
@@ -531,9 +531,7 @@ class _Files:
         if tick < 0:
             t_s, tick = 0.0, 0
         try:
-            self.rec.set_time("sim_time", duration=sim_time_ns(np.array([t_s]))[0])
-            self.rec.set_time("tick", sequence=tick)
-            self.rec.log(f"/{self.name}/events", self.rr.TextLog(text, level=LEVELS.get(level, "INFO")))
+            log_event(self.rec, f"/{self.name}/events", t_s, level, text, tick)
         except Exception as e:  # one bad entry must not end the recording
             self._say("event", f"Rerun logging failed: {e}")
 

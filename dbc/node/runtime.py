@@ -1,6 +1,7 @@
 """What every node process needs besides its maths: a deadline ticker, a crash-safe trace, clean stops.
 
-Only node modules (``ecu.node``, ``vehicle_sim.node``, ``tools.run.canlog``) use this; the maths never does.
+Only node modules (``dbc.node.shell``, ``ecu.node``, ``vehicle_sim.node``, ``tools.run.canlog``) use this; the
+maths never does.
 """
 
 from __future__ import annotations
@@ -152,9 +153,14 @@ class TxLog:
     def summary(self) -> dict:
         return {
             "frames": sum(self.counts.values()),
-            "per_id": {f"0x{k:03X}": v for k, v in sorted(self.counts.items())},
+            "per_id": per_id(self.counts),
             "digest": f"{self._crc:08x}",
         }
+
+
+def per_id(counts: dict[int, int]) -> dict[str, int]:
+    """Frame counts by CAN id as a report writes them: ``"0x100"`` -> count, in the order of the ids."""
+    return {f"0x{k:03X}": v for k, v in sorted(counts.items())}
 
 
 def frame_digest(crc: int, frame_id: int, data: bytes) -> int:

@@ -1,5 +1,6 @@
 """What absim's Rerun recordings share, without importing rerun: the options and flags of a node's telemetry,
-the application id, the text log levels and the simulated-time index.
+the application id, the text log levels, the simulated-time index and how a text event is logged
+(``log_event``, which imports rerun when it is called).
 
 A node never imports rerun (nor pyarrow): its ``dbc.node.recorder.Recorder`` hands every tick to a recorder
 process, which alone imports the SDK and writes the node's .rrd. The tools that write recordings themselves
@@ -67,3 +68,16 @@ def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
 def sim_time_ns(t_s: np.ndarray) -> np.ndarray:
     """Simulated times [s] as whole nanoseconds, so tick k sits at exactly k x period on the timeline."""
     return np.round(t_s * 1e9).astype("timedelta64[ns]")
+
+
+def log_event(rec, entity: str, t_s: float, level: str, text: str, tick: int | None = None) -> None:
+    """A text event on ``entity`` of the Rerun recording ``rec`` at simulated time t_s [s], and at ``tick`` on
+    the tick timeline where the recording has one; ``level`` one of ``LEVELS`` (any other is logged as INFO).
+    It imports rerun: only the processes that write a recording call it (a node's recorder, absim run's part
+    of the recording, replay)."""
+    import rerun as rr
+
+    rec.set_time("sim_time", duration=sim_time_ns(np.array([t_s]))[0])
+    if tick is not None:
+        rec.set_time("tick", sequence=tick)
+    rec.log(entity, rr.TextLog(text, level=LEVELS.get(level, "INFO")))

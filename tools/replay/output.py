@@ -14,7 +14,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import rerun as rr
 
-from dbc.node.telemetry import APP_ID, LEVELS, sim_time_ns
+from dbc.node.telemetry import APP_ID, log_event, sim_time_ns
 from tools.run.blueprint import default_blueprint
 
 #: replay column -> the live ECU's entity (``ecu.node.SIGNALS``), so one blueprint serves both
@@ -78,8 +78,7 @@ class RecordingSink:
                 )
 
     def event(self, t: float, level: str, text: str) -> None:
-        self.rec.set_time("sim_time", duration=sim_time_ns(np.array([t]))[0])
-        self.rec.log("/replay/events", rr.TextLog(text, level=LEVELS.get(level, rr.TextLogLevel.INFO)))
+        log_event(self.rec, "/replay/events", t, level, text)
 
     def close(self) -> None:
         self.rec.flush(timeout_sec=60.0)

@@ -62,7 +62,7 @@ def write_run_meta(
     import rerun as rr
 
     from dbc.node.runtime import read_trace
-    from dbc.node.telemetry import APP_ID, LEVELS, sim_time_ns
+    from dbc.node.telemetry import APP_ID, log_event, sim_time_ns
 
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     rec.set_sinks(rr.FileSink(str(partial_name(path))))
@@ -95,9 +95,7 @@ def write_run_meta(
             for name, values in errors.items():
                 rec.send_columns(f"/analysis/error/{name}", indexes=indexes, columns=rr.Scalars.columns(scalars=values))
     for t, level, text in events:
-        rec.set_time("sim_time", duration=sim_time_ns(np.array([t]))[0])
-        rec.set_time("tick", sequence=round(t / tick_s))
-        rec.log("/run/events", rr.TextLog(text, level=LEVELS[level]))
+        log_event(rec, "/run/events", t, level, text, round(t / tick_s))
     rec.flush()
     rec.disconnect()
     os.replace(partial_name(path), path)

@@ -1,0 +1,80 @@
+"""The node shell (``dbc.node.shell``) both processes run in: the same common flags for both nodes, each
+node's own beside them, and the records and entity lists declared by name."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import pytest
+
+from dbc.node.bus import add_bus_arguments
+from ecu import node as ecu_node
+from ecu.app import HEAD, TAIL, tick_record, tick_row
+from ecu.firmwares.observer_smc import ObserverSmc
+from vehicle_sim import node as sim_node
+from vehicle_sim.app import SIGNALS, SimTick
+
+#: the flags every node took before the shell, and takes now
+COMMON = {
+    "--scenario",
+    "--mode",
+    "--out",
+    "--key-file",
+    "--fault",
+    "--interpreted",
+    "--rerun-recording-id",
+    "--rerun-save",
+    "--rerun-connect",
+    "--no-rerun",
+}
+OWN = {ecu_node: {"--firmware", "--hang-at"}, sim_node: {"--answer-timeout", "--start-after"}}
+
+
+def flags(ap: argparse.ArgumentParser) -> set[str]:
+    return {s for a in ap._actions for s in a.option_strings if s.startswith("--") and s != "--help"}
+
+
+@pytest.mark.parametrize("node", [ecu_node, sim_node], ids=["ecu", "sim"])
+def test_each_node_takes_the_common_flags_and_its_own(node):
+    ap = argparse.ArgumentParser()
+    node.add_arguments(ap)
+    bus = argparse.ArgumentParser()
+    add_bus_arguments(bus)
+    assert flags(ap) == COMMON | OWN[node] | flags(bus)
+    args = ap.parse_args(["--mode", "realtime", "--out", "here"])
+    assert (args.mode, str(args.out), args.scenario, args.interpreted) == ("realtime", "here", None, False)
+    assert f"{node.SPEC.name}_trace.csv" in next(a.help for a in ap._actions if "--out" in a.option_strings)
+
+
+def test_an_ecu_tick_record_is_built_by_name():
+    fw = ObserverSmc()
+    record = tick_record(fw.SIGNALS)
+    sig = [float(i) for i in range(len(fw.SIGNALS))]
+    r = tick_row(
+        record, t=0.5, ecu_t=0.6, sim_tick=500, omega=90.0, signals=sig, pb_control=1e6, pb_cmd=2e6, mode=2, faults=4
+    )
+    assert r._fields == (*HEAD, *fw.SIGNALS, *TAIL)
+    assert (r.t, r.ecu_t, r.sim_tick, r.omega, r.pb_control, r.pb_cmd, r.mode, r.faults) == (
+        0.5,
+        0.6,
+        500,
+        90.0,
+        1e6,
+        2e6,
+        2,
+        4,
+    )
+    assert [getattr(r, s) for s in fw.SIGNALS] == sig
+    with pytest.raises(TypeError, match="Expected"):  # a firmware signal too few: no record of another shape
+        tick_row(record, t=0, ecu_t=0, sim_tick=0, omega=0, signals=sig[1:], pb_control=0, pb_cmd=0, mode=0, faults=0)
+    with pytest.raises(TypeError, match="faults"):  # every field by name
+        tick_row(record, t=0, ecu_t=0, sim_tick=0, omega=math.nan, signals=sig, pb_control=0, pb_cmd=0, mode=0)
+
+
+def test_every_simulator_column_is_an_entity_or_shown_under_another_name():
+    # each expression names only columns; each column but the timeline is shown
+    assert set(SIGNALS.values()) <= set(SimTick._fields) | {"v + x3", "-x3"}
+    shown = {c for e in SIGNALS.values() for c in e.replace("+", " ").replace("-", " ").split()}
+    assert shown == set(SimTick._fields) - {"t", "tick"}
+    assert SIGNALS["pb_source"] == "source" and SIGNALS["vr"] == "-x3" and SIGNALS["r_omega"] == "v + x3"
