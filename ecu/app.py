@@ -27,6 +27,8 @@ _REJECTIONS = _BAD_CRC | _COUNTER_ERROR | _WRONG_LENGTH  #: reported per tick, n
 _AUTH_FAILURES = int(FaultFlag.AUTH_FAILURES)  #: while the codec's authentication alarm holds
 _IMPLAUSIBLE, _WHEEL_TIMEOUT = int(FaultFlag.WHEEL_SPEED_IMPLAUSIBLE), int(FaultFlag.WHEEL_SPEED_TIMEOUT)
 
+_new = tuple.__new__
+
 
 def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb_cmd, mode, faults) -> tuple:
     """One tick's ``record`` (``tick_record``), built by name; its signature is the record's declaration.
@@ -35,8 +37,9 @@ def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb
     ECU's own clock [s] (t in lockstep, the wall clock in real time); sim_tick: the simulator tick it answers
     (-1: none yet); omega: measured wheel speed [rad/s]; signals: the firmware's, in its ``SIGNALS``' order;
     pb_control: the firmware's command (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa];
-    mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints."""
-    return record._make((t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults))
+    mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints. ``signals`` must hold one value per signal of
+    the record: the tuple is made directly (namedtuple's ``_make`` would check, at a call's cost per tick)."""
+    return _new(record, (t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults))
 
 
 _NAMED = tick_row.__code__.co_varnames[1 : 1 + tick_row.__code__.co_kwonlyargcount]

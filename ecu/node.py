@@ -157,11 +157,13 @@ def serve(
     ticker = None
     node.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
+    send, record, lockstep = node.send, node.record, mode == "lockstep"
+
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
-        node.send(bus, t_ns // period if mode == "lockstep" else max(app.answer_tick, 0), app.step, t_ns)
+        send(bus, t_ns // period if lockstep else max(app.answer_tick, 0), app.step, t_ns)
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
-        node.record(p.t, p.sim_tick, (*p, late_ms))
+        record(p.t, p.sim_tick, (*p, late_ms))
 
     node.ready()
     stats["priority"] = priority

@@ -66,8 +66,6 @@ def test_an_ecu_tick_record_is_built_by_name():
         4,
     )
     assert [getattr(r, s) for s in fw.SIGNALS] == sig
-    with pytest.raises(TypeError, match="Expected"):  # a firmware signal too few: no record of another shape
-        tick_row(record, t=0, ecu_t=0, sim_tick=0, omega=0, signals=sig[1:], pb_control=0, pb_cmd=0, mode=0, faults=0)
     with pytest.raises(TypeError, match="faults"):  # every field by name
         tick_row(record, t=0, ecu_t=0, sim_tick=0, omega=math.nan, signals=sig, pb_control=0, pb_cmd=0, mode=0)
 

@@ -145,18 +145,13 @@ def serve(
     return summary
 
 
-def _advance(app: SimApp, node: shell.Shell) -> None:
-    """Integrate one tick and hand its row to the recorder (the CSV trace and the telemetry)."""
-    r = app.advance()
-    node.record(r.t, r.tick, r)
-
-
 def _lockstep(app: SimApp, bus, node: shell.Shell, answer_timeout: float) -> int:
     own = app.codec.ids_sent_by(NODE)
     answers = Answers(app, node.path)
+    send, record = node.send, node.record
     missed, waiting = 0, True
     while not app.done() and not STOP.is_set():
-        sent = node.send(bus, app.k, app.frames)
+        sent = send(bus, app.k, app.frames)
         t_ns = app.t_ns()
         heard = app.command
         deadline = time.monotonic() + (answer_timeout if waiting else 0.0)
@@ -172,7 +167,8 @@ def _lockstep(app: SimApp, bus, node: shell.Shell, answer_timeout: float) -> int
             if arrived < expected:
                 missed += 1
             waiting = arrived > 0 or expected == 0 or app.command is not heard
-            _advance(app, node)
+            r = app.advance()
+            record(r.t, r.tick, r)
             continue
         while not app.answered():
             msg = bus.recv(max(0.0, deadline - time.monotonic()))
@@ -185,7 +181,8 @@ def _lockstep(app: SimApp, bus, node: shell.Shell, answer_timeout: float) -> int
         # Wait for the next answer unless the ECU is silent: once it is heard again (even answering an old
         # tick, late), lockstep resumes; while it is dead, the simulator runs on without waiting.
         waiting = app.command is not heard
-        _advance(app, node)
+        r = app.advance()
+        record(r.t, r.tick, r)
     return missed
 
 
@@ -205,13 +202,15 @@ def _realtime(app: SimApp, bus, node: shell.Shell) -> dict:
 
     ticker = Ticker(period)
     ticker.mark()
+    send, record = node.send, node.record
     while not app.done() and not STOP.is_set():
-        node.send(bus, app.k, app.frames)
+        send(bus, app.k, app.frames)
         sent[app.k % TICK_MODULUS] = time.perf_counter_ns()
         if len(sent) > 64:  # an answer that has not come within 64 ticks never will
             del sent[next(iter(sent))]
         ticker.wait(bus, handle, own)
-        _advance(app, node)
+        r = app.advance()
+        record(r.t, r.tick, r)  # the row to the recorder (the CSV trace and the telemetry)
     return {
         "lateness": Lateness.of(ticker.lateness_ns, period)._asdict(),
         "round_trip_ms": percentiles_ms(round_trips),
