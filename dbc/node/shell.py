@@ -94,14 +94,16 @@ def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
     doc, origin = load_scenario(args.scenario)
-    setup = Setup(doc, origin, tuple(all_faults(doc, origin, args.fault)), secoc.node_keys(args.key_file))
+    faults = tuple(all_faults(doc, origin, args.fault))
+    setup = Setup(doc=doc, origin=origin, faults=faults, keys=secoc.node_keys(args.key_file))
     serve = start(args, setup)
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
     priority = realtime_priority() if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
-        serve(bus, Launch(args.out, args.mode, describe(args), options_from(args, node.name), priority))
+        rerun = options_from(args, node.name)
+        serve(bus, Launch(out=args.out, mode=args.mode, bus_desc=describe(args), rerun=rerun, priority=priority))
     return 0
 
 
@@ -115,10 +117,10 @@ class Shell:
         self,
         node: Node,
         codec,
+        *,
         out: Path | None,
         mode: str,
         tick_s: float,
-        *,
         columns: tuple[str, ...],
         signals: dict[str, str],
         events: list,
