@@ -31,7 +31,7 @@ from dbc.node.runtime import STOP, node_main, stop_reason
 from dbc.node.telemetry import RerunOptions
 from ecu.app import HEAD, TAIL, EcuApp
 from ecu.interface import Firmware
-from ecu.scenario import add_firmware_argument, ecu_firmware
+from ecu.scenario import add_firmware_argument, bus_firmware
 
 NODE = "ECU"  #: the node in the DBC
 SPEC = shell.Node(
@@ -80,12 +80,7 @@ def run(args: argparse.Namespace) -> int:
 def _start(args: argparse.Namespace, setup: shell.Setup):
     if args.hang_at is not None and not math.isfinite(args.hang_at):
         raise ConfigError(f"--hang-at {args.hang_at}: not a time")
-    fw = ecu_firmware(setup.doc, setup.origin, args.firmware)
-    if fw.TRUTH:
-        raise ConfigError(
-            f"firmware {fw.name} reads the plant's true state, which no frame carries: it runs in the "
-            f"closed loop (absim bench control), not on a bus"
-        )
+    fw = bus_firmware(setup.doc, setup.origin, args.firmware)
     codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=setup.keys)
     app = EcuApp(fw, codec, compiled=not args.interpreted)  # compiled (or loaded from the cache) before ready
 
