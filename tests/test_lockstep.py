@@ -19,9 +19,10 @@ from vehicle_sim.app import SimApp
 from vehicle_sim.scenario import sim_scenario
 
 
-def slow_once_ecu(bus: can.BusABC, stop: threading.Event, stall_at: int, stall_s: float, answered: list[int]) -> None:
+def slow_once_ecu(
+    ecu: EcuApp, bus: can.BusABC, stop: threading.Event, stall_at: int, stall_s: float, answered: list[int]
+) -> None:
     """The ECU application on the bus, answering every tick, except that it stalls once before tick stall_at."""
-    ecu = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3))
     own = ecu.codec.ids_sent_by("ECU")
     while not stop.is_set():
         msg = bus.recv(0.05)
@@ -59,7 +60,9 @@ def test_a_stalled_ecu_is_run_past_and_lockstep_resumes_when_it_is_heard_again()
     ):
         # the stall outlasts the simulator's wait by 20 ms: long enough to be run past, short enough for the
         # ECU to be heard again before the compiled simulator, not waiting, has run through the last ticks
-        ecu = threading.Thread(target=slow_once_ecu, args=(ecu_bus, stop, 100, 0.07, answered))
+        # the ECU built (its kernel loaded) before the simulator's first tick, as a node is before it reports ready
+        app = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3))
+        ecu = threading.Thread(target=slow_once_ecu, args=(app, ecu_bus, stop, 100, 0.07, answered))
         ecu.start()
         try:
             summary = sim_node.serve(sim, sim_bus, None, "lockstep", answer_timeout=0.05)
