@@ -1,6 +1,6 @@
 """absim's speed, every figure of the compiled-tick issue side by side in one run. Not a test.
 
-    .venv/bin/python benchmarks/bench_bus.py [--repeat N] [--realtime-s S] [--tests] [--keep DIR] [--write FILE]
+    .venv/bin/python benchmarks/bench_bus.py [--repeat N] [--realtime-s S] [--keep DIR] [--write FILE | --no-write]
 
 Rows, each measured now, on this checkout, with its "before" measured again in the same run where the old
 path still exists (the interpreted tick, python-can-remote's own server):
@@ -17,22 +17,19 @@ path still exists (the interpreted tick, python-can-remote's own server):
 - the closed loop with no bus (``tools.loop.closed_loop``), observer mode, compiled against interpreted.
 - ``absim --help`` against ``python -c "import numpy"``; ``absim run`` of the default scenario, warm cache.
 - the recording's cost on the ECU's tick (``benchmarks/bench_telemetry.py``, run as it is).
-- with ``--tests``, the README's test command's wall time.
 
 udp_multicast uses the IPv4 group 239.74.163.2 with a TTL of 1, inside ``unshare -n``, where only ``lo``
 exists: the preamble brings ``lo`` up, marks it multicast and routes 224.0.0.0/4 to it, so no datagram can
 reach a real interface. vcan0 is made in a private namespace too, or the machine's own vcan0 is used.
-``--write FILE`` also writes the table as Markdown (docs/figures/speed.md is this benchmark's), with the
-date, the machine and the command.
+The table goes to docs/figures/speed.md (this benchmark's; ``--write FILE`` elsewhere, ``--no-write`` nowhere), with
+the date, the machine, its load and the command.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import re
 import shutil
 import socket
@@ -40,9 +37,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from importlib import metadata
 from importlib.util import find_spec
 from pathlib import Path
+
+import figure_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "tests" / "data" / "bus_bench.toml"
@@ -230,16 +228,13 @@ def main() -> int:
     )
     ap.add_argument("--repeat", type=int, default=2, metavar="N", help="runs per lockstep figure, the fastest counts")
     ap.add_argument("--realtime-s", type=float, default=10.0, metavar="S", help="simulated seconds in real time")
-    ap.add_argument("--tests", action="store_true", help="also time the README's test command")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the run folders here")
-    ap.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the table as Markdown")
+    figure_file.add_write_argument(ap, "speed.md")
     args = ap.parse_args()
 
-    head = (
-        f"python-can {metadata.version('python-can')}, numba {metadata.version('numba')}, python "
-        f"{sys.version.split()[0]}, {platform.machine()}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}"
-    )
-    print(head)
+    packages = ("python-can", "numba")
+    load_at_start = figure_file.load()
+    print(figure_file.machine(packages))
     tmp = tempfile.TemporaryDirectory(prefix="bench_bus-")
     root = args.keep or Path(tmp.name)
     root.mkdir(parents=True, exist_ok=True)
@@ -320,7 +315,7 @@ def main() -> int:
     )
 
     res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_telemetry.py")],
+        [sys.executable, str(ROOT / "benchmarks" / "bench_telemetry.py"), "--no-write"],
         capture_output=True,
         text=True,
         env=ENV,
@@ -331,29 +326,11 @@ def main() -> int:
         (res.stdout.strip().splitlines() or [res.stderr.strip()[-300:]])[-1],
     )
 
-    if args.tests:
-        t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, "-m", "pytest", "-q"], cwd=ROOT, capture_output=True, text=True, env=ENV)
-        last = (res.stdout.strip().splitlines() or ["?"])[-1]
-        row("README's test command (`python -m pytest -q`)", f"**{time.perf_counter() - t0:.0f} s**: {last}")
-
-    if args.write:
-        stamp = datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
-        lines = [
-            "# Speed (written by `benchmarks/bench_bus.py`)",
-            "",
-            f"Measured {stamp} on {platform.node() or 'this machine'}: {head}.",
-            "",
-            f"Command: `.venv/bin/python benchmarks/bench_bus.py {' '.join(sys.argv[1:])}`",
-            "",
-            "| figure | measured |",
-            "|---|---|",
-            *(f"| {a} | {b} |" for a, b in rows),
-            "",
-        ]
-        args.write.parent.mkdir(parents=True, exist_ok=True)
-        args.write.write_text("\n".join(lines))
-        print(f"wrote {args.write}")
+    figure_file.write(
+        args.write,
+        figure_file.header("Speed", __file__, packages, load_at_start),
+        ["| figure | measured |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows)],
+    )
     tmp.cleanup()
     return 0
 

@@ -1,16 +1,17 @@
 """Ping-pong round trips through python-can-remote's server and through absim's bus server. Not a test.
 
-    .venv/bin/python benchmarks/bench_bus_server.py [--n 5000] [--warmup 200]
+    .venv/bin/python benchmarks/bench_bus_server.py [--n 5000] [--warmup 200] [--write FILE | --no-write]
 
 For each server, in one run and on the same machine: the server is started on 127.0.0.1, an echo client B
 is started as a process of its own, and client A (this process) does N exchanges: A sends a frame, B answers
 one frame with the same payload, A waits for that answer. Both servers run at once and take turns, in 50
 blocks of N/50 exchanges each, so that a shared machine's load weighs on both alike. Both clients are
-python-can's unmodified ``remote`` interface (``can.Bus(interface="remote", ...)``), as absim's nodes are, so
-the figures include the clients' own costs (python-can-remote's client masks every byte in Python); that is
-what a lockstep run pays per exchange. Printed per server: p50 and p99 of the round trip in µs and exchanges per second
-over the N exchanges (after ``--warmup`` exchanges that are not counted), then absim's figures as a ratio
-to python-can-remote's.
+python-can's ``remote`` interface (``can.Bus(interface="remote", ...)``; on absim's server its subclass
+``absim``, which adds only the admission secret to the websocket upgrade), as absim's nodes are, so the
+figures include the clients' own costs (python-can-remote's client masks every byte in Python); that is what
+a lockstep run pays per exchange. Printed per server: p50 and p99 of the round trip in µs and exchanges per
+second over the N exchanges (after ``--warmup`` exchanges that are not counted), then absim's figures as a
+ratio to python-can-remote's.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ import time
 from pathlib import Path
 
 import can
+from figure_file import Printout, add_write_argument
+
+from dbc.node.bus_secret import write_secret
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -61,10 +65,12 @@ def start_can_remote() -> tuple[subprocess.Popen, str]:
 
 
 def start_absim(tmp: Path) -> tuple[subprocess.Popen, str]:
-    """absim's bus server on a port it picks and writes to a file."""
+    """absim's bus server on a port it picks and writes to a file, admitting the clients of ``tmp/bus.secret``."""
     port_file = tmp / "bus.port"
+    write_secret(tmp / "bus.secret")
     proc = subprocess.Popen(
-        [PY, "-m", "tools.run.bus_server", "--port", "0", "--port-file", str(port_file)],
+        [PY, "-m", "tools.run.bus_server", "--secret-file", str(tmp / "bus.secret"), "--port", "0"]
+        + ["--port-file", str(port_file)],
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -78,9 +84,16 @@ def start_absim(tmp: Path) -> tuple[subprocess.Popen, str]:
     return proc, f"ws://127.0.0.1:{int(port_file.read_text())}/"
 
 
-def echo(url: str) -> None:
+def client(url: str, secret_file: str | None) -> can.BusABC:
+    """python-can's remote client; with ``secret_file``, absim's ``absim`` interface, which presents it."""
+    if secret_file is None:
+        return can.Bus(interface="remote", channel=url)
+    return can.Bus(interface="absim", channel=url, secret_file=secret_file)
+
+
+def echo(url: str, secret_file: str | None) -> None:
     """Client B: answer every ping with one pong carrying its payload, until the stop frame."""
-    with can.Bus(interface="remote", channel=url) as bus:
+    with client(url, secret_file) as bus:
         print("ready", flush=True)
         while True:
             m = bus.recv(30.0)
@@ -93,9 +106,10 @@ def echo(url: str) -> None:
 class PingPong:
     """Client A on one server, with its echo process B: exchanges in blocks, the round trips kept."""
 
-    def __init__(self, url: str) -> None:
-        self.echo = subprocess.Popen([PY, __file__, "--echo", url], stdout=subprocess.PIPE, text=True)
-        self.bus = can.Bus(interface="remote", channel=url)
+    def __init__(self, url: str, secret_file: str | None) -> None:
+        argv = [PY, __file__, "--echo", url] + (["--secret-file", secret_file] if secret_file else [])
+        self.echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+        self.bus = client(url, secret_file)
         assert self.echo.stdout is not None
         if self.echo.stdout.readline().strip() != "ready":
             raise SystemExit("the echo client did not start")
@@ -146,26 +160,24 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=5000, help="exchanges measured per server (default 5000)")
     ap.add_argument("--warmup", type=int, default=200, help="exchanges before measuring (default 200)")
     ap.add_argument("--echo", metavar="URL", help=argparse.SUPPRESS)  # the echo process's role
+    ap.add_argument("--secret-file", help=argparse.SUPPRESS)  # the echo process's admission to absim's server
+    add_write_argument(ap, "bus-server.md")
     args = ap.parse_args()
     if args.echo:
-        echo(args.echo)
+        echo(args.echo, args.secret_file)
         return 0
-    from importlib import metadata
-
-    print(
-        f"python {sys.version.split()[0]}, python-can {metadata.version('python-can')}, "
-        f"python-can-remote {metadata.version('python-can-remote')}; {args.n} exchanges after {args.warmup}"
-    )
+    out = Printout("Round trips through the bus servers", __file__, ("python-can", "python-can-remote"))
+    out(f"{args.n} exchanges per server after {args.warmup}")
     results = {}
     servers: list[tuple[str, subprocess.Popen, PingPong]] = []
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            for name, start in (
-                ("python-can-remote", start_can_remote),
-                ("absim bus server", lambda: start_absim(Path(tmp))),
+            for name, start, secret_file in (
+                ("python-can-remote", start_can_remote, None),
+                ("absim bus server", lambda: start_absim(Path(tmp)), str(Path(tmp) / "bus.secret")),
             ):
                 proc, url = start()
-                servers.append((name, proc, PingPong(url)))
+                servers.append((name, proc, PingPong(url, secret_file)))
             for _, _, pp in servers:
                 pp.run(args.warmup, keep=False)
             # blocks alternate between the servers, so that the machine's load (shared) weighs on both alike
@@ -184,14 +196,15 @@ def main() -> int:
                 pp.close()
                 proc.terminate()
                 proc.wait(10)
-    print(f"{'server':<20} {'p50 µs':>9} {'p99 µs':>9} {'mean µs':>9} {'exchanges/s':>12}")
+    out(f"{'server':<20} {'p50 µs':>9} {'p99 µs':>9} {'mean µs':>9} {'exchanges/s':>12}")
     for name, (p50, p99, rate, mean) in results.items():
-        print(f"{name:<20} {p50:>9.0f} {p99:>9.0f} {mean:>9.0f} {rate:>12.0f}")
+        out(f"{name:<20} {p50:>9.0f} {p99:>9.0f} {mean:>9.0f} {rate:>12.0f}")
     (t50, t99, trate, _), (o50, o99, orate, _) = results.values()
-    print(
+    out(
         f"absim / python-can-remote: {orate / trate:.1f}x the exchanges per second; p50 {o50 / t50:.2f}x, "
         f"p99 {o99 / t99:.2f}x the round trip"
     )
+    out.write(args.write, __doc__)
     return 0
 
 

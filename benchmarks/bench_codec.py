@@ -1,6 +1,6 @@
 """Benchmark: the codec's cost per frame against cantools' encode and decode, side by side.
 
-    .venv/bin/python benchmarks/bench_codec.py [--frames N] [--repeat R]
+    .venv/bin/python benchmarks/bench_codec.py [--frames N] [--repeat R] [--write FILE | --no-write]
 
 For WheelSpeedFront and BrakeCommand, per frame [us], best of R runs of N frames each (``perf_counter_ns``,
 garbage collector off while timing, the variants taking turns):
@@ -33,6 +33,7 @@ from typing import Any
 
 import can
 import cantools
+from figure_file import Printout, add_write_argument
 
 from dbc import secoc
 from dbc.codec import Codec, Packer, _cantools_values, load_file
@@ -195,13 +196,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=2000, help="frames per timed run (default 2000)")
     parser.add_argument("--repeat", type=int, default=30, help="timed runs of each, the best counts (default 30)")
+    add_write_argument(parser, "codec.md")
     args = parser.parse_args()
-    print(
+    out = Printout("The codec's cost per frame, against cantools", __file__, ("cantools", "python-can"))
+    out(
         f"Python {platform.python_version()}, cantools {cantools.__version__}, python-can {can.__version__}; "
         f"best of {args.repeat} x {args.frames} frames, us per frame"
     )
     columns = ("cantools", "Packer", "codec before", "codec", "cantools/codec", "before/codec")
-    print(f"{'':<26}" + "".join(f"{c:>16}" for c in columns))
+    out(f"{'':<26}" + "".join(f"{c:>16}" for c in columns))
     secured: dict[str, dict[str, float]] = {}
     for name in PAYLOADS:
         t = measure(name, args.frames, args.repeat)
@@ -219,17 +222,18 @@ def main() -> None:
                 f"{t[f'cantools {ref}'] / codec:>15.1f}x",
                 f"{before / codec:>15.1f}x",
             ]
-            print(f"{name + ' ' + op:<26}" + "".join(cells))
+            out(f"{name + ' ' + op:<26}" + "".join(cells))
         secured[name] = t
-    print("cantools: Message.encode(strict=False) / Message.decode(decode_choices=False), for peek_tick too;")
-    print("codec before: the codec with those calls per frame in place of its compiled Packer functions")
-    print()
-    print("SecOC (truncated AES-128-CMAC per frame), us per frame")
-    print(f"{'':<26}" + "".join(f"{c:>16}" for c in ("without keys", "with keys", "added", "ratio")))
+    out("cantools: Message.encode(strict=False) / Message.decode(decode_choices=False), for peek_tick too;")
+    out("codec before: the codec with those calls per frame in place of its compiled Packer functions")
+    out()
+    out("SecOC (truncated AES-128-CMAC per frame), us per frame")
+    out(f"{'':<26}" + "".join(f"{c:>16}" for c in ("without keys", "with keys", "added", "ratio")))
     for name, t in secured.items():
         for op in ("encode", "decode"):
             plain, keyed = t[f"Codec.{op}"], t[f"SecOC {op}"]
-            print(f"{name + ' ' + op:<26}{plain:>16.2f}{keyed:>16.2f}{keyed - plain:>16.2f}{keyed / plain:>15.1f}x")
+            out(f"{name + ' ' + op:<26}{plain:>16.2f}{keyed:>16.2f}{keyed - plain:>16.2f}{keyed / plain:>15.1f}x")
+    out.write(args.write, __doc__)
 
 
 if __name__ == "__main__":

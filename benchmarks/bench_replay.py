@@ -1,6 +1,6 @@
 """Benchmark: replay's speed, each figure and ratio measured side by side in one run.
 
-    .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeat R]
+    .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeat R] [--write FILE | --no-write]
 
 A synthetic drive (``tests.support.synthetic``: wheel speed, brake command at 1 kHz, driver demand at 100 Hz, about
 2.1 frames per wheel-speed sample) is written as candump .log, .asc and .blf by python-can. Then, best of R
@@ -25,6 +25,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from figure_file import Printout, add_write_argument
 
 # the test helpers (tests.support) are not installed: the repository root on the path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -59,7 +61,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=200_000, help="wheel-speed samples in the drive (default 200000)")
     ap.add_argument("--repeat", type=int, default=3, help="best of this many runs of each (default 3)")
+    add_write_argument(ap, "replay.md")
     args = ap.parse_args()
+    out = Printout("Replay's speed", __file__, ("python-can", "numba", "rerun-sdk"))
     fw, db = ObserverSmc(), load_file()
     smap = absim_map(db)
     with tempfile.TemporaryDirectory() as d:
@@ -68,7 +72,7 @@ def main() -> None:
         frames = list(drive_frames(args.samples))
         for ext in FORMATS:
             write_log(str(d / f"drive{ext}"), frames)
-        print(
+        out(
             f"drive: {args.samples} wheel-speed samples, {len(frames)} frames; written as {' '.join(FORMATS)} "
             f"in {time.perf_counter() - t:.1f} s"
         )
@@ -98,21 +102,21 @@ def main() -> None:
                 rp._observe(p)
 
         t_obs = best(observer_alone, args.repeat)
-        print(f"\nin memory, {n} samples:")
-        print(f"  the compiled observer alone  {t_obs:7.3f} s  {n / t_obs / 1e6:6.2f} M samples/s")
-        print(f"  decode + observer            {t_core:7.3f} s  {n / t_core / 1e6:6.2f} M samples/s  (target >= 1)")
-        print(
+        out(f"\nin memory, {n} samples:")
+        out(f"  the compiled observer alone  {t_obs:7.3f} s  {n / t_obs / 1e6:6.2f} M samples/s")
+        out(f"  decode + observer            {t_core:7.3f} s  {n / t_core / 1e6:6.2f} M samples/s  (target >= 1)")
+        out(
             f"  + columnar Rerun recording   {t_rrd:7.3f} s  {n / t_rrd / 1e6:6.2f} M samples/s  "
             f"(the recording alone {t_rrd - t_core:.3f} s)"
         )
 
-        print("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.parquet, summary.json):")
-        print(f"  {'format':7} {'python-can read':>16} {'absim replay':>13} {'ratio':>6}  (target ratio <= 1.5)")
+        out("\nfrom the file (whole replay: read, decode, observer, replay.rrd, estimates.parquet, summary.json):")
+        out(f"  {'format':7} {'python-can read':>16} {'absim replay':>13} {'ratio':>6}  (target ratio <= 1.5)")
         fast = {}
         for ext in FORMATS:
             path = d / f"drive{ext}"
-            out = d / f"out{ext}"
-            out.mkdir()
+            dest = d / f"out{ext}"
+            dest.mkdir()
             reads, replays = [], []
             for _ in range(args.repeat):  # alternated
                 t = time.perf_counter()
@@ -120,11 +124,11 @@ def main() -> None:
                     pass
                 reads.append(time.perf_counter() - t)
                 t = time.perf_counter()
-                replay_log(LogFile(path, Problems()), fw, smap, db, True, ReplayOptions(), out)
+                replay_log(LogFile(path, Problems()), fw, smap, db, True, ReplayOptions(), dest)
                 replays.append(time.perf_counter() - t)
             r, p = min(reads), min(replays)
             fast[ext] = p
-            print(f"  {ext:7} {r:14.3f} s {p:11.3f} s {p / r:6.2f}")
+            out(f"  {ext:7} {r:14.3f} s {p:11.3f} s {p / r:6.2f}")
 
         t = time.perf_counter()
         ref = replay_reference(str(log), fw, smap, use_tick=True)
@@ -132,13 +136,12 @@ def main() -> None:
         t_fast = fast[".log"]
         est = pq.read_table(d / "out.log" / "estimates.parquet")
         diff = {k: float(np.max(np.abs(est[k].to_numpy() - ref[k]))) for k in ("v_hat", "theta_hat", "z_hat", "x3_hat")}
-        print(
+        out(
             f"\nnaive path on .log (LogReader + cantools per frame + observer_step in Python): {t_naive:.3f} s, "
             f"{t_naive / t_fast:.1f}x absim's replay ({t_fast:.3f} s)"
         )
-        print(
-            "  largest difference between the paths' estimates: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items())
-        )
+        out("  largest difference between the paths' estimates: " + ", ".join(f"{k} {v:.1e}" for k, v in diff.items()))
+    out.write(args.write, __doc__)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """How long absim's commands and node processes take to start: wall time against ``import numpy``. Not a test.
 
-    .venv/bin/python benchmarks/bench_startup.py [--repeat N] [--root DIR ...]
+    .venv/bin/python benchmarks/bench_startup.py [--repeat N] [--root DIR ...] [--write FILE | --no-write]
 
 Each command below is started as a fresh process, the commands alternated round-robin N times, and the
 fastest of each counts (start-up is noisy; the minimum is what the code costs, the rest is the machine).
@@ -22,6 +22,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from figure_file import Printout, add_write_argument
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -80,16 +82,19 @@ def main() -> int:
         metavar="DIR",
         help="an absim checkout to measure; repeatable (default: this one)",
     )
+    add_write_argument(ap, "startup.md")
     args = ap.parse_args()
+    out = Printout("Start-up of absim's commands and nodes", __file__, ())
     roots = list(dict.fromkeys(r.resolve() for r in args.root or [ROOT]))
     best = measure(args.repeat, roots)
     width = max(len(label) for label, _ in COMMANDS)
     for root in roots:
         ref = best[root, COMMANDS[0][0]]
-        print(f"start-up of {root}, best of {args.repeat} alternated rounds (Python {sys.version.split()[0]}):")
+        out(f"start-up of {root}, best of {args.repeat} alternated rounds (Python {sys.version.split()[0]}):")
         for label, _ in COMMANDS:
             t = best[root, label]
-            print(f"  {label:<{width}}  {t * 1e3:7.0f} ms  {t / ref:5.2f}x numpy")
+            out(f"  {label:<{width}}  {t * 1e3:7.0f} ms  {t / ref:5.2f}x numpy")
+    out.write(args.write, __doc__)
     return 0
 
 

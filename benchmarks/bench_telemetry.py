@@ -1,6 +1,6 @@
 """Benchmark: the ECU tick's cost with recording (CSV trace and Rerun telemetry) on and off, side by side.
 
-    .venv/bin/python benchmarks/bench_telemetry.py [--ticks N] [--repeat R]
+    .venv/bin/python benchmarks/bench_telemetry.py [--ticks N] [--repeat R] [--no-run-file] [--write FILE | --no-write]
 
 Each variant runs the same ECU ticks (decode the simulator's frames, one firmware tick, encode the answer)
 in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the row and the bus health to
@@ -25,6 +25,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from figure_file import Printout, add_write_argument
 
 from dbc.codec import Codec
 from dbc.node.recorder import Recorder
@@ -115,7 +117,7 @@ def chunks(rrd: Path) -> tuple[int, int, int]:
     return len(rec), len({c.entity_path for c in rec}), sum(sum(1 for _ in r.stream(store=b)) for b in r.blueprints())
 
 
-def run_file(repeat: int) -> None:
+def run_file(repeat: int, out: Printout) -> None:
     """The default run's run.rrd: merged only against merged and compacted (``recording.merge``)."""
     absim = Path(sys.executable).with_name("absim")
     with tempfile.TemporaryDirectory() as d:
@@ -137,7 +139,7 @@ def run_file(repeat: int) -> None:
             t = time.perf_counter()
             recording.merge(inputs, compact)
             t_opt.append(time.perf_counter() - t)
-        print(
+        out(
             f"run.rrd of the default stop ({sum(p.stat().st_size for p in inputs) / 1e6:.1f} MB in "
             f"{len(inputs)} files), best of {repeat}:"
         )
@@ -146,11 +148,11 @@ def run_file(repeat: int) -> None:
             ("merge + optimize (absim run)", compact, min(t_opt)),
         ):
             n, entities, layout = chunks(path)
-            print(
+            out(
                 f"  {name:28} {t * 1e3:6.0f} ms  {path.stat().st_size / 1e6:5.2f} MB  {n:5d} chunks of "
                 f"{entities} entities (+ {layout} of the layout)"
             )
-        print(
+        out(
             f"  compacting adds {(min(t_opt) - min(t_merge)) * 1e3:+.0f} ms to absim run's end "
             f"(goal: <= 8 MB and <= 200 chunks)\n"
         )
@@ -161,9 +163,11 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=5000)
     ap.add_argument("--repeat", type=int, default=5, help="alternate off and on this many times; best of each")
     ap.add_argument("--no-run-file", action="store_true", help="skip the run.rrd figures (and their absim run)")
+    add_write_argument(ap, "telemetry.md")
     args = ap.parse_args()
+    out = Printout("Recording's cost: the ECU tick with recording on and off, and run.rrd", __file__, ("rerun-sdk",))
     if not args.no_run_file:
-        run_file(args.repeat)
+        run_file(args.repeat, out)
     batches = frames(args.ticks)
     with tempfile.TemporaryDirectory() as d:
         run(batches[:200], None)  # warm up imports and caches
@@ -176,17 +180,18 @@ def main() -> None:
             (Path(d) / f"alone{i}").mkdir()
             alone.append(recorder_alone(args.ticks, Path(d) / f"alone{i}"))
     (wall_off, cpu_off), (wall_on, cpu_on) = (tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons))
-    print(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
-    print(
+    out(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
+    out(
         f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us; "
         f"Recorder.tick alone {min(alone):.2f} us"
     )
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
-    print(
+    out(
         f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
         f"({cpu_on - cpu_off:+.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
         f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}"
     )
+    out.write(args.write, __doc__)
 
 
 if __name__ == "__main__":

@@ -1,24 +1,22 @@
 """The input fuzzers of tests/test_fuzz_inputs.py, run for many more examples than the suite runs.
 
-    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N] [--write
-    FILE]
+    .venv/bin/python benchmarks/fuzz_inputs.py --examples 2000 [--targets scenario,log.blf,...] [--seed N]
+    [--write FILE | --no-write]
 
 Each target (the scenario loader, the signal map, the codec's parser, and every log format through the whole
 replay) gets ``--examples`` inputs from the same strategies (random bytes, generated TOML documents, mutated
 real files) and the same checks the tests make. It prints, per target, the examples run, the failures found
 and the time, and for a failure hypothesis's smallest failing input and the error; it exits 1 if any target
 failed. ``--examples`` is per target; .mf4 costs about a second an example (asammdf), so it gets a tenth.
-``--write FILE`` also writes the table as Markdown (docs/figures/fuzz.md is this benchmark's), with the date,
-the machine and the command.
+The table goes to docs/figures/fuzz.md (this benchmark's; ``--write FILE`` elsewhere, ``--no-write`` nowhere), with
+the date, the machine, its load and the command.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import logging
 import os
-import platform
 import sys
 import time
 import traceback
@@ -27,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
+import figure_file  # noqa: E402
 import hypothesis  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
@@ -82,8 +81,9 @@ def main() -> int:
     ap.add_argument("--examples", type=int, default=1000, help="inputs per target (default: 1000)")
     ap.add_argument("--targets", default=None, help="comma-separated targets (default: all)")
     ap.add_argument("--seed", type=int, default=None, help="a fixed seed, to repeat a run")
-    ap.add_argument("--write", type=Path, default=None, metavar="FILE", help="also write the table as Markdown")
+    figure_file.add_write_argument(ap, "fuzz.md")
     args = ap.parse_args()
+    load_at_start = figure_file.load()
     logging.disable(logging.WARNING)  # python-can's readers log every line they skip; the checks judge them
     every = targets()
     chosen = args.targets.split(",") if args.targets else list(every)
@@ -108,29 +108,11 @@ def main() -> int:
             print(failure, file=sys.stderr)
     line = f"{total} examples over {len(chosen)} targets, {failed} target(s) with a failure"
     print(line)
-    if args.write is not None:
-        import hypothesis as h
-
-        stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
-        args.write.write_text(
-            "\n".join(
-                [
-                    "# Input fuzzing (written by `benchmarks/fuzz_inputs.py`)",
-                    "",
-                    f"Measured {stamp} on {platform.node() or 'this machine'}: hypothesis {h.__version__}, python "
-                    f"{sys.version.split()[0]}, nproc {os.cpu_count()}, load {os.getloadavg()[0]:.1f}.",
-                    "",
-                    f"Command: `.venv/bin/python benchmarks/fuzz_inputs.py {' '.join(sys.argv[1:])}`",
-                    "",
-                    "| target | examples | failures | s | ms per example |",
-                    "|---|---|---|---|---|",
-                    *rows,
-                    "",
-                    f"{line}.",
-                    "",
-                ]
-            )
-        )
+    figure_file.write(
+        args.write,
+        figure_file.header("Input fuzzing", __file__, ("hypothesis",), load_at_start),
+        ["| target | examples | failures | s | ms per example |", "|---|---|---|---|---|", *rows, "", f"{line}."],
+    )
     return 1 if failed else 0
 
 

@@ -1,7 +1,7 @@
 """The pictures of docs/viewer.md: one default ``absim run``, then ``absim view --screenshot --tab`` of each tab
 of its layout (Rerun's own viewer, on an Xvfb of its own where there is no display), into docs/viewer/.
 
-    .venv/bin/python benchmarks/viewer_screenshots.py [--run DIR] [--out docs/viewer]
+    .venv/bin/python benchmarks/viewer_screenshots.py [--run DIR] [--out docs/viewer] [--write FILE | --no-write]
 
 ``--run DIR`` takes an existing run folder instead of running one. The viewer renders at twice its window's
 size (2560 x 1600 for 1280 x 800); the docs keep them at half that, in a palette of 256 colours (a tenth of
@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from figure_file import Printout, add_write_argument
 from PIL import Image
 
 from tools.run.blueprint import TAB_NAMES
@@ -34,7 +35,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, default=None, metavar="DIR", help="an existing run folder (default: run one)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "viewer", metavar="DIR")
+    add_write_argument(ap, "viewer-screenshots.md")
     args = ap.parse_args()
+    out = Printout("The viewer's pictures in docs/viewer/", __file__, ("rerun-sdk",))
     absim = str(Path(sys.executable).with_name("absim"))
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as d:
@@ -53,10 +56,11 @@ def main() -> None:
             img = Image.open(full).convert("RGB")
             img = img.resize((img.width // 2, img.height // 2), Image.LANCZOS).quantize(256, dither=Image.NONE)
             img.save(small, optimize=True)
-            print(
+            out(
                 f"{small.relative_to(ROOT) if small.is_relative_to(ROOT) else small}: {tab!r}, "
                 f"{img.width} x {img.height}, {small.stat().st_size / 1e3:.0f} kB ({time.perf_counter() - t:.1f} s)"
             )
+    out.write(args.write, __doc__)
 
 
 if __name__ == "__main__":

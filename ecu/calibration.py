@@ -19,7 +19,7 @@ MAX_SUBSTEPS = 10_000
 
 @dataclass(frozen=True)
 class ModelCalibration:
-    """The firmware's model of tyre and vehicle (defaults: tables A1 and A2; g and kb as in README)."""
+    """The firmware's model of tyre and vehicle (defaults: tables A1 and A2; g and kb as in docs/decisions.md)."""
 
     vs: float = 6.57  #: Stribeck velocity [m/s]
     sigma0: float = 181.54  #: bristle stiffness [1/m]

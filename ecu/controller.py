@@ -1,6 +1,6 @@
 """The sliding-mode brake controller, eqs 13 and 27-31 of the paper.
 
-Discretization (README, "Where the paper is wrong or silent"). Eq 30 asks sigma' = -m1 sigma - m2 sgm(sigma)
+Discretization (docs/decisions.md). Eq 30 asks sigma' = -m1 sigma - m2 sgm(sigma)
 (eq 31). Held for a 1 ms tick, the sigmoid's slope m2/delta = 5e3 1/s makes that law overshoot each tick
 (1 - dt (m1 + m2/delta) = -4), so sigma chatters in a band of about dt m2 and Pb by about 50 Pa. The
 command here meets the reaching law at the end of the tick instead: sigma+ solves

@@ -1,6 +1,6 @@
 """The sliding-mode observer of section 4 (eqs 32-35) and the road estimate of eq 49.
 
-Discretization (README, "Where the paper is wrong or silent"). With the sigmoid nu = k e_y/(|e_y| + delta)
+Discretization (docs/decisions.md). With the sigmoid nu = k e_y/(|e_y| + delta)
 the injection's slope at e_y = 0 is k/delta = 5e4, and through C D it gives the output-error channel a
 pole near -2e7 1/s: forward Euler at 1 ms (or at any step a processor could afford) diverges within a few
 samples. Each substep here is backward (implicit) Euler of the whole observer, eq 35: the linear part is a

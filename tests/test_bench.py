@@ -27,7 +27,7 @@ def test_the_limit_is_the_peak_at_every_instant_and_bounds_every_firmware():
     assert limit == pytest.approx(ideal, rel=2e-3)
     assert limit < rows["peak-seeking"]["oracle_distance_m"] < rows["observer-smc"]["stop_distance_m"]
     assert rows["peak-seeking"]["stop_distance_m"] > limit
-    assert 0.2 < rows["peak-seeking"]["oracle_slip"] < 0.4  # the average-lumped plant's wet peak (README)
+    assert 0.2 < rows["peak-seeking"]["oracle_slip"] < 0.4  # the average-lumped plant's wet peak (docs/paper.md)
 
 
 def test_the_peak_table_is_the_plants_steady_peak():

@@ -76,7 +76,7 @@ def hold_for_1ms(cc: ControllerCalibration, n: int = 1000) -> np.ndarray:
 
 
 def test_reaching_law_met_over_the_tick_does_not_chatter():
-    """Eq 30 held for 1 ms chatters (README); meeting eq 31 at the end of the tick does not."""
+    """Eq 30 held for 1 ms chatters (docs/decisions.md); meeting eq 31 at the end of the tick does not."""
     explicit = hold_for_1ms(ControllerCalibration(m1=5.0, m2=5.0, tick=0.0))
     implicit = hold_for_1ms(ControllerCalibration(m1=5.0, m2=5.0, tick=1e-3))
     tick_to_tick = lambda pb: np.abs(np.diff(pb[-300:])).max()  # noqa: E731  (sliding by then)

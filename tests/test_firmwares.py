@@ -160,7 +160,7 @@ def test_peak_seeking_keeps_the_wheel_from_locking_where_the_papers_firmware_nea
 
 
 def test_peak_seeking_finds_a_peak_the_table_does_not_know():
-    """On the average-lumped plant the friction peaks above the table's slip (README): the search moves the
+    """On the average-lumped plant the friction peaks above the table's slip (docs/paper.md): the search moves the
     target above the table and holds it there."""
     r = run_row(case("wet", "average"), "peak-seeking")
     late = (r.t > 1.0) & (r.x[:, 1] > 5.0)

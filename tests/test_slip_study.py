@@ -1,4 +1,4 @@
-"""Is the table's slip optimal for the simulated plant? (README: "The optimal slip").
+"""Is the table's slip optimal for the simulated plant? (docs/paper.md: "The optimal slip").
 
 Slow: tens of ideal-slip stops integrated with Radau."""
 

@@ -65,7 +65,7 @@ def test_lumped_plant_steady_state_is_monotone():
     s = np.linspace(0.001, 0.999, 500)
     mu = plant_steady_mu(s, 20.0, 1.0)
     assert_allclose(mu, stribeck(s * 20.0) + P.sigma2 * s * 20.0)
-    assert np.all(np.diff(mu) < 0)  # no interior peak: the point README makes
+    assert np.all(np.diff(mu) < 0)  # no interior peak: the point docs/paper.md makes
 
 
 def _steady_mu_from_plant(s: float, v: float, theta: float, plant: PlantParams) -> float:

@@ -3,7 +3,7 @@
 State x = [x1, x2, x3, d] = [z [m], v [m/s], r omega - v [m/s], distance travelled [m]].
 x3 is negative while braking and the slip is s = -x3 / x2.
 
-Decision (README, "Where the paper is wrong or silent"): eq 4 as printed, J w' = r Fx - sigma_w w - kb Pb,
+Decision (docs/decisions.md): eq 4 as printed, J w' = r Fx - sigma_w w - kb Pb,
 contradicts eq 12. With Fx signed (negative while braking) the ground force spins the wheel up, so
 J w' = -r Fx - sigma_w w - kb Pb; that is what eq 12 (q = g + Fn r^2/J) says, and what is integrated here.
 

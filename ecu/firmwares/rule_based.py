@@ -18,7 +18,7 @@ circumferential acceleration a_w = r omega' (filtered) and the slip against the 
    is known to be near).
 
 The pressure never exceeds the driver's demand (the modulator can only take pressure away). Defaults are
-tuned on the average-lumped plant's dry road (README, "Firmwares").
+tuned on the average-lumped plant's dry road (docs/firmware.md).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ hold the newest brake pressure in file order as the input over each interval, an
 (``tools.replay.kernel``) carrying its state on from the chunk before. Nothing of the log is kept in memory
 but the chunk.
 
-Decisions (README, "Replay"):
+Decisions (docs/replay.md, "Decisions"):
 - Time base. On the absim DBC the samples are placed by their Tick signal (tick x the ECU tick), as the ECU
   itself does: a lockstep run's frames carry wall-clock timestamps that have nothing to do with simulated
   time. Any other DBC uses the frames' timestamps. ``time_base`` overrides either.
