@@ -10,17 +10,9 @@ import numpy as np
 from cantools.database.can import Database
 
 from dbc import bulk
+from ecu.app import STATUS as STATUS_SIGNALS  # each EcuStatus signal and the estimate it carries
 from tools.replay.logfile import Frames
 from tools.replay.selection import ChannelFilter
-
-#: the ECU's logged status (absim DBC) next to the replayed estimate at the same sample
-STATUS_SIGNALS = {
-    "VehicleSpeedEst": "v_hat",
-    "RoadConditionEst": "theta_hat",
-    "TargetSlip": "s_hat",
-    "SlipEst": "slip_hat",
-    "SlidingSurface": "sigma",
-}
 
 
 class StatusComparison:
