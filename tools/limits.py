@@ -8,6 +8,11 @@
   dynamics of the bristles (as v falls, z lags its steady state, which a stop at constant slip gains from: on
   the wet road it stops 0.06 % shorter than the limit, ``tests/test_bench.py``). mu* is tabulated once per tyre (a grid of v and theta, the slip searched on a fine log grid and
   refined by a parabola through the best three points) and interpolated bilinearly.
+- **On a plant with an actuator**, the brake cannot have the friction peak from t = 0: the modulator's dead time
+  and build rate limit the pressure, and the wheel's torque balance the force that pressure can have given
+  the car by time t (``tools.brake_budget``: a floor v_budget(t) under the car's speed that holds for every
+  controller). The limit's stop then follows the friction peak and never falls below that floor. Without an
+  actuator the floor never binds and the limit is the friction peak's alone, as before.
 - **The oracle.** The best constant slip for the whole stop, held by the SMC on the plant's true states
   (``ecu.firmwares.full_state_smc`` with a constant target and reaching gains m1 = m2 = 100, which hold the
   slip on either plant) in the same closed loop as the firmware under test: the same plant, driver,
@@ -25,6 +30,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import minimize_scalar
 
+from tools.brake_budget import max_pressure, speed_floor
 from tools.closed_loop import LoopConfig, run_loop
 from vehicle_sim.params import PlantParams
 from vehicle_sim.tyre import plant_steady_mu
@@ -60,6 +66,8 @@ def peak_mu(v: float, theta: float, table: np.ndarray) -> float:
 
 def limit_distance(cfg: LoopConfig) -> float:
     """The limit's stopping distance [m] for the stop ``cfg`` describes (module docstring)."""
+    if cfg.actuator.enabled:
+        return _limit_with_actuator(cfg)
     table, vp = peak_table(cfg.plant), cfg.plant.vehicle
 
     def rhs(t, y):
@@ -74,6 +82,33 @@ def limit_distance(cfg: LoopConfig) -> float:
     sol = solve_ivp(rhs, (0.0, cfg.t_end), [cfg.v0, 0.0], max_step=0.01 if len(knots) > 1 else math.inf,
                     rtol=1e-8, atol=1e-8, events=stopped)
     return float(sol.y_events[0][0][1]) if sol.t_events[0].size else float(sol.y[1, -1])
+
+
+def _limit_with_actuator(cfg: LoopConfig, substeps: int = 10) -> float:
+    """The limit's stop under the brake's budget (``tools.brake_budget``): v' = -g mu*(v, theta(t)) - sigma_v g v
+    (eq 10 at the friction peak) by Heun's method in ``substeps`` steps per ECU tick, and v held at or above
+    the floor v_budget(t), interpolated linearly within the tick (the floor's own slope where it binds)."""
+    table, vp, dt = peak_table(cfg.plant), cfg.plant.vehicle, cfg.calibration.controller.tick
+    p_max = max_pressure(cfg.actuator, cfg.driver, cfg.calibration.controller.pb_max, dt, cfg.t_end)
+    floor = speed_floor(vp, cfg.v0, p_max, dt)
+
+    def accel(t: float, v: float) -> float:
+        v = max(v, 0.0)
+        return -vp.g * peak_mu(v, cfg.theta(t), table) - vp.sigma_v * vp.g * v
+
+    h = dt / substeps
+    v, d = cfg.v0, 0.0
+    for k in range(floor.size - 1):
+        for j in range(substeps):
+            t = k * dt + j * h
+            a0 = accel(t, v)
+            a1 = accel(t + h, v + h * a0)
+            v_next = max(v + 0.5 * h * (a0 + a1), floor[k] + (floor[k + 1] - floor[k]) * (j + 1) / substeps)
+            if v_next < cfg.v_stop:  # the stop: the distance where v crosses v_stop, linearly within the step
+                return d + h * (v - cfg.v_stop) / (v - v_next) * 0.5 * (v + cfg.v_stop)
+            d += 0.5 * h * (v + v_next)
+            v = v_next
+    return d
 
 
 def oracle(cfg: LoopConfig, firmware_of) -> tuple[float, float]:

@@ -1,15 +1,21 @@
 """absim's own ABS: the paper's observer and sliding-mode controller, with the target slip found by extremum
-seeking on the friction the observer measures, and reaching gains that keep it sliding through a change of
-road.
+seeking on the friction the observer measures, reaching gains that keep it sliding through a change of road,
+and brief releases of the wheel that re-anchor the speed estimate and learn the brake's true gain.
 
 Sources: the sliding-mode observer and controller of Patel, Edwards & Spurgeon (IJSS 38(11), 2007, sections
 3-4); extremum seeking as in Krstic & Wang, "Stability of extremum seeking feedback for general nonlinear
 dynamic systems", Automatica 36(4), 2000, and for ABS Dincmen, Guvenc & Acarman, "Extremum-seeking control
 of ABS braking in road vehicles with lateral force improvement", IEEE TCST 22(1), 2014 (the friction peak
-searched by a dither on the slip, the measured deceleration demodulated).
+searched by a dither on the slip, the measured deceleration demodulated); the release that lets the wheel
+spin back up to the car's speed is the one every production ABS cycle has (Bosch Automotive Handbook,
+"Antilock braking system: the reference speed"; Savaresi & Tanelli, *Active Braking Control Systems Design
+for Vehicles*, 2010, sec. 2.4).
 
 How it works, each tick:
-1. The observer (eqs 35-49) advances to the wheel speed, as in the paper's firmware.
+1. The observer (eqs 35-49) advances to the wheel speed, as in the paper's firmware, driven by the pressure
+   the wheel got (through the ECU's model of its modulator, ``[ecu.actuator]``) times a *scale* the releases
+   learn (1 at power-up). A braked wheel is never faster than the car: where the observer's wheel runs ahead
+   of its v_hat, v_hat is moved up to it.
 2. The friction the wheel gets, J = -(v_hat' + sigma_v g v_hat) / g (eq 10 solved for mu, with the observer's
    v_hat', which the wheel's torque balance drives), is the quantity to maximise.
 3. The target slip is s* = s_table(v_hat, theta_hat) exp(delta + a sin(w t)): the table's slip (figure 3)
@@ -18,7 +24,19 @@ How it works, each tick:
    delta' = k * slope. s* stays within [s_min, s_max], below 0.5 where a wheel counts as locking.
 4. Eq 30 tracks s* with its derivative (eq 28: the table's rate, the search's and the dither's), with reaching
    gains m1, m2 that outweigh the error theta_hat's lag puts into the model term (the paper's m2 = 10 does
-   not: its loop leaves the surface on a fast dry-to-icy change and the wheel nearly locks).
+   not: its loop leaves the surface on a fast dry-to-icy change and the wheel nearly locks). Its command is
+   divided by the scale: the pressure the plant needs for the one the observer's model wants.
+5. Re-anchoring. With one wheel speed the observer's v_hat drifts where the ECU's kb or mass is off (the
+   torque balance gives it a friction, so a deceleration, off by as much) and nothing shows it while the slip
+   is held. So every ``release_period`` (above ``release_min_speed``) the firmware RELEASEs: the command is 0
+   until the wheel, having spun up (its acceleration between samples above ``release_accel_high``), stops
+   accelerating (below ``release_accel_low``): it rolls with the car, and r omega is the car's speed. That
+   *anchor* restarts the observer (v_hat = r omega, no slip, z = 0, the road it knew before the release) and
+   compares the speed lost since the last anchor (the first is the rolling wheel at power-up) with what the
+   observer predicted: their ratio multiplies the scale. Then SETTLE: the pressure before the release (times
+   ``reapply``) brings the slip back to ``reentry`` of s*, where eq 30 takes over again. The search holds still
+   through both. An anchor that confirms the model (within ``release_tolerance``) makes the next release come
+   ``release_growth`` times later: on a well-calibrated ECU one release per stop.
 """
 
 from __future__ import annotations
@@ -38,16 +56,25 @@ from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_r
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 
-#: the observer's, the search's, then the modulator model's pressure, position and delay line (``actuator_model``)
+#: the observer's, the search's, the re-anchoring's (mode, time in it, the last anchor, the wheel's
+#: acceleration and its largest in a release, the release period, the command and road before the release,
+#: the last sample and the last new one), then the modulator model's pressure, position and delay line
+#: (``actuator_model``)
 STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "t", "delta", "j_low", "slope",
-         "pb_model", "delay_at")
-S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE, S_ACT = range(len(STATE) - 1)
+         "scale", "mode", "t_mode", "v_anchor", "t_anchor", "a_w", "a_w_max", "period", "pb_hold", "theta_hold",
+         "y_raw", "y_fresh", "t_fresh", "pb_model", "delay_at")
+(S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE, S_SCALE, S_MODE, S_T_MODE,
+ S_V_ANCHOR, S_T_ANCHOR, S_A_W, S_A_W_MAX, S_PERIOD, S_PB_HOLD, S_THETA_HOLD, S_Y_RAW, S_Y_FRESH, S_T_FRESH,
+ S_ACT) = range(len(STATE) - 1)
 SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat", "slip_hat", "sigma",
-           "mu_hat", "delta", "slope")
+           "mu_hat", "delta", "slope", "scale", "mode", "a_w")
 (G_Z, G_V, G_X3, G_THETA, G_THETA_RAW, G_E_Y, G_NU, G_NU_EQ, G_S_HAT, G_SLIP_HAT, G_SIGMA, G_MU, G_DELTA,
- G_SLOPE) = range(len(SIGNALS))
-Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G, \
-    Q_SIGMA_V, Q_DELTA0 = range(15)
+ G_SLOPE, G_SCALE, G_MODE, G_A_W) = range(len(SIGNALS))
+(Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G,
+ Q_SIGMA_V, Q_DELTA0, Q_PERIOD, Q_V_RELEASE, Q_A_HIGH, Q_A_LOW, Q_T_REL_MAX, Q_SETTLE, Q_TAU_AW, Q_SCALE0,
+ Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD) = range(28)
+#: the modes (the signal ``mode``): eq 30 on the searched slip, the wheel released, the slip brought back
+HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
 
 
 @dataclass(frozen=True)
@@ -64,34 +91,90 @@ class PeakSeekingTuning:
     delta_start: float = 0.3  #: where the search starts [-]
     s_min: float = 0.03  #: the target's range [-]
     s_max: float = 0.42
+    release_period: float = 2.0  #: time from an anchor to the next release [s] (inf: never release)
+    release_growth: float = 3.0  #: the period grows by this factor after an anchor that confirms the model ...
+    release_tolerance: float = 0.03  #: ... to within this fraction of the speed lost [-]
+    release_min_speed: float = 4.0  #: no release below this v_hat [m/s]
+    release_accel_high: float = 20.0  #: the wheel's spin-up that shows the release took [m/s^2] ...
+    release_accel_low: float = 3.0  #: ... and the acceleration under which it rolls with the car again [m/s^2]
+    release_max: float = 0.3  #: the longest release [s]
+    tau_accel: float = 0.004  #: the filter on the wheel's acceleration [s]
+    reapply: float = 2.0  #: after a release, the pressure before it times this ... [-]
+    reentry: float = 0.8  #: ... until the slip is back at this fraction of s* ...
+    settle: float = 0.1  #: ... or for at most this long [s]
+    scale_start: float = 1.0  #: the pressure scale at power-up [-]
+    wheel_ahead: float = 0.1  #: the observer's wheel ahead of v_hat by more than this moves v_hat up [m/s]
 
 
 def peak_seeking_start(st, inp, p) -> None:
     observer_smc_start(st, inp, p)
     q = p[2]
     st[S_T], st[S_DELTA], st[S_J_LOW], st[S_SLOPE] = 0.0, q[Q_DELTA0], 0.0, 0.0
+    st[S_SCALE], st[S_MODE], st[S_T_MODE] = q[Q_SCALE0], HOLD, 0.0
+    st[S_V_ANCHOR], st[S_T_ANCHOR], st[S_A_W], st[S_A_W_MAX], st[S_PERIOD] = st[S_V], 0.0, 0.0, 0.0, q[Q_PERIOD]
+    st[S_Y_RAW], st[S_Y_FRESH], st[S_T_FRESH] = inp[I_OMEGA], inp[I_OMEGA], 0.0
     for i in range(S_ACT, st.shape[0]):
         st[i] = 0.0
+
+
+def anchor(st, v_wheel: float, v_hat: float, t: float, q) -> None:
+    """The wheel has re-joined the car: its speed v_wheel [m/s] is the car's. The drop in speed since the last
+    anchor, against the drop the observer predicted, corrects the pressure scale; where the two agree, the next
+    release comes later."""
+    predicted = st[S_V_ANCHOR] - v_hat
+    actual = st[S_V_ANCHOR] - v_wheel
+    if predicted > 0.5 and actual > 0.0:
+        ratio = min(max(actual / predicted, 0.5), 2.0)
+        st[S_SCALE] = min(max(st[S_SCALE] * ratio, 0.4), 2.5)
+        if abs(ratio - 1.0) < q[Q_TOL]:
+            st[S_PERIOD] *= q[Q_GROWTH]
+    st[S_V_ANCHOR], st[S_T_ANCHOR] = v_wheel, t
 
 
 def peak_seeking_step(st, inp, p, out) -> float:
     p_obs, p_ctl, q, v_grid, theta_grid, padded, m = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
     omega, dt = inp[I_OMEGA], inp[I_DT]
+    r = q[Q_R]
+    t = st[S_T] + dt
+    a_w = st[S_A_W]
+    if dt > 0.0 and omega != st[S_Y_RAW]:  # a new sample (on a tone wheel, a new edge): the wheel's acceleration
+        span = t - st[S_T_FRESH]  # between new samples, not ticks, where a held sample would read as 0
+        a_w += span / (q[Q_TAU_AW] + span) * (r * (omega - st[S_Y_FRESH]) / span - a_w)
+        st[S_Y_FRESH], st[S_T_FRESH] = omega, t
+    st[S_Y_RAW] = omega
     u = modelled_pressure(st, S_ACT, inp[I_PB_APPLIED], m)  # what the wheel got over the last tick
+    scale = st[S_SCALE]
     n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
     h = dt / n
     x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u, n, h,
+        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u * scale, n, h,
         substep_matrices(h, p_obs), p_obs)
-    dv = observer_rates(x0, x1, x2, u, e, nu, p_obs)[1]
+    dv = observer_rates(x0, x1, x2, u * scale, e, nu, p_obs)[1]
     dth = (th_raw - th) / p_obs[P_TAU_THETA]
+    mode, t_mode = st[S_MODE], st[S_T_MODE] + dt
+    v_wheel = r * omega
+    if mode == HOLD and t - st[S_T_ANCHOR] > st[S_PERIOD] and x1 > q[Q_V_RELEASE]:
+        mode, t_mode, st[S_A_W_MAX], st[S_THETA_HOLD] = RELEASE, 0.0, 0.0, th
+    elif mode == RELEASE:
+        st[S_A_W_MAX] = max(st[S_A_W_MAX], a_w)
+        if st[S_A_W_MAX] > q[Q_A_HIGH] and a_w < q[Q_A_LOW] or t_mode > q[Q_T_REL_MAX]:
+            anchor(st, v_wheel, x1, t, q)
+            st[S_PB_HOLD] *= scale / st[S_SCALE]
+            x1, x2, x0, nu_eq = v_wheel, 0.0, 0.0, 0.0  # the observer restarts from the rolling wheel ...
+            th_raw = th = st[S_THETA_HOLD]  # ... on the road it knew before the release
+            scale = st[S_SCALE]
+            mode, t_mode = SETTLE, 0.0
+    if mode != RELEASE and x2 > q[Q_AHEAD]:  # a braked wheel is never faster than the car: it confirms the speed
+        x1, x2 = x1 + x2, 0.0
     # the friction the wheel gets (eq 10 for mu), high-passed and demodulated by the dither
     mu = -(dv + q[Q_SIGMA_V] * q[Q_G] * x1) / q[Q_G]
-    t = st[S_T] + dt
     phase = 2.0 * math.pi * q[Q_W] * st[S_T]  # the dither applied over the last tick
-    j_low = st[S_J_LOW] + dt / (q[Q_TAU_HP] + dt) * (mu - st[S_J_LOW]) if dt > 0.0 else mu
-    slope = st[S_SLOPE] + dt / (q[Q_TAU_SLOPE] + dt) * ((mu - j_low) * math.sin(phase) - st[S_SLOPE])
-    delta = min(max(st[S_DELTA] + q[Q_GAIN] * slope * dt, q[Q_DELTA_MIN]), q[Q_DELTA_MAX])
+    if mode == HOLD:
+        j_low = st[S_J_LOW] + dt / (q[Q_TAU_HP] + dt) * (mu - st[S_J_LOW]) if dt > 0.0 else mu
+        slope = st[S_SLOPE] + dt / (q[Q_TAU_SLOPE] + dt) * ((mu - j_low) * math.sin(phase) - st[S_SLOPE])
+        delta = min(max(st[S_DELTA] + q[Q_GAIN] * slope * dt, q[Q_DELTA_MIN]), q[Q_DELTA_MAX])
+    else:  # the search holds still while the wheel is released and re-applied
+        j_low, slope, delta = mu, 0.0, st[S_DELTA]
     d_delta = (delta - st[S_DELTA]) / dt if dt > 0.0 else 0.0
     # the target: the table's slip scaled by the search and the dither, and its derivative (eq 28)
     s_tab, ds_dv, ds_dth = slip_lookup(x1, th, v_grid, theta_grid, padded)
@@ -101,13 +184,25 @@ def peak_seeking_step(st, inp, p, out) -> float:
     ds_dt = math.exp(arg) * (ds_dv * dv + ds_dth * dth) + s * (d_delta + q[Q_A] * w * math.cos(w * t))
     if s > q[Q_S_MAX] or s < q[Q_S_MIN]:
         s, ds_dt = min(max(s, q[Q_S_MIN]), q[Q_S_MAX]), 0.0
+    slip_hat = -x2 / x1 if x1 > 0.0 else 0.0
+    if mode == SETTLE and (slip_hat > q[Q_REENTRY] * s or t_mode > q[Q_SETTLE]):
+        mode, t_mode = HOLD, 0.0
     pb, _, sigma = control_law(x0, x1, x2, th_raw, s, ds_dt, p_ctl)  # eq 49 unfiltered: the road as it is now
+    pb = pb / scale  # the command the plant needs for the pressure the observer's model wants
+    if mode == RELEASE:
+        pb = 0.0
+    elif mode == SETTLE:
+        pb = q[Q_REAPPLY] * st[S_PB_HOLD]
+    else:
+        st[S_PB_HOLD] = pb
     st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = x0, x1, x2, nu_eq, th_raw, th, omega
     st[S_T], st[S_DELTA], st[S_J_LOW], st[S_SLOPE] = t, delta, j_low, slope
+    st[S_MODE], st[S_T_MODE], st[S_A_W] = mode, t_mode, a_w
     out[G_Z], out[G_V], out[G_X3], out[G_THETA], out[G_THETA_RAW] = x0, x1, x2, th, th_raw
     out[G_E_Y], out[G_NU], out[G_NU_EQ] = e, nu, nu_eq
-    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = s, -x2 / x1 if x1 > 0.0 else 0.0, sigma
+    out[G_S_HAT], out[G_SLIP_HAT], out[G_SIGMA] = s, slip_hat, sigma
     out[G_MU], out[G_DELTA], out[G_SLOPE] = mu, delta, slope
+    out[G_SCALE], out[G_MODE], out[G_A_W] = scale, mode, a_w
     return pb
 
 
@@ -134,7 +229,10 @@ class PeakSeekingSmc(Firmware):
     def params(self) -> tuple:
         c, t, table = self.calibration, self.tuning, SlipTable.load()
         q = np.array([c.model.r, c.observer.theta_init, 0.0, t.dither, t.frequency, t.tau_highpass, t.tau_slope,
-                      t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start])
+                      t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start,
+                      t.release_period, t.release_min_speed, t.release_accel_high, t.release_accel_low, t.release_max,
+                      t.settle, t.tau_accel, t.scale_start, t.release_growth, t.release_tolerance, t.reapply,
+                      t.reentry, t.wheel_ahead])
         return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
                 actuator_params(c.actuator, c.controller.tick))
 
