@@ -112,6 +112,19 @@ class ActuatorCalibration:
 
 
 @dataclass(frozen=True)
+class SensorCalibration:
+    """The firmware's knowledge of its wheel-speed sensor (the plant's ``[sensor]``; default: none, the speed as
+    it is). A production ECU is coded with its tone wheel's teeth; the paper's firmware ignores it, and
+    ``peak_seeking`` dates each edge-to-edge sample by it."""
+
+    teeth: int = 0  #: teeth of the tone wheel, timed edge to edge (0: the speed itself)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.teeth, int) or isinstance(self.teeth, bool) or self.teeth < 0:
+            raise ConfigError(f"teeth must be a non-negative whole number, got {self.teeth!r}")
+
+
+@dataclass(frozen=True)
 class Calibration:
     """Everything the firmware is flashed with."""
 
@@ -119,6 +132,7 @@ class Calibration:
     observer: ObserverCalibration = field(default_factory=ObserverCalibration)
     controller: ControllerCalibration = field(default_factory=ControllerCalibration)
     actuator: ActuatorCalibration = field(default_factory=ActuatorCalibration)
+    sensor: SensorCalibration = field(default_factory=SensorCalibration)
 
     def __post_init__(self) -> None:
         if self.controller.tick / self.observer.max_substep > MAX_SUBSTEPS:

@@ -6,6 +6,7 @@ supervisor's limits ([ecu.supervisor]); the top-level ``tick`` is the ECU tick.
     [ecu.controller]  m1 = 10.0, m2 = 10.0, pb_max = 2e7 ...
     [ecu.supervisor]  driver_threshold = 50.0, v_min = 0.3
     [ecu.actuator]    dead_time, tau, build_rate, dump_rate: the firmware's model of its modulator
+    [ecu.sensor]      teeth: the firmware's knowledge of its tone wheel
     [ecu]             firmware = "package.module:Name" | "path/to/file.py:Name" | a built-in name
     [ecu.tuning]      the firmware's own tuning (the fields of its ``Tuning``)
 """
@@ -17,7 +18,7 @@ from typing import Any
 from dbc.config import build, table, tick_of
 from dbc.errors import ConfigError
 from ecu.calibration import (ActuatorCalibration, Calibration, ControllerCalibration, ModelCalibration,
-                             ObserverCalibration)
+                             ObserverCalibration, SensorCalibration)
 from ecu.interface import Firmware, load_firmware
 from ecu.supervisor import SupervisorLimits
 
@@ -25,7 +26,8 @@ from ecu.supervisor import SupervisorLimits
 def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, SupervisorLimits]:
     """Calibration and supervisor limits from a loaded scenario (``dbc.config.load_scenario``)."""
     ecu = table(doc, "ecu", origin)
-    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "actuator", "firmware", "tuning"}:
+    if extra := set(ecu) - {"model", "observer", "controller", "supervisor", "actuator", "sensor", "firmware",
+                                  "tuning"}:
         raise ConfigError(f"{origin} [ecu]: unknown key {', '.join(sorted(extra))}")
     if "firmware" in ecu and not isinstance(ecu["firmware"], str):
         raise ConfigError(f"{origin} [ecu] firmware: firmware must be a string (package.module:Name, "
@@ -36,8 +38,9 @@ def ecu_config(doc: dict[str, Any], origin: str) -> tuple[Calibration, Superviso
     controller = build(ControllerCalibration, table(ecu, "controller", origin), where("controller"), tick=tick_of(doc, origin))
     limits = build(SupervisorLimits, table(ecu, "supervisor", origin), where("supervisor"))
     actuator = build(ActuatorCalibration, table(ecu, "actuator", origin), where("actuator"))
+    sensor = build(SensorCalibration, table(ecu, "sensor", origin), where("sensor"))
     try:
-        cal = Calibration(model=model, observer=observer, controller=controller, actuator=actuator)
+        cal = Calibration(model=model, observer=observer, controller=controller, actuator=actuator, sensor=sensor)
     except ConfigError as e:
         raise ConfigError(f"{origin}: {e}") from None
     return cal, limits

@@ -49,8 +49,9 @@ import numpy as np
 from ecu.actuator_model import actuator_params, actuator_size, modelled_pressure
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
+from ecu.firmwares.edge_timing import E_SIZE, E_T_SAMPLE, edge_record, edge_sample_time, edge_start, observe_between
 from ecu.firmwares.observer_smc import observer_smc_start
-from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, Firmware
+from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, I_TICK, Firmware
 from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
                           substep_matrices)
 from ecu.slip_table import SlipTable, slip_lookup
@@ -72,7 +73,7 @@ SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "n
  G_SLOPE, G_SCALE, G_MODE, G_A_W) = range(len(SIGNALS))
 (Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G,
  Q_SIGMA_V, Q_DELTA0, Q_PERIOD, Q_V_RELEASE, Q_A_HIGH, Q_A_LOW, Q_T_REL_MAX, Q_SETTLE, Q_TAU_AW, Q_SCALE0,
- Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD) = range(28)
+ Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD, Q_TEETH, Q_EDGE_AT, Q_GUARD) = range(31)
 #: the modes (the signal ``mode``): eq 30 on the searched slip, the wheel released, the slip brought back
 HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
 
@@ -98,6 +99,7 @@ class PeakSeekingTuning:
     release_accel_high: float = 20.0  #: the wheel's spin-up that shows the release took [m/s^2] ...
     release_accel_low: float = 3.0  #: ... and the acceleration under which it rolls with the car again [m/s^2]
     release_max: float = 0.3  #: the longest release [s]
+    release_slip: float = 0.5  #: a slip estimate above this releases the wheel at once [-]
     tau_accel: float = 0.004  #: the filter on the wheel's acceleration [s]
     reapply: float = 2.0  #: after a release, the pressure before it times this ... [-]
     reentry: float = 0.8  #: ... until the slip is back at this fraction of s* ...
@@ -115,6 +117,8 @@ def peak_seeking_start(st, inp, p) -> None:
     st[S_Y_RAW], st[S_Y_FRESH], st[S_T_FRESH] = inp[I_OMEGA], inp[I_OMEGA], 0.0
     for i in range(S_ACT, st.shape[0]):
         st[i] = 0.0
+    if q[Q_TEETH] > 0.0:
+        edge_start(st, int(q[Q_EDGE_AT]))
 
 
 def anchor(st, v_wheel: float, v_hat: float, t: float, q) -> None:
@@ -137,23 +141,40 @@ def peak_seeking_step(st, inp, p, out) -> float:
     r = q[Q_R]
     t = st[S_T] + dt
     a_w = st[S_A_W]
-    if dt > 0.0 and omega != st[S_Y_RAW]:  # a new sample (on a tone wheel, a new edge): the wheel's acceleration
+    fresh = dt > 0.0 and omega != st[S_Y_RAW]
+    if fresh:  # a new sample (on a tone wheel, a new edge): the wheel's acceleration
         span = t - st[S_T_FRESH]  # between new samples, not ticks, where a held sample would read as 0
         a_w += span / (q[Q_TAU_AW] + span) * (r * (omega - st[S_Y_FRESH]) / span - a_w)
         st[S_Y_FRESH], st[S_T_FRESH] = omega, t
     st[S_Y_RAW] = omega
     u = modelled_pressure(st, S_ACT, inp[I_PB_APPLIED], m)  # what the wheel got over the last tick
     scale = st[S_SCALE]
-    n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
-    h = dt / n
-    x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u * scale, n, h,
-        substep_matrices(h, p_obs), p_obs)
-    dv = observer_rates(x0, x1, x2, u * scale, e, nu, p_obs)[1]
+    teeth, ie, tick = q[Q_TEETH], int(q[Q_EDGE_AT]), int(inp[I_TICK])
+    if teeth > 0.0:  # the observer on the samples' own time line, its estimate carried to now (edge_timing)
+        edge_record(st, ie, tick, u * scale)
+        e = nu = 0.0
+        if fresh:
+            a, b = st[ie + E_T_SAMPLE], edge_sample_time(st, ie, omega, t, dt, teeth)
+            if b > a:
+                st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], e, nu = observe_between(
+                    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, a, b,
+                    st, ie, tick, t, dt, p_obs)
+                st[S_Y_PREV], st[ie + E_T_SAMPLE] = omega, b
+        nu_eq, th_raw, th = st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA]
+        x0, x1, x2 = st[S_Z], st[S_V], st[S_X3]  # the estimate at the last sample's time: a tooth's delay, consistent
+        dv = observer_rates(x0, x1, x2, u * scale, 0.0, nu_eq, p_obs)[1]
+    else:
+        n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
+        h = dt / n
+        x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
+            st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u * scale, n,
+            h, substep_matrices(h, p_obs), p_obs)
+        dv = observer_rates(x0, x1, x2, u * scale, e, nu, p_obs)[1]
     dth = (th_raw - th) / p_obs[P_TAU_THETA]
     mode, t_mode = st[S_MODE], st[S_T_MODE] + dt
     v_wheel = r * omega
-    if mode == HOLD and t - st[S_T_ANCHOR] > st[S_PERIOD] and x1 > q[Q_V_RELEASE]:
+    running_away = x1 > 0.0 and -x2 > q[Q_GUARD] * x1  # the wheel past any target: release it now
+    if mode != RELEASE and x1 > q[Q_V_RELEASE] and (mode == HOLD and t - st[S_T_ANCHOR] > st[S_PERIOD] or running_away):
         mode, t_mode, st[S_A_W_MAX], st[S_THETA_HOLD] = RELEASE, 0.0, 0.0, th
     elif mode == RELEASE:
         st[S_A_W_MAX] = max(st[S_A_W_MAX], a_w)
@@ -164,11 +185,17 @@ def peak_seeking_step(st, inp, p, out) -> float:
             th_raw = th = st[S_THETA_HOLD]  # ... on the road it knew before the release
             scale = st[S_SCALE]
             mode, t_mode = SETTLE, 0.0
+            if teeth > 0.0:
+                st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA] = x0, x1, x2, 0.0, th, th
+                st[S_Y_PREV] = omega
     if mode != RELEASE and x2 > q[Q_AHEAD]:  # a braked wheel is never faster than the car: it confirms the speed
         x1, x2 = x1 + x2, 0.0
+        if teeth > 0.0 and st[S_X3] > 0.0:
+            st[S_V], st[S_X3] = st[S_V] + st[S_X3], 0.0
     # the friction the wheel gets (eq 10 for mu), high-passed and demodulated by the dither
     mu = -(dv + q[Q_SIGMA_V] * q[Q_G] * x1) / q[Q_G]
-    phase = 2.0 * math.pi * q[Q_W] * st[S_T]  # the dither applied over the last tick
+    # the dither the friction answers: applied over the last tick, or on a tone wheel at the last sample's time
+    phase = 2.0 * math.pi * q[Q_W] * (st[ie + E_T_SAMPLE] if teeth > 0.0 else st[S_T])
     if mode == HOLD:
         j_low = st[S_J_LOW] + dt / (q[Q_TAU_HP] + dt) * (mu - st[S_J_LOW]) if dt > 0.0 else mu
         slope = st[S_SLOPE] + dt / (q[Q_TAU_SLOPE] + dt) * ((mu - j_low) * math.sin(phase) - st[S_SLOPE])
@@ -195,7 +222,9 @@ def peak_seeking_step(st, inp, p, out) -> float:
         pb = q[Q_REAPPLY] * st[S_PB_HOLD]
     else:
         st[S_PB_HOLD] = pb
-    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV] = x0, x1, x2, nu_eq, th_raw, th, omega
+    if teeth <= 0.0:
+        st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA] = x0, x1, x2, nu_eq, th_raw, th
+        st[S_Y_PREV] = omega
     st[S_T], st[S_DELTA], st[S_J_LOW], st[S_SLOPE] = t, delta, j_low, slope
     st[S_MODE], st[S_T_MODE], st[S_A_W] = mode, t_mode, a_w
     out[G_Z], out[G_V], out[G_X3], out[G_THETA], out[G_THETA_RAW] = x0, x1, x2, th, th_raw
@@ -232,10 +261,14 @@ class PeakSeekingSmc(Firmware):
                       t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start,
                       t.release_period, t.release_min_speed, t.release_accel_high, t.release_accel_low, t.release_max,
                       t.settle, t.tau_accel, t.scale_start, t.release_growth, t.release_tolerance, t.reapply,
-                      t.reentry, t.wheel_ahead])
+                      t.reentry, t.wheel_ahead, c.sensor.teeth, self.edge_at(), t.release_slip])
         return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
                 actuator_params(c.actuator, c.controller.tick))
 
-    def new_state(self) -> np.ndarray:
+    def edge_at(self) -> int:
+        """Where the tone wheel's slice (``edge_timing``) starts in the state: after the modulator's."""
         c = self.calibration
-        return np.zeros(len(STATE) - 2 + actuator_size(c.actuator, c.controller.tick))
+        return len(STATE) - 2 + actuator_size(c.actuator, c.controller.tick)
+
+    def new_state(self) -> np.ndarray:
+        return np.zeros(self.edge_at() + (E_SIZE if self.calibration.sensor.teeth > 0 else 0))
