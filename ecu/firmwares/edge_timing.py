@@ -16,7 +16,8 @@ Dating a sample: its tooth is pitch / omega long (pitch = 2 pi / teeth), and its
 previous one, within the last tick: t_edge = clip(t_edge_prev + pitch / omega, t - dt, t). Its speed is the
 wheel's at t_edge - pitch / (2 omega).
 
-Plain scalar code on a slice of the firmware's state from index i: [t_edge, t_sample, then ``HISTORY`` pressures,
+Plain scalar code on a slice of the firmware's state from index i: [t_edge, t_sample, the last tooth's time, then
+``HISTORY`` pressures,
 one per tick, the newest at the tick's number modulo ``HISTORY``].
 """
 
@@ -26,7 +27,7 @@ import math
 
 from ecu.observer import P_MAX_SUBSTEP, observer_substeps, substep_count, substep_matrices
 
-E_T_EDGE, E_T_SAMPLE, E_U = range(3)
+E_T_EDGE, E_T_SAMPLE, E_WIDTH, E_U = range(4)
 HISTORY = 64  #: ticks of applied pressure kept: the longest a sample may lag [ticks]
 E_SIZE = E_U + HISTORY
 
@@ -45,7 +46,7 @@ def edge_sample_time(st, i: int, omega: float, t: float, dt: float, teeth: float
     """The time [s] a new sample omega [rad/s], seen at t [s], was the wheel's speed (module docstring)."""
     width = 2.0 * math.pi / teeth / omega if omega > 0.0 else dt
     t_edge = min(max(st[i + E_T_EDGE] + width, t - dt), t)
-    st[i + E_T_EDGE] = t_edge
+    st[i + E_T_EDGE], st[i + E_WIDTH] = t_edge, width
     return max(t_edge - 0.5 * width, st[i + E_T_SAMPLE], t - (HISTORY - 1) * dt)
 
 

@@ -49,7 +49,7 @@ import numpy as np
 from ecu.actuator_model import actuator_params, actuator_size, modelled_pressure
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
-from ecu.firmwares.edge_timing import E_SIZE, E_T_SAMPLE, edge_record, edge_sample_time, edge_start, observe_between
+from ecu.firmwares.edge_timing import E_SIZE, E_T_SAMPLE, E_WIDTH, edge_record, edge_sample_time, edge_start, observe_between
 from ecu.firmwares.observer_smc import observer_smc_start
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, I_TICK, Firmware
 from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
@@ -73,7 +73,7 @@ SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "n
  G_SLOPE, G_SCALE, G_MODE, G_A_W) = range(len(SIGNALS))
 (Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G,
  Q_SIGMA_V, Q_DELTA0, Q_PERIOD, Q_V_RELEASE, Q_A_HIGH, Q_A_LOW, Q_T_REL_MAX, Q_SETTLE, Q_TAU_AW, Q_SCALE0,
- Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD, Q_TEETH, Q_EDGE_AT, Q_GUARD) = range(31)
+ Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD, Q_TEETH, Q_EDGE_AT, Q_GUARD, Q_SLOW_TOOTH) = range(32)
 #: the modes (the signal ``mode``): eq 30 on the searched slip, the wheel released, the slip brought back
 HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
 
@@ -99,6 +99,8 @@ class PeakSeekingTuning:
     release_accel_high: float = 20.0  #: the wheel's spin-up that shows the release took [m/s^2] ...
     release_accel_low: float = 3.0  #: ... and the acceleration under which it rolls with the car again [m/s^2]
     release_max: float = 0.3  #: the longest release [s]
+    slow_tooth: float = 0.004  #: on a tone wheel, a tooth slower than this [s] (a sample as late) ...
+    slow_gain: float = 10.0  #: ... makes eq 30's reaching gains m1 = m2 this (the paper's) [1/s, m/s^2]
     release_slip: float = 0.5  #: a slip estimate above this releases the wheel at once [-]
     tau_accel: float = 0.004  #: the filter on the wheel's acceleration [s]
     reapply: float = 2.0  #: after a release, the pressure before it times this ... [-]
@@ -214,7 +216,9 @@ def peak_seeking_step(st, inp, p, out) -> float:
     slip_hat = -x2 / x1 if x1 > 0.0 else 0.0
     if mode == SETTLE and (slip_hat > q[Q_REENTRY] * s or t_mode > q[Q_SETTLE]):
         mode, t_mode = HOLD, 0.0
-    pb, _, sigma = control_law(x0, x1, x2, th_raw, s, ds_dt, p_ctl)  # eq 49 unfiltered: the road as it is now
+    # eq 49 unfiltered: the road as it is now; on a slow tooth (a late estimate) the paper's gentler reaching
+    slow = teeth > 0.0 and st[ie + E_WIDTH] > q[Q_SLOW_TOOTH]
+    pb, _, sigma = control_law(x0, x1, x2, th_raw, s, ds_dt, p[7] if slow else p_ctl)
     pb = pb / scale  # the command the plant needs for the pressure the observer's model wants
     if mode == RELEASE:
         pb = 0.0
@@ -254,6 +258,8 @@ class PeakSeekingSmc(Firmware):
         cc = ControllerCalibration(m1=t.m1, m2=t.m2, delta=c.controller.delta, pb_max=c.controller.pb_max,
                                    tick=c.controller.tick)
         self.p_ctl = control_params(c.model, cc)
+        self.p_soft = control_params(c.model, ControllerCalibration(m1=t.slow_gain, m2=t.slow_gain, delta=c.controller.delta,
+                                                                   pb_max=c.controller.pb_max, tick=c.controller.tick))
 
     def params(self) -> tuple:
         c, t, table = self.calibration, self.tuning, SlipTable.load()
@@ -261,9 +267,9 @@ class PeakSeekingSmc(Firmware):
                       t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start,
                       t.release_period, t.release_min_speed, t.release_accel_high, t.release_accel_low, t.release_max,
                       t.settle, t.tau_accel, t.scale_start, t.release_growth, t.release_tolerance, t.reapply,
-                      t.reentry, t.wheel_ahead, c.sensor.teeth, self.edge_at(), t.release_slip])
+                      t.reentry, t.wheel_ahead, c.sensor.teeth, self.edge_at(), t.release_slip, t.slow_tooth])
         return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
-                actuator_params(c.actuator, c.controller.tick))
+                actuator_params(c.actuator, c.controller.tick), self.p_soft)
 
     def edge_at(self) -> int:
         """Where the tone wheel's slice (``edge_timing``) starts in the state: after the modulator's."""
