@@ -71,7 +71,8 @@ def observe_between(x0, x1, x2, nu_eq, th_raw, th, y0, y1, a, b, st, i, tick, t,
         yb = y0 + (y1 - y0) * (s_next - a) / (b - a)
         n = substep_count(span, p_obs[P_MAX_SUBSTEP])
         h = span / n
-        x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(x0, x1, x2, nu_eq, th_raw, th, ya, yb, u, n, h,
-                                                              substep_matrices(h, p_obs), p_obs)
+        x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
+            x0, x1, x2, nu_eq, th_raw, th, ya, yb, u, n, h, substep_matrices(h, p_obs), p_obs
+        )
         s = s_next
     return x0, x1, x2, nu_eq, th_raw, th, e, nu

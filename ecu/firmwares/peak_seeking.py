@@ -49,11 +49,26 @@ import numpy as np
 from ecu.actuator_model import actuator_params, actuator_size, modelled_pressure
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
-from ecu.firmwares.edge_timing import E_SIZE, E_T_SAMPLE, E_WIDTH, edge_record, edge_sample_time, edge_start, observe_between
+from ecu.firmwares.edge_timing import (
+    E_SIZE,
+    E_T_SAMPLE,
+    E_WIDTH,
+    edge_record,
+    edge_sample_time,
+    edge_start,
+    observe_between,
+)
 from ecu.firmwares.observer_smc import observer_smc_start
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, I_TICK, Firmware
-from ecu.observer import (P_MAX_SUBSTEP, P_TAU_THETA, ObserverDesign, observer_rates, observer_substeps, substep_count,
-                          substep_matrices)
+from ecu.observer import (
+    P_MAX_SUBSTEP,
+    P_TAU_THETA,
+    ObserverDesign,
+    observer_rates,
+    observer_substeps,
+    substep_count,
+    substep_matrices,
+)
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 
@@ -61,19 +76,133 @@ from ecu.supervisor import SupervisorLimits
 #: acceleration and its largest in a release, the release period, the command and road before the release,
 #: the last sample and the last new one), then the modulator model's pressure, position and delay line
 #: (``actuator_model``)
-STATE = ("z_hat", "v_hat", "x3_hat", "nu_eq", "theta_raw", "theta_hat", "y_prev", "t", "delta", "j_low", "slope",
-         "scale", "mode", "t_mode", "v_anchor", "t_anchor", "a_w", "a_w_max", "period", "pb_hold", "theta_hold",
-         "y_raw", "y_fresh", "t_fresh", "pb_model", "delay_at")
-(S_Z, S_V, S_X3, S_NU_EQ, S_THETA_RAW, S_THETA, S_Y_PREV, S_T, S_DELTA, S_J_LOW, S_SLOPE, S_SCALE, S_MODE, S_T_MODE,
- S_V_ANCHOR, S_T_ANCHOR, S_A_W, S_A_W_MAX, S_PERIOD, S_PB_HOLD, S_THETA_HOLD, S_Y_RAW, S_Y_FRESH, S_T_FRESH,
- S_ACT) = range(len(STATE) - 1)
-SIGNALS = ("z_hat", "v_hat", "x3_hat", "theta_hat", "theta_raw", "e_y", "nu", "nu_eq", "s_hat", "slip_hat", "sigma",
-           "mu_hat", "delta", "slope", "scale", "mode", "a_w")
-(G_Z, G_V, G_X3, G_THETA, G_THETA_RAW, G_E_Y, G_NU, G_NU_EQ, G_S_HAT, G_SLIP_HAT, G_SIGMA, G_MU, G_DELTA,
- G_SLOPE, G_SCALE, G_MODE, G_A_W) = range(len(SIGNALS))
-(Q_R, Q_THETA_INIT, Q_X0, Q_A, Q_W, Q_TAU_HP, Q_TAU_SLOPE, Q_GAIN, Q_DELTA_MIN, Q_DELTA_MAX, Q_S_MIN, Q_S_MAX, Q_G,
- Q_SIGMA_V, Q_DELTA0, Q_PERIOD, Q_V_RELEASE, Q_A_HIGH, Q_A_LOW, Q_T_REL_MAX, Q_SETTLE, Q_TAU_AW, Q_SCALE0,
- Q_GROWTH, Q_TOL, Q_REAPPLY, Q_REENTRY, Q_AHEAD, Q_TEETH, Q_EDGE_AT, Q_GUARD, Q_SLOW_TOOTH) = range(32)
+STATE = (
+    "z_hat",
+    "v_hat",
+    "x3_hat",
+    "nu_eq",
+    "theta_raw",
+    "theta_hat",
+    "y_prev",
+    "t",
+    "delta",
+    "j_low",
+    "slope",
+    "scale",
+    "mode",
+    "t_mode",
+    "v_anchor",
+    "t_anchor",
+    "a_w",
+    "a_w_max",
+    "period",
+    "pb_hold",
+    "theta_hold",
+    "y_raw",
+    "y_fresh",
+    "t_fresh",
+    "pb_model",
+    "delay_at",
+)
+(
+    S_Z,
+    S_V,
+    S_X3,
+    S_NU_EQ,
+    S_THETA_RAW,
+    S_THETA,
+    S_Y_PREV,
+    S_T,
+    S_DELTA,
+    S_J_LOW,
+    S_SLOPE,
+    S_SCALE,
+    S_MODE,
+    S_T_MODE,
+    S_V_ANCHOR,
+    S_T_ANCHOR,
+    S_A_W,
+    S_A_W_MAX,
+    S_PERIOD,
+    S_PB_HOLD,
+    S_THETA_HOLD,
+    S_Y_RAW,
+    S_Y_FRESH,
+    S_T_FRESH,
+    S_ACT,
+) = range(len(STATE) - 1)
+SIGNALS = (
+    "z_hat",
+    "v_hat",
+    "x3_hat",
+    "theta_hat",
+    "theta_raw",
+    "e_y",
+    "nu",
+    "nu_eq",
+    "s_hat",
+    "slip_hat",
+    "sigma",
+    "mu_hat",
+    "delta",
+    "slope",
+    "scale",
+    "mode",
+    "a_w",
+)
+(
+    G_Z,
+    G_V,
+    G_X3,
+    G_THETA,
+    G_THETA_RAW,
+    G_E_Y,
+    G_NU,
+    G_NU_EQ,
+    G_S_HAT,
+    G_SLIP_HAT,
+    G_SIGMA,
+    G_MU,
+    G_DELTA,
+    G_SLOPE,
+    G_SCALE,
+    G_MODE,
+    G_A_W,
+) = range(len(SIGNALS))
+(
+    Q_R,
+    Q_THETA_INIT,
+    Q_X0,
+    Q_A,
+    Q_W,
+    Q_TAU_HP,
+    Q_TAU_SLOPE,
+    Q_GAIN,
+    Q_DELTA_MIN,
+    Q_DELTA_MAX,
+    Q_S_MIN,
+    Q_S_MAX,
+    Q_G,
+    Q_SIGMA_V,
+    Q_DELTA0,
+    Q_PERIOD,
+    Q_V_RELEASE,
+    Q_A_HIGH,
+    Q_A_LOW,
+    Q_T_REL_MAX,
+    Q_SETTLE,
+    Q_TAU_AW,
+    Q_SCALE0,
+    Q_GROWTH,
+    Q_TOL,
+    Q_REAPPLY,
+    Q_REENTRY,
+    Q_AHEAD,
+    Q_TEETH,
+    Q_EDGE_AT,
+    Q_GUARD,
+    Q_SLOW_TOOTH,
+) = range(32)
 #: the modes (the signal ``mode``): eq 30 on the searched slip, the wheel released, the slip brought back
 HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
 
@@ -159,8 +288,23 @@ def peak_seeking_step(st, inp, p, out) -> float:
             a, b = st[ie + E_T_SAMPLE], edge_sample_time(st, ie, omega, t, dt, teeth)
             if b > a:
                 st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], e, nu = observe_between(
-                    st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, a, b,
-                    st, ie, tick, t, dt, p_obs)
+                    st[S_Z],
+                    st[S_V],
+                    st[S_X3],
+                    st[S_NU_EQ],
+                    st[S_THETA_RAW],
+                    st[S_THETA],
+                    st[S_Y_PREV],
+                    omega,
+                    a,
+                    b,
+                    st,
+                    ie,
+                    tick,
+                    t,
+                    dt,
+                    p_obs,
+                )
                 st[S_Y_PREV], st[ie + E_T_SAMPLE] = omega, b
         nu_eq, th_raw, th = st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA]
         x0, x1, x2 = st[S_Z], st[S_V], st[S_X3]  # the estimate at the last sample's time: a tooth's delay, consistent
@@ -169,8 +313,20 @@ def peak_seeking_step(st, inp, p, out) -> float:
         n = substep_count(dt, p_obs[P_MAX_SUBSTEP])
         h = dt / n
         x0, x1, x2, nu_eq, th_raw, th, e, nu = observer_substeps(
-            st[S_Z], st[S_V], st[S_X3], st[S_NU_EQ], st[S_THETA_RAW], st[S_THETA], st[S_Y_PREV], omega, u * scale, n,
-            h, substep_matrices(h, p_obs), p_obs)
+            st[S_Z],
+            st[S_V],
+            st[S_X3],
+            st[S_NU_EQ],
+            st[S_THETA_RAW],
+            st[S_THETA],
+            st[S_Y_PREV],
+            omega,
+            u * scale,
+            n,
+            h,
+            substep_matrices(h, p_obs),
+            p_obs,
+        )
         dv = observer_rates(x0, x1, x2, u * scale, e, nu, p_obs)[1]
     dth = (th_raw - th) / p_obs[P_TAU_THETA]
     mode, t_mode = st[S_MODE], st[S_T_MODE] + dt
@@ -250,26 +406,78 @@ class PeakSeekingSmc(Firmware):
     start = staticmethod(peak_seeking_start)
     step = staticmethod(peak_seeking_step)
 
-    def __init__(self, calibration: Calibration | None = None, limits: SupervisorLimits | None = None,
-                 tuning: PeakSeekingTuning | None = None) -> None:
+    def __init__(
+        self,
+        calibration: Calibration | None = None,
+        limits: SupervisorLimits | None = None,
+        tuning: PeakSeekingTuning | None = None,
+    ) -> None:
         super().__init__(calibration, limits, tuning)
         c, t = self.calibration, self.tuning
         self.design = ObserverDesign(c.model, c.observer)
-        cc = ControllerCalibration(m1=t.m1, m2=t.m2, delta=c.controller.delta, pb_max=c.controller.pb_max,
-                                   tick=c.controller.tick)
+        cc = ControllerCalibration(
+            m1=t.m1, m2=t.m2, delta=c.controller.delta, pb_max=c.controller.pb_max, tick=c.controller.tick
+        )
         self.p_ctl = control_params(c.model, cc)
-        self.p_soft = control_params(c.model, ControllerCalibration(m1=t.slow_gain, m2=t.slow_gain, delta=c.controller.delta,
-                                                                   pb_max=c.controller.pb_max, tick=c.controller.tick))
+        self.p_soft = control_params(
+            c.model,
+            ControllerCalibration(
+                m1=t.slow_gain,
+                m2=t.slow_gain,
+                delta=c.controller.delta,
+                pb_max=c.controller.pb_max,
+                tick=c.controller.tick,
+            ),
+        )
 
     def params(self) -> tuple:
         c, t, table = self.calibration, self.tuning, SlipTable.load()
-        q = np.array([c.model.r, c.observer.theta_init, 0.0, t.dither, t.frequency, t.tau_highpass, t.tau_slope,
-                      t.gain, t.delta_min, t.delta_max, t.s_min, t.s_max, c.model.g, c.model.sigma_v, t.delta_start,
-                      t.release_period, t.release_min_speed, t.release_accel_high, t.release_accel_low, t.release_max,
-                      t.settle, t.tau_accel, t.scale_start, t.release_growth, t.release_tolerance, t.reapply,
-                      t.reentry, t.wheel_ahead, c.sensor.teeth, self.edge_at(), t.release_slip, t.slow_tooth])
-        return (self.design.p, self.p_ctl, q, table.v, table.theta, table.padded,
-                actuator_params(c.actuator, c.controller.tick), self.p_soft)
+        q = np.array(
+            [
+                c.model.r,
+                c.observer.theta_init,
+                0.0,
+                t.dither,
+                t.frequency,
+                t.tau_highpass,
+                t.tau_slope,
+                t.gain,
+                t.delta_min,
+                t.delta_max,
+                t.s_min,
+                t.s_max,
+                c.model.g,
+                c.model.sigma_v,
+                t.delta_start,
+                t.release_period,
+                t.release_min_speed,
+                t.release_accel_high,
+                t.release_accel_low,
+                t.release_max,
+                t.settle,
+                t.tau_accel,
+                t.scale_start,
+                t.release_growth,
+                t.release_tolerance,
+                t.reapply,
+                t.reentry,
+                t.wheel_ahead,
+                c.sensor.teeth,
+                self.edge_at(),
+                t.release_slip,
+                t.slow_tooth,
+            ]
+        )
+        return (
+            self.design.p,
+            self.p_ctl,
+            q,
+            table.v,
+            table.theta,
+            table.padded,
+            actuator_params(c.actuator, c.controller.tick),
+            self.p_soft,
+        )
 
     def edge_at(self) -> int:
         """Where the tone wheel's slice (``edge_timing``) starts in the state: after the modulator's."""
