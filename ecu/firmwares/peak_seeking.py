@@ -89,7 +89,7 @@ STATE = (
     "j_low",
     "slope",
     "scale",
-    "mode",
+    "release_mode",
     "t_mode",
     "v_anchor",
     "t_anchor",
@@ -147,7 +147,7 @@ SIGNALS = (
     "delta",
     "slope",
     "scale",
-    "mode",
+    "release_mode",
     "a_w",
 )
 (
@@ -203,7 +203,7 @@ SIGNALS = (
     Q_GUARD,
     Q_SLOW_TOOTH,
 ) = range(32)
-#: the modes (the signal ``mode``): eq 30 on the searched slip, the wheel released, the slip brought back
+#: the modes (the signal ``release_mode``): eq 30 on the searched slip, the wheel released, the slip brought back
 HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
 
 
