@@ -36,7 +36,14 @@ How it works, each tick:
    observer predicted: their ratio multiplies the scale. Then SETTLE: the pressure before the release (times
    ``reapply``) brings the slip back to ``reentry`` of s*, where eq 30 takes over again. The search holds still
    through both. An anchor that confirms the model (within ``release_tolerance``) makes the next release come
-   ``release_growth`` times later: on a well-calibrated ECU one release per stop.
+   ``release_growth`` times later: on a well-calibrated ECU one release per stop. A slip estimate above
+   ``release_slip`` releases at once.
+6. A tone wheel (``[ecu.sensor] teeth``): each new sample is dated where it was the wheel's speed and the
+   observer runs on the samples' own time line under the pressures applied then (``edge_timing``), its
+   estimate a tooth old but consistent (the paper's loop reads the sensor's delay as friction and locks); the
+   dither demodulated is the one applied at the sample's time, and where the last tooth took longer than
+   ``slow_tooth`` eq 30 reaches with the paper's gentler gains (``slow_gain``): the delay grows as the wheel
+   slows while the slip's dynamics quicken.
 """
 
 from __future__ import annotations
