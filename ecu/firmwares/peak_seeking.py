@@ -53,6 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbc.base.slip import longitudinal_slip
 from ecu.actuator_model import actuator_params, actuator_size, modelled_pressure
 from ecu.calibration import Calibration, ControllerCalibration
 from ecu.controller import control_law, control_params
@@ -376,7 +377,7 @@ def peak_seeking_step(st, inp, p, out) -> float:
     ds_dt = math.exp(arg) * (ds_dv * dv + ds_dth * dth) + s * (d_delta + q[Q_A] * w * math.cos(w * t))
     if s > q[Q_S_MAX] or s < q[Q_S_MIN]:
         s, ds_dt = min(max(s, q[Q_S_MIN]), q[Q_S_MAX]), 0.0
-    slip_hat = -x2 / x1 if x1 > 0.0 else 0.0
+    slip_hat = longitudinal_slip(x1, x2, 0.0)  # eq 2
     if mode == SETTLE and (slip_hat > q[Q_REENTRY] * s or t_mode > q[Q_SETTLE]):
         mode, t_mode = HOLD, 0.0
     # eq 49 unfiltered: the road as it is now; on a slow tooth (a late estimate) the paper's gentler reaching
