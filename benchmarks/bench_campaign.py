@@ -1,6 +1,6 @@
 """Benchmark: campaigns and fleet replay on Dask, the issue's four figures side by side in one run.
 
-    .venv/bin/python benchmarks/bench_campaign.py [--runs N] [--mc-runs N] [--logs N] [--docs]
+    .venv/bin/python benchmarks/bench_campaign.py [--runs N] [--mc-runs N] [--logs N] [--write FILE | --no-write]
 
 1. **One worker against a plain loop.** N 5-s observer stops (``observer-smc`` on the default scenario, the
    ECU's kb drawn per run, so each run is a point of its own with its own limit): the plain loop calls the
@@ -17,13 +17,14 @@
    ``absim replay FOLDER --workers 2`` (the cluster's start included). Goal >= 1.6x faster.
 
 Everything is compiled (and cached) before anything is timed. The machine's load (``uptime``) is printed
-before and after: on a shared machine the figures move with it. ``--docs`` writes docs/figures/campaign.md.
+before and after: on a shared machine the figures move with it. It writes docs/figures/campaign.md
+(``figure_file``) and, with the Monte Carlo, its report's tables into docs/campaigns.md and its plot of the
+ratio against kb into docs/figures/campaign-ratio-vs-kb.png.
 """
 
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import platform
@@ -37,6 +38,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # the test helpers (tests.support: the synthetic drive) are not installed: the repository root on the path
 sys.path.insert(0, str(ROOT))
+
+from figure_file import add_write_argument, header, load, write  # noqa: E402  (beside this file)
+
+LOAD_AT_START = load()
 
 ONE = """
 [campaign]
@@ -92,7 +97,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=200, help="runs of figures 1 and 2 (default 200)")
     ap.add_argument("--mc-runs", type=int, default=10_000, help="runs of the Monte Carlo (default 10000; 0: skip)")
     ap.add_argument("--logs", type=int, default=200, help="logs of the fleet replay (default 200)")
-    ap.add_argument("--docs", action="store_true", help="write docs/figures/campaign.md")
+    add_write_argument(ap, "campaign.md")
     args = ap.parse_args()
 
     from tools.campaign.driver import run_campaign
@@ -158,14 +163,13 @@ def main() -> None:
                 f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
                 f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |"
             )
-            if args.docs:
+            if args.write is not None:
                 report_into_docs(tmp / "mc")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load_after = uptime()
     print(f"  {load_after}")
-    if args.docs:
-        write_doc(fig, load_before, load_after, args)
+    write_doc(args.write, fig, load_before, load_after)
 
 
 def fleet(tmp: Path, n: int) -> str:
@@ -226,15 +230,9 @@ def report_into_docs(folder: Path) -> None:
     doc.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end) :])
 
 
-def write_doc(fig: dict, before: str, after: str, args) -> None:
-    cmd = "benchmarks/bench_campaign.py " + " ".join(a for a in sys.argv[1:])
-    lines = [
-        "# Campaign and fleet figures",
-        "",
-        f"Written by `.venv/bin/python {cmd.strip()}` on {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} "
-        f"UTC, on {machine()}.",
-        "",
-        "The machine was shared with other work while it ran; its load (`uptime`) before and after:",
+def write_doc(path: Path | None, fig: dict, before: str, after: str) -> None:
+    body = [
+        "The machine was shared with other work while it ran; `uptime` before and after:",
         "",
         f"    {before}",
         f"    {after}",
@@ -242,11 +240,9 @@ def write_doc(fig: dict, before: str, after: str, args) -> None:
         "| figure | measured | goal |",
         "|---|---|---|",
     ]
-    lines += [fig[k] for k in ("one", "two", "mc", "fleet") if k in fig]
-    lines += ["", "How each is measured: the docstring of `benchmarks/bench_campaign.py`."]
-    out = ROOT / "docs" / "figures" / "campaign.md"
-    out.write_text("\n".join(lines) + "\n")
-    print(f"bench_campaign: wrote {out}")
+    body += [fig[k] for k in ("one", "two", "mc", "fleet") if k in fig]
+    body += ["", "How each is measured: the docstring of `benchmarks/bench_campaign.py`."]
+    write(path, header("Campaign and fleet figures", __file__, ("distributed",), LOAD_AT_START), body)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ hold the newest brake pressure in file order as the input over each interval, an
 but the chunk.
 
 Each job is its own object, in its own module, carried from chunk to chunk (decisions in their docstrings and
-docs/, "Replay"): which frames may be used (``selection``), the time base and the observer's restarts
+docs/replay.md, "Decisions"): which frames may be used (``selection``), the time base and the observer's restarts
 (``timebase``), the brake pressure in force (``brake``), the shadow (``shadow``) and the comparison with the
 ECU's logged status (``status``). ``Replay`` composes them and runs the observer.
 """
