@@ -214,7 +214,7 @@ def fleet(tmp: Path, n: int) -> str:
     )
 
 
-MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py --docs -->", "<!-- /report -->")
+MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py -->", "<!-- /report -->")
 
 
 def report_into_docs(folder: Path) -> None:
