@@ -248,9 +248,12 @@ def test_a_dask_cluster_the_local_cluster_and_the_serial_run_give_one_table(tmp_
     ]
     try:
         deadline = time.monotonic() + 30
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        address = json.loads(sched_file.read_text())["address"]
+        address = ""
+        while not address and time.monotonic() < deadline:  # dask writes the file in place: wait until it parses
+            try:
+                address = json.loads(sched_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.05)
         assert address.startswith("tls://127.0.0.1:")
         for _ in range(2):
             procs.append(
