@@ -22,6 +22,7 @@ from dbc.node.bus import add_bus_arguments, describe, open_bus
 from dbc.node.runtime import install_stop_handlers
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.scenario import add_firmware_argument, ecu_config, ecu_firmware
+from tools.campaign.engine import add_engine_arguments
 from tools.replay import player
 from tools.replay.driver import replay_log
 from tools.replay.engine import ReplayOptions
@@ -40,7 +41,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "and .blf). Writes DIR/replay.rrd, DIR/estimates.parquet (or .csv) and DIR/summary.json. With --to-bus, "
         "play the log's frames onto a bus with their original timing instead.",
     )
-    ap.add_argument("log", type=Path, metavar="LOG", help="the CAN log")
+    ap.add_argument(
+        "log",
+        type=Path,
+        nargs="+",
+        metavar="LOG",
+        help="the CAN log; several logs or a folder of them replay as a fleet on Dask, one row per log in "
+        "DIR/fleet.parquet (docs/campaigns.md)",
+    )
     ap.add_argument("--dbc", type=Path, default=None, metavar="FILE", help="the log's DBC (default: absim's)")
     ap.add_argument(
         "--signals",
@@ -113,10 +121,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     player.add_play_arguments(ap)
     add_bus_arguments(ap)
+    add_engine_arguments(ap)  # a fleet's
     ap.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    if len(args.log) > 1 or args.log[0].is_dir():
+        from tools.replay.fleet import replay_fleet
+
+        return replay_fleet(args)
+    args.log = args.log[0]
     # SIGTERM and Ctrl-C stop at the end of a chunk, so the outputs are closed whole (a Parquet file needs its footer)
     install_stop_handlers()
     problems = Problems(strict=args.strict, report=None if args.quiet else _print_problem)
