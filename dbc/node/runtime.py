@@ -107,6 +107,7 @@ def signal_ready(out: Path | None, node: str) -> None:
 #: frame it sent is also in its report and its ``finally`` blocks run to the end.
 STOP = threading.Event()
 _stopped_by: list[str] = []
+_handling: list[int] = []  #: the signal whose handler sets STOP (only the first one does)
 #: How long a node may take to stop once told [s]: past it, the process ends (exit 1) with every thread's
 #: traceback in its output. ``absim run`` sends SIGKILL 5 s after SIGTERM in any case.
 STOP_GRACE_S = 4.0
@@ -119,9 +120,15 @@ def install_stop_handlers(grace_s: float | None = None) -> None:
 
     def _stop(signum, frame):
         _stopped_by.append(signal.Signals(signum).name)
-        STOP.set()
-        if grace_s is not None and len(_stopped_by) == 1:
+        # A second signal runs its handler inside the first one's, between two bytecodes, maybe inside
+        # STOP.set(), whose lock is not re-entrant: a nested handler that called it too would wait on that lock
+        # for ever (a parent's death brings SIGTERM and SIGHUP together). So only the first handler goes on.
+        if _handling:
+            return
+        _handling.append(signum)
+        if grace_s is not None:  # armed before anything that takes a lock
             faulthandler.dump_traceback_later(grace_s, exit=True)
+        STOP.set()
 
     for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, _stop)
