@@ -260,6 +260,25 @@ def test_frames_reach_every_other_client_in_order_intact_and_freshly_stamped_nev
     assert log.count(" joined ") == 3
 
 
+def test_frames_sent_in_one_write_arrive_as_if_sent_one_by_one(server):
+    """``send_many`` (a node's tick in one write) relays the same frames, in order, as ``send`` one by one."""
+    a, b, c = server.bus(), server.bus(), server.bus()
+    try:
+        sent = frames(40)
+        t0 = time.time()
+        a.send_many(sent[:1])
+        a.send_many(sent[1:25])
+        for m in sent[25:]:
+            a.send(m)
+        got = [receive(r, len(sent)) for r in (b, c)]
+        t1 = time.time()
+        for g in got:
+            assert_stream(g, sent, t0, t1)
+        assert a.recv(0.3) is None
+    finally:
+        shut(a, b, c)
+
+
 def test_clients_that_leave_or_break_mid_stream_are_removed_and_the_others_go_on(server, tmp_path):
     a, b = server.bus(), server.bus()
     graceful = server.bus()

@@ -55,9 +55,43 @@ def matches(secret: str, header: str | None) -> bool:
 
 
 def _remote_bus_class():
+    import random
+
     import can
     from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
-    from can_remote.websocket import WebSocket
+    from can_remote.protocol import (
+        BINARY_MESSAGE_TYPE,
+        BINARY_MSG_STRUCT,
+        IS_BRS,
+        IS_ERROR_FRAME,
+        IS_ESI,
+        IS_EXTENDED_ID,
+        IS_FD,
+        IS_REMOTE_FRAME,
+    )
+    from can_remote.websocket import BINARY, WebSocket
+
+    def ws_frame(msg: can.Message) -> bytes:
+        """``msg`` as python-can-remote's client puts it on the wire: its binary CAN frame in one masked
+        websocket message (RFC 6455 5.3: a client masks with a fresh random key). python-can-remote masks
+        byte by byte in Python; one XOR of two integers gives the same bytes at a third of the cost."""
+        flags = (
+            (IS_EXTENDED_ID if msg.is_extended_id else 0)
+            | (IS_REMOTE_FRAME if msg.is_remote_frame else 0)
+            | (IS_ERROR_FRAME if msg.is_error_frame else 0)
+            | (IS_FD if msg.is_fd else 0)
+            | (IS_BRS if msg.bitrate_switch else 0)
+            | (IS_ESI if msg.error_state_indicator else 0)
+        )
+        payload = (
+            bytes((BINARY_MESSAGE_TYPE,))
+            + BINARY_MSG_STRUCT.pack(msg.timestamp, msg.arbitration_id, msg.dlc, flags)
+            + bytes(msg.data)
+        )
+        n = len(payload)  # at most 15 + 64 bytes: the 7-bit length
+        mask = random.getrandbits(32).to_bytes(4, "little")
+        masked = int.from_bytes(payload, "little") ^ int.from_bytes((mask * (n // 4 + 1))[:n], "little")
+        return bytes((0x80 | BINARY, 0x80 | n)) + mask + masked.to_bytes(n, "little")
 
     class SecretRemoteBus(RemoteBus):
         """python-can-remote's RemoteBus, presenting the run's secret on the websocket upgrade."""
@@ -83,6 +117,23 @@ def _remote_bus_class():
             self.channel_info = self.remote_protocol.channel_info
             self.channel = channel
             super(RemoteBus, self).__init__(channel)
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            self.send_many((msg,))
+
+        def send_many(self, msgs) -> None:
+            """Send ``msgs`` in order, as ``send`` one by one would, in one write: a tick's frames reach the bus
+            server in one segment, which it relays in one, so the server and each receiver wake once a tick,
+            not once a frame."""
+            ws = self.remote_protocol._ws
+            if not self.remote_protocol._use_binary:  # a JSON-only server: python-can-remote's own path
+                for msg in msgs:
+                    self.remote_protocol.send_msg(msg)
+                return
+            data = b"".join([ws_frame(msg) for msg in msgs])
+            with ws._send_lock:
+                if not ws.closed:
+                    ws.socket.sendall(data)
 
         def shutdown(self) -> None:
             # RemoteBus.shutdown waits for the server's close; a server already gone (a run's bus stopped, or

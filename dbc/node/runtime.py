@@ -141,7 +141,14 @@ class TxLog:
         self._crc = 0
 
     def send(self, bus, frames) -> None:
-        """Put ``frames`` on ``bus`` in order, each noted as it goes out."""
+        """Put ``frames`` on ``bus`` in order, each noted as it goes out; in one write where the bus can
+        (``send_many``: absim's bus interface)."""
+        send_many = getattr(bus, "send_many", None)
+        if send_many is not None and len(frames) > 1:
+            send_many(frames)
+            for f in frames:
+                self.add(f)
+            return
         for f in frames:
             bus.send(f)
             self.add(f)
