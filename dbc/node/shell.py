@@ -164,9 +164,10 @@ class Shell:
         self.rec.tick(t_s, tick, row, self.tx.counts)
 
     def ready(self) -> None:
-        """Tell ``absim run`` the node is on the bus, and keep the collector off what was built so far."""
-        signal_ready(self.out, self.name)
+        """Keep the collector off what was built so far, then tell ``absim run`` the node is on the bus: the
+        collection is start-up, and must not run while the other nodes' first ticks wait on this one."""
         freeze_heap()
+        signal_ready(self.out, self.name)
 
     def report(self) -> dict:
         """The report's bus part: what the node sent (``tx``), what it received (``rx``, the codec's counts)

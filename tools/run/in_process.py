@@ -4,6 +4,7 @@ segment (``dbc.node.bus.LocalBus``), frames still packed and checked by the DBC 
 from __future__ import annotations
 
 import threading
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,6 +98,10 @@ class InProcessNodes:
             for t in threads:
                 t.start()
             try:
+                # the simulated part starts once the ECU is ready (or has failed), as with processes
+                # (``--start-after``): the ECU's start-up is not the simulator's first tick
+                while threads[1].is_alive() and not (out / ".ecu.ready").exists():
+                    time.sleep(0.002)
                 sim_node.serve(self.sim, sim_bus, out, self.mode, 2.0, IN_PROCESS_BUS, opts["sim"])
             finally:
                 stop.set()
