@@ -31,6 +31,7 @@ def test_the_subcommands():
         "faults",
         "keygen",
         "bench",
+        "campaign",
     }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from dbc.codec import Codec
@@ -29,5 +30,12 @@ def scenario_loop(doc: dict[str, Any], origin: str) -> LoopConfig:
         calibration=cal,
         driver=sc.driver,
         limits=limits,
-        codec=Codec.from_file(tick_s=sc.tick),
+        codec=_codec(sc.tick),
     )
+
+
+@functools.lru_cache(maxsize=8)
+def _codec(tick: float) -> Codec:
+    """The closed loop reads only the DBC's scales and periods from its codec: one per tick serves every loop (a
+    campaign builds thousands)."""
+    return Codec.from_file(tick_s=tick)

@@ -99,7 +99,13 @@ def case(name: str, variant: str, path: Path | None = None) -> Case:
     path = path or SCENARIOS_DIR / f"{name}.toml"
     doc, origin = load_scenario(path)
     doc = {**doc, "vehicle": {**doc.get("vehicle", {}), "variant": variant}}
-    return Case(name, variant, path, scenario_loop(doc, origin), doc, origin)
+    return case_of(name, path, doc, origin)
+
+
+def case_of(name: str, path: Path, doc: dict, origin: str) -> Case:
+    """The case a loaded scenario document describes (its own plant variant); ``absim campaign``'s runs."""
+    cfg = scenario_loop(doc, origin)
+    return Case(name, cfg.plant.variant, path, cfg, doc, origin)
 
 
 def run_row(c: Case, firmware: str) -> LoopResult:
