@@ -176,7 +176,8 @@ def fleet(tmp: Path, n: int) -> str:
     """Figure 4: n logs one after another in this process, then by `absim replay FOLDER --workers 2`."""
     from tests.support.synthetic import drive_frames, write_log
     from tools.cli.main import build_parser
-    from tools.replay.fleet import options_of, out_name, replay_one
+    from tools.replay.fleet import out_name, replay_one
+    from tools.replay.setup import flags_of
 
     logs = tmp / "logs"
     logs.mkdir()
@@ -188,7 +189,7 @@ def fleet(tmp: Path, n: int) -> str:
     def parse(*extra: str):
         return build_parser("replay").parse_args(["replay", str(logs), "--quiet", *extra])
 
-    o = options_of(parse())
+    o = flags_of(parse())
     replay_one(names[0], tmp / "warm", o)  # compiled and cached before anything is timed
     t = time.perf_counter()
     for log in names:

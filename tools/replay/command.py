@@ -15,20 +15,18 @@ import tempfile
 from pathlib import Path
 
 from dbc.base.errors import ConfigError, one_line
-from dbc.base.scenario_file import load_scenario
 from dbc.codec import load_file
 from dbc.messages import MESSAGES
 from dbc.node.bus import add_bus_arguments, describe, open_bus
 from dbc.node.runtime import install_stop_handlers
-from ecu.firmwares.observer_smc import ObserverSmc
-from ecu.scenario import add_firmware_argument, ecu_config, ecu_firmware
+from ecu.scenario import add_firmware_argument
 from tools.campaign.engine import add_engine_arguments
 from tools.replay import player
-from tools.replay.driver import replay_log
 from tools.replay.engine import ReplayOptions
 from tools.replay.logfile import KINDS, LogFile, Problem, Problems
-from tools.replay.signalmap import MapFile, SignalMap, absim_map, read_signal_map
-from tools.replay.timebase import TIME_BASES, check_time_base
+from tools.replay.setup import flags_of, replay_into, replay_setup
+from tools.replay.signalmap import MapFile, SignalMap, absim_map
+from tools.replay.timebase import TIME_BASES
 from tools.replay.user_dbc import LENIENCY_KINDS, UserDbc, load_user_dbc
 
 
@@ -138,33 +136,12 @@ def _run(args: argparse.Namespace) -> int:
     _library_logs(log.path, args.quiet)
     if args.to_bus:
         return _to_bus(args, log)
-    doc, origin = load_scenario(args.scenario)
-    cal, limits = ecu_config(doc, origin)
-    mapfile = read_signal_map(args.signals) if args.signals is not None else None
-    dbc, absim = _database(args.dbc, mapfile, args.strict_dbc)
-    db = dbc.db
-    if dbc.lenient and not args.quiet:
-        print(f"absim replay: warning: {_lenient_text(args.dbc, dbc)}", file=sys.stderr)
-    smap = _signal_map(args, mapfile, db, absim, cal.model.kb)
-    opts = ReplayOptions(args.time_base, args.log_channel, args.max_gap, args.shadow, limits)
-    check_time_base(opts.time_base, absim)  # before anything is written
+    flags = flags_of(args)
+    su = replay_setup(flags)
+    if su.dbc.lenient and not args.quiet:
+        print(f"absim replay: warning: {_lenient_text(args.dbc, su.dbc)}", file=sys.stderr)
     out = args.out if args.out is not None else default_out(args.log)
-    writable_folder(out)
-    shadow = ecu_firmware(doc, origin, args.firmware) if args.shadow else None
-    summary = replay_log(
-        log,
-        ObserverSmc(cal),
-        smap,
-        db,
-        absim,
-        opts,
-        out,
-        table=args.table,
-        rerun=not args.no_rerun,
-        progress=not args.quiet and sys.stderr.isatty(),
-        ignored=dbc.ignored,
-        shadow=shadow,
-    )
+    summary = replay_into(log, out, flags, progress=not args.quiet and sys.stderr.isatty())
     if not args.quiet:
         print(_headline(summary, out))
     if summary["stopped"]:
@@ -241,12 +218,12 @@ def _has(db, name: str, frame_id: int) -> bool:
         return False
 
 
-def _signal_map(args: argparse.Namespace, mapfile: MapFile | None, db, absim: bool, kb: float) -> SignalMap:
+def _signal_map(dbc_path: Path | None, mapfile: MapFile | None, db, absim: bool, kb: float) -> SignalMap:
     if mapfile is not None:
         return mapfile.resolve(db, kb)
     if not absim:
         raise ConfigError(
-            f"{args.dbc} is not absim's DBC: give --signals MAP naming its wheel-speed and brake "
+            f"{dbc_path} is not absim's DBC: give --signals MAP naming its wheel-speed and brake "
             f"signals (docs/replay-dbc.md)"
         )
     return absim_map(db)

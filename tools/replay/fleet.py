@@ -16,10 +16,10 @@ import functools
 import hashlib
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from dbc.base.errors import AbsimError, ConfigError, one_line
+from tools.replay.setup import ReplayFlags, flags_of, replay_into, replay_setup
 
 TABLE = "fleet.parquet"
 COLUMNS = (
@@ -41,24 +41,6 @@ COLUMNS = (
 )
 TASKS_PER_WORKER = 4
 MAX_BATCH = 8  #: logs per task at most (small: the last batches balance the workers)
-
-
-@dataclass(frozen=True)
-class FleetOptions:
-    """The flags of ``absim replay`` that shape a log's replay (the same for every log of the fleet)."""
-
-    dbc: Path | None
-    signals: Path | None
-    strict_dbc: bool
-    scenario: Path | None
-    shadow: bool
-    firmware: str | None
-    table: str
-    time_base: str
-    log_channel: str | None
-    max_gap: float
-    strict: bool
-    rerun: bool
 
 
 def fleet_logs(paths: list[Path]) -> list[Path]:
@@ -86,32 +68,8 @@ def out_name(log: Path) -> str:
     return f"{log.name}-{digest}"
 
 
-@functools.lru_cache(maxsize=4)
-def _setup(o: FleetOptions):
-    """What every log's replay shares: calibration, limits, the DBC, the signal map, the options."""
-    from dbc.base.scenario_file import load_scenario
-    from ecu.scenario import ecu_config
-    from tools.replay.command import _database, _signal_map
-    from tools.replay.engine import ReplayOptions
-    from tools.replay.signalmap import read_signal_map
-    from tools.replay.timebase import check_time_base
-
-    doc, origin = load_scenario(o.scenario)
-    cal, limits = ecu_config(doc, origin)
-    mapfile = read_signal_map(o.signals) if o.signals is not None else None
-    dbc, absim = _database(o.dbc, mapfile, o.strict_dbc)
-    smap = _signal_map(argparse.Namespace(dbc=o.dbc), mapfile, dbc.db, absim, cal.model.kb)
-    opts = ReplayOptions(o.time_base, o.log_channel, o.max_gap, o.shadow, limits)
-    check_time_base(opts.time_base, absim)
-    return doc, origin, cal, dbc, absim, smap, opts
-
-
-def replay_one(log: Path, out: Path, o: FleetOptions) -> dict:
+def replay_one(log: Path, out: Path, o: ReplayFlags) -> dict:
     """One log's replay into ``out``, as its summary row (failed, with its error and problems, if it failed)."""
-    from ecu.firmwares.observer_smc import ObserverSmc
-    from ecu.scenario import ecu_firmware
-    from tools.replay.command import writable_folder
-    from tools.replay.driver import replay_log
     from tools.replay.logfile import LogFile, Problems
 
     row = dict.fromkeys(COLUMNS)
@@ -119,23 +77,7 @@ def replay_one(log: Path, out: Path, o: FleetOptions) -> dict:
     problems = Problems(strict=o.strict)
     t0 = time.perf_counter()
     try:
-        doc, origin, cal, dbc, absim, smap, opts = _setup(o)
-        lf = LogFile(log, problems)
-        writable_folder(out)
-        shadow = ecu_firmware(doc, origin, o.firmware) if o.shadow else None
-        s = replay_log(
-            lf,
-            ObserverSmc(cal),
-            smap,
-            dbc.db,
-            absim,
-            opts,
-            out,
-            table=o.table,
-            rerun=o.rerun,
-            ignored=dbc.ignored,
-            shadow=shadow,
-        )
+        s = replay_into(LogFile(log, problems), out, o)
         row.update(
             format=s["format"],
             frames=s["frames"],
@@ -161,39 +103,22 @@ def replay_one(log: Path, out: Path, o: FleetOptions) -> dict:
     return row
 
 
-def replay_batch(batch: list[tuple[str, str]], o: FleetOptions) -> list[dict]:
+def replay_batch(batch: list[tuple[str, str]], o: ReplayFlags) -> list[dict]:
     return [replay_one(Path(log), Path(out), o) for log, out in batch]
 
 
-def warm_up(o: FleetOptions) -> None:
+def warm_up(o: ReplayFlags) -> None:
     """Compile (or load from numba's cache) replay's observer loop in this worker, once, and load what every
-    log's replay shares (``_setup``): a few samples through ``run_observer``, whatever the logs' DBC."""
+    log's replay shares (``replay_setup``): a few samples through ``run_observer``, whatever the logs' DBC."""
     import numpy as np
 
     from ecu.firmwares.observer_smc import ObserverSmc
     from tools.replay.kernel import run_observer
 
-    cal = _setup(o)[2]
+    cal = replay_setup(o).calibration
     n = 4
     run_observer(
         np.full(n, 1e-3), np.full(n, 90.0), np.zeros(n), np.array([True] + [False] * (n - 1)), ObserverSmc(cal).design
-    )
-
-
-def options_of(args: argparse.Namespace) -> FleetOptions:
-    return FleetOptions(
-        dbc=args.dbc,
-        signals=args.signals,
-        strict_dbc=args.strict_dbc,
-        scenario=args.scenario,
-        shadow=args.shadow,
-        firmware=args.firmware,
-        table=args.table,
-        time_base=args.time_base,
-        log_channel=args.log_channel,
-        max_gap=args.max_gap,
-        strict=args.strict,
-        rerun=not args.no_rerun,
     )
 
 
@@ -205,8 +130,8 @@ def replay_fleet(args: argparse.Namespace) -> int:
     if args.to_bus:
         raise ConfigError("--to-bus plays one log onto the bus; a fleet replays offline")
     logs = fleet_logs(list(args.log))
-    o = options_of(args)
-    _setup(o)  # a bad --dbc, --signals or --scenario is the command's error, before any log goes out
+    o = flags_of(args)
+    replay_setup(o)  # a bad --dbc, --signals or --scenario is the command's error, before any log goes out
     out = args.out if args.out is not None else Path("runs/replay") / f"fleet-{out_name(logs[0])}"
     out.mkdir(parents=True, exist_ok=True)
     work = [(str(log), str(out / out_name(log))) for log in logs]
