@@ -69,30 +69,31 @@ class InProcessNodes:
             opts = {name: RerunOptions(self.rerun_id, out / f"{name}.rrd", self.connect) for name in ("sim", "ecu")}
             failures: dict[str, BaseException] = {}
 
-            def guarded(name, target, *a):
+            def guarded(name, target, **kw):
                 def body():
                     try:
-                        target(*a)
+                        target(**kw)
                     except BaseException as e:  # reported by the run, as a dead process would be
                         failures[name] = e
 
                 return threading.Thread(target=body, name=name)
 
             threads = [
-                guarded("logger", log_bus, log_bus_, logger, stop, True),  # the segment queues: take frames in batches
+                # the segment queues: take frames in batches
+                guarded("logger", target=log_bus, bus=log_bus_, logger=logger, stop=stop, batch=True),
                 guarded(
                     "ecu",
-                    ecu_node.serve,
-                    self.ecu_app,
-                    ecu_bus,
-                    out,
-                    self.mode,
-                    IN_PROCESS_BUS,
-                    stop,
-                    opts["ecu"],
-                    "normal",
-                    self.hang_at,
-                    self.faults,
+                    target=ecu_node.serve,
+                    app=self.ecu_app,
+                    bus=ecu_bus,
+                    out=out,
+                    mode=self.mode,
+                    bus_desc=IN_PROCESS_BUS,
+                    stop=stop,
+                    rerun=opts["ecu"],
+                    priority="normal",
+                    hang_at=self.hang_at,
+                    faults=self.faults,
                 ),
             ]
             for t in threads:
@@ -102,7 +103,7 @@ class InProcessNodes:
                 # (``--start-after``): the ECU's start-up is not the simulator's first tick
                 while threads[1].is_alive() and not (out / ".ecu.ready").exists():
                     time.sleep(0.002)
-                sim_node.serve(self.sim, sim_bus, out, self.mode, 2.0, IN_PROCESS_BUS, opts["sim"])
+                sim_node.serve(self.sim, sim_bus, out=out, mode=self.mode, bus_desc=IN_PROCESS_BUS, rerun=opts["sim"])
             finally:
                 stop.set()
                 for t in threads:
