@@ -64,6 +64,46 @@ def absim():
     return found
 
 
+#: The test modules that take longest, longest first (their wall time, summed from ``--durations=0``: each starts
+#: processes for tens of seconds). pytest-xdist's loadscope hands a worker a whole module at a time, in the order
+#: of the collection (``--no-loadscope-reorder`` in pyproject's addopts: by default it orders modules by their
+#: number of tests, which put these, with few tests each, last, and left one worker alone at the end). Started
+#: first, they leave the short modules to even out the two workers' ends. test_campaign comes second so that the
+#: other worker does not begin by waiting for the shared ``default_run``, which test_replay starts.
+LONGEST_FIRST = (
+    "test_replay.py",
+    "test_campaign.py",
+    "test_run.py",
+    "test_paper.py",
+    "test_teardown.py",
+    "test_bench.py",
+    "test_codec.py",
+    "test_firmwares.py",
+    "test_cli.py",
+    "test_attack.py",
+    "test_compiled.py",
+    "test_recording.py",
+    "test_faults.py",
+    "test_recorder.py",
+    "test_slip_study.py",
+    "test_view.py",
+    "test_bus_server.py",
+    "test_proposition1.py",
+    "test_plant.py",
+    "test_observer.py",
+    "test_logfile.py",
+    "test_fuzz_inputs.py",
+    "test_buses.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules of ``LONGEST_FIRST`` first, in its order; the others after them, as collected. The sort is
+    stable: each module's tests keep their order (and its module-scoped fixtures their single set-up)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def rerun_cli_without_analytics(tmp_path_factory):
     """The rerun CLI writes an analytics setting on first use: tests give it a home of their own, with
@@ -71,7 +111,10 @@ def rerun_cli_without_analytics(tmp_path_factory):
     home = tmp_path_factory.mktemp("rerun-home")
     os.environ["XDG_CONFIG_HOME"] = str(home / "config")
     os.environ["XDG_DATA_HOME"] = str(home / "data")
-    subprocess.run([sys.executable, "-m", "rerun", "analytics", "disable"], check=True, capture_output=True)
+    from tools.run.recording import rerun_cli
+
+    # the bundled binary itself, as absim runs it: ``python -m rerun`` would first import the whole SDK (a second)
+    subprocess.run([*rerun_cli(), "analytics", "disable"], check=True, capture_output=True)
     yield
 
 
