@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,16 +13,16 @@ from rerun.chunk import RrdReader
 
 from dbc.node.runtime import read_trace
 from tests.support.runs import CODEC, absim_run, read_log, rrd_series, rrd_texts
+from tools.run.recording import rerun_cli
 
 DATA = Path(__file__).parent / "data"
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory, absim):
-    out = tmp_path_factory.mktemp("recorded-run")
-    res = absim_run(absim, out, str(DATA / "short.toml"))
-    assert res.returncode == 0, res.stderr
-    return out
+def run_dir(default_run):
+    """The session's default ``absim run`` (conftest): processes on the default bus, as a short run of this
+    module's own was; these tests only read its folder, and hold for any stop (the tick count is the summary's)."""
+    return default_run[0]
 
 
 def decoded(log, frame_id: int) -> list[dict]:
@@ -94,9 +93,7 @@ def test_events_with_levels(run_dir):
 
 
 def test_rrd_verify(run_dir):
-    res = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(run_dir / "run.rrd")], capture_output=True, text=True
-    )
+    res = subprocess.run([*rerun_cli(), "rrd", "verify", str(run_dir / "run.rrd")], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
 
 
