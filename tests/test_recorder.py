@@ -8,7 +8,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 import warnings
@@ -25,6 +24,7 @@ from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, signals, trace_columns
 from tests.support.runs import KEYS, exchange, rrd_series, rrd_texts
+from tools.run.recording import rerun_cli
 
 MS = 1_000_000
 
@@ -85,9 +85,7 @@ def test_a_trace_and_an_rrd_that_read_back(tmp_path):
         ("/sim/events", "WARN", "halfway"),
         ("/sim/events", "INFO", "stopped"),
     ]
-    res = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "sim.rrd")], capture_output=True, text=True
-    )
+    res = subprocess.run([*rerun_cli(), "rrd", "verify", str(tmp_path / "sim.rrd")], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     marker = json.loads((tmp_path / ".sim.recorded").read_text())
     assert marker["rows"] == len(rows) and marker["closed"]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from tools.replay.engine import Replay, ReplayOptions
 from tools.replay.logfile import LogFile, Problems
 from tools.replay.signalmap import absim_map, load_signal_map
 from tools.run.blueprint import OPEN_SPEED
+from tools.run.recording import rerun_cli
 from vehicle_sim.road import ThetaProfile
 
 CAR_DBC, CAR_MAP = DATA / "car.dbc", DATA / "car_signals.toml"
@@ -112,9 +112,7 @@ def test_the_replay_recording_holds_the_estimates(replayed_run):
         np.testing.assert_array_equal(ticks, est["tick"])
         np.testing.assert_allclose(times, est["t"], atol=1e-9)
         np.testing.assert_array_equal(values, est[column])
-    subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True
-    )
+    subprocess.run([*rerun_cli(), "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
 
 
 def test_the_replay_recording_opens_like_a_runs(replayed_run):
@@ -477,9 +475,7 @@ def test_sigterm_stops_at_a_chunk_and_leaves_every_output_whole(tmp_path, absim,
     assert "the outputs hold what was replayed until then" in err
     assert 0 < s["samples"] < 60000
     assert pq.read_table(out / "estimates.parquet").num_rows == s["samples"]
-    subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True
-    )
+    subprocess.run([*rerun_cli(), "rrd", "verify", str(out / "replay.rrd")], check=True, capture_output=True)
 
 
 def test_a_log_without_brake_frames_or_with_a_first_chunk_without_wheel_speed(tmp_path):
