@@ -553,6 +553,16 @@ ALL_MESSAGES = [
     for m in db_.messages
 ]
 EXAMPLES = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+#: one Packer per message for the examples: a Packer is a function of its message alone (its encode and decode keep
+#: no state), and building one compiles its source on first use, a millisecond that per example was most of a test
+_PACKERS: dict[int, Packer] = {}
+
+
+def packer_of(message) -> Packer:
+    """The Packer of ``message``, made on the first example that asks."""
+    if id(message) not in _PACKERS:
+        _PACKERS[id(message)] = Packer(message)
+    return _PACKERS[id(message)]
 
 
 def exact(values: dict) -> list[tuple]:
@@ -591,7 +601,7 @@ ANY_VALUE = (
 @EXAMPLES
 @given(data=st.data())
 def test_packer_encodes_in_range_values_as_cantools(message, data):
-    packer = Packer(message)
+    packer = packer_of(message)
     values = {s.name: data.draw(in_range(s), label=s.name) for s in message.signals}
     assert outcome(packer.encode, values) == outcome(message.encode, values, strict=False)
 
@@ -600,7 +610,7 @@ def test_packer_encodes_in_range_values_as_cantools(message, data):
 @EXAMPLES
 @given(data=st.data())
 def test_packer_decodes_any_bytes_as_cantools(message, data):
-    packer = Packer(message)
+    packer = packer_of(message)
     payload = data.draw(st.binary(min_size=message.length, max_size=message.length))
     assert exact(packer.decode(payload)) == exact(message.decode(payload, decode_choices=False))
     assert exact(packer.decode(bytearray(payload))) == exact(message.decode(payload, decode_choices=False))
@@ -610,7 +620,7 @@ def test_packer_decodes_any_bytes_as_cantools(message, data):
 @EXAMPLES
 @given(data=st.data())
 def test_packer_encodes_any_value_as_cantools_or_raises_what_it_raises(message, data):
-    packer = Packer(message)
+    packer = packer_of(message)
     values = {s.name: data.draw(ANY_VALUE, label=s.name) for s in message.signals}
     assert outcome(packer.encode, values) == outcome(message.encode, values, strict=False)
 
