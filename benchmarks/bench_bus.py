@@ -5,6 +5,9 @@
 Rows, each measured now, on this checkout, with its "before" measured again in the same run where the old
 path still exists (the interpreted tick, python-can-remote's own server):
 
+- a hand-over between two processes on one core against across two: what each link of a lockstep tick's chain
+  costs, and why ``absim run`` puts the chain on one core (``dbc.node.placement``).
+
 - lockstep: simulated seconds per wall second of ``absim run`` on the default bus (absim's bus server), on
   python-can-remote 0.3's server with the interpreted tick (the path before), ``--in-process``,
   udp_multicast inside a private network namespace and SocketCAN vcan0 (each "skipped: why" where the
@@ -189,6 +192,44 @@ def realtime_scenario(seconds: float, folder: Path) -> Path:
     return path
 
 
+def handover_us(cpu_a: int, cpu_b: int, n: int = 20000) -> float:
+    """One hand-over between two processes [us]: half a ping-pong of a 20-byte message over a socket pair, the
+    parent pinned to ``cpu_a``, the child to ``cpu_b`` (what a lockstep tick's chain does at each link)."""
+    a, b = socket.socketpair()
+    pid = os.fork()
+    if pid == 0:  # the child: answer every message, then leave without running the parent's cleanup
+        try:
+            os.sched_setaffinity(0, {cpu_b})
+            for _ in range(n):
+                b.send(b.recv(64))
+        finally:
+            os._exit(0)
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu_a})
+    try:
+        t = time.perf_counter()
+        for _ in range(n):
+            a.send(b"x" * 20)
+            a.recv(64)
+        return (time.perf_counter() - t) / n / 2 * 1e6
+    finally:
+        os.sched_setaffinity(0, before)
+        os.waitpid(pid, 0)
+        a.close()
+        b.close()
+
+
+def handover_row() -> tuple[str, str]:
+    """The hand-over on one core against across two (``dbc.node.placement`` puts lockstep's chain on one)."""
+    name = "hand-over between two processes (socket pair ping-pong), one core against two"
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return name, "skipped: one core"
+    same = min(handover_us(cpus[0], cpus[0]) for _ in range(3))
+    across = min(handover_us(cpus[0], cpus[1]) for _ in range(3))
+    return name, f"one core **{same:.1f} us**, two cores **{across:.1f} us** ({across / same:.0f}x)"
+
+
 def closed_loop_rows() -> list[tuple[str, str]]:
     from ecu.calibration import Calibration
     from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
@@ -247,6 +288,7 @@ def main() -> int:
     # compile (or load) the kernels once, outside every timing
     run([str(ABSIM), "run", str(args.scenario), "--out", str(root / "warm"), "--in-process"], root / "warm")
 
+    row(*handover_row())
     for i, bus in enumerate(buses()):
         if bus.skip:
             row(f"lockstep, {bus.name}", f"skipped: {bus.skip}")

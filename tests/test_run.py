@@ -114,6 +114,16 @@ def test_no_process_is_left_behind(default_run):
     assert not any(alive(p) for p in pids(out))
 
 
+def test_the_lockstep_chain_shares_a_core(default_run):
+    """dbc.node.placement: the simulator and the ECU ran on the run's reserved core (or, where none was free,
+    both unpinned), and their reports say so."""
+    out, _ = default_run
+    sim, ecu = (json.loads((out / f"{n}.json").read_text()) for n in ("sim", "ecu"))
+    everywhere = sorted(os.sched_getaffinity(0))
+    assert sim["cores"] == ecu["cores"]
+    assert len(sim["cores"]) == 1 or sim["cores"] == everywhere
+
+
 def test_lockstep_is_deterministic_across_buses_and_runs(tmp_path, absim, default_run):
     """Two runs put the same frames, with the same payloads, in the same order on the bus: here a
     second run in-process on python-can's virtual bus against the default-bus run. Each run has keys of its own:

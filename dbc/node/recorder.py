@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dbc.node import placement
 from dbc.node.lifeline import held_fds
 from dbc.node.telemetry import APP_ID, RerunOptions, log_event, sim_time_ns, viewer_reachable
 
@@ -657,6 +658,7 @@ def _main() -> int:
         faulthandler.dump_traceback_later(FINISH_S, exit=True)
         raise SystemExit(0)  # through the finally below: the files are finished all the same
 
+    placement.apply(placement.SIDE)  # off the core of the node's tick, if the run reserved one
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the node stops first and closes the pipe: that ends us
     try:  # an ordinary process, whatever the node runs as: a real-time one (SCHED_FIFO) would compete with it

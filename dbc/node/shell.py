@@ -25,6 +25,7 @@ from pathlib import Path
 
 from dbc import secoc
 from dbc.base.scenario_file import load_scenario
+from dbc.node import placement
 from dbc.node.bus import add_bus_arguments, describe, open_bus
 from dbc.node.clock import freeze_heap, precise_timers, realtime_priority
 from dbc.node.faults import Fault, SendPath, add_fault_argument, all_faults
@@ -91,6 +92,7 @@ Start = Callable[[argparse.Namespace, Setup], Callable[[object, Launch], object]
 def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     """The process of ``node``: signals, the scenario, the app (``start``: compiled, or loaded from the
     cache, before the node reports ready), the bus, then the node's serve until it ends or is stopped."""
+    placement.apply(placement.CHAIN)  # its recorder moves itself off the chain's core
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
     doc, origin = load_scenario(args.scenario)
@@ -170,9 +172,10 @@ class Shell:
         signal_ready(self.out, self.name)
 
     def report(self) -> dict:
-        """The report's bus part: what the node sent (``tx``), what it received (``rx``, the codec's counts)
-        and, with frame faults, what they took off the bus per id (``faults_dropped``)."""
-        doc = {"tx": self.tx.summary(), "rx": dataclasses.asdict(self.codec.counts())}
+        """The report's bus part: what the node sent (``tx``), what it received (``rx``, the codec's counts),
+        the cores it ran on (``cores``, ``dbc.node.placement``) and, with frame faults, what they took off the
+        bus per id (``faults_dropped``)."""
+        doc = {"tx": self.tx.summary(), "rx": dataclasses.asdict(self.codec.counts()), "cores": placement.cores()}
         if self.path or self.path.freeze:
             doc["faults_dropped"] = per_id(self.path.dropped)
         return doc

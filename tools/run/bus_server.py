@@ -67,7 +67,7 @@ from can_remote.protocol import (
 from can_remote.websocket import BINARY, CLOSE, PING, PONG, TEXT, WebSocket, get_accept_key
 
 from dbc.base.errors import ConfigError
-from dbc.node import bus_secret
+from dbc.node import bus_secret, placement
 
 if not callable(getattr(WebSocket, "_read_exactly", None)):  # the one internal the hub builds on (see below)
     raise ImportError("absim's bus server needs python-can-remote's WebSocket._read_exactly (0.3)")
@@ -707,6 +707,7 @@ def main(argv: list[str] | None = None) -> int:
         help="run under SCHED_FIFO, as the nodes of a real-time run do: the relay is on every tick's path",
     )
     args = ap.parse_args(argv)
+    placement.apply(placement.CHAIN)  # it relays every hand-over of the tick
     try:
         if not args.secret_file.exists():
             bus_secret.write_secret(args.secret_file)

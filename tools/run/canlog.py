@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from dbc.node import placement
 from dbc.node.lean import node_process
 from dbc.node.lifeline import die_with_parent
 from dbc.node.runtime import STOP, STOP_GRACE_S, install_stop_handlers, node_main, signal_ready, write_json
@@ -145,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.node.bus import open_bus
     from dbc.node.clock import realtime_priority
 
+    placement.apply(placement.SIDE)  # it takes every frame, but no tick waits for it
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent()  # SIGTERM: the log is closed whole (a BLF's last container written) before the logger exits
     if args.realtime_priority:  # as the nodes: a datagram bus drops what a logger that waits for a core cannot take

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dbc.base.errors import NodeError
+from dbc.node import placement
 from dbc.node.bus import add_bus_arguments
 from dbc.node.faults import add_fault_argument
 from ecu.scenario import add_firmware_argument
@@ -134,14 +135,18 @@ def _run_planned(args: argparse.Namespace, plan: RunPlan, key_file: Path, t_star
     """The nodes run, then the run's outputs and what the command says of it; its exit status. An interrupted or
     failed run still writes its summary and recording before the exception goes on."""
     run = Run(args.out, args.out / args.log, args.mode, f"absim-{uuid.uuid4()}", _viewer(args), t_start)
-    layout = _start_layout(run, args.in_process)
-    nodes = _nodes(args, plan, key_file, run)
-    try:
-        ecu = nodes.run()
-    except (KeyboardInterrupt, NodeError) as e:
-        RUN_SIGNALS.shield()
-        _record_stopped(run, plan, nodes, layout, e)
-        raise
+    # lockstep: a core of its own for the nodes' chain while they run (dbc.node.placement); in-process this thread
+    # is the chain, else it watches, and its layout thread imports, beside it
+    role = placement.CHAIN if args.in_process else placement.SIDE
+    with placement.reserve(role, enabled=args.mode == "lockstep"):
+        layout = _start_layout(run, args.in_process)
+        nodes = _nodes(args, plan, key_file, run)
+        try:
+            ecu = nodes.run()
+        except (KeyboardInterrupt, NodeError) as e:
+            RUN_SIGNALS.shield()
+            _record_stopped(run, plan, nodes, layout, e)
+            raise
     RUN_SIGNALS.shield()  # the run is over: a signal now waits for its outputs
     summary = _finish(run, plan, nodes.bus, ecu, layout)
     _print_figures(run, summary)

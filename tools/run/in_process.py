@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from dbc.base.errors import NodeError
+from dbc.node import placement
 from dbc.node.bus import LocalBus
 from dbc.node.faults import Fault
 from dbc.node.telemetry import RerunOptions
@@ -69,8 +70,10 @@ class InProcessNodes:
             opts = {name: RerunOptions(self.rerun_id, out / f"{name}.rrd", self.connect) for name in ("sim", "ecu")}
             failures: dict[str, BaseException] = {}
 
-            def guarded(name, target, **kw):
+            def guarded(name, target, side=False, **kw):
                 def body():
+                    if side:  # off the chain's core (dbc.node.placement): no tick waits for the logger
+                        placement.apply(placement.SIDE)
                     try:
                         target(**kw)
                     except BaseException as e:  # reported by the run, as a dead process would be
@@ -80,7 +83,7 @@ class InProcessNodes:
 
             threads = [
                 # the segment queues: take frames in batches
-                guarded("logger", target=log_bus, bus=log_bus_, logger=logger, stop=stop, batch=True),
+                guarded("logger", target=log_bus, side=True, bus=log_bus_, logger=logger, stop=stop, batch=True),
                 guarded(
                     "ecu",
                     target=ecu_node.serve,

@@ -27,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 
+from dbc.node import placement
 from dbc.node.lean import node_process
 from dbc.node.lifeline import die_with_parent
 from dbc.node.runtime import STOP, TxLog, install_stop_handlers, node_main, signal_ready, write_json
@@ -185,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.node.bus import open_bus
     from dbc.node.faults import all_faults
 
+    placement.apply(placement.SIDE)
     install_stop_handlers()
     die_with_parent()
     doc, origin = load_scenario(args.scenario)

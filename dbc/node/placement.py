@@ -1,0 +1,133 @@
+"""Which cores a run's processes run on: the nodes' chain on a core of its own, what works beside it elsewhere.
+
+A lockstep tick is a chain of hand-overs: the simulator's frames wake the bus server, which wakes the ECU, whose
+answer wakes the server and then the simulator; one link works at a time. Between two processes on one core a
+hand-over costs a few microseconds. Across cores it takes an inter-processor interrupt, and on a virtual machine
+the wake-up of an idle vCPU: tens of microseconds against a few on the 2-vCPU machines absim is measured on
+(``benchmarks/bench_bus.py`` prints both). The recorders, the CAN logger and ``absim run`` itself work beside the
+chain, not in it, and on the chain's core they would delay every link. So a lockstep ``absim run`` reserves a
+core for the chain (the simulator, the ECU, the bus server) and leaves the others to the rest. Not in real
+time: there the nodes run under SCHED_FIFO, each on its own deadlines, and on one core a node polling the last
+0.1 ms before its deadline would hold off the other's tick (ECU lateness p50 0.1 ms, round trip p50 1.6 ms,
+measured so).
+
+Two runs at once reserve a core each (a lock file per core, held while the run lives); when no core is free, or
+the machine has one, nothing is pinned. The plan reaches the processes through ``ABSIM_CORES``
+(``chain=0 side=1``), which each process applies to itself as it starts (``apply``); without it (a node started
+by hand) nothing is pinned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+ENV = "ABSIM_CORES"
+CHAIN, SIDE = "chain", "side"  #: the roles: a link of the tick's chain, or work beside it
+
+
+@dataclass(frozen=True)
+class Cores:
+    """The chain's core and the others (``side``), as CPU numbers."""
+
+    chain: frozenset[int]
+    side: frozenset[int]
+
+    def text(self) -> str:
+        """The plan as ``ABSIM_CORES`` carries it: ``chain=0 side=1,2``."""
+        return f"chain={_cpus(self.chain)} side={_cpus(self.side)}"
+
+    @classmethod
+    def parse(cls, text: str) -> Cores | None:
+        """The plan of an ``ABSIM_CORES`` value; None where it is not one (nothing is pinned then)."""
+        try:
+            parts = dict(p.split("=", 1) for p in text.split())
+            if parts.keys() != {CHAIN, SIDE}:
+                return None
+            chain, side = (frozenset(int(c) for c in parts[k].split(",")) for k in (CHAIN, SIDE))
+        except (ValueError, KeyError):
+            return None
+        return cls(chain, side) if chain and side else None
+
+
+def _cpus(cpus: frozenset[int]) -> str:
+    return ",".join(str(c) for c in sorted(cpus))
+
+
+def _lock(cpu: int) -> int | None:
+    """The lock of ``cpu``'s chain, taken (its file descriptor), or None where another run holds it or no lock file
+    can be had (a file of another user, a read-only temp folder: then that core is not reserved)."""
+    path = Path(tempfile.gettempdir()) / f"absim-{os.getuid()}-core{cpu}.lock"
+    try:  # no symlink followed, never another's file: a lock only, it holds nothing
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+@contextlib.contextmanager
+def reserve(role: str, enabled: bool = True) -> Iterator[Cores | None]:
+    """Reserve a core for this run's chain while the block runs, put the plan into ``ABSIM_CORES`` for the
+    processes it starts and pin the calling thread to the cores of ``role``; yields the plan, or None (not
+    ``enabled``, one core, none free: nothing pinned). On leaving, the lock is released, the variable as it was
+    and this thread's cores too."""
+    try:
+        cpus = frozenset(os.sched_getaffinity(0))
+    except (OSError, AttributeError):  # not Linux
+        cpus = frozenset()
+    fd, cores = None, None
+    if enabled and len(cpus) >= 2:
+        for cpu in sorted(cpus):
+            if (fd := _lock(cpu)) is not None:
+                cores = Cores(frozenset((cpu,)), cpus - {cpu})
+                break
+    before = os.environ.get(ENV)
+    if cores is not None:
+        os.environ[ENV] = cores.text()
+    else:
+        os.environ.pop(ENV, None)  # a plan inherited from elsewhere is not this run's
+    try:
+        apply(role)
+        yield cores
+    finally:
+        if before is None:
+            os.environ.pop(ENV, None)
+        else:
+            os.environ[ENV] = before
+        if cpus:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, cpus)
+        if fd is not None:
+            os.close(fd)
+
+
+def apply(role: str) -> frozenset[int] | None:
+    """Pin the calling thread (and the threads and processes it starts from now on) to the cores of ``role``
+    (``CHAIN`` or ``SIDE``) in ``ABSIM_CORES``; returns them, or None where there is no plan or the system refuses."""
+    cores = Cores.parse(os.environ.get(ENV, ""))
+    if cores is None:
+        return None
+    want = cores.chain if role == CHAIN else cores.side
+    try:
+        os.sched_setaffinity(0, want)
+    except (OSError, AttributeError):  # a core this process may not use (a narrower cpuset), or not Linux
+        return None
+    return want
+
+
+def cores() -> list[int] | None:
+    """The cores the calling thread may run on (a node's report says where its ticks ran), or None (not Linux)."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (OSError, AttributeError):
+        return None
