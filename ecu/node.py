@@ -4,9 +4,11 @@ Lockstep (the default): the ECU computes on arrival. It collects the simulator's
 when WheelSpeedFront closes it, decodes the batch at that tick's time (tick x period), runs one tick and
 answers with the same tick; BrakeCommand is the last frame of its answer.
 
-Real-time: a tick every period of the wall clock with absolute deadlines, aligned to the simulator's
-wheel-speed frames; each tick takes the newest valid wheel speed. At the end it reports how late ordinary
-ticks started (p50, p99, max), the deadline misses and the host stalls apart.
+Real-time: a tick per period of the wall clock, released by the simulator's wheel-speed frame as it arrives
+(a task activated by a cyclic message), or, when no frame comes, on its deadline half a period after the frame
+was due; each tick takes the newest valid wheel speed. At the end it reports how late ordinary ticks started
+(p50, p99, max: a released tick from the frame's delivery, a timed one from its deadline), the deadline misses
+and the host stalls apart.
 
 ``--hang-at S``: the fault of an ECU that stops answering without dying. From the first tick at or after
 simulated time S the firmware's task neither reads nor sends a frame; the process lives on and stops when
@@ -40,9 +42,9 @@ SPEC = shell.Node(
     scenario_help="scenario file (TOML) with the [ecu] calibration",
     interpreted_help="run the tick's maths interpreted (the same source, for debugging) instead of compiled",
 )
-#: real time: the ECU's tick runs this fraction of a period after the simulator's wheel-speed frame arrives
-ALIGN_PHASE = 0.1
-ALIGN_FRAMES = 200  #: wheel-speed frames between two adjustments of the tick's phase
+#: real time: a tick whose wheel-speed frame is this fraction of a period late runs without it
+WATCHDOG = 0.5
+SAME_CLOCK_NS = 1_000_000_000  #: a frame's receive stamp further than this from now is of another clock [ns]
 
 
 def trace_columns(fw: Firmware) -> tuple[str, ...]:
@@ -167,7 +169,7 @@ def serve(
             _lockstep(app, bus, answer, period, running, hangs)
         else:
             ticker = Ticker(period)
-            _realtime(app, bus, answer, ticker, running, hangs, align_ns=round(ALIGN_PHASE * period))
+            _realtime(app, bus, answer, ticker, running, hangs, watchdog_ns=round(WATCHDOG * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         if ticker is not None:
@@ -224,39 +226,33 @@ def _lockstep(app: EcuApp, bus, answer, period: int, running, hangs) -> None:
             on_frame(msg)
 
 
-def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, align_ns: int) -> None:
-    """A tick every period of the wall clock, on absolute deadlines; each takes the newest valid wheel speed.
-    Frames are decoded as they arrive, on the ECU's own clock (``t_ns``, which never jumps). The ticks follow
-    the simulator's wheel-speed frames, as an ECU synchronised to a cyclic sensor message does: the first
-    frame puts the next deadline align_ns after its arrival, and every ``ALIGN_FRAMES`` frames the phase moves
-    so that 95 % of them arrive at least align_ns before the tick that uses them."""
+def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, watchdog_ns: int) -> None:
+    """A tick per period, released by the simulator's wheel-speed frame, as a task activated by a cyclic
+    message's reception: each valid wheel-speed frame starts a tick at once, and the next is due a period and
+    ``watchdog_ns`` after it, when it runs without a new frame (a frame that late, or none, as the firmware's
+    timeouts expect). The ticker's deadlines are absolute between releases. Frames are decoded as they arrive, on
+    the ECU's own clock (``t_ns``, which never jumps). A released tick's lateness counts from the frame's delivery
+    (the bus's receive stamp, where it is this host's clock: the bus server's and SocketCAN's are), a timed one's
+    from its deadline."""
     own = app.codec.ids_sent_by(NODE)
-    front = app.codec.db.get_message_by_name("WheelSpeedFront").frame_id
     period = ticker.period_ns
     t0 = time.perf_counter_ns()
-    aligned = False
-    phases: list[int] = []  #: where in the ECU's period each wheel-speed frame arrived [ns after a tick]
+    release: list[int] = []  #: when the newest valid wheel-speed frame reached the bus [ns, perf_counter]
 
     def handle(msg) -> None:
-        nonlocal aligned
         now = time.perf_counter_ns()
-        if msg.arbitration_id == front:
-            if not aligned:
-                ticker.shift((now + align_ns - ticker.due_ns()) % period)
-                aligned = True
-            else:
-                phases.append((now - ticker.due_ns()) % period)
-                if len(phases) >= ALIGN_FRAMES:
-                    phases.sort()
-                    late = phases[int(0.95 * len(phases))]  # 95 % of the frames arrive this far after a tick
-                    shift = late + align_ns - period
-                    if abs(shift) > period // 50:
-                        ticker.shift(shift)
-                    phases.clear()
-        app.receive(msg, now - t0)
+        d = app.receive(msg, now - t0)
+        if d is not None and d.name == "WheelSpeedFront":
+            waited = time.time_ns() - round(msg.timestamp * 1e9)  # since the bus delivered it
+            release.append(now - (waited if 0 <= waited < SAME_CLOCK_NS else 0))  # another clock's stamp: from now
+
+    def released() -> int | None:
+        return release.pop() if release else None
 
     while running():
-        late = ticker.wait(bus, handle, own)
+        late = ticker.wait(bus, handle, own, released)
+        if ticker.released_ns is not None:  # the next tick: the next frame, or the watchdog
+            ticker.shift(ticker.released_ns + period + watchdog_ns - ticker.due_ns())
         if not hangs(app.answer_tick):
             answer(time.perf_counter_ns() - t0, late / 1e6)
 

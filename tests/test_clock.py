@@ -1,10 +1,14 @@
-"""dbc.node.clock's figures: ordinary lateness and host stalls kept apart, on lateness series made up in ns."""
+"""dbc.node.clock: ordinary lateness and host stalls kept apart, on lateness series made up in ns; the ticker's
+release by a frame, on a real python-can bus."""
 
 from __future__ import annotations
 
+import time
+
+import can
 import pytest
 
-from dbc.node.clock import STALL_NS, Lateness, percentiles_ms
+from dbc.node.clock import STALL_NS, Lateness, Ticker, percentiles_ms
 
 MS = 1_000_000
 
@@ -38,3 +42,25 @@ def test_round_trip_percentiles():
     assert rt["count"] == 100 and rt["max_ms"] == pytest.approx(1.0)
     assert rt["p50_ms"] == pytest.approx(0.505) and rt["p99_ms"] == pytest.approx(0.9901)
     assert percentiles_ms([]) == {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+
+
+def test_a_frame_releases_the_tick_before_it_is_due_and_its_lateness_counts_from_the_release():
+    """The ECU's real-time tick (``ecu.node._realtime``): a frame that releases the tick starts it at once, a
+    minute before its deadline, on a real python-can bus; a frame that does not release it is only handled."""
+    with (
+        can.Bus(interface="virtual", channel="clock-release", receive_own_messages=False) as sender,
+        can.Bus(interface="virtual", channel="clock-release") as bus,
+    ):
+        ticker = Ticker(period_ns=60_000_000_000)
+        ticker.mark()  # tick 0 at the start; tick 1 due a minute later
+        assert ticker.released_ns is None
+        sender.send(can.Message(arbitration_id=0x20, data=b"\x00", is_extended_id=False))  # handled, not a release
+        sender.send(can.Message(arbitration_id=0x10, data=b"\x01", is_extended_id=False))
+        seen: list[int] = []
+        release_at = time.perf_counter_ns()
+        late = ticker.wait(
+            bus, lambda m: seen.append(m.arbitration_id), released=lambda: release_at if 0x10 in seen else None
+        )
+        assert seen == [0x20, 0x10] and ticker.k == 2
+        assert ticker.released_ns == release_at and 0 <= late == ticker.lateness_ns[-1]
+        assert ticker.due_ns() == ticker.start_ns + 2 * ticker.period_ns  # the deadlines stay absolute

@@ -70,25 +70,34 @@ class Ticker:
         self.start_ns = time.perf_counter_ns() if start_ns is None else start_ns
         self.k = 0  #: the next tick
         self.lateness_ns: list[int] = []
+        self.released_ns: int | None = None  #: when a frame released the last tick [ns]; None: it came due
 
     def due_ns(self) -> int:
         """When the next tick is due [ns, perf_counter]."""
         return self.start_ns + self.k * self.period_ns
 
-    def wait(self, bus, handle: Callable, own: frozenset[int] = frozenset()) -> int:
+    def wait(
+        self, bus, handle: Callable, own: frozenset[int] = frozenset(), released: Callable[[], int | None] | None = None
+    ) -> int:
         """Wait until the next tick is due, handing every frame that arrives on ``bus`` meanwhile (but those of
         the ids in ``own``: udp_multicast echoes a node's own frames) to ``handle``; return how late the tick
-        starts [ns]."""
+        starts [ns]. ``released``, asked after each frame handled: None, or the time [ns] the frame released the
+        tick at (a task activated by a message's reception): the tick starts at once, before it is due, late by
+        the time since its release (``released_ns`` says when, None for a tick that came due)."""
         due = self.due_ns()
         while (left := due - time.perf_counter_ns()) > 0:
             msg = bus.recv((left - SPIN_NS) / 1e9 if left > SPIN_NS else 0.0)
             if msg is not None and msg.arbitration_id not in own:
                 handle(msg)
+                if released is not None and (at := released()) is not None:
+                    return self.mark(at)
         return self.mark()
 
-    def mark(self) -> int:
-        """The next tick starts now: record and return its lateness [ns]."""
-        late = time.perf_counter_ns() - self.due_ns()
+    def mark(self, released_ns: int | None = None) -> int:
+        """The next tick starts now, as it came due or released at ``released_ns``: record and return its
+        lateness [ns]."""
+        self.released_ns = released_ns
+        late = time.perf_counter_ns() - (self.due_ns() if released_ns is None else released_ns)
         self.lateness_ns.append(late)
         self.k += 1
         return late
