@@ -94,6 +94,22 @@ def test_a_trace_and_an_rrd_that_read_back(tmp_path):
     assert not _alive(marker["pid"])  # close() returns once the recorder has exited
 
 
+def test_a_row_that_is_not_the_columns_numbers_is_dropped_said_once_and_the_rest_kept(tmp_path, capfd):
+    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields)
+    rows = rows_of(10)
+    for r in rows:
+        rec.tick(r[0], r[1], r)
+        if r[1] == 3:
+            rec.tick(r[0], r[1], (*r[:2], "fast", *r[3:]))  # not a number
+            rec.tick(r[0], r[1], r[:4])  # a column short
+            rec.tick(r[0], r[1], (*r, 1.0))  # one too many
+    rec.close(0.01, 9)
+    np.testing.assert_array_equal(
+        np.column_stack([read_trace(tmp_path / "trace.csv")[c] for c in Row._fields]), np.array(rows, dtype=float)
+    )
+    assert capfd.readouterr().err.count("sim: warning: dropped a row at tick 3 that is not 5 numbers") == 1
+
+
 def test_the_bus_health_and_its_rejections(tmp_path):
     sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     rec = Recorder(

@@ -1,10 +1,11 @@
 """A node's CSV trace and Rerun telemetry, written by a recorder process of its own: recording costs the
 tick next to nothing and never waits.
 
-The node's side, ``Recorder``, keeps each tick's row as it comes (a tuple appended to a list) and every
-``flush_rows`` rows or ``flush_s`` of simulated time packs the rows (``marshal``) and writes them to a
-pipe, the recorder's stdin. The pipe is non-blocking and enlarged: a slow recorder makes the node keep the
-bytes and try again at the next flush, never wait; a dead one costs a warning and the recording, never the
+The node's side, ``Recorder``, packs each tick's row as it comes into the bytes of its doubles (``struct``:
+no object the collector tracks outlives the tick, so it has nothing more to walk) and every
+``flush_rows`` rows or ``flush_s`` of simulated time writes the buffer's bytes to a pipe, the recorder's
+stdin. The pipe is non-blocking and enlarged: a slow recorder makes the node keep the bytes and try again at
+the next flush, never wait; a dead one costs a warning and the recording, never the
 node. The recorder, ``python -m dbc.node.recorder`` (the only process that imports rerun and pyarrow), writes
 the trace (what ``dbc.node.runtime.read_trace`` reads) and the .rrd (``send_columns`` per batch, text logs on
 ``/<node>/events``) and finishes both on end of file, whether the node closed the pipe or died: even a
@@ -16,10 +17,10 @@ computed by the recorder on whole batches; rows of tick < 0 (no place on the sim
 go to the trace only. The bus health (frames sent and accepted per message, rejections) is sampled every
 ``health_every`` ticks; the recorder turns new rejections into WARN events.
 
-Wire format: messages of a header (kind, payload size [B]: two little-endian u32) and a payload in
-``marshal``'s format 2 (the same interpreter at both ends; it packs a batch of floats twice as fast as
-``struct``, and format 2 has no back-references to look up): CONFIG, a dict, first; ROWS and HEALTH, lists
-of records (t [s], tick, wall [ns after the config's ``wall_base_ns``, 0 in lockstep], values); EVENT,
+Wire format: messages of a header (kind, payload size [B]: two little-endian u32) and a payload. ROWS and
+HEALTH: records of doubles in the machine's order (the same machine at both ends), each t [s], tick, wall [ns
+after the config's ``wall_base_ns``, 0 in lockstep], then the values (the config's columns, or its health
+fields). The others in ``marshal``'s format 2 (the same interpreter at both ends): CONFIG, a dict, first; EVENT,
 (t, tick, level, text); CLOSE, None (the node closed the recording: without it the recorder notes that the
 node died). The recorder polls the pipe (``POLL_S``) rather than wait on it: a write that has to wake a
 waiting reader costs the node more than twice as much.
@@ -50,6 +51,7 @@ from dbc.node.lifeline import held_fds
 from dbc.node.telemetry import APP_ID, RerunOptions, log_event, sim_time_ns, viewer_reachable
 
 CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
+PREFIX = 3  #: t, tick, wall: a record's columns before its values
 HEADER = struct.Struct("<II")
 MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B] (minutes of a 1 kHz node)
 #: The recorder sends its batches to Rerun every EMIT_ROWS rows or EMIT_S of wall time, whichever comes first:
@@ -142,8 +144,10 @@ class Recorder:
         self._every = health_every
         self._left = 1  #: ticks to the next bus health sample and flush check
         self._close_timeout_s = close_timeout_s
-        self._rows: list[tuple] = []
-        self._samples: list[tuple] = []
+        self._row = struct.Struct(f"={PREFIX + len(self.columns)}d")  #: a record of ROWS
+        self._rows: list[bytes] = []  #: the records since the last flush
+        self._samples: list[bytes] = []  #: the bus health samples since the last flush, records of HEALTH
+        self._sample_of = struct.Struct(f"={PREFIX + len(self._health.fields)}d") if self._health else None
         self._tx: Mapping[int, int] = {}
         self._parts: list[bytes] = []  #: events and the like, for the next flush
         self._queue: deque[memoryview] = deque()  #: packed, not yet taken by the pipe
@@ -209,7 +213,12 @@ class Recorder:
         (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
         if self._off:
             return
-        self._rows.append((t_s, tick, time.time_ns() if self._realtime else 0, values))
+        try:
+            wall = time.time_ns() - self._base_ns if self._realtime else 0
+            self._rows.append(self._row.pack(t_s, tick, wall, *values))
+        except (struct.error, TypeError):  # not a row of the columns' numbers: dropped, and said once
+            self._say("row", f"dropped a row at tick {tick} that is not {len(self.columns)} numbers: {values!r:.80}")
+            return
         self._left -= 1
         if self._left <= 0:
             self._every_few(t_s, tick, tx_counts)
@@ -221,7 +230,7 @@ class Recorder:
         self._left = self._every
         if self._health is not None:
             self._tx = tx_counts if tx_counts is not None else {}
-            self._samples.append((t_s, tick, self._rows[-1][2], self._health.values(self._tx)))
+            self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
         if len(self._rows) >= self._flush_rows or t_s >= self._flush_at:
             self._flush(t_s)
 
@@ -242,8 +251,7 @@ class Recorder:
             if len(self._events) > self._seen:
                 self._forward(t_s, tick)
             if self._health is not None and tick >= 0:  # the final counts
-                wall = time.time_ns() if self._realtime else 0
-                self._samples.append((t_s, tick, wall, self._health.values(self._tx)))
+                self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
             if text:
                 self.event(t_s, tick, "INFO", text)
             self._parts.append(_message(CLOSE, None))
@@ -267,6 +275,9 @@ class Recorder:
                 self._proc.kill()
                 self._proc.wait()
 
+    def _sample(self, t_s: float, tick: int, wall: float) -> None:
+        self._samples.append(self._sample_of.pack(t_s, tick, wall, *self._health.values(self._tx)))
+
     def _forward(self, t_s: float, tick: int) -> None:
         for _, level, text in self._events[self._seen :]:
             self.event(t_s, tick, level, text)
@@ -280,36 +291,15 @@ class Recorder:
         if self._queued > MAX_QUEUED:  # the recorder is far behind: drop ticks, never the node's memory
             self._say("behind", f"the recorder falls behind; {len(rows)} ticks and more dropped from the recording")
         else:
-            if rows:
-                parts.insert(0, self._pack(ROWS, rows))
             if samples:
-                parts.insert(1 if rows else 0, self._pack(HEALTH, samples))
+                parts.insert(0, _raw(HEALTH, samples))
+            if rows:
+                parts.insert(0, _raw(ROWS, rows))
         if parts:
             chunk = b"".join(parts)
             self._queue.append(memoryview(chunk))
             self._queued += len(chunk)
         self._write()
-
-    def _pack(self, kind: int, records: list[tuple]) -> bytes:
-        base = self._base_ns
-        if self._realtime:
-            records = [(t, k, w - base, v) for t, k, w, v in records]
-        if type(records[0][3]) is not tuple:  # a NamedTuple: marshal takes plain tuples only
-            records = [(t, k, w, tuple(v)) for t, k, w, v in records]
-        # marshal writes a numpy number as bytes, without a word: only rows of plain numbers go its way (the
-        # first and the last stand for the batch; the recorder drops, and says so, a row that slips through)
-        if _plain(records[0]) and _plain(records[-1]):
-            try:
-                return _message(kind, records)
-            except ValueError:  # an enum, ...
-                pass
-        plain = []
-        for t, k, w, v in records:
-            try:
-                plain.append((float(t), int(k), w, tuple(map(float, v))))
-            except (TypeError, ValueError):
-                self._say("row", f"dropped a row at tick {k} that is not numbers: {v!r:.80}")
-        return _message(kind, plain)
 
     def _write(self) -> None:
         q = self._queue
@@ -344,12 +334,10 @@ class Recorder:
             _warn(self.name, text)
 
 
-_PLAIN = frozenset((float, int, bool))
-
-
-def _plain(record: tuple) -> bool:
-    """Whether a record (t, tick, wall, values) holds Python's own numbers only."""
-    return {type(record[0]), type(record[1]), *map(type, record[3])} <= _PLAIN
+def _raw(kind: int, records: list[bytes]) -> bytes:
+    """One ROWS or HEALTH message of packed records."""
+    body = b"".join(records)
+    return HEADER.pack(kind, len(body)) + body
 
 
 def _message(kind: int, obj) -> bytes:
@@ -417,9 +405,6 @@ def _alive(pid: int) -> bool:
 # --- the recorder process --------------------------------------------------------------------------------
 
 
-PREFIX = 3  #: t, tick, wall: a record's columns before its values
-
-
 class _Files:
     """The recorder's side: the node's CSV trace and its Rerun recording."""
 
@@ -471,31 +456,12 @@ class _Files:
         except Exception as e:  # the trace still gets written
             _warn(self.name, f"no Rerun recording ({e})")
 
-    def block(self, records: list, width: int) -> np.ndarray:
-        """Records (t, tick, wall, values) as an array of PREFIX + width columns; a record of another length
-        or not of numbers is dropped, and said once."""
-        if not records:
-            return np.zeros((0, PREFIX + width))
-        try:
-            a = np.array([(t, k, w, *v) for t, k, w, v in records], dtype=float)
-            if a.shape == (len(records), PREFIX + width):
-                return a
-        except (TypeError, ValueError):
-            pass
-        good = []
-        for r in records:
-            try:
-                row = np.array((r[0], r[1], r[2], *r[3]), dtype=float)
-            except (TypeError, ValueError, IndexError):
-                continue
-            if row.shape == (PREFIX + width,):
-                good.append(row)
-        self._say(
-            "width",
-            f"dropped {len(records) - len(good)} record(s) not of {width} plain numbers (a numpy "
-            "number comes as bytes)",
-        )
-        return np.array(good, dtype=float).reshape(-1, PREFIX + width)
+    def block(self, payload: bytes, width: int) -> np.ndarray:
+        """A ROWS or HEALTH payload as an array of PREFIX + width columns (``ValueError`` if it is not one)."""
+        a = np.frombuffer(payload, dtype=np.float64)
+        if a.size % (PREFIX + width):
+            raise ValueError(f"a batch of {a.size} numbers is not records of {PREFIX + width}")
+        return a.reshape(-1, PREFIX + width)
 
     def on_rows(self, block: np.ndarray) -> None:
         if self._f is not None:
@@ -644,7 +610,8 @@ class _Stream:
             end = pos + HEADER.size + size
             if end > len(buf):
                 break  # the rest is still on its way (or, at the end, was cut off by the node's death)
-            out.append((kind, marshal.loads(buf[pos + HEADER.size : end])))
+            body = bytes(buf[pos + HEADER.size : end])
+            out.append((kind, body if kind in (ROWS, HEALTH) else marshal.loads(body)))
             pos = end
         del buf[:pos]
         return out
