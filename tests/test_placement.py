@@ -17,14 +17,20 @@ CPUS = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") el
 multicore = pytest.mark.skipif(len(CPUS) < 2, reason="needs two cores")
 
 
-def child_cores(role: str) -> list[int]:
-    """The cores a new process ends up on after ``placement.apply(role)``, with this process's environment."""
+def child_placed(role: str) -> tuple[list[int], int]:
+    """The cores and the scheduling policy a new process ends up with after ``placement.apply(role)``, with this
+    process's environment."""
     code = (
-        "import json, os; from dbc.node import placement; "
-        f"placement.apply({role!r}); print(json.dumps(sorted(os.sched_getaffinity(0))))"
+        f"import json, os; from dbc.node import placement; placement.apply({role!r}); "
+        "print(json.dumps([sorted(os.sched_getaffinity(0)), os.sched_getscheduler(0)]))"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return json.loads(res.stdout)
+    cores, policy = json.loads(res.stdout)
+    return cores, policy
+
+
+def child_cores(role: str) -> list[int]:
+    return child_placed(role)[0]
 
 
 def test_the_plan_reads_back_and_nonsense_is_no_plan():
@@ -44,16 +50,17 @@ def test_without_a_plan_nothing_is_pinned(monkeypatch):
 @multicore
 def test_a_run_reserves_a_core_for_its_chain_and_its_processes_pin_themselves():
     before = os.sched_getaffinity(0)
+    policy = os.sched_getscheduler(0)
     with placement.reserve(SIDE) as cores:
         if cores is None:  # every core's chain taken by runs of other tests at this moment
             pytest.skip("no free core")
         assert len(cores.chain) == 1 and cores.chain | cores.side == CPUS and not cores.chain & cores.side
         assert os.environ[ENV] == cores.text()
         assert os.sched_getaffinity(0) == cores.side  # the caller, in its role
-        assert child_cores(CHAIN) == sorted(cores.chain)
-        assert child_cores(SIDE) == sorted(cores.side)
+        assert child_placed(CHAIN) == (sorted(cores.chain), os.SCHED_BATCH)  # the chain hands over, never preempts
+        assert child_placed(SIDE) == (sorted(cores.side), os.SCHED_OTHER)
     assert ENV not in os.environ
-    assert os.sched_getaffinity(0) == before
+    assert os.sched_getaffinity(0) == before and os.sched_getscheduler(0) == policy
 
 
 def reserving() -> tuple[subprocess.Popen, Cores | None]:
@@ -90,3 +97,14 @@ def test_two_runs_at_once_never_share_a_chain_core_and_a_released_core_is_free_a
         for p in (a, b):
             if p.poll() is None:
                 release(p)
+
+
+@multicore
+def test_the_chain_thread_is_itself_again_after_the_run():
+    """In-process the command's own thread is the chain: after the run its cores and policy are as before."""
+    before = (os.sched_getaffinity(0), os.sched_getscheduler(0))
+    with placement.reserve(CHAIN) as cores:
+        if cores is None:
+            pytest.skip("no free core")
+        assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == (cores.chain, os.SCHED_BATCH)
+    assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before

@@ -11,6 +11,10 @@ time: there the nodes run under SCHED_FIFO, each on its own deadlines, and on on
 0.1 ms before its deadline would hold off the other's tick (ECU lateness p50 0.1 ms, round trip p50 1.6 ms,
 measured so).
 
+On that core the chain runs as SCHED_BATCH: a link woken by a frame does not preempt the one still sending the
+rest of its tick's frames, but waits until it blocks (preempted mid-batch, a sender hands over once a frame
+instead of once a tick; the involuntary switches fell from about a third to an eighth of the ticks).
+
 Two runs at once reserve a core each (a lock file per core, held while the run lives); when no core is free, or
 the machine has one, nothing is pinned. The plan reaches the processes through ``ABSIM_CORES``
 (``chain=0 side=1``), which each process applies to itself as it starts (``apply``); without it (a node started
@@ -92,6 +96,7 @@ def reserve(role: str, enabled: bool = True) -> Iterator[Cores | None]:
                 cores = Cores(frozenset((cpu,)), cpus - {cpu})
                 break
     before = os.environ.get(ENV)
+    policy = _policy()
     if cores is not None:
         os.environ[ENV] = cores.text()
     else:
@@ -107,13 +112,25 @@ def reserve(role: str, enabled: bool = True) -> Iterator[Cores | None]:
         if cpus:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, cpus)
+        if policy is not None and _policy() != policy:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, *policy)
         if fd is not None:
             os.close(fd)
 
 
+def _policy() -> tuple[int, os.sched_param] | None:
+    """The calling thread's scheduling policy and its parameters, or None (not Linux)."""
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0)
+    except (OSError, AttributeError):
+        return None
+
+
 def apply(role: str) -> frozenset[int] | None:
     """Pin the calling thread (and the threads and processes it starts from now on) to the cores of ``role``
-    (``CHAIN`` or ``SIDE``) in ``ABSIM_CORES``; returns them, or None where there is no plan or the system refuses."""
+    (``CHAIN`` or ``SIDE``) in ``ABSIM_CORES``, the chain as SCHED_BATCH; returns the cores, or None where there
+    is no plan or the system refuses."""
     cores = Cores.parse(os.environ.get(ENV, ""))
     if cores is None:
         return None
@@ -122,6 +139,9 @@ def apply(role: str) -> frozenset[int] | None:
         os.sched_setaffinity(0, want)
     except (OSError, AttributeError):  # a core this process may not use (a narrower cpuset), or not Linux
         return None
+    if role == CHAIN:  # a woken link waits for the running one to block instead of preempting it: one switch a hop
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     return want
 
 
