@@ -8,7 +8,8 @@ a ``dbc.node.recorder.Recorder``, whose recorder process writes ecu_trace.csv an
 start and its finishing the files are outside the timing; its work runs beside the loop, as in a run).
 Off and on alternate, best of R each, as wall time and as this process's CPU time (the node's cost: the
 recorder process's work is not in it, the price of a core of its own on a busy machine is in the wall
-time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows.
+time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows. The loop runs where a lockstep
+run's node does (``dbc.node.placement``): on a core reserved for it, the recorder on the others.
 
 First, the recording file a run leaves: one default ``absim run``, then the files its end merges into
 run.rrd (the nodes' .rrd, the layout, the run's own part) merged by ``rerun rrd merge`` alone and by
@@ -29,6 +30,7 @@ from pathlib import Path
 from figure_file import Printout, add_write_argument
 
 from dbc.codec import Codec
+from dbc.node import placement
 from dbc.node.recorder import Recorder
 from dbc.node.runtime import TxLog
 from dbc.node.telemetry import RerunOptions
@@ -169,7 +171,9 @@ def main() -> None:
     if not args.no_run_file:
         run_file(args.repeat, out)
     batches = frames(args.ticks)
-    with tempfile.TemporaryDirectory() as d:
+    # as in a lockstep run (dbc.node.placement): the node's tick on the core reserved for the chain, its recorder
+    # on the others
+    with tempfile.TemporaryDirectory() as d, placement.reserve(placement.CHAIN):
         run(batches[:200], None)  # warm up imports and caches
         offs, ons, alone = [], [], []
         for i in range(args.repeat):  # alternated, so a busy moment of the machine hits both alike

@@ -26,6 +26,8 @@ if TYPE_CHECKING:
 # decides whether asammdf may load (only for a .mf4 log, see the end), and that must precede ``import can``.
 
 FLUSH_EVERY_S = 0.05
+POLL_S = 0.005  #: how often the logger takes what the bus queued for it [s]
+DEEP_BUFFER = 1 << 20  #: a datagram socket's receive buffer that holds a poll's frames many times over [B]
 #: the formats the logger writes, flushes every FLUSH_EVERY_S and replay reads back: python-can's SQLite writer
 #: cannot be flushed (the logger fails at its first flush), its ".txt" is a printout no reader reads, it writes
 #: no gzipped .blf, and its .trc writer drops CAN FD frames, which the secured frames are
@@ -80,28 +82,27 @@ class FlushingLogger:
         self.writer.stop()
 
 
-def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP, batch: bool = False) -> None:
-    """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued.
+def log_bus(
+    bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STOP, poll_s: float | None = POLL_S
+) -> None:
+    """Record until ``stop`` is set (by default ``STOP``: SIGTERM or SIGINT), then take what is still queued;
+    flush the log every ``FLUSH_EVERY_S``.
 
-    By default every frame is taken as it arrives: a datagram bus (udp_multicast) drops what its socket buffer
-    cannot hold, so the logger must not sleep while the nodes run faster than real time. ``batch`` (for a
-    bus that queues without bound, the in-process segment) takes what is queued every ``FLUSH_EVERY_S``
-    instead: a thread that wakes 20 times a second, not at every frame, takes the GIL from the nodes' ticks
-    20 times a second."""
-    if batch:
-        while not stop.wait(FLUSH_EVERY_S):
-            while (msg := bus.recv(0.0)) is not None:
-                logger(msg)
-            logger.flush()
-        drain_into(bus, logger)
-        return
+    Every ``poll_s`` [s] the logger takes what the bus queued for it, and between two polls it sleeps instead of
+    waiting on the bus: a node whose frame wakes a waiting logger pays for the wake-up in its send (on another
+    core an inter-processor interrupt, tens of microseconds on a VM), at every frame of every tick. The frames'
+    timestamps are the bus's (the bus server's, the kernel's), not the logger's. None: wait for each frame, for a
+    datagram bus (udp_multicast) whose socket buffer could not be made deep enough to hold the frames between
+    two polls (``_deep_receive_buffer``)."""
     last_flush = time.monotonic()
     while not stop.is_set():
-        msg = bus.recv(FLUSH_EVERY_S)
-        if msg is not None:
-            logger(msg)
-        now = time.monotonic()
-        if now - last_flush >= FLUSH_EVERY_S:
+        if poll_s is None:
+            if (msg := bus.recv(FLUSH_EVERY_S)) is not None:
+                logger(msg)
+        elif not stop.wait(poll_s):
+            while (msg := bus.recv(0.0)) is not None:
+                logger(msg)
+        if (now := time.monotonic()) - last_flush >= FLUSH_EVERY_S:
             logger.flush()
             last_flush = now
     drain_into(bus, logger)
@@ -124,22 +125,27 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     add_bus_arguments(ap)
 
 
-def _deep_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> None:
+def _deep_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> bool:
     """A datagram bus (python-can's udp_multicast) drops what the socket's receive buffer cannot hold while the
-    logger waits for a core: give the logger's socket 8 MB (as root beyond the system's rmem_max). Other
-    buses queue on their own, or in the bus server; then this does nothing."""
+    logger sleeps or waits for a core: give the logger's socket 8 MB (as root beyond the system's rmem_max).
+    Whether the buffer holds at least ``DEEP_BUFFER`` now; other buses queue on their own, or in the bus
+    server: True."""
     import socket
 
     sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
     if sock is None:
-        return
+        return True
     for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
         try:
             if option is not None:
                 sock.setsockopt(socket.SOL_SOCKET, option, size)
-                return
+                break
         except OSError:
             continue
+    try:
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= DEEP_BUFFER
+    except OSError:
+        return False
 
 
 def run(args: argparse.Namespace) -> int:
@@ -154,9 +160,9 @@ def run(args: argparse.Namespace) -> int:
     logger = FlushingLogger(args.log)
     try:
         with open_bus(args) as bus:
-            _deep_receive_buffer(bus)
+            deep = _deep_receive_buffer(bus)
             signal_ready(args.ready_dir, "logger")
-            log_bus(bus, logger)
+            log_bus(bus, logger, poll_s=POLL_S if deep else None)
     finally:
         logger.stop()
         if args.ready_dir is not None:

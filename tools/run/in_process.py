@@ -53,7 +53,7 @@ class InProcessNodes:
         """Serve the nodes until the simulator ends; returns what the logger's and the ECU's threads raised, by
         name (as a dead process would be, it is reported by the run)."""
         from ecu import node as ecu_node
-        from tools.run.canlog import FlushingLogger, log_bus
+        from tools.run.canlog import FLUSH_EVERY_S, FlushingLogger, log_bus
         from vehicle_sim import node as sim_node
 
         out = self.out
@@ -82,8 +82,10 @@ class InProcessNodes:
                 return threading.Thread(target=body, name=name)
 
             threads = [
-                # the segment queues: take frames in batches
-                guarded("logger", target=log_bus, side=True, bus=log_bus_, logger=logger, stop=stop, batch=True),
+                # the segment queues without bound: a poll 20 times a second takes the GIL from the ticks no more
+                guarded(
+                    "logger", target=log_bus, side=True, bus=log_bus_, logger=logger, stop=stop, poll_s=FLUSH_EVERY_S
+                ),
                 guarded(
                     "ecu",
                     target=ecu_node.serve,
