@@ -31,6 +31,7 @@ from __future__ import annotations
 import csv
 import faulthandler
 import fcntl
+import io
 import json
 import marshal
 import os
@@ -60,6 +61,7 @@ MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B]
 EMIT_ROWS = 1000
 EMIT_S = 1.0
 POLL_S = 0.02  #: how often the recorder looks into the pipe [s]
+TRACE_ROWS, TRACE_S = 500, 0.25  #: the recorder writes the trace every TRACE_ROWS rows or TRACE_S [s]
 #: From the end of its input (or a SIGTERM), how long the recorder may take to finish its files [s]: past it,
 #: it exits with its traceback in its output, so that nothing in Rerun can keep it (and the run's lock) for ever
 FINISH_S = 20.0
@@ -423,13 +425,25 @@ class _Files:
         self.pending_rows = 0  #: rows waiting for ``emit``
         self._pending_health: list[np.ndarray] = []
         self._said: set[str] = set()
-        self._dirty = False  #: trace rows not flushed to the file yet
-        self._f = None
+        self._trace_rows: list[np.ndarray] = []  #: rows for the trace, not written yet
+        self._trace_n = 0
+        self._traced = time.monotonic()  #: when rows last went down to the trace
+        self._f = self._csv = None
         if cfg["trace"]:
-            self._f = open(cfg["trace"], "w", newline="")
-            self._csv = csv.writer(self._f)
-            self._csv.writerow(self.columns)
+            import pyarrow as pa
+            import pyarrow.csv
+
+            self._f = open(cfg["trace"], "wb")
+            header = io.StringIO()
+            csv.writer(header).writerow(self.columns)
+            self._f.write(header.getvalue().encode())
             self._f.flush()
+            # Arrow's writer: the shortest text that reads back as the same double, five times faster than the
+            # csv module on a batch of a few hundred rows (and slower on a few: hence TRACE_ROWS)
+            self._schema = pa.schema([(f"c{i}", pa.float64()) for i in range(len(self.columns))])
+            self._csv = pyarrow.csv.CSVWriter(
+                self._f, self._schema, write_options=pyarrow.csv.WriteOptions(include_header=False)
+            )
         self.rr = self.rec = None
         if cfg["rerun"]:
             self._open_rerun(cfg["rerun"])
@@ -465,8 +479,8 @@ class _Files:
 
     def on_rows(self, block: np.ndarray) -> None:
         if self._f is not None:
-            self._csv.writerows(block[:, PREFIX:].tolist())
-            self._dirty = True
+            self._trace_rows.append(block[:, PREFIX:])
+            self._trace_n += len(block)
         self.rows += len(block)
         if self.rec is not None:
             self._pending.append(block)
@@ -504,17 +518,26 @@ class _Files:
 
     def pending(self) -> bool:
         """Whether something waits for ``emit``."""
-        return bool(self._dirty or self._pending or self._pending_health)
+        return bool(self._trace_rows or self._pending or self._pending_health)
 
-    def flush_trace(self) -> None:
-        """The trace's rows down to the file: as they come, so that the CSV follows the node closely."""
-        if self._f is not None and self._dirty:
-            self._f.flush()
-            self._dirty = False
+    def flush_trace(self, force: bool = False) -> None:
+        """The trace's rows down to the file once ``TRACE_ROWS`` have come or ``TRACE_S`` has passed (all of
+        them with ``force``): the CSV follows the node within a quarter of a second."""
+        if not self._trace_rows:
+            return
+        if not force and self._trace_n < TRACE_ROWS and time.monotonic() - self._traced < TRACE_S:
+            return
+        import pyarrow as pa
+
+        block = np.concatenate(self._trace_rows)
+        self._trace_rows, self._trace_n, self._traced = [], 0, time.monotonic()
+        cols = np.ascontiguousarray(block.T)
+        self._csv.write_batch(pa.RecordBatch.from_arrays([pa.array(c) for c in cols], schema=self._schema))
+        self._f.flush()
 
     def emit(self) -> None:
         """The trace down to the file, the batches to Rerun."""
-        self.flush_trace()
+        self.flush_trace(force=True)
         rows, self._pending, self.pending_rows = self._pending, [], 0
         health, self._pending_health = self._pending_health, []
         try:
@@ -564,6 +587,7 @@ class _Files:
             _warn(self.name, f"could not finish the Rerun recording: {e}")
         try:
             if self._f is not None:
+                self._csv.close()
                 self._f.close()
         except OSError as e:
             _warn(self.name, f"could not finish the trace: {e}")
