@@ -126,14 +126,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 
 def _deep_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> bool:
-    """A datagram bus (python-can's udp_multicast) drops what the socket's receive buffer cannot hold while the
-    logger sleeps or waits for a core: give the logger's socket 8 MB (as root beyond the system's rmem_max).
-    Whether the buffer holds at least ``DEEP_BUFFER`` now; other buses queue on their own, or in the bus
-    server: True."""
+    """A bus of datagrams (python-can's udp_multicast, SocketCAN) drops what the socket's receive buffer cannot
+    hold while the logger sleeps or waits for a core: give the logger's socket 8 MB (as root beyond the system's
+    rmem_max). Whether the buffer holds at least ``DEEP_BUFFER`` now; a stream (the bus server's websocket) or
+    a bus with no socket of its own queues without loss: True."""
     import socket
 
-    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-    if sock is None:
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None) or getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket) or sock.type == socket.SOCK_STREAM:
         return True
     for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
         try:
