@@ -141,10 +141,20 @@ class _Auth:
     cmac: secoc.Cmac | None = None  #: None: the codec has no keys; frames go out with a zero trailer, unchecked
     tx_fresh: int = 0  #: freshness of the next frame sent
     rx_fresh: int = -1  #: freshness of the last frame accepted (-1: none yet)
+    # derived once from the layout, read per frame. The MAC covers what cantools.autosar.secoc covers: the Data ID,
+    # the PDU and the full freshness value, big-endian
+    prefix: bytes = b""  #: the Data ID, big-endian
+    fresh_bytes: int = 0  #: [byte] of the full freshness value
+    tx_bytes: int = 0  #: [byte] of the freshness bits sent
+    tx_mask: int = 0  #: the freshness bits sent, as a mask
+    mac_at: int = 0  #: [byte] where the truncated MAC starts
 
-    def auth_data(self, data: bytes | bytearray, fresh: int) -> bytes:
-        """What the MAC covers, as cantools.autosar.secoc builds it: Data ID, PDU, full freshness (big-endian)."""
-        return self.data_id.to_bytes(2, "big") + bytes(data[: self.pdu]) + fresh.to_bytes(self.fresh_bits // 8, "big")
+    def __post_init__(self) -> None:
+        self.prefix = self.data_id.to_bytes(2, "big")
+        self.fresh_bytes = self.fresh_bits // 8
+        self.tx_bytes = self.tx_bits // 8
+        self.tx_mask = (1 << self.tx_bits) - 1
+        self.mac_at = self.pdu + self.tx_bytes
 
 
 @dataclass(slots=True, eq=False)
@@ -262,6 +272,9 @@ class Codec:
         self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
         self.auth_raised = False  #: AUTH_FAILURES as ``auth_event`` last reported it
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
+        #: [ns] no message can time out at or before this time: a lower bound of every fresh message's last
+        #: accepted frame + its timeout, so that ``check_timeouts`` looks at the messages only when one may have
+        self._no_timeout_until: float = math.inf
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
 
@@ -417,6 +430,8 @@ class Codec:
                 return None
         values, tick = slot.unpack(data)  # cantools' decode_choices=False values, without the protocol signals
         slot.last_ns = t_ns
+        if t_ns + slot.timeout_ns < self._no_timeout_until:
+            self._no_timeout_until = t_ns + slot.timeout_ns
         slot.accepted += 1
         self._totals[0] += 1
         slot.streak += 1
@@ -427,18 +442,19 @@ class Codec:
     def _authentic(self, slot: _Slot, auth: _Auth, data: bytes | bytearray, t_ns: int) -> bool:
         """SecOC: the frame's freshness lies above the last accepted one and its MAC verifies; counts the kind
         of rejection otherwise."""
-        tx = auth.tx_bits // 8
-        low = int.from_bytes(data[auth.pdu : auth.pdu + tx], "big")
+        pdu, mac_at = auth.pdu, auth.mac_at
+        low = int.from_bytes(data[pdu:mac_at], "big")
         if secoc.lies_behind(auth.rx_fresh, low, auth.tx_bits):
             slot.freshness_errors += 1
             self._totals[6] += 1
         else:
-            mac = data[auth.pdu + tx :]
+            mac = data[mac_at:]
             fresh = secoc.rebuild_freshness(auth.rx_fresh, low, auth.tx_bits)
+            covered = auth.prefix + data[:pdu]  # the Data ID and the PDU; the freshness follows
             # before its first frame a receiver does not know the high bits (it may have joined late): it tries
             # the first JOIN_WRAPS of them
             for _ in range(1 if auth.rx_fresh >= 0 else secoc.JOIN_WRAPS):
-                if auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes] == mac:
+                if auth.cmac(covered + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes] == mac:
                     auth.rx_fresh = fresh
                     return True
                 fresh += 1 << auth.tx_bits
@@ -502,7 +518,14 @@ class Codec:
 
         Returns the names that went stale in this call, each once per timeout (for fault latching).
         """
-        return tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
+        if t_ns <= self._no_timeout_until:  # every tick: most find that nothing can have timed out yet
+            return ()
+        stale = tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
+        self._no_timeout_until = min(
+            (slot.last_ns + slot.timeout_ns for slot in self._by_name.values() if slot.last_ns is not None),
+            default=math.inf,
+        )
+        return stale
 
     def counts(self, name: str | None = None) -> RxCounts:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
@@ -680,9 +703,9 @@ def _seal(auth: _Auth, data: bytearray) -> None:
     """Fill the SecOC trailer of ``data`` (its PDU complete): the next freshness value's low bits and the MAC."""
     fresh = auth.tx_fresh
     auth.tx_fresh = fresh + 1
-    tx = auth.tx_bits // 8
-    data[auth.pdu : auth.pdu + tx] = (fresh & ((1 << auth.tx_bits) - 1)).to_bytes(tx, "big")
-    data[auth.pdu + tx :] = auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes]
+    pdu, mac_at = auth.pdu, auth.mac_at
+    data[pdu:mac_at] = (fresh & auth.tx_mask).to_bytes(auth.tx_bytes, "big")
+    data[mac_at:] = auth.cmac(auth.prefix + data[:pdu] + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes]
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:

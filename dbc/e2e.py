@@ -45,10 +45,14 @@ _TABLE = _crc8h2f_table()
 def crc(frame: bytes | bytearray, data_ids: Sequence[int]) -> int:
     """The profile-2 CRC of a frame of at least 2 bytes, for the Data ID its counter selects: over bytes
     1..7 (fewer in a shorter frame; byte 0 holds the CRC)."""
+    t = _TABLE
+    if len(frame) >= PDU_BYTES:  # every frame of the contract: the loop unrolled, three of them per 1 ms tick
+        v = t[t[t[t[t[t[t[0xFF ^ frame[1]] ^ frame[2]] ^ frame[3]] ^ frame[4]] ^ frame[5]] ^ frame[6]] ^ frame[7]]
+        return t[v ^ data_ids[frame[1] & 0x0F]] ^ 0xFF
     value = 0xFF
     for byte in frame[1:PDU_BYTES]:
-        value = _TABLE[value ^ byte]
-    return _TABLE[value ^ data_ids[frame[1] & 0x0F]] ^ 0xFF
+        value = t[value ^ byte]
+    return t[value ^ data_ids[frame[1] & 0x0F]] ^ 0xFF
 
 
 def check_layout(message: Message, e2e: E2E) -> None:

@@ -444,6 +444,21 @@ def test_timeouts_are_multiples_of_the_cycle_time_and_overridable():
     assert slow.is_valid(FRONT, 10 * MS) and not slow.is_valid(FRONT, 10 * MS + 1)
 
 
+def test_every_timeout_is_reported_when_it_falls_whatever_the_messages_timeouts_and_first_frames():
+    # check_timeouts looks at the messages only when one may have timed out: a message whose first frame comes
+    # after another's, with a shorter timeout (1 ms cycles against 10 ms), must still be reported at once
+    tx, rx = Codec.from_file(), Codec.from_file(debounce=1)
+    rx.decode(tx.encode("DriverBrakeDemand", {"DriverPressure": 100.0}), 0)  # stale after 50 ms
+    assert rx.check_timeouts(1 * MS) == ()
+    rx.decode(tx.encode(FRONT, WHEELS, tick=0), 20 * MS)  # stale after 25 ms
+    stale = {t: rx.check_timeouts(t) for t in range(20 * MS, 60 * MS, MS // 2)}
+    assert {t: names for t, names in stale.items() if names} == {
+        25 * MS + MS // 2: (FRONT,),
+        50 * MS + MS // 2: ("DriverBrakeDemand",),
+    }
+    assert not rx.is_valid(FRONT, 26 * MS) and rx.counts().timeouts == 2
+
+
 def test_never_received_is_invalid_and_not_a_timeout():
     rx = Codec.from_file()
     assert not rx.is_valid(FRONT, 0) and rx.check_timeouts(10**12) == () and rx.counts() == RxCounts()

@@ -11,7 +11,7 @@ import argparse
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import can
 import can.cli
@@ -91,23 +91,29 @@ class LocalBus(can.BusABC):
         super().__init__(channel=channel, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
-        # sending it or changes one it received, and a copy costs more than the rest of a send
-        frame = msg
-        frame.timestamp, frame.channel, frame.is_rx = time.time(), self._channel, True
-        with _SEGMENT_LOCK:
-            handlers = []
-            for bus in self._segment:
-                if bus is self:
-                    continue
-                if bus._deliver is None:
-                    bus._queue.put(frame)
-                else:
-                    handlers.append(bus._deliver)
-        # queues first, so that every queued receiver (the logger) has the frame before a synchronous receiver's
-        # answer to it
-        for handler in handlers:
-            handler(frame)
+        self.send_many((msg,))
+
+    def send_many(self, frames: Sequence[can.Message]) -> None:
+        """``send`` of each of ``frames`` in turn (a receiver's answer to one comes before the next goes out),
+        in one call: a node's batch of a tick."""
+        channel, segment, clock = self._channel, self._segment, time.time
+        for frame in frames:
+            # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
+            # sending it or changes one it received, and a copy costs more than the rest of a send
+            frame.timestamp, frame.channel, frame.is_rx = clock(), channel, True
+            with _SEGMENT_LOCK:
+                handlers = []
+                for bus in segment:
+                    if bus is self:
+                        continue
+                    if bus._deliver is None:
+                        bus._queue.put(frame)
+                    else:
+                        handlers.append(bus._deliver)
+            # queues first, so that every queued receiver (the logger) has the frame before a synchronous
+            # receiver's answer to it
+            for handler in handlers:
+                handler(frame)
 
     def deliver_to(self, handler: Callable[[can.Message], None]) -> None:
         """From now on hand each frame sent to this bus to ``handler`` at once, on the sender's thread, instead
@@ -120,6 +126,26 @@ class LocalBus(can.BusABC):
                 except queue.Empty:
                     break
             self._deliver = handler
+
+    def drain(self) -> list[can.Message]:
+        """Every frame queued for this bus, in order, without waiting (a batch taker's ``recv``: the logger's)."""
+        frames = []
+        get = self._queue.get_nowait
+        try:
+            while True:
+                frames.append(get())
+        except queue.Empty:
+            return frames
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # without filters python-can's recv only adds its own bookkeeping (a clock read, a filter test, a log
+        # call) to the queue's get: a lockstep simulator takes the ECU's answer this way every tick
+        if self._filters is not None:
+            return super().recv(timeout)
+        try:
+            return self._queue.get(timeout=None if timeout is None else max(timeout, 0.0))
+        except queue.Empty:
+            return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:

@@ -153,8 +153,7 @@ class TxLog:
         send_many = getattr(bus, "send_many", None)
         if send_many is not None and len(frames) > 1:
             send_many(frames)
-            for f in frames:
-                self.add(f)
+            self.add_all(frames)
             return
         for f in frames:
             bus.send(f)
@@ -163,6 +162,17 @@ class TxLog:
     def add(self, msg) -> None:
         self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
         self._crc = frame_digest(self._crc, msg.arbitration_id, msg.data)
+
+    def add_all(self, frames) -> None:
+        """``add`` of each frame, in order: the digest folds them in one pass (a CRC over the frames one after
+        the other is the CRC over their concatenation)."""
+        counts, chunks = self.counts, []
+        for f in frames:
+            i = f.arbitration_id
+            counts[i] = counts.get(i, 0) + 1
+            chunks.append(i.to_bytes(4, "little"))
+            chunks.append(f.data)
+        self._crc = zlib.crc32(b"".join(chunks), self._crc)
 
     def summary(self) -> dict:
         return {
@@ -179,7 +189,7 @@ def per_id(counts: dict[int, int]) -> dict[str, int]:
 
 def frame_digest(crc: int, frame_id: int, data: bytes) -> int:
     """Running CRC-32 over frames: fold one frame's id and payload into ``crc``."""
-    return zlib.crc32(frame_id.to_bytes(4, "little") + bytes(data), crc)
+    return zlib.crc32(frame_id.to_bytes(4, "little") + data, crc)
 
 
 def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = None) -> int:

@@ -60,14 +60,27 @@ class FlushingLogger:
     def __init__(self, path: Path) -> None:
         import can
 
+        from tools.run.candump import write_batch
+
+        self._write_batch = write_batch
         self.path = path
         self.writer = can.Logger(str(path))
         self._blf = isinstance(self.writer, can.BLFWriter)
+        self._candump = type(self.writer) is can.CanutilsLogWriter  # exactly it: a subclass may write otherwise
         self.frames = 0
 
     def __call__(self, msg: can.Message) -> None:
         self.writer.on_message_received(msg)
         self.frames += 1
+
+    def take(self, frames: list[can.Message]) -> None:
+        """Log ``frames``, in order: what calling the logger on each does, in one go for a candump log."""
+        if self._candump:
+            self._write_batch(self.writer, frames)
+        else:
+            for msg in frames:
+                self.writer.on_message_received(msg)
+        self.frames += len(frames)
 
     def flush(self) -> None:
         # BLF packs frames into compressed containers: write the open one out (python-can does this itself
@@ -85,13 +98,12 @@ def log_bus(bus: can.BusABC, logger: FlushingLogger, stop: threading.Event = STO
 
     By default every frame is taken as it arrives: a datagram bus (udp_multicast) drops what its socket buffer
     cannot hold, so the logger must not sleep while the nodes run faster than real time. ``batch`` (for a
-    bus that queues without bound, the in-process segment) takes what is queued every ``FLUSH_EVERY_S``
-    instead: a thread that wakes 20 times a second, not at every frame, takes the GIL from the nodes' ticks
-    20 times a second."""
+    bus that queues without bound and drains at once, the in-process segment's ``LocalBus.drain``) takes what is
+    queued every ``FLUSH_EVERY_S`` instead, and writes it in one go: a thread that wakes 20 times a second, not
+    at every frame, takes the GIL from the nodes' ticks 20 times a second."""
     if batch:
         while not stop.wait(FLUSH_EVERY_S):
-            while (msg := bus.recv(0.0)) is not None:
-                logger(msg)
+            logger.take(bus.drain())
             logger.flush()
         drain_into(bus, logger)
         return
