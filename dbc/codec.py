@@ -324,7 +324,7 @@ class Codec:
         saturate: clip finite values into the DBC range instead of raising (telemetry and counts).
         Raises DbcError for an unknown message and ConfigError for a missing, unknown or bad value.
         """
-        slot = self._slot(name)
+        slot = self._by_name.get(name) or self._slot(name)  # ``_slot``'s error, without its call per frame
         if signals.keys() != slot.payload_names:
             _raise_signal_set(slot, signals)
         values: list[float] = []
@@ -510,7 +510,7 @@ class Codec:
 
     def is_valid(self, name: str, t_ns: int) -> bool:
         """Whether message ``name`` is debounced and fresh at ``t_ns`` [ns]."""
-        slot = self._slot(name)
+        slot = self._by_name.get(name) or self._slot(name)  # ``_slot``'s error, without its call per frame
         return slot.valid and slot.last_ns is not None and t_ns - slot.last_ns <= slot.timeout_ns
 
     def check_timeouts(self, t_ns: int) -> tuple[str, ...]:
