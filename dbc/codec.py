@@ -181,6 +181,9 @@ class _Slot:
     pack: Callable[[list[float], int, int], bytes]
     unpack: Callable[[bytes | bytearray], tuple[dict[str, float], int | None]]
     peek: Callable[[bytes | bytearray], int] | None
+    #: ``encode``'s common case compiled (``_fast_encoder``): the finished frame, or None where ``encode``'s own
+    #: path must decide (a value not a plain int or float in range, a missing or unknown signal, a bad tick)
+    fast: Callable[[Mapping[str, float], int | None], can.Message | None] | None = None
     tx_counter: int = 0
     frozen: bool = False  #: fault injection (``dbc.node.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
@@ -325,6 +328,8 @@ class Codec:
         Raises DbcError for an unknown message and ConfigError for a missing, unknown or bad value.
         """
         slot = self._by_name.get(name) or self._slot(name)  # ``_slot``'s error, without its call per frame
+        if (frame := slot.fast(signals, tick)) is not None:
+            return frame
         if signals.keys() != slot.payload_names:
             _raise_signal_set(slot, signals)
         values: list[float] = []
@@ -620,7 +625,7 @@ def _compile(
         [r.name for r in payload], raw=raw, zero=zero, tick=spec.tick, checked=unsure
     )
     finite = [math.isfinite(r.minimum) and math.isfinite(r.maximum) for r in payload]
-    return _Slot(
+    slot = _Slot(
         message=message,
         spec=spec,
         name=message.name,
@@ -639,6 +644,54 @@ def _compile(
         unpack=unpack,
         peek=peek,
     )
+    slot.fast = _fast_encoder(slot)
+    return slot
+
+
+def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], can.Message | None]:
+    """``encode`` of ``slot``'s message for its every-frame case, as straight-line Python: every payload signal
+    given, each a plain int or float within a finite DBC range, and a good tick. It does what ``encode`` does
+    then (pack, CRC, counter, SecOC seal, the frame), without its loop over the signals; for anything else it
+    returns None before touching any state, and ``encode``'s own path decides, or raises, as before."""
+    names = [b[0] for b in slot.bounds]
+    vs = [f"v{i}" for i in range(len(names))]
+    src = _Source(slot.length)
+    src.namespace.update(
+        slot=slot, pack=slot.pack, crc=e2e.crc, seal=_seal, Message=can.Message, auth=slot.auth, KeyError=KeyError
+    )
+    lines = [f"    if len(signals) != {len(names)}: return None"]
+    if names:
+        lines += ["    try:", *(f"        {v} = signals[{n!r}]" for v, n in zip(vs, names)), "    except KeyError:"]
+        lines.append("        return None")
+        tests = [
+            f"(type({v}) is float or type({v}) is int) and {src.constant(low)} <= {v} <= {src.constant(high)}"
+            for v, (_, low, high, _) in zip(vs, slot.bounds)
+        ]
+        lines.append(f"    if not ({' and '.join(tests)}): return None")
+    if slot.spec.tick is not None:
+        lines += ["    if type(tick) is not int or tick < 0: return None", f"    tick %= {slot.tick_modulus}"]
+    else:
+        lines.append("    if tick is not None: return None")
+    lines += [
+        "    counter = slot.tx_counter",
+        "    try:",
+        f"        data = bytearray(pack([{', '.join(vs)}], counter, tick))",
+        "    except Exception:",  # cantools decides, on encode's own path
+        "        return None",
+    ]
+    if slot.e2e is not None:
+        lines.append(f"    data[0] = crc(data, {src.constant(slot.e2e.data_ids)})")
+        lines.append(f"    if not slot.frozen: slot.tx_counter = (counter + 1) % {e2e.COUNTER_MODULUS}")
+    fd = slot.auth is not None
+    if fd and slot.auth.cmac is not None:
+        lines.append("    seal(auth, data)")
+    # positional, as encode builds it: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+    # is_error_frame, channel, dlc, data[, is_fd])
+    tail = ", True" if fd else ""
+    lines.append(f"    return Message(0.0, {slot.frame_id}, False, False, False, None, {slot.length}, data{tail})")
+    src.lines = lines
+    fast, _ = src.build("def fast(signals, tick):", f"{slot.name} fast encode")
+    return fast
 
 
 #: the trailer's signals as the DBC names them: the freshness value's low bits, then the truncated MAC

@@ -851,3 +851,36 @@ def test_totals_are_the_codec_wide_counts_as_a_tuple():
     rx.decode(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False), 3 * MS)
     rx.check_timeouts(100 * MS)
     assert rx.totals() == dataclasses.astuple(rx.counts()) == (1, 1, 1, 0, 1, 1, 0, 0)
+
+
+def test_the_compiled_common_case_of_encode_gives_the_frames_of_its_general_path():
+    # encode's every-frame case is compiled per message (``_fast_encoder``); with it switched off, the general path
+    # must give the same frames, counters, freshness and MACs, frame after frame, for values anywhere in range
+    from dbc import secoc
+    from dbc.messages import SECURED
+
+    keys = secoc.Keys.generate(SECURED)
+    fast, general = Codec.from_file(keys=keys), Codec.from_file(keys=keys)
+    for slot in general._by_name.values():  # noqa: SLF001 - the path under test is the codec's own
+        slot.fast = lambda signals, tick: None
+    rng = random.Random(7)
+    for k in range(400):
+        for name, spec in MESSAGES.items():
+            signals = {
+                s.name: rng.choice([s.minimum, s.maximum, int(s.minimum), rng.uniform(s.minimum, s.maximum)])
+                for s in ABSIM_DB.get_message_by_name(name).signals
+                if s.name not in _filled_by_codec(spec)
+            }
+            tick = k * 997 if spec.tick else None
+            a, b = fast.encode(name, signals, tick=tick), general.encode(name, signals, tick=tick)
+            assert (a.arbitration_id, a.dlc, a.is_fd, bytes(a.data)) == (
+                b.arbitration_id,
+                b.dlc,
+                b.is_fd,
+                bytes(b.data),
+            )
+
+
+def _filled_by_codec(spec) -> set[str]:
+    filled = {spec.e2e.crc, spec.e2e.counter} if spec.e2e else set()
+    return filled | ({spec.tick} if spec.tick else set()) | ({"SecOCFreshness", "SecOCMac"} if spec.secoc else set())
