@@ -1,4 +1,4 @@
-"""A batch of frames into a candump ``.log`` as python-can's ``CanutilsLogWriter`` writes them, at a third of its cost.
+"""A batch of frames into a candump ``.log`` as python-can's ``CanutilsLogWriter`` writes them, at half its cost.
 
 An in-process run's logger is a thread: every microsecond it spends on a frame is taken from the nodes' ticks,
 which wait for the interpreter while it formats (seven frames a 1 ms tick). python-can's writer tests a dozen
@@ -22,6 +22,7 @@ def write_batch(writer: can.CanutilsLogWriter, frames: Sequence[can.Message]) ->
     last = writer.last_timestamp
     seen_channel: object = None  # the channel of the previous frame, and how the line names it
     named = ""
+    middles: dict[tuple, str] = {}
     for msg in frames:
         if msg.is_error_frame or msg.is_remote_frame:
             writer.file.write("".join(lines))
@@ -40,12 +41,16 @@ def write_batch(writer: can.CanutilsLogWriter, frames: Sequence[can.Message]) ->
             named = channel if channel is not None else writer.channel
             if isinstance(named, int) or (isinstance(named, str) and named.isdigit()):
                 named = f"can{named}"
-        eol = " R\n" if msg.is_rx else " T\n"
-        arb = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
-        if msg.is_fd:
-            flags = (CANFD_BRS if msg.bitrate_switch else 0) | (CANFD_ESI if msg.error_state_indicator else 0)
-            add(f"({ts:f}) {named} {arb}##{flags:X}{msg.data.hex().upper()}{eol}")
-        else:
-            add(f"({ts:f}) {named} {arb}#{msg.data.hex().upper()}{eol}")
+        # what follows the timestamp up to the data, the same for every frame of an id on a channel
+        key = (named, msg.arbitration_id, msg.is_extended_id, msg.is_fd, msg.bitrate_switch, msg.error_state_indicator)
+        middle = middles.get(key)
+        if middle is None:
+            arb = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+            if msg.is_fd:
+                flags = (CANFD_BRS if msg.bitrate_switch else 0) | (CANFD_ESI if msg.error_state_indicator else 0)
+                middle = middles[key] = f") {named} {arb}##{flags:X}"
+            else:
+                middle = middles[key] = f") {named} {arb}#"
+        add(f"({ts:f}{middle}{msg.data.hex().upper()}{' R' if msg.is_rx else ' T'}\n")
     if lines:
         writer.file.write("".join(lines))
