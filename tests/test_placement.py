@@ -56,6 +56,21 @@ def test_a_run_reserves_a_core_for_its_chain_and_its_processes_pin_themselves():
     assert os.sched_getaffinity(0) == before
 
 
+@multicore
+def test_a_process_started_by_the_chain_for_the_side_begins_on_the_side_cores():
+    # a node of the chain starts its recorder: the child must not spend its start-up (imports) on the chain's core
+    code = "import json, os; print(json.dumps(sorted(os.sched_getaffinity(0))))"  # before it could pin itself
+    with placement.reserve(CHAIN) as cores:
+        if cores is None:
+            pytest.skip("no free core")
+        with placement.starting(SIDE):
+            res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        assert json.loads(res.stdout) == sorted(cores.side)
+        assert os.sched_getaffinity(0) == cores.chain  # the caller back on the chain's core
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        assert json.loads(res.stdout) == sorted(cores.chain), "without it a child starts where its parent runs"
+
+
 def reserving() -> tuple[subprocess.Popen, Cores | None]:
     """A process that reserves its run's cores and holds them until its stdin closes, with its plan."""
     code = (

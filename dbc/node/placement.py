@@ -125,6 +125,25 @@ def apply(role: str) -> frozenset[int] | None:
     return want
 
 
+@contextlib.contextmanager
+def starting(role: str) -> Iterator[None]:
+    """Processes started in the block begin on the cores of ``role`` in ``ABSIM_CORES`` (a child starts on its
+    parent thread's cores), not on the caller's: a recorder started by a node of the chain imports for a second
+    before it moves itself aside, and on the chain's core that second is taken from the ticks. The calling
+    thread's cores are as they were after the block; without a plan nothing changes."""
+    try:
+        before = os.sched_getaffinity(0)
+    except (OSError, AttributeError):  # not Linux
+        before = None
+    moved = before is not None and apply(role) is not None
+    try:
+        yield
+    finally:
+        if moved:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, before)
+
+
 def cores() -> list[int] | None:
     """The cores the calling thread may run on (a node's report says where its ticks ran), or None (not Linux)."""
     try:

@@ -184,9 +184,10 @@ class Recorder:
             # a session of its own: a Ctrl-C or a signal to the node's group must not cut the files short;
             # no PR_SET_PDEATHSIG either: it has to outlive a killed node to finish them. It holds the run
             # folder's lock (dbc.node.lifeline) while it writes there.
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "dbc.node.recorder"], stdin=r, start_new_session=True, pass_fds=held_fds()
-            )
+            with placement.starting(placement.SIDE):  # its start-up too off the chain's core
+                self._proc = subprocess.Popen(
+                    [sys.executable, "-m", "dbc.node.recorder"], stdin=r, start_new_session=True, pass_fds=held_fds()
+                )
         except OSError as e:
             os.close(w)
             self._off = True
