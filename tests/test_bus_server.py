@@ -359,6 +359,38 @@ def test_frames_split_over_many_reads_and_pings_are_handled(server):
         b.shutdown()
 
 
+def test_the_hubs_reader_unframes_what_python_can_remotes_client_frames_however_the_bytes_arrive():
+    """The hub's fast path for a client's masked binary frame gives python-can-remote's own payloads, for every
+    length it takes (and the longer ones its read_frame takes), whole or cut anywhere."""
+    import random
+
+    from can_remote.websocket import BINARY
+
+    from tools.run.bus_server import _HubWebSocket, _Outbox
+
+    class Capture:
+        data = bytearray()
+
+        def sendall(self, data):
+            self.data += data
+
+    rng = random.Random(7)
+    client = WebSocket(None, "x", sock=Capture())
+    client.mask = True  # as a client's are (RFC 6455 5.3)
+    payloads = [rng.randbytes(n) for n in [*range(126), 126, 300, 60000]]
+    for payload in payloads:
+        client.send_frame(BINARY, payload)
+    wire = bytes(client.socket.data)
+    for cut in (len(wire), 1, 5, 64):
+        hub, got = _HubWebSocket("x", _Outbox()), []
+        for k in range(0, len(wire), cut):
+            hub.inbuf += wire[k : k + cut]
+            while (frame := hub.next_frame()) is not None:
+                got.append((frame[0], bytes(frame[1])))
+            hub.compact()
+        assert got == [(BINARY, p) for p in payloads], cut
+
+
 def test_an_oversized_message_or_header_is_refused(server):
     raw = raw_join(server.port, server.secret)
     try:

@@ -152,9 +152,20 @@ class _HubWebSocket(WebSocket):
 
     def next_frame(self) -> tuple[int, bytearray] | None:
         """The next whole frame in the input buffer as (opcode, payload), or None until more bytes come."""
-        start = self.pos
-        if start == len(self.inbuf):  # the usual end of a read: no partial frame, no exception to raise
+        start, buf = self.pos, self.inbuf
+        if start == len(buf):  # the usual end of a read: no partial frame, no exception to raise
             return None
+        # the usual frame, a client's masked binary CAN frame (under 126 bytes), unmasked by one XOR of two
+        # integers: python-can-remote's read_frame unmasks byte by byte, and reads the buffer five times
+        if buf[start] == 0x80 | BINARY and len(buf) - start >= 6 and (b2 := buf[start + 1]) & 0x80 and b2 < 0xFE:
+            n = b2 & 0x7F
+            end = start + 6 + n
+            if end > len(buf):
+                return None  # the rest is on its way
+            mask = bytes(buf[start + 2 : start + 6])
+            key = int.from_bytes((mask * (n // 4 + 1))[:n], "little")
+            self.pos = end
+            return BINARY, bytearray((int.from_bytes(buf[start + 6 : end], "little") ^ key).to_bytes(n, "little"))
         try:
             return self.read_frame()
         except _Incomplete:
