@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -134,6 +135,33 @@ def test_udp_multicast_in_a_private_netns(tmp_path, absim):
     bus = ["-i", "udp_multicast", "-c", MCAST_GROUP, "--bus-kwargs", "hop_limit=1"]
     res = _run(_in_netns(MCAST_NETNS, _absim_argv(absim, tmp_path, *bus)))
     _check_run(res, tmp_path, ("udp_multicast", MCAST_GROUP))
+
+
+ECHO_CHECK = """
+import argparse, can
+from dbc.node.bus import add_bus_arguments, open_bus
+ap = argparse.ArgumentParser(); add_bus_arguments(ap)
+ns = ap.parse_args(["-i", "udp_multicast", "-c", "{group}", "--bus-kwargs", "hop_limit=1"])
+with open_bus(ns) as a, open_bus(ns) as b, can.Bus(interface="udp_multicast", channel="{group}", hop_limit=1) as raw:
+    for k in range(20):
+        a.send(can.Message(arbitration_id=0x100 + k, data=bytes([k]), is_extended_id=False))
+    heard = [b.recv(5.0) for _ in range(20)]
+    print([m.arbitration_id - 0x100 for m in heard])
+    print(a.recv(0.2))  # its own frames never come back
+    print(len([m for m in iter(lambda: raw.recv(0.2), None)]))  # python-can's own bus hears them all
+"""
+
+
+def test_a_udp_multicast_node_never_hears_its_own_frames_and_the_others_hear_them_all():
+    """dbc.node.bus: python-can's udp_multicast echoes a node's frames back to it; the nodes' bus drops the
+    echoes (not another node's frames, nor what python-can's own bus on the group hears)."""
+    if importlib.util.find_spec("msgpack") is None:
+        pytest.skip("udp_multicast: python-can's udp_multicast needs msgpack (pip install 'python-can[multicast]')")
+    _netns_or_skip(MCAST_NETNS, "udp_multicast")
+    code = ECHO_CHECK.format(group=MCAST_GROUP)
+    res = _run(_in_netns(MCAST_NETNS, [sys.executable, "-c", code]))
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split("\n")[:3] == [str(list(range(20))), "None", "20"]
 
 
 def test_socketcan_vcan0(tmp_path, absim):

@@ -65,10 +65,44 @@ def describe(ns: argparse.Namespace) -> str:
 def open_bus(ns: argparse.Namespace, **kwargs) -> can.BusABC:
     """Open the bus the flags (or python-can's config and environment) select; BusError says why not."""
     try:
-        return can.cli.create_bus_from_namespace(ns, **kwargs)
+        bus = can.cli.create_bus_from_namespace(ns, **kwargs)
     except argparse.ArgumentError as e:
         cause = e.__cause__ or e
         raise BusError(f"cannot open the CAN bus ({describe(ns)}): {cause}") from cause
+    inner = getattr(bus, "_multicast", None)  # python-can's udp_multicast: its datagram socket's wrapper
+    if inner is not None and callable(getattr(inner, "recv", None)) and callable(getattr(inner, "send", None)):
+        bus._multicast = _EchoFilter(inner)
+    return bus
+
+
+class _EchoFilter:
+    """python-can's udp_multicast hands a node back every frame it sent (the group's loopback reaches the sender's
+    own socket), although its receive_own_messages is False: the node would unpack each into a can.Message (5 us)
+    only to drop it by id, at every frame of every tick. Around its datagram socket's wrapper, each datagram sent
+    is remembered (its bytes carry the send's timestamp: no other frame has them) and its echo dropped unread."""
+
+    KEEP = 4096  #: datagrams remembered until their echo comes: echoes lost (a full buffer) age out
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        self._sent: dict[bytes, None] = {}  #: in the order sent
+
+    def send(self, data: bytes, timeout: float | None = None) -> None:
+        self._sent[data] = None
+        if len(self._sent) > self.KEEP:
+            del self._sent[next(iter(self._sent))]
+        self._inner.send(data, timeout)
+
+    def recv(self, timeout: float | None = None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            got = self._inner.recv(None if deadline is None else max(0.0, deadline - time.monotonic()))
+            if got is None or got[0] not in self._sent:
+                return got  # nothing in time, or another node's frame
+            del self._sent[got[0]]
+
+    def __getattr__(self, name: str):
+        return getattr(self._inner, name)  # the socket, fileno, shutdown, ...
 
 
 _SEGMENT_LOCK = threading.RLock()  #: sends and hand-overs on local segments, one at a time
