@@ -20,6 +20,7 @@ from dbc.base.errors import ConfigError
 
 SECRET_ENV = "ABSIM_BUS_SECRET_FILE"
 SECRET_BYTES = 32
+RECV_SIZE = 64 * 1024  #: what a client's websocket takes from its socket at once [B]
 
 
 def write_secret(path: str | os.PathLike[str]) -> Path:
@@ -69,7 +70,33 @@ def _remote_bus_class():
         IS_FD,
         IS_REMOTE_FRAME,
     )
-    from can_remote.websocket import BINARY, WebSocket
+    from can_remote.websocket import BINARY, WebSocket, WebsocketClosed
+
+    class BufferedWebSocket(WebSocket):
+        """python-can-remote's WebSocket, reading its socket a segment at a time: its ``read_frame`` asks for two
+        bytes, then the payload, a ``recv`` each, after a ``select`` for every frame. Here one ``recv`` takes what
+        the hub relayed (a tick's frames come in one segment, ``send_many``) and the frames are cut from it; the
+        rest of the protocol (pings, close, JSON events) is python-can-remote's own."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            self._inbuf = bytearray()
+            self._pos = 0
+            super().__init__(*args, **kwargs)
+
+        def _read_exactly(self, n: int) -> bytearray:  # python-can-remote 0.3's read primitive
+            while len(self._inbuf) - self._pos < n:
+                chunk = self.socket.recv(RECV_SIZE)  # blocks, as python-can-remote's own read does
+                if not chunk:
+                    raise WebsocketClosed(1006, "Socket closed unexpectedly")
+                del self._inbuf[: self._pos]
+                self._pos = 0
+                self._inbuf += chunk
+            data = self._inbuf[self._pos : self._pos + n]
+            self._pos += n
+            return data
+
+        def wait(self, timeout: float | None = None) -> bool:
+            return self._pos < len(self._inbuf) or super().wait(timeout)
 
     def ws_frame(msg: can.Message) -> bytes:
         """``msg`` as python-can-remote's client puts it on the wire: its binary CAN frame in one masked
@@ -102,7 +129,7 @@ def _remote_bus_class():
                 raise ConfigError(f"the absim bus needs its secret: --bus-kwargs secret_file=FILE or {SECRET_ENV}")
             url = channel if "://" in channel else "ws://" + channel
             try:
-                websocket = WebSocket(
+                websocket = BufferedWebSocket(
                     url,
                     ["can.binary+json.v1", "can.json.v1"],
                     headers={"Authorization": f"Bearer {read_secret(path)}"},
