@@ -62,14 +62,27 @@ class FlushingLogger:
     def __init__(self, path: Path) -> None:
         import can
 
+        from tools.run.candump import write_batch
+
+        self._write_batch = write_batch
         self.path = path
         self.writer = can.Logger(str(path))
         self._blf = isinstance(self.writer, can.BLFWriter)
+        self._candump = type(self.writer) is can.CanutilsLogWriter  # exactly it: a subclass may write otherwise
         self.frames = 0
 
     def __call__(self, msg: can.Message) -> None:
         self.writer.on_message_received(msg)
         self.frames += 1
+
+    def take(self, frames: list[can.Message]) -> None:
+        """Log ``frames``, in order: what calling the logger on each does, in one go for a candump log."""
+        if self._candump:
+            self._write_batch(self.writer, frames)
+        else:
+            for msg in frames:
+                self.writer.on_message_received(msg)
+        self.frames += len(frames)
 
     def flush(self) -> None:
         # BLF packs frames into compressed containers: write the open one out (python-can does this itself
@@ -95,13 +108,13 @@ def log_bus(
     datagram bus (udp_multicast) whose socket buffer could not be made deep enough to hold the frames between
     two polls (``_deep_receive_buffer``)."""
     last_flush = time.monotonic()
+    drain = getattr(bus, "drain", None)  # ``LocalBus.drain``: every frame queued, without python-can's recv
     while not stop.is_set():
         if poll_s is None:
             if (msg := bus.recv(FLUSH_EVERY_S)) is not None:
                 logger(msg)
-        elif not stop.wait(poll_s):
-            while (msg := bus.recv(0.0)) is not None:
-                logger(msg)
+        elif not stop.wait(poll_s):  # what is queued, written in one go (the in-process segment drains at once)
+            logger.take(drain() if drain is not None else list(iter(lambda: bus.recv(0.0), None)))
         if (now := time.monotonic()) - last_flush >= FLUSH_EVERY_S:
             logger.flush()
             last_flush = now
