@@ -141,10 +141,20 @@ class _Auth:
     cmac: secoc.Cmac | None = None  #: None: the codec has no keys; frames go out with a zero trailer, unchecked
     tx_fresh: int = 0  #: freshness of the next frame sent
     rx_fresh: int = -1  #: freshness of the last frame accepted (-1: none yet)
+    # derived once from the layout, read per frame. The MAC covers what cantools.autosar.secoc covers: the Data ID,
+    # the PDU and the full freshness value, big-endian
+    prefix: bytes = b""  #: the Data ID, big-endian
+    fresh_bytes: int = 0  #: [byte] of the full freshness value
+    tx_bytes: int = 0  #: [byte] of the freshness bits sent
+    tx_mask: int = 0  #: the freshness bits sent, as a mask
+    mac_at: int = 0  #: [byte] where the truncated MAC starts
 
-    def auth_data(self, data: bytes | bytearray, fresh: int) -> bytes:
-        """What the MAC covers, as cantools.autosar.secoc builds it: Data ID, PDU, full freshness (big-endian)."""
-        return self.data_id.to_bytes(2, "big") + bytes(data[: self.pdu]) + fresh.to_bytes(self.fresh_bits // 8, "big")
+    def __post_init__(self) -> None:
+        self.prefix = self.data_id.to_bytes(2, "big")
+        self.fresh_bytes = self.fresh_bits // 8
+        self.tx_bytes = self.tx_bits // 8
+        self.tx_mask = (1 << self.tx_bits) - 1
+        self.mac_at = self.pdu + self.tx_bytes
 
 
 @dataclass(slots=True, eq=False)
@@ -171,6 +181,9 @@ class _Slot:
     pack: Callable[[list[float], int, int], bytes]
     unpack: Callable[[bytes | bytearray], tuple[dict[str, float], int | None]]
     peek: Callable[[bytes | bytearray], int] | None
+    #: ``encode``'s common case compiled (``_fast_encoder``): the finished frame, or None where ``encode``'s own
+    #: path must decide (a value not a plain int or float in range, a missing or unknown signal, a bad tick)
+    fast: Callable[[Mapping[str, float], int | None], can.Message | None] | None = None
     tx_counter: int = 0
     frozen: bool = False  #: fault injection (``dbc.node.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
@@ -262,6 +275,9 @@ class Codec:
         self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
         self.auth_raised = False  #: AUTH_FAILURES as ``auth_event`` last reported it
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
+        #: [ns] no message can time out at or before this time: a lower bound of every fresh message's last
+        #: accepted frame + its timeout, so that ``check_timeouts`` looks at the messages only when one may have
+        self._no_timeout_until: float = math.inf
         if len(self._by_id) != len(self._by_name):
             raise DbcError("two messages of the DBC share a frame id")
 
@@ -311,7 +327,9 @@ class Codec:
         saturate: clip finite values into the DBC range instead of raising (telemetry and counts).
         Raises DbcError for an unknown message and ConfigError for a missing, unknown or bad value.
         """
-        slot = self._slot(name)
+        slot = self._by_name.get(name) or self._slot(name)  # ``_slot``'s error, without its call per frame
+        if (frame := slot.fast(signals, tick)) is not None:
+            return frame
         if signals.keys() != slot.payload_names:
             _raise_signal_set(slot, signals)
         values: list[float] = []
@@ -417,6 +435,8 @@ class Codec:
                 return None
         values, tick = slot.unpack(data)  # cantools' decode_choices=False values, without the protocol signals
         slot.last_ns = t_ns
+        if t_ns + slot.timeout_ns < self._no_timeout_until:
+            self._no_timeout_until = t_ns + slot.timeout_ns
         slot.accepted += 1
         self._totals[0] += 1
         slot.streak += 1
@@ -427,18 +447,19 @@ class Codec:
     def _authentic(self, slot: _Slot, auth: _Auth, data: bytes | bytearray, t_ns: int) -> bool:
         """SecOC: the frame's freshness lies above the last accepted one and its MAC verifies; counts the kind
         of rejection otherwise."""
-        tx = auth.tx_bits // 8
-        low = int.from_bytes(data[auth.pdu : auth.pdu + tx], "big")
+        pdu, mac_at = auth.pdu, auth.mac_at
+        low = int.from_bytes(data[pdu:mac_at], "big")
         if secoc.lies_behind(auth.rx_fresh, low, auth.tx_bits):
             slot.freshness_errors += 1
             self._totals[6] += 1
         else:
-            mac = data[auth.pdu + tx :]
+            mac = data[mac_at:]
             fresh = secoc.rebuild_freshness(auth.rx_fresh, low, auth.tx_bits)
+            covered = auth.prefix + data[:pdu]  # the Data ID and the PDU; the freshness follows
             # before its first frame a receiver does not know the high bits (it may have joined late): it tries
             # the first JOIN_WRAPS of them
             for _ in range(1 if auth.rx_fresh >= 0 else secoc.JOIN_WRAPS):
-                if auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes] == mac:
+                if auth.cmac(covered + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes] == mac:
                     auth.rx_fresh = fresh
                     return True
                 fresh += 1 << auth.tx_bits
@@ -494,7 +515,7 @@ class Codec:
 
     def is_valid(self, name: str, t_ns: int) -> bool:
         """Whether message ``name`` is debounced and fresh at ``t_ns`` [ns]."""
-        slot = self._slot(name)
+        slot = self._by_name.get(name) or self._slot(name)  # ``_slot``'s error, without its call per frame
         return slot.valid and slot.last_ns is not None and t_ns - slot.last_ns <= slot.timeout_ns
 
     def check_timeouts(self, t_ns: int) -> tuple[str, ...]:
@@ -502,7 +523,14 @@ class Codec:
 
         Returns the names that went stale in this call, each once per timeout (for fault latching).
         """
-        return tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
+        if t_ns <= self._no_timeout_until:  # every tick: most find that nothing can have timed out yet
+            return ()
+        stale = tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
+        self._no_timeout_until = min(
+            (slot.last_ns + slot.timeout_ns for slot in self._by_name.values() if slot.last_ns is not None),
+            default=math.inf,
+        )
+        return stale
 
     def counts(self, name: str | None = None) -> RxCounts:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
@@ -597,7 +625,7 @@ def _compile(
         [r.name for r in payload], raw=raw, zero=zero, tick=spec.tick, checked=unsure
     )
     finite = [math.isfinite(r.minimum) and math.isfinite(r.maximum) for r in payload]
-    return _Slot(
+    slot = _Slot(
         message=message,
         spec=spec,
         name=message.name,
@@ -616,6 +644,54 @@ def _compile(
         unpack=unpack,
         peek=peek,
     )
+    slot.fast = _fast_encoder(slot)
+    return slot
+
+
+def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], can.Message | None]:
+    """``encode`` of ``slot``'s message for its every-frame case, as straight-line Python: every payload signal
+    given, each a plain int or float within a finite DBC range, and a good tick. It does what ``encode`` does
+    then (pack, CRC, counter, SecOC seal, the frame), without its loop over the signals; for anything else it
+    returns None before touching any state, and ``encode``'s own path decides, or raises, as before."""
+    names = [b[0] for b in slot.bounds]
+    vs = [f"v{i}" for i in range(len(names))]
+    src = _Source(slot.length)
+    src.namespace.update(
+        slot=slot, pack=slot.pack, crc=e2e.crc, seal=_seal, Message=can.Message, auth=slot.auth, KeyError=KeyError
+    )
+    lines = [f"    if len(signals) != {len(names)}: return None"]
+    if names:
+        lines += ["    try:", *(f"        {v} = signals[{n!r}]" for v, n in zip(vs, names)), "    except KeyError:"]
+        lines.append("        return None")
+        tests = [
+            f"(type({v}) is float or type({v}) is int) and {src.constant(low)} <= {v} <= {src.constant(high)}"
+            for v, (_, low, high, _) in zip(vs, slot.bounds)
+        ]
+        lines.append(f"    if not ({' and '.join(tests)}): return None")
+    if slot.spec.tick is not None:
+        lines += ["    if type(tick) is not int or tick < 0: return None", f"    tick %= {slot.tick_modulus}"]
+    else:
+        lines.append("    if tick is not None: return None")
+    lines += [
+        "    counter = slot.tx_counter",
+        "    try:",
+        f"        data = bytearray(pack([{', '.join(vs)}], counter, tick))",
+        "    except Exception:",  # cantools decides, on encode's own path
+        "        return None",
+    ]
+    if slot.e2e is not None:
+        lines.append(f"    data[0] = crc(data, {src.constant(slot.e2e.data_ids)})")
+        lines.append(f"    if not slot.frozen: slot.tx_counter = (counter + 1) % {e2e.COUNTER_MODULUS}")
+    fd = slot.auth is not None
+    if fd and slot.auth.cmac is not None:
+        lines.append("    seal(auth, data)")
+    # positional, as encode builds it: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+    # is_error_frame, channel, dlc, data[, is_fd])
+    tail = ", True" if fd else ""
+    lines.append(f"    return Message(0.0, {slot.frame_id}, False, False, False, None, {slot.length}, data{tail})")
+    src.lines = lines
+    fast, _ = src.build("def fast(signals, tick):", f"{slot.name} fast encode")
+    return fast
 
 
 #: the trailer's signals as the DBC names them: the freshness value's low bits, then the truncated MAC
@@ -680,9 +756,9 @@ def _seal(auth: _Auth, data: bytearray) -> None:
     """Fill the SecOC trailer of ``data`` (its PDU complete): the next freshness value's low bits and the MAC."""
     fresh = auth.tx_fresh
     auth.tx_fresh = fresh + 1
-    tx = auth.tx_bits // 8
-    data[auth.pdu : auth.pdu + tx] = (fresh & ((1 << auth.tx_bits) - 1)).to_bytes(tx, "big")
-    data[auth.pdu + tx :] = auth.cmac(auth.auth_data(data, fresh))[: auth.mac_bytes]
+    pdu, mac_at = auth.pdu, auth.mac_at
+    data[pdu:mac_at] = (fresh & auth.tx_mask).to_bytes(auth.tx_bytes, "big")
+    data[mac_at:] = auth.cmac(auth.prefix + data[:pdu] + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes]
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:

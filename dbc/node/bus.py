@@ -11,7 +11,7 @@ import argparse
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import can
 import can.cli
@@ -65,10 +65,44 @@ def describe(ns: argparse.Namespace) -> str:
 def open_bus(ns: argparse.Namespace, **kwargs) -> can.BusABC:
     """Open the bus the flags (or python-can's config and environment) select; BusError says why not."""
     try:
-        return can.cli.create_bus_from_namespace(ns, **kwargs)
+        bus = can.cli.create_bus_from_namespace(ns, **kwargs)
     except argparse.ArgumentError as e:
         cause = e.__cause__ or e
         raise BusError(f"cannot open the CAN bus ({describe(ns)}): {cause}") from cause
+    inner = getattr(bus, "_multicast", None)  # python-can's udp_multicast: its datagram socket's wrapper
+    if inner is not None and callable(getattr(inner, "recv", None)) and callable(getattr(inner, "send", None)):
+        bus._multicast = _EchoFilter(inner)
+    return bus
+
+
+class _EchoFilter:
+    """python-can's udp_multicast hands a node back every frame it sent (the group's loopback reaches the sender's
+    own socket), although its receive_own_messages is False: the node would unpack each into a can.Message (5 us)
+    only to drop it by id, at every frame of every tick. Around its datagram socket's wrapper, each datagram sent
+    is remembered (its bytes carry the send's timestamp: no other frame has them) and its echo dropped unread."""
+
+    KEEP = 4096  #: datagrams remembered until their echo comes: echoes lost (a full buffer) age out
+
+    def __init__(self, inner) -> None:
+        self._inner = inner
+        self._sent: dict[bytes, None] = {}  #: in the order sent
+
+    def send(self, data: bytes, timeout: float | None = None) -> None:
+        self._sent[data] = None
+        if len(self._sent) > self.KEEP:
+            del self._sent[next(iter(self._sent))]
+        self._inner.send(data, timeout)
+
+    def recv(self, timeout: float | None = None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            got = self._inner.recv(None if deadline is None else max(0.0, deadline - time.monotonic()))
+            if got is None or got[0] not in self._sent:
+                return got  # nothing in time, or another node's frame
+            del self._sent[got[0]]
+
+    def __getattr__(self, name: str):
+        return getattr(self._inner, name)  # the socket, fileno, shutdown, ...
 
 
 _SEGMENT_LOCK = threading.RLock()  #: sends and hand-overs on local segments, one at a time
@@ -91,23 +125,29 @@ class LocalBus(can.BusABC):
         super().__init__(channel=channel, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
-        # sending it or changes one it received, and a copy costs more than the rest of a send
-        frame = msg
-        frame.timestamp, frame.channel, frame.is_rx = time.time(), self._channel, True
-        with _SEGMENT_LOCK:
-            handlers = []
-            for bus in self._segment:
-                if bus is self:
-                    continue
-                if bus._deliver is None:
-                    bus._queue.put(frame)
-                else:
-                    handlers.append(bus._deliver)
-        # queues first, so that every queued receiver (the logger) has the frame before a synchronous receiver's
-        # answer to it
-        for handler in handlers:
-            handler(frame)
+        self.send_many((msg,))
+
+    def send_many(self, frames: Sequence[can.Message]) -> None:
+        """``send`` of each of ``frames`` in turn (a receiver's answer to one comes before the next goes out),
+        in one call: a node's batch of a tick."""
+        channel, segment, clock = self._channel, self._segment, time.time
+        for frame in frames:
+            # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
+            # sending it or changes one it received, and a copy costs more than the rest of a send
+            frame.timestamp, frame.channel, frame.is_rx = clock(), channel, True
+            with _SEGMENT_LOCK:
+                handlers = []
+                for bus in segment:
+                    if bus is self:
+                        continue
+                    if bus._deliver is None:
+                        bus._queue.put(frame)
+                    else:
+                        handlers.append(bus._deliver)
+            # queues first, so that every queued receiver (the logger) has the frame before a synchronous
+            # receiver's answer to it
+            for handler in handlers:
+                handler(frame)
 
     def deliver_to(self, handler: Callable[[can.Message], None]) -> None:
         """From now on hand each frame sent to this bus to ``handler`` at once, on the sender's thread, instead
@@ -120,6 +160,26 @@ class LocalBus(can.BusABC):
                 except queue.Empty:
                     break
             self._deliver = handler
+
+    def drain(self) -> list[can.Message]:
+        """Every frame queued for this bus, in order, without waiting (a batch taker's ``recv``: the logger's)."""
+        frames = []
+        get = self._queue.get_nowait
+        try:
+            while True:
+                frames.append(get())
+        except queue.Empty:
+            return frames
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # without filters python-can's recv only adds its own bookkeeping (a clock read, a filter test, a log
+        # call) to the queue's get: a lockstep simulator takes the ECU's answer this way every tick
+        if self._filters is not None:
+            return super().recv(timeout)
+        try:
+            return self._queue.get(timeout=None if timeout is None else max(timeout, 0.0))
+        except queue.Empty:
+            return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
