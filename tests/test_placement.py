@@ -41,6 +41,21 @@ def test_the_plan_reads_back_and_nonsense_is_no_plan():
         assert Cores.parse(bad) is None, bad
 
 
+@pytest.mark.parametrize(
+    ("plan", "role"),
+    [
+        ("chain=-1 side=0", CHAIN),
+        ("chain=0 side=-2", SIDE),
+        (f"chain={2**70} side=0", CHAIN),
+        ("chain=0 side=99999", SIDE),
+    ],
+)
+def test_a_plan_of_cores_that_cannot_be_pins_nothing_and_the_node_starts(monkeypatch, plan, role):
+    """A garbage ``ABSIM_CORES`` in the environment of a node started by hand: nothing pinned, no traceback."""
+    monkeypatch.setenv(ENV, plan)
+    assert child_cores(role) == sorted(CPUS)
+
+
 def test_without_a_plan_nothing_is_pinned(monkeypatch):
     monkeypatch.delenv(ENV, raising=False)
     assert placement.apply(CHAIN) is None

@@ -137,8 +137,8 @@ def apply(role: str) -> frozenset[int] | None:
     want = cores.chain if role == CHAIN else cores.side
     try:
         os.sched_setaffinity(0, want)
-    except (OSError, AttributeError):  # a core this process may not use (a narrower cpuset), or not Linux
-        return None
+    except (OSError, ValueError, OverflowError, AttributeError):  # a core this process may not use (a narrower
+        return None  # cpuset), one that cannot be (negative, too large: a plan set by hand), or not Linux
     if role == CHAIN:  # a woken link waits for the running one to block instead of preempting it: one switch a hop
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
