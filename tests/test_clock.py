@@ -64,3 +64,22 @@ def test_a_frame_releases_the_tick_before_it_is_due_and_its_lateness_counts_from
         assert seen == [0x20, 0x10] and ticker.k == 2
         assert ticker.released_ns == release_at and 0 <= late == ticker.lateness_ns[-1]
         assert ticker.due_ns() == ticker.start_ns + 2 * ticker.period_ns  # the deadlines stay absolute
+
+
+def test_a_tick_already_due_is_released_by_a_frame_queued_meanwhile():
+    """A node behind its frames (the deadline passed while it worked): the releasing frame already queued starts
+    the tick, instead of a tick without it at once and a second with it straight after."""
+    with (
+        can.Bus(interface="virtual", channel="clock-late", receive_own_messages=False) as sender,
+        can.Bus(interface="virtual", channel="clock-late") as bus,
+    ):
+        ticker = Ticker(period_ns=1_000_000, start_ns=time.perf_counter_ns() - 60_000_000_000)  # due a minute ago
+        sender.send(can.Message(arbitration_id=0x20, data=b"\x00", is_extended_id=False))
+        sender.send(can.Message(arbitration_id=0x10, data=b"\x01", is_extended_id=False))
+        sender.send(can.Message(arbitration_id=0x30, data=b"\x02", is_extended_id=False))
+        seen: list[int] = []
+        release_at = time.perf_counter_ns()
+        ticker.wait(bus, lambda m: seen.append(m.arbitration_id), released=lambda: release_at if 0x10 in seen else None)
+        assert seen == [0x20, 0x10] and ticker.released_ns == release_at and ticker.k == 1
+        ticker.wait(bus, lambda m: seen.append(m.arbitration_id))  # no release: the deadline alone, frames left queued
+        assert seen == [0x20, 0x10] and ticker.released_ns is None and ticker.k == 2

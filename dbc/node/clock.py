@@ -62,6 +62,9 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+LATE_FRAMES = 16  #: frames a tick that is due already takes from the bus before it starts without one
+
+
 class Ticker:
     """A periodic clock with absolute deadlines; times are integer ns of ``time.perf_counter_ns``."""
 
@@ -90,6 +93,15 @@ class Ticker:
             if msg is not None and msg.arbitration_id not in own:
                 handle(msg)
                 if released is not None and (at := released()) is not None:
+                    return self.mark(at)
+        # due already (a node behind its frames): a frame queued meanwhile releases the tick, rather than a tick
+        # without it and then a second one with it at once, twice the work while the node is behind
+        for _ in range(LATE_FRAMES if released is not None else 0):
+            if (msg := bus.recv(0.0)) is None:
+                break
+            if msg.arbitration_id not in own:
+                handle(msg)
+                if (at := released()) is not None:
                     return self.mark(at)
         return self.mark()
 
