@@ -123,3 +123,28 @@ def test_the_chain_thread_is_itself_again_after_the_run():
             pytest.skip("no free core")
         assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == (cores.chain, os.SCHED_BATCH)
     assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before
+
+
+NO_TEMP = (
+    'mount -t tmpfs -o ro tmpfs "$0"; cd "$0"; mount -t tmpfs -o ro tmpfs /tmp; mount -t tmpfs -o ro tmpfs /var/tmp'
+)
+
+
+def test_without_any_usable_temp_folder_nothing_is_reserved_and_the_run_goes_on(tmp_path):
+    """/tmp, /var/tmp and the working folder read-only (a private mount namespace): no lock file can be had, so no
+    core is reserved, and the run is not refused for it."""
+    code = "from dbc.node import placement\nwith placement.reserve('side') as c:\n    print(c)\n"
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("TMPDIR", "TEMP", "TMP")}
+    argv = ["unshare", "-m", "sh", "-c", f'set -e; {NO_TEMP}; exec "$@"', str(ro), sys.executable, "-c", code]
+    # the probe: the same preamble, then `exec` of nothing (sh's "$@" is empty)
+    try:
+        probe = subprocess.run(argv[:6], capture_output=True, text=True, timeout=30, env=env)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        pytest.skip(f"no private mount namespace: {e}")
+    if probe.returncode != 0:
+        pytest.skip(f"no private mount namespace: {probe.stderr.strip()}")
+    res = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "None"

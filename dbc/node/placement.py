@@ -66,8 +66,8 @@ def _cpus(cpus: frozenset[int]) -> str:
 def _lock(cpu: int) -> int | None:
     """The lock of ``cpu``'s chain, taken (its file descriptor), or None where another run holds it or no lock file
     can be had (a file of another user, a read-only temp folder: then that core is not reserved)."""
-    path = Path(tempfile.gettempdir()) / f"absim-{os.getuid()}-core{cpu}.lock"
-    try:  # no symlink followed, never another's file: a lock only, it holds nothing
+    try:  # no symlink followed, never another's file: a lock only, it holds nothing (no usable temp folder at all:
+        path = Path(tempfile.gettempdir()) / f"absim-{os.getuid()}-core{cpu}.lock"  # FileNotFoundError, an OSError)
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
     except OSError:
         return None
