@@ -173,7 +173,7 @@ def serve(
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
         if ticker is not None:
-            stats["lateness"] = Lateness.of(ticker.lateness_ns, period)._asdict()
+            stats["lateness"] = Lateness.of(ticker.while_released(), period)._asdict()  # while the simulator ran
         stats.update(ticks=app.k, **node.report())
         if app.last is not None:
             stats["last"] = app.last._asdict()
@@ -243,7 +243,8 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, watchdog
         now = time.perf_counter_ns()
         d = app.receive(msg, now - t0)
         if d is not None and d.name == "WheelSpeedFront":
-            waited = time.time_ns() - round(msg.timestamp * 1e9)  # since the bus delivered it
+            stamp = msg.timestamp
+            waited = time.time_ns() - round(stamp * 1e9) if math.isfinite(stamp) else -1  # since the bus delivered it
             release.append(now - (waited if 0 <= waited < SAME_CLOCK_NS else 0))  # another clock's stamp: from now
 
     def released() -> int | None:

@@ -83,3 +83,14 @@ def test_a_tick_already_due_is_released_by_a_frame_queued_meanwhile():
         assert seen == [0x20, 0x10] and ticker.released_ns == release_at and ticker.k == 1
         ticker.wait(bus, lambda m: seen.append(m.arbitration_id))  # no release: the deadline alone, frames left queued
         assert seen == [0x20, 0x10] and ticker.released_ns is None and ticker.k == 2
+
+
+def test_a_followers_lateness_counts_the_ticks_while_frames_release_them():
+    """The ECU's real-time figures: the ticks it idles on its deadlines before the simulator's first frame and
+    after its last are left out; between them every tick counts, released or not."""
+    ticker = Ticker(period_ns=MS)
+    for late, released in ((0, False), (0, False), (3, True), (7, False), (5, True), (0, False)):
+        ticker.mark(time.perf_counter_ns() - late * MS if released else None)
+    kept = ticker.while_released()
+    assert len(kept) == 3 and kept[0] >= 3 * MS and kept[2] >= 5 * MS
+    assert Ticker(period_ns=MS).while_released() == []

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -15,6 +16,16 @@ from dbc.node.placement import CHAIN, ENV, SIDE, Cores
 
 CPUS = frozenset(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else frozenset()
 multicore = pytest.mark.skipif(len(CPUS) < 2, reason="needs two cores")
+
+
+@pytest.fixture(autouse=True)
+def own_lock_folder(tmp_path, monkeypatch):
+    """The core locks in a folder of the test's own (TMPDIR, for this process and the children it starts): other
+    runs on the machine hold the real temp folder's cores now and then, and no test may depend on them."""
+    locks = tmp_path / "locks"
+    locks.mkdir()
+    monkeypatch.setenv("TMPDIR", str(locks))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # gettempdir() reads TMPDIR again
 
 
 def child_placed(role: str) -> tuple[list[int], int]:
@@ -67,8 +78,7 @@ def test_a_run_reserves_a_core_for_its_chain_and_its_processes_pin_themselves():
     before = os.sched_getaffinity(0)
     policy = os.sched_getscheduler(0)
     with placement.reserve(SIDE) as cores:
-        if cores is None:  # every core's chain taken by runs of other tests at this moment
-            pytest.skip("no free core")
+        assert cores is not None  # the test's own lock folder: every core is free
         assert len(cores.chain) == 1 and cores.chain | cores.side == CPUS and not cores.chain & cores.side
         assert os.environ[ENV] == cores.text()
         assert os.sched_getaffinity(0) == cores.side  # the caller, in its role
@@ -83,8 +93,7 @@ def test_a_process_started_by_the_chain_for_the_side_begins_on_the_side_cores():
     # a node of the chain starts its recorder: the child must not spend its start-up (imports) on the chain's core
     code = "import json, os; print(json.dumps(sorted(os.sched_getaffinity(0))))"  # before it could pin itself
     with placement.reserve(CHAIN) as cores:
-        if cores is None:
-            pytest.skip("no free core")
+        assert cores is not None
         with placement.starting(SIDE):
             res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
         assert json.loads(res.stdout) == sorted(cores.side)
@@ -115,8 +124,7 @@ def test_two_runs_at_once_never_share_a_chain_core_and_a_released_core_is_free_a
     a, first = reserving()
     b, second = reserving()
     try:
-        if first is None:
-            pytest.skip("no free core")
+        assert first is not None and first.chain == {min(CPUS)}
         if second is not None:
             assert second.chain.isdisjoint(first.chain)
         release(a)
@@ -134,8 +142,7 @@ def test_the_chain_thread_is_itself_again_after_the_run():
     """In-process the command's own thread is the chain: after the run its cores and policy are as before."""
     before = (os.sched_getaffinity(0), os.sched_getscheduler(0))
     with placement.reserve(CHAIN) as cores:
-        if cores is None:
-            pytest.skip("no free core")
+        assert cores is not None
         assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == (cores.chain, os.SCHED_BATCH)
     assert (os.sched_getaffinity(0), os.sched_getscheduler(0)) == before
 

@@ -74,6 +74,7 @@ class Ticker:
         self.k = 0  #: the next tick
         self.lateness_ns: list[int] = []
         self.released_ns: int | None = None  #: when a frame released the last tick [ns]; None: it came due
+        self._released: list[int] = []  #: the first and the last released tick (indices of lateness_ns)
 
     def due_ns(self) -> int:
         """When the next tick is due [ns, perf_counter]."""
@@ -110,9 +111,21 @@ class Ticker:
         lateness [ns]."""
         self.released_ns = released_ns
         late = time.perf_counter_ns() - (self.due_ns() if released_ns is None else released_ns)
+        if released_ns is not None:
+            i = len(self.lateness_ns)
+            self._released = [self._released[0] if self._released else i, i]
         self.lateness_ns.append(late)
         self.k += 1
         return late
+
+    def while_released(self) -> list[int]:
+        """The lateness of the ticks from the first released by a frame to the last [ns] (all of them, if none
+        was): a node whose ticks follow a sender's frames, while they come; the ticks it runs on its deadlines
+        before the sender starts and after it stops idle, and are never late."""
+        if not self._released:
+            return self.lateness_ns
+        first, last = self._released
+        return self.lateness_ns[first : last + 1]
 
     def shift(self, delay_ns: int) -> None:
         """Move every later deadline by delay_ns (a node aligning its ticks to a sender's); an earlier deadline

@@ -139,9 +139,11 @@ def apply(role: str) -> frozenset[int] | None:
         os.sched_setaffinity(0, want)
     except (OSError, ValueError, OverflowError, AttributeError):  # a core this process may not use (a narrower
         return None  # cpuset), one that cannot be (negative, too large: a plan set by hand), or not Linux
-    if role == CHAIN:  # a woken link waits for the running one to block instead of preempting it: one switch a hop
-        with contextlib.suppress(OSError, AttributeError):
+    with contextlib.suppress(OSError, AttributeError):
+        if role == CHAIN:  # a woken link waits for the running one to block instead of preempting it: one switch a hop
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        elif os.sched_getscheduler(0) == os.SCHED_BATCH:  # a thread the chain started (the in-process logger)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return want
 
 
@@ -150,11 +152,12 @@ def starting(role: str) -> Iterator[None]:
     """Processes started in the block begin on the cores of ``role`` in ``ABSIM_CORES`` (a child starts on its
     parent thread's cores), not on the caller's: a recorder started by a node of the chain imports for a second
     before it moves itself aside, and on the chain's core that second is taken from the ticks. The calling
-    thread's cores are as they were after the block; without a plan nothing changes."""
+    thread's cores and policy are as they were after the block; without a plan nothing changes."""
     try:
         before = os.sched_getaffinity(0)
     except (OSError, AttributeError):  # not Linux
         before = None
+    policy = _policy()
     moved = before is not None and apply(role) is not None
     try:
         yield
@@ -162,6 +165,9 @@ def starting(role: str) -> Iterator[None]:
         if moved:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, before)
+            if policy is not None and _policy() != policy:
+                with contextlib.suppress(OSError):
+                    os.sched_setscheduler(0, *policy)
 
 
 def cores() -> list[int] | None:

@@ -92,13 +92,14 @@ Start = Callable[[argparse.Namespace, Setup], Callable[[object, Launch], object]
 def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     """The process of ``node``: signals, the scenario, the app (``start``: compiled, or loaded from the
     cache, before the node reports ready), the bus, then the node's serve until it ends or is stopped."""
-    placement.apply(placement.CHAIN)  # its recorder moves itself off the chain's core
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
     doc, origin = load_scenario(args.scenario)
     faults = tuple(all_faults(doc, origin, args.fault))
     setup = Setup(doc=doc, origin=origin, faults=faults, keys=secoc.node_keys(args.key_file))
     serve = start(args, setup)
+    # onto the chain's core once built: the two nodes' imports and compiles do not share one core
+    placement.apply(placement.CHAIN)
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
