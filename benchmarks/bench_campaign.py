@@ -1,6 +1,7 @@
 """Benchmark: campaigns and fleet replay on Dask, the issue's four figures side by side in one run.
 
-    .venv/bin/python benchmarks/bench_campaign.py [--runs N] [--mc-runs N] [--logs N] [--write FILE | --no-write]
+    .venv/bin/python benchmarks/bench_campaign.py [--runs N] [--mc-runs N] [--logs N] [--only FIGURE] [--repeat N]
+        [--write FILE | --no-write]
 
 1. **One worker against a plain loop.** N 5-s observer stops (``observer-smc`` on the default scenario, the
    ECU's kb drawn per run, so each run is a point of its own with its own limit): the plain loop calls the
@@ -14,9 +15,16 @@
    points x 2 firmwares), on the default LocalCluster, then ``absim campaign report``. Goal <= 10 min.
 4. **Fleet replay**: L logs of a 5-s stop each (candump .log; one written, copied), replayed one after
    another in this process (``tools.replay.fleet.replay_one``, which ``absim replay LOG`` runs) and by
-   ``absim replay FOLDER --workers 2`` (the cluster's start included). Goal >= 1.6x faster.
+   ``absim replay FOLDER --workers 2`` (its handler, called in this process: the cluster's start, the workers'
+   imports and warm-up, the per-log outputs, OUT/fleet.parquet and fleet.json, and the cluster's close, all
+   included); both sides replay the same logs into the same per-log outputs (replay.rrd, estimates.parquet,
+   summary.json). ``--repeat N`` runs the two sides N times, alternately, each figure the best of its N; each
+   run's CPU time (this process and the workers) is printed beside it, a check on a busy machine. Goal >= 1.6x
+   faster.
 
-Everything is compiled (and cached) before anything is timed. The machine's load (``uptime``) is printed
+``--only campaign|mc|fleet`` measures one part alone (``campaign``: figures 1 and 2), for work on it; the figures
+file is then written only to a ``--write FILE`` given (``--no-write`` prints). Everything is compiled (and
+cached) before anything is timed. The machine's load (``uptime``) is printed
 before and after: on a shared machine the figures move with it. It writes docs/figures/campaign.md
 (``figure_file``) and, with the Monte Carlo, its report's tables into docs/campaigns.md and its plot of the
 ratio against kb into docs/figures/campaign-ratio-vs-kb.png.
@@ -28,6 +36,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -42,6 +51,7 @@ sys.path.insert(0, str(ROOT))
 from figure_file import add_write_argument, header, load, write  # noqa: E402  (beside this file)
 
 LOAD_AT_START = load()
+PARTS = ("campaign", "mc", "fleet")  #: what --only can measure alone
 
 ONE = """
 [campaign]
@@ -97,14 +107,24 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=200, help="runs of figures 1 and 2 (default 200)")
     ap.add_argument("--mc-runs", type=int, default=10_000, help="runs of the Monte Carlo (default 10000; 0: skip)")
     ap.add_argument("--logs", type=int, default=200, help="logs of the fleet replay (default 200)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="N",
+        help="the fleet replay's two sides N times, alternately, each figure the best of its N (default 1)",
+    )
+    ap.add_argument(
+        "--only",
+        choices=PARTS,
+        default=None,
+        help="measure one part alone: campaign (figures 1 and 2), mc or fleet (the figures file needs --write FILE)",
+    )
     add_write_argument(ap, "campaign.md")
     args = ap.parse_args()
-
-    from tools.campaign.driver import run_campaign
-    from tools.campaign.engine import EngineOptions
-    from tools.campaign.report import write_report
-    from tools.campaign.runs import run_batch, warm_up
-    from tools.campaign.spec import load_spec
+    if args.only and args.write == ap.get_default("write"):
+        ap.error(f"--only {args.only} measures part of the figures: give --no-write or --write FILE, not {args.write}")
+    parts = {args.only} if args.only else set(PARTS)
 
     load_before = uptime()
     print(f"bench_campaign: {machine()}\n  {load_before}", flush=True)
@@ -112,59 +132,14 @@ def main() -> None:
     fig: dict[str, str] = {}
     try:
         # 1 and 2 --------------------------------------------------------------------------------------------
-        spec_path = tmp / "one.toml"
-        spec_path.write_text(ONE.format(n=args.runs))
-        spec = load_spec(spec_path)
-        runs = spec.runs()
-        warm_up([str(p) for _, p in spec.scenarios], spec.settings.firmwares, False)
-        run_batch(runs[:2])
-        t = time.perf_counter()
-        rows = run_batch(runs)
-        plain = time.perf_counter() - t
-        assert all(r["status"] == "ok" for r in rows)
-        per = {}
-        for w in (1, 2):
-            s = run_campaign(spec, tmp / f"one-{w}", EngineOptions(workers=w))
-            assert s["rows"] == len(runs) and s["failed"] == 0
-            per[w] = s
-            print(
-                f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
-                f"cluster's start and warm-up {s['start_s']:.1f} s)",
-                flush=True,
-            )
-        rate_plain, rate1, rate2 = len(runs) / plain, len(runs) / per[1]["run_s"], len(runs) / per[2]["run_s"]
-        print(f"  plain loop: {rate_plain:.1f} runs/s ({plain:.1f} s)", flush=True)
-        fig["one"] = (
-            f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
-            f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
-            f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |"
-        )
-        fig["two"] = (
-            f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** | >= 1.7x |"
-        )
+        if "campaign" in parts:
+            fig.update(campaign_figures(tmp, args.runs))
         # 4 --------------------------------------------------------------------------------------------------
-        fig["fleet"] = fleet(tmp, args.logs)
+        if "fleet" in parts:
+            fig["fleet"] = fleet(tmp, args.logs, args.repeat)
         # 3 --------------------------------------------------------------------------------------------------
-        if args.mc_runs:
-            mc_path = tmp / "monte-carlo.toml"
-            mc_path.write_text(MC.format(n=args.mc_runs // 2))
-            mc = load_spec(mc_path)
-            t = time.perf_counter()
-            s = run_campaign(mc, tmp / "mc", EngineOptions())
-            write_report(tmp / "mc")
-            wall = time.perf_counter() - t
-            print(
-                f"  Monte Carlo: {s['rows']} runs ({s['failed']} failed) on {s['workers']} workers in {wall:.0f} s "
-                f"with the report",
-                flush=True,
-            )
-            fig["mc"] = (
-                f"| a {s['rows']}-run Monte Carlo (the ECU's kb, mass, sigma0 each +-20 %, random roads; "
-                f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
-                f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |"
-            )
-            if args.write is not None:
-                report_into_docs(tmp / "mc")
+        if args.mc_runs and "mc" in parts:
+            fig["mc"] = monte_carlo(tmp, args.mc_runs, write_docs=args.write is not None)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     load_after = uptime()
@@ -172,8 +147,79 @@ def main() -> None:
     write_doc(args.write, fig, load_before, load_after)
 
 
-def fleet(tmp: Path, n: int) -> str:
-    """Figure 4: n logs one after another in this process, then by `absim replay FOLDER --workers 2`."""
+def campaign_figures(tmp: Path, n: int) -> dict[str, str]:
+    """Figures 1 and 2: n runs in a plain loop in this process, then as a campaign on 1 and on 2 workers."""
+    from tools.campaign.driver import run_campaign
+    from tools.campaign.engine import EngineOptions
+    from tools.campaign.runs import run_batch, warm_up
+    from tools.campaign.spec import load_spec
+
+    fig = {}
+    spec_path = tmp / "one.toml"
+    spec_path.write_text(ONE.format(n=n))
+    spec = load_spec(spec_path)
+    runs = spec.runs()
+    warm_up([str(p) for _, p in spec.scenarios], spec.settings.firmwares, False)
+    run_batch(runs[:2])
+    t = time.perf_counter()
+    rows = run_batch(runs)
+    plain = time.perf_counter() - t
+    assert all(r["status"] == "ok" for r in rows)
+    per = {}
+    for w in (1, 2):
+        s = run_campaign(spec, tmp / f"one-{w}", EngineOptions(workers=w))
+        assert s["rows"] == len(runs) and s["failed"] == 0
+        per[w] = s
+        print(
+            f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
+            f"cluster's start and warm-up {s['start_s']:.1f} s)",
+            flush=True,
+        )
+    rate_plain, rate1, rate2 = len(runs) / plain, len(runs) / per[1]["run_s"], len(runs) / per[2]["run_s"]
+    print(f"  plain loop: {rate_plain:.1f} runs/s ({plain:.1f} s)", flush=True)
+    fig["one"] = (
+        f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
+        f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
+        f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |"
+    )
+    fig["two"] = (
+        f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** | >= 1.7x |"
+    )
+    return fig
+
+
+def monte_carlo(tmp: Path, n: int, write_docs: bool) -> str:
+    """Figure 3: an n-run Monte Carlo on the default LocalCluster, with its report (into docs/ with write_docs)."""
+    from tools.campaign.driver import run_campaign
+    from tools.campaign.engine import EngineOptions
+    from tools.campaign.report import write_report
+    from tools.campaign.spec import load_spec
+
+    mc_path = tmp / "monte-carlo.toml"
+    mc_path.write_text(MC.format(n=n // 2))
+    mc = load_spec(mc_path)
+    t = time.perf_counter()
+    s = run_campaign(mc, tmp / "mc", EngineOptions())
+    write_report(tmp / "mc")
+    wall = time.perf_counter() - t
+    print(
+        f"  Monte Carlo: {s['rows']} runs ({s['failed']} failed) on {s['workers']} workers in {wall:.0f} s "
+        f"with the report",
+        flush=True,
+    )
+    figure = (
+        f"| a {s['rows']}-run Monte Carlo (the ECU's kb, mass, sigma0 each +-20 %, random roads; "
+        f"{mc.points} points x 2 firmwares) with the report, {s['workers']} workers | "
+        f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |"
+    )
+    if write_docs:
+        report_into_docs(tmp / "mc")
+    return figure
+
+
+def fleet(tmp: Path, n: int, repeat: int) -> str:
+    """Figure 4: n logs one after another in this process, then by `absim replay FOLDER --workers 2`, both
+    ``repeat`` times, alternately."""
     from tests.support.synthetic import drive_frames, write_log
     from tools.cli.main import build_parser
     from tools.replay.fleet import out_name, replay_one
@@ -191,28 +237,44 @@ def fleet(tmp: Path, n: int) -> str:
 
     o = flags_of(parse())
     replay_one(names[0], tmp / "warm", o)  # compiled and cached before anything is timed
-    t = time.perf_counter()
-    for log in names:
-        row = replay_one(log, tmp / "serial" / out_name(log), o)
-        assert row["status"] == "ok", row
-    serial = time.perf_counter() - t
-    args = parse("--out", str(tmp / "fleet"), "--workers", "2")
-    t = time.perf_counter()
-    assert args.handler(args) == 0
-    parallel = time.perf_counter() - t
-    s = json.loads((tmp / "fleet" / "fleet.json").read_text())
-    assert s["failed"] == 0 and s["replayed"] == n
-    print(
-        f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
-        f"({serial / parallel:.2f}x; {s['run_s']:.1f} s once the cluster was up, {serial / s['run_s']:.2f}x)",
-        flush=True,
-    )
+    best: dict[str, float] = {}
+    for k in range(repeat):  # the two sides alternately, each figure the best of its runs
+        serial_out, fleet_out = tmp / f"serial-{k}", tmp / f"fleet-{k}"
+        c, t = cpu_s(), time.perf_counter()
+        for log in names:
+            row = replay_one(log, serial_out / out_name(log), o)
+            assert row["status"] == "ok", row
+        serial, serial_cpu = time.perf_counter() - t, cpu_s() - c
+        args = parse("--out", str(fleet_out), "--workers", "2")
+        c, t = cpu_s(), time.perf_counter()
+        assert args.handler(args) == 0
+        parallel, parallel_cpu = time.perf_counter() - t, cpu_s() - c
+        s = json.loads((fleet_out / "fleet.json").read_text())
+        assert s["failed"] == 0 and s["replayed"] == n
+        print(
+            f"  fleet replay of {n} logs: one after another {serial:.1f} s, 2 workers {parallel:.1f} s "
+            f"({serial / parallel:.2f}x; {s['run_s']:.1f} s once the cluster was up, {serial / s['run_s']:.2f}x); "
+            f"CPU {serial_cpu:.1f} s against {parallel_cpu:.1f} s (this process and its workers)",
+            flush=True,
+        )
+        got = {"serial": serial, "parallel": parallel, "run": s["run_s"], "start": s["start_s"]}
+        best = {key: min(v, best.get(key, v)) for key, v in got.items()}
+        shutil.rmtree(serial_out)
+        shutil.rmtree(fleet_out)
+    serial, parallel = best["serial"], best["parallel"]
+    of = f", the best of {repeat} each" if repeat > 1 else ""
     return (
         f"| fleet replay of {n} logs of 5 s each (replay.rrd, estimates.parquet, summary.json each), 2 workers "
-        f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s: "
-        f"**{serial / parallel:.2f}x** with the cluster's start and warm-up ({s['start_s']:.1f} s); "
-        f"{serial / s['run_s']:.2f}x once it is up | >= 1.6x |"
+        f"against one after another in one process | {parallel:.1f} s against {serial:.1f} s{of}: "
+        f"**{serial / parallel:.2f}x** with the cluster's start and warm-up ({best['start']:.1f} s); "
+        f"{serial / best['run']:.2f}x once it is up | >= 1.6x |"
     )
+
+
+def cpu_s() -> float:
+    """CPU time [s] of this process and of its children that ended (a LocalCluster's workers, once closed)."""
+    me, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + children.ru_utime + children.ru_stime
 
 
 MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py -->", "<!-- /report -->")
