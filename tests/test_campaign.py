@@ -391,7 +391,45 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
                 eng.client.sync(connect, a, timeout=3, **stranger.get_connection_args("client"))
 
 
+def test_lean_local_cluster_workers_start_without_asammdf():
+    """``lean``: the workers' python-can finds no asammdf (blocked before absim is unpickled there), as a node's
+    does; without it they keep it, and this process keeps it either way. Every worker loads quick_exit."""
+    from tools.campaign.engine import Engine
+
+    def probe():
+        return sys.modules.get("asammdf", "not imported"), "tools.campaign.quick_exit" in sys.modules
+
+    for lean in (True, False):
+        with Engine(EngineOptions(workers=1), lean=lean) as eng:
+            (asammdf, quick_exit), *_ = eng.client.run(probe).values()
+            can_mf4 = eng.client.submit(_python_can_has_mf4, pure=False).result()
+        assert (asammdf is None) == lean and quick_exit
+        assert can_mf4 == (not lean)
+    assert sys.modules.get("asammdf", "not imported") is not None
+
+
+def _python_can_has_mf4() -> bool:
+    import can.io.mf4
+
+    return can.io.mf4.asammdf is not None
+
+
 # -- fleet replay --------------------------------------------------------------------------------------------
+
+
+def test_fleet_tasks_shrink_to_one_log_and_keep_the_order():
+    """The fleet's logs are sent in order, in tasks of at most MAX_BATCH logs that shrink towards the end (the
+    workers finish within about one log of each other); a fleet reads .mf4 where one of its logs is one."""
+    from tools.replay.fleet import MAX_BATCH, fleet_batches, reads_mf4
+
+    for n, workers in ((200, 2), (200, 1), (17, 2), (3, 2), (1, 4)):
+        tasks = fleet_batches(list(range(n)), workers)
+        sizes = [len(t) for t in tasks]
+        assert sum(tasks, []) == list(range(n))
+        assert max(sizes) <= MAX_BATCH and sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
+    assert len(fleet_batches(list(range(200)), 2)) < 50
+    assert not reads_mf4([Path("a.log"), Path("b.asc.gz"), Path("mf4.blf")])
+    assert reads_mf4([Path("a.log"), Path("drive.MF4")])
 
 
 def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):

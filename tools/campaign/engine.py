@@ -14,7 +14,10 @@ caller to write it down at once). Three ways, one code path for the first two:
   benchmark measures Dask against, and the reference the tests compare the clusters' tables with.
 
 Workers get ``worker_setup`` once, when they join (a ``WorkerPlugin``): it is where the compiled kernels are
-compiled or loaded from numba's cache, once per worker process instead of once per task.
+compiled or loaded from numba's cache, once per worker process instead of once per task. A LocalCluster's workers
+also load two Dask preloads as they start: ``tools.campaign.quick_exit`` (their processes end without the last
+garbage collection, which the command would wait for) and, with ``lean`` (work that reads no .mf4 file),
+``tools.campaign.lean_worker`` (asammdf and pandas kept out).
 """
 
 from __future__ import annotations
@@ -125,11 +128,15 @@ def cores() -> int:
 class Engine:
     """A context manager: ``Engine(options, worker_setup)``, then ``map(fn, batches)`` any number of times.
 
-    ``worker_setup()`` runs once in each worker process as it joins (and once in this process when serial)."""
+    ``worker_setup()`` runs once in each worker process as it joins (and once in this process when serial);
+    ``lean``: the work reads no .mf4 file, so a LocalCluster's workers start without asammdf (module docstring)."""
 
-    def __init__(self, options: EngineOptions, worker_setup: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, options: EngineOptions, worker_setup: Callable[[], None] | None = None, lean: bool = False
+    ) -> None:
         self.options = options
         self.worker_setup = worker_setup
+        self.lean = lean
         self.cluster = None
         self.client = None
 
@@ -166,6 +173,7 @@ class Engine:
                         security=security,
                         dashboard_address=f"{HOST}:0",
                         silence_logs=40,
+                        preload=["tools.campaign.quick_exit", *(["tools.campaign.lean_worker"] if self.lean else [])],
                     )
                 self.client = Client(self.cluster, security=security)
                 self.client.run_on_scheduler(_close_http)

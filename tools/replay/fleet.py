@@ -39,8 +39,8 @@ COLUMNS = (
     "outcome",
     "elapsed_s",
 )
-TASKS_PER_WORKER = 4
-MAX_BATCH = 8  #: logs per task at most (small: the last batches balance the workers)
+TASKS_PER_WORKER = 4  #: a task holds at most this share of the logs still to send, per worker
+MAX_BATCH = 8  #: logs per task at most
 
 
 def fleet_logs(paths: list[Path]) -> list[Path]:
@@ -59,6 +59,13 @@ def fleet_logs(paths: list[Path]) -> list[Path]:
         else:
             logs.append(p)
     return list(dict.fromkeys(logs))
+
+
+def reads_mf4(logs: list[Path]) -> bool:
+    """Whether any of the logs is an .mf4 file (python-can reads those through asammdf)."""
+    from tools.replay.logfile import _format_of
+
+    return any(_format_of(log)[0] == ".mf4" for log in logs)
 
 
 def out_name(log: Path) -> str:
@@ -103,6 +110,19 @@ def replay_one(log: Path, out: Path, o: ReplayFlags) -> dict:
     return row
 
 
+def fleet_batches(work: list, workers: int) -> list[list]:
+    """``work`` cut into tasks in order, each ``1 / (workers * TASKS_PER_WORKER)`` of what is left to send (at most
+    MAX_BATCH, at least one log): few tasks while many logs are left, one log a task at the end, so that the
+    workers run out of logs within about one log of each other (tasks of 8 logs to the end left one worker
+    idle for up to 8 logs' time)."""
+    tasks, i = [], 0
+    while i < len(work):
+        size = max(1, min(MAX_BATCH, -(-(len(work) - i) // (workers * TASKS_PER_WORKER))))
+        tasks.append(work[i : i + size])
+        i += size
+    return tasks
+
+
 def replay_batch(batch: list[tuple[str, str]], o: ReplayFlags) -> list[dict]:
     return [replay_one(Path(log), Path(out), o) for log, out in batch]
 
@@ -140,11 +160,10 @@ def replay_fleet(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     outcome, start_s, run_s, workers = "failed", None, None, None
     try:
-        with Engine(engine, functools.partial(warm_up, o)) as eng:
+        # no .mf4 among the logs: the workers start without asammdf (tools.campaign.lean_worker)
+        with Engine(engine, functools.partial(warm_up, o), lean=not reads_mf4(logs)) as eng:
             start_s = time.perf_counter() - t0  # the cluster up, replay's kernel loaded in each worker
-            size = max(1, min(MAX_BATCH, -(-len(work) // (eng.workers * TASKS_PER_WORKER))))
-            batches = [work[i : i + size] for i in range(0, len(work), size)]
-            for got in eng.map(functools.partial(replay_batch, o=o), batches):
+            for got in eng.map(functools.partial(replay_batch, o=o), fleet_batches(work, eng.workers)):
                 rows += got
             workers = eng.workers
             run_s = time.perf_counter() - t0 - start_s
