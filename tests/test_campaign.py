@@ -393,11 +393,17 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
 
 def test_lean_local_cluster_workers_start_without_asammdf():
     """``lean``: the workers' python-can finds no asammdf (blocked before absim is unpickled there), as a node's
-    does; without it they keep it, and this process keeps it either way. Every worker loads quick_exit."""
+    does; without it they keep it, and this process keeps it either way. Every worker loads quick_exit and runs
+    no statistical profiler (nothing serves its samples)."""
     from tools.campaign.engine import Engine
 
     def probe():
-        return sys.modules.get("asammdf", "not imported"), "tools.campaign.quick_exit" in sys.modules
+        import dask
+
+        quick = "tools.campaign.quick_exit" in sys.modules
+        return sys.modules.get("asammdf", "not imported"), quick and not dask.config.get(
+            "distributed.worker.profile.enabled"
+        )
 
     for lean in (True, False):
         with Engine(EngineOptions(workers=1), lean=lean) as eng:

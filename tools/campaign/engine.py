@@ -163,7 +163,14 @@ class Engine:
                 security = Security.temporary()  # a certificate and key for this run only, in memory
                 # the scheduler and each worker also start an HTTP server (status pages, metrics), without TLS
                 # or any check of the client: given no pages to serve, and closed once they are up
-                with dask.config.set({"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}):
+                # and without those pages nothing shows the workers' statistical profiler's samples: it is off
+                # (a thread that takes the GIL every 10 ms to walk the task's stack; 8-11 ms/s of an idle worker)
+                local = {
+                    "distributed.scheduler.http.routes": [],
+                    "distributed.worker.http.routes": [],
+                    "distributed.worker.profile.enabled": False,
+                }
+                with dask.config.set(local):
                     self.cluster = LocalCluster(
                         n_workers=o.workers or cores(),
                         threads_per_worker=1,
