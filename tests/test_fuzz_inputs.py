@@ -356,13 +356,14 @@ def check_codec(frames: list[tuple]) -> None:
     message's signals; it never raises. Frames with a good CRC are made too, so that payloads get unpacked."""
     codec = _CODEC  # one parser for every example: the state a frame leaves is the next one's input
     for frame_id, data, extended, dlc, seal, t_ns in frames:
+        frame_id &= 0x1FFFFFFF if extended else 0x7FF  # the id a frame can carry
         slot = codec._by_id.get(frame_id)
         if seal and slot is not None and slot.e2e is not None and len(data) == slot.length:
             from dbc import e2e
 
             data = bytes([e2e.crc(data, slot.e2e.data_ids)]) + data[1:]
         msg = can.Message(
-            arbitration_id=frame_id & (0x1FFFFFFF if extended else 0x7FF),
+            arbitration_id=frame_id,
             data=data,
             is_extended_id=extended,
             is_fd=len(data) > 8,
