@@ -7,7 +7,7 @@ answers with the same tick; BrakeCommand is the last frame of its answer.
 Real-time: a tick per period of the wall clock, released by the simulator's wheel-speed frame as it arrives
 (a task activated by a cyclic message), or, when no frame comes, on its deadline half a period after the frame
 was due; each tick takes the newest valid wheel speed. At the end it reports how late ordinary ticks started
-(p50, p99, max: a released tick from the frame's delivery, a timed one from its deadline), the deadline misses
+(p50, p99, max: a released tick from the frame's arrival, a timed one from its deadline), the deadline misses
 and the host stalls apart.
 
 ``--hang-at S``: the fault of an ECU that stops answering without dying. From the first tick at or after
@@ -44,7 +44,6 @@ SPEC = shell.Node(
 )
 #: real time: a tick whose wheel-speed frame is this fraction of a period late runs without it
 WATCHDOG = 0.5
-SAME_CLOCK_NS = 1_000_000_000  #: a frame's receive stamp further than this from now is of another clock [ns]
 
 
 def trace_columns(fw: Firmware) -> tuple[str, ...]:
@@ -231,21 +230,19 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, watchdog
     message's reception: each valid wheel-speed frame starts a tick at once, and the next is due a period and
     ``watchdog_ns`` after it, when it runs without a new frame (a frame that late, or none, as the firmware's
     timeouts expect). The ticker's deadlines are absolute between releases. Frames are decoded as they arrive, on
-    the ECU's own clock (``t_ns``, which never jumps). A released tick's lateness counts from the frame's delivery
-    (the bus's receive stamp, where it is this host's clock: the bus server's and SocketCAN's are), a timed one's
-    from its deadline."""
+    the ECU's own clock (``t_ns``, which never jumps). A released tick's lateness counts from the frame's arrival
+    at the node (the time the frame took on the bus, and to wake the node, is in the simulator's round trip), a
+    timed one's from its deadline."""
     own = app.codec.ids_sent_by(NODE)
     period = ticker.period_ns
     t0 = time.perf_counter_ns()
-    release: list[int] = []  #: when the newest valid wheel-speed frame reached the bus [ns, perf_counter]
+    release: list[int] = []  #: when the newest valid wheel-speed frame reached the node [ns, perf_counter]
 
     def handle(msg) -> None:
         now = time.perf_counter_ns()
         d = app.receive(msg, now - t0)
         if d is not None and d.name == "WheelSpeedFront":
-            stamp = msg.timestamp
-            waited = time.time_ns() - round(stamp * 1e9) if math.isfinite(stamp) else -1  # since the bus delivered it
-            release.append(now - (waited if 0 <= waited < SAME_CLOCK_NS else 0))  # another clock's stamp: from now
+            release.append(now)
 
     def released() -> int | None:
         return release.pop() if release else None

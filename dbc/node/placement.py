@@ -80,11 +80,11 @@ def _lock(cpu: int) -> int | None:
 
 
 @contextlib.contextmanager
-def reserve(role: str, enabled: bool = True) -> Iterator[Cores | None]:
+def reserve(role: str | None, enabled: bool = True) -> Iterator[Cores | None]:
     """Reserve a core for this run's chain while the block runs, put the plan into ``ABSIM_CORES`` for the
-    processes it starts and pin the calling thread to the cores of ``role``; yields the plan, or None (not
-    ``enabled``, one core, none free: nothing pinned). On leaving, the lock is released, the variable as it was
-    and this thread's cores too."""
+    processes it starts and pin the calling thread to the cores of ``role`` (None: leave it on every core);
+    yields the plan, or None (not ``enabled``, one core, none free: nothing pinned). On leaving, the lock is
+    released, the variable as it was and this thread's cores and policy too."""
     try:
         cpus = frozenset(os.sched_getaffinity(0))
     except (OSError, AttributeError):  # not Linux
@@ -102,7 +102,8 @@ def reserve(role: str, enabled: bool = True) -> Iterator[Cores | None]:
     else:
         os.environ.pop(ENV, None)  # a plan inherited from elsewhere is not this run's
     try:
-        apply(role)
+        if role is not None:
+            apply(role)
         yield cores
     finally:
         if before is None:

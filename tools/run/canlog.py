@@ -163,13 +163,14 @@ def _deep_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from dbc.node.bus import open_bus
-    from dbc.node.clock import realtime_priority
+    from dbc.node.clock import FIFO_PRIORITY, realtime_priority
 
     placement.apply(placement.SIDE)  # it takes every frame, but no tick waits for it
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent()  # SIGTERM: the log is closed whole (a BLF's last container written) before the logger exits
-    if args.realtime_priority:  # as the nodes: a datagram bus drops what a logger that waits for a core cannot take
-        realtime_priority()
+    if args.realtime_priority:  # above every ordinary process (a datagram bus drops what a logger that waits for a
+        # core cannot take), below the nodes and the bus server: its poll's batch never holds a tick off a core
+        realtime_priority(FIFO_PRIORITY - 1)
     logger = FlushingLogger(args.log)
     try:
         with open_bus(args) as bus:

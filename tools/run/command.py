@@ -136,8 +136,9 @@ def _run_planned(args: argparse.Namespace, plan: RunPlan, key_file: Path, t_star
     failed run still writes its summary and recording before the exception goes on."""
     run = Run(args.out, args.out / args.log, args.mode, f"absim-{uuid.uuid4()}", _viewer(args), t_start)
     # lockstep: a core of its own for the nodes' chain while they run (dbc.node.placement); in-process this thread
-    # is the chain, else it watches, and its layout thread imports, beside it
-    role = placement.CHAIN if args.in_process else placement.SIDE
+    # is the chain. Else this thread stays on every core, so that the nodes it starts import and compile on all of
+    # them (each moves to the chain's core once built), and its layout thread imports beside the chain
+    role = placement.CHAIN if args.in_process else None
     with placement.reserve(role, enabled=args.mode == "lockstep"):
         layout = _start_layout(run, args.in_process)
         nodes = _nodes(args, plan, key_file, run)
@@ -291,7 +292,8 @@ def _prepare_outputs(out: Path, recording_id: str, connect: str | None) -> None:
     """What the run's end needs and can be done while the nodes run: the recording's layout (and the live
     viewer's, with --rerun-connect), and matplotlib imported for the plot (a second each, off the command's
     end). It runs beside the nodes' start-up, which is busy importing anyway: a lockstep exchange, waiting on
-    wake-ups, suffers more from a busy core."""
+    wake-ups, suffers more from a busy core (so, where the run reserved one for them, off it)."""
+    placement.apply(placement.SIDE)
     try:
         recording.write_blueprint(out / recording.BLUEPRINT, recording_id)
     except Exception as e:  # recording.finish tries again, and says so if it cannot
