@@ -110,14 +110,19 @@ def reserve(role: str | None, enabled: bool = True) -> Iterator[Cores | None]:
             os.environ.pop(ENV, None)
         else:
             os.environ[ENV] = before
-        if cpus:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, cpus)
-        if policy is not None and _policy() != policy:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, *policy)
+        _restore(cpus or None, policy)
         if fd is not None:
             os.close(fd)
+
+
+def _restore(cpus, policy: tuple[int, os.sched_param] | None) -> None:
+    """The calling thread back on ``cpus`` (None: as it is) under ``policy`` (None: as it is)."""
+    if cpus is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
+    if policy is not None and _policy() != policy:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, *policy)
 
 
 def _policy() -> tuple[int, os.sched_param] | None:
@@ -164,11 +169,7 @@ def starting(role: str) -> Iterator[None]:
         yield
     finally:
         if moved:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, before)
-            if policy is not None and _policy() != policy:
-                with contextlib.suppress(OSError):
-                    os.sched_setscheduler(0, *policy)
+            _restore(before, policy)
 
 
 def cores() -> list[int] | None:
