@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -156,6 +157,10 @@ def test_without_any_usable_temp_folder_nothing_is_reserved_and_the_run_goes_on(
     """/tmp, /var/tmp and the working folder read-only (a private mount namespace): no lock file can be had, so no
     core is reserved, and the run is not refused for it."""
     code = "from dbc.node import placement\nwith placement.reserve('side') as c:\n    print(c)\n"
+    needed = (sys.executable, sys.prefix, sys.base_prefix, placement.__file__)
+    hidden = [p for p in needed if any(Path(p).resolve().is_relative_to(t) for t in ("/tmp", "/var/tmp"))]
+    if hidden:  # the read-only mounts would hide the interpreter or absim itself
+        pytest.skip(f"the interpreter or absim lives in a temp folder ({hidden[0]}), which the test mounts over")
     ro = tmp_path / "ro"
     ro.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("TMPDIR", "TEMP", "TMP")}
