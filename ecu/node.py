@@ -236,19 +236,15 @@ def _realtime(app: EcuApp, bus, answer, ticker: Ticker, running, hangs, watchdog
     own = app.codec.ids_sent_by(NODE)
     period = ticker.period_ns
     t0 = time.perf_counter_ns()
-    release: list[int] = []  #: when the newest valid wheel-speed frame reached the node [ns, perf_counter]
 
-    def handle(msg) -> None:
+    def handle(msg) -> int | None:
+        """Decode ``msg``; a valid wheel-speed frame releases the tick, at its arrival [ns, perf_counter]."""
         now = time.perf_counter_ns()
         d = app.receive(msg, now - t0)
-        if d is not None and d.name == "WheelSpeedFront":
-            release.append(now)
-
-    def released() -> int | None:
-        return release.pop() if release else None
+        return now if d is not None and d.name == "WheelSpeedFront" else None
 
     while running():
-        late = ticker.wait(bus, handle, own, released)
+        late = ticker.wait(bus, handle, own, releases=True)
         if ticker.released_ns is not None:  # the next tick: the next frame, or the watchdog
             ticker.shift(ticker.released_ns + period + watchdog_ns - ticker.due_ns())
         if not hangs(app.answer_tick):

@@ -58,9 +58,12 @@ def test_a_frame_releases_the_tick_before_it_is_due_and_its_lateness_counts_from
         sender.send(can.Message(arbitration_id=0x10, data=b"\x01", is_extended_id=False))
         seen: list[int] = []
         release_at = time.perf_counter_ns()
-        late = ticker.wait(
-            bus, lambda m: seen.append(m.arbitration_id), released=lambda: release_at if 0x10 in seen else None
-        )
+
+        def handle(m):  # 0x10 releases the tick
+            seen.append(m.arbitration_id)
+            return release_at if m.arbitration_id == 0x10 else None
+
+        late = ticker.wait(bus, handle, releases=True)
         assert seen == [0x20, 0x10] and ticker.k == 2
         assert ticker.released_ns == release_at and 0 <= late == ticker.lateness_ns[-1]
         assert ticker.due_ns() == ticker.start_ns + 2 * ticker.period_ns  # the deadlines stay absolute
@@ -79,9 +82,14 @@ def test_a_tick_already_due_is_released_by_a_frame_queued_meanwhile():
         sender.send(can.Message(arbitration_id=0x30, data=b"\x02", is_extended_id=False))
         seen: list[int] = []
         release_at = time.perf_counter_ns()
-        ticker.wait(bus, lambda m: seen.append(m.arbitration_id), released=lambda: release_at if 0x10 in seen else None)
+
+        def handle(m):  # 0x10 releases the tick
+            seen.append(m.arbitration_id)
+            return release_at if m.arbitration_id == 0x10 else None
+
+        ticker.wait(bus, handle, releases=True)
         assert seen == [0x20, 0x10] and ticker.released_ns == release_at and ticker.k == 1
-        ticker.wait(bus, lambda m: seen.append(m.arbitration_id))  # no release: the deadline alone, frames left queued
+        ticker.wait(bus, handle)  # no release: the deadline alone, frames left queued
         assert seen == [0x20, 0x10] and ticker.released_ns is None and ticker.k == 2
 
 

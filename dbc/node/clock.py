@@ -81,29 +81,26 @@ class Ticker:
         return self.start_ns + self.k * self.period_ns
 
     def wait(
-        self, bus, handle: Callable, own: frozenset[int] = frozenset(), released: Callable[[], int | None] | None = None
+        self, bus, handle: Callable[[object], int | None], own: frozenset[int] = frozenset(), releases: bool = False
     ) -> int:
         """Wait until the next tick is due, handing every frame that arrives on ``bus`` meanwhile (but those of
         the ids in ``own``: udp_multicast echoes a node's own frames) to ``handle``; return how late the tick
-        starts [ns]. ``released``, asked after each frame handled: None, or the time [ns] the frame released the
-        tick at (a task activated by a message's reception): the tick starts at once, before it is due, late by
-        the time since its release (``released_ns`` says when, None for a tick that came due)."""
+        starts [ns]. ``releases``: ``handle`` returns None, or the time [ns] the frame released the tick at (a
+        task activated by a message's reception): the tick starts at once, before it is due, late by the time
+        since its release (``released_ns`` says when, None for a tick that came due)."""
         due = self.due_ns()
         while (left := due - time.perf_counter_ns()) > 0:
             msg = bus.recv((left - SPIN_NS) / 1e9 if left > SPIN_NS else 0.0)
             if msg is not None and msg.arbitration_id not in own:
-                handle(msg)
-                if released is not None and (at := released()) is not None:
+                if (at := handle(msg)) is not None and releases:
                     return self.mark(at)
         # due already (a node behind its frames): a frame queued meanwhile releases the tick, rather than a tick
         # without it and then a second one with it at once, twice the work while the node is behind
-        for _ in range(LATE_FRAMES if released is not None else 0):
+        for _ in range(LATE_FRAMES if releases else 0):
             if (msg := bus.recv(0.0)) is None:
                 break
-            if msg.arbitration_id not in own:
-                handle(msg)
-                if (at := released()) is not None:
-                    return self.mark(at)
+            if msg.arbitration_id not in own and (at := handle(msg)) is not None:
+                return self.mark(at)
         return self.mark()
 
     def mark(self, released_ns: int | None = None) -> int:

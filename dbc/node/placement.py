@@ -66,8 +66,9 @@ def _cpus(cpus: frozenset[int]) -> str:
 def _lock(cpu: int) -> int | None:
     """The lock of ``cpu``'s chain, taken (its file descriptor), or None where another run holds it or no lock file
     can be had (a file of another user, a read-only temp folder: then that core is not reserved)."""
-    try:  # no symlink followed, never another's file: a lock only, it holds nothing (no usable temp folder at all:
-        path = Path(tempfile.gettempdir()) / f"absim-{os.getuid()}-core{cpu}.lock"  # FileNotFoundError, an OSError)
+    try:  # no usable temp folder at all: gettempdir's FileNotFoundError, an OSError
+        path = Path(tempfile.gettempdir()) / f"absim-{os.getuid()}-core{cpu}.lock"
+        # no symlink followed, never another's file: a lock only, it holds nothing
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
     except OSError:
         return None
@@ -85,10 +86,7 @@ def reserve(role: str | None, enabled: bool = True) -> Iterator[Cores | None]:
     processes it starts and pin the calling thread to the cores of ``role`` (None: leave it on every core);
     yields the plan, or None (not ``enabled``, one core, none free: nothing pinned). On leaving, the lock is
     released, the variable as it was and this thread's cores and policy too."""
-    try:
-        cpus = frozenset(os.sched_getaffinity(0))
-    except (OSError, AttributeError):  # not Linux
-        cpus = frozenset()
+    cpus = _affinity() or frozenset()
     fd, cores = None, None
     if enabled and len(cpus) >= 2:
         for cpu in sorted(cpus):
@@ -159,10 +157,7 @@ def starting(role: str) -> Iterator[None]:
     parent thread's cores), not on the caller's: a recorder started by a node of the chain imports for a second
     before it moves itself aside, and on the chain's core that second is taken from the ticks. The calling
     thread's cores and policy are as they were after the block; without a plan nothing changes."""
-    try:
-        before = os.sched_getaffinity(0)
-    except (OSError, AttributeError):  # not Linux
-        before = None
+    before = _affinity()
     policy = _policy()
     moved = before is not None and apply(role) is not None
     try:
@@ -174,7 +169,13 @@ def starting(role: str) -> Iterator[None]:
 
 def cores() -> list[int] | None:
     """The cores the calling thread may run on (a node's report says where its ticks ran), or None (not Linux)."""
+    cpus = _affinity()
+    return None if cpus is None else sorted(cpus)
+
+
+def _affinity() -> frozenset[int] | None:
+    """The cores the calling thread may run on, or None (not Linux)."""
     try:
-        return sorted(os.sched_getaffinity(0))
+        return frozenset(os.sched_getaffinity(0))
     except (OSError, AttributeError):
         return None
