@@ -44,6 +44,16 @@ def test_round_trip_percentiles():
     assert percentiles_ms([]) == {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
 
 
+def releasing(seen: list[int], frame_id: int, at_ns: int):
+    """A frame handler that notes each frame's id in ``seen``; a frame of ``frame_id`` releases the tick at at_ns."""
+
+    def handle(msg: can.Message) -> int | None:
+        seen.append(msg.arbitration_id)
+        return at_ns if msg.arbitration_id == frame_id else None
+
+    return handle
+
+
 def test_a_frame_releases_the_tick_before_it_is_due_and_its_lateness_counts_from_the_release():
     """The ECU's real-time tick (``ecu.node._realtime``): a frame that releases the tick starts it at once, a
     minute before its deadline, on a real python-can bus; a frame that does not release it is only handled."""
@@ -58,10 +68,7 @@ def test_a_frame_releases_the_tick_before_it_is_due_and_its_lateness_counts_from
         sender.send(can.Message(arbitration_id=0x10, data=b"\x01", is_extended_id=False))
         seen: list[int] = []
         release_at = time.perf_counter_ns()
-
-        def handle(m):  # 0x10 releases the tick
-            seen.append(m.arbitration_id)
-            return release_at if m.arbitration_id == 0x10 else None
+        handle = releasing(seen, 0x10, release_at)
 
         late = ticker.wait(bus, handle, releases=True)
         assert seen == [0x20, 0x10] and ticker.k == 2
@@ -82,10 +89,7 @@ def test_a_tick_already_due_is_released_by_a_frame_queued_meanwhile():
         sender.send(can.Message(arbitration_id=0x30, data=b"\x02", is_extended_id=False))
         seen: list[int] = []
         release_at = time.perf_counter_ns()
-
-        def handle(m):  # 0x10 releases the tick
-            seen.append(m.arbitration_id)
-            return release_at if m.arbitration_id == 0x10 else None
+        handle = releasing(seen, 0x10, release_at)
 
         ticker.wait(bus, handle, releases=True)
         assert seen == [0x20, 0x10] and ticker.released_ns == release_at and ticker.k == 1
