@@ -146,14 +146,12 @@ class _Auth:
     prefix: bytes = b""  #: the Data ID, big-endian
     fresh_bytes: int = 0  #: [byte] of the full freshness value
     tx_bytes: int = 0  #: [byte] of the freshness bits sent
-    tx_mask: int = 0  #: the freshness bits sent, as a mask
     mac_at: int = 0  #: [byte] where the truncated MAC starts
 
     def __post_init__(self) -> None:
         self.prefix = self.data_id.to_bytes(2, "big")
         self.fresh_bytes = self.fresh_bits // 8
         self.tx_bytes = self.tx_bits // 8
-        self.tx_mask = (1 << self.tx_bits) - 1
         self.mac_at = self.pdu + self.tx_bytes
 
 
@@ -184,6 +182,9 @@ class _Slot:
     #: ``encode``'s common case compiled (``_fast_encoder``): the finished frame, or None where ``encode``'s own
     #: path must decide (a value not a plain int or float in range, a missing or unknown signal, a bad tick)
     fast: Callable[[Mapping[str, float], int | None], can.Message | None] | None = None
+    #: ``decode``'s common case compiled (``_fast_decoder``): the accepted frame, or None, before touching any
+    #: state, where ``decode``'s own path must decide (any rejection, a first frame, a timeout)
+    fast_decode: Callable[[can.Message, int], Decoded | None] | None = None
     tx_counter: int = 0
     frozen: bool = False  #: fault injection (``dbc.node.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
@@ -275,6 +276,8 @@ class Codec:
         self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
         self.auth_raised = False  #: AUTH_FAILURES as ``auth_event`` last reported it
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
+        for slot in self._by_name.values():
+            slot.fast_decode = _fast_decoder(slot, self)
         #: [ns] no message can time out at or before this time: a lower bound of every fresh message's last
         #: accepted frame + its timeout, so that ``check_timeouts`` looks at the messages only when one may have
         self._no_timeout_until: float = math.inf
@@ -403,6 +406,8 @@ class Codec:
                 raise DecodeError(f"{kind} frame id 0x{msg.arbitration_id:X} is not in the DBC")
             self._unknown += 1
             return None
+        if (decoded := slot.fast_decode(msg, t_ns)) is not None:
+            return decoded
         data = msg.data
         length = slot.length
         if msg.dlc != length or len(data) != length:
@@ -694,6 +699,61 @@ def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], ca
     return fast
 
 
+def _fast_decoder(slot: _Slot, codec: Codec) -> Callable[[can.Message, int], Decoded | None]:
+    """``decode`` of ``slot``'s message for its every-frame case, as straight-line Python with the layout's
+    constants: a frame of the right length whose freshness lies ahead of the last accepted one (not the first)
+    and whose MAC verifies, of a fresh message, with a good CRC and the next alive counter. It does what
+    ``decode`` does then (the receive state, the counts, the frame); for anything else it returns None before
+    touching any state, and ``decode``'s own path decides and counts, as before."""
+    src = _Source(slot.length)
+    auth, protection = slot.auth, slot.e2e
+    src.namespace.update(slot=slot, codec=codec, totals=codec._totals, unpack=slot.unpack, crc=e2e.crc)
+    src.namespace.update(decoded=_decoded, auth=auth)
+    n, timeout = slot.length, slot.timeout_ns
+    lines = ["    data = msg.data", f"    if msg.dlc != {n} or len(data) != {n}: return None"]
+    if auth is not None and auth.cmac is not None:
+        modulus = 1 << auth.tx_bits
+        src.namespace["new_mac"] = auth.cmac.new
+        lines += [
+            "    last = auth.rx_fresh",
+            "    if last < 0: return None",  # the first frame: which wrap it is in, decode's path tries
+            f"    step = (int.from_bytes(data[{auth.pdu}:{auth.mac_at}], 'big') - last) % {modulus}",
+            # secoc.lies_behind's test; past it, last + step is secoc.rebuild_freshness's value
+            f"    if step == 0 or step > {modulus // 2}: return None",
+            "    fresh = last + step",
+            "    mac = new_mac()",
+            f"    full = fresh.to_bytes({auth.fresh_bytes}, 'big')",
+            f"    mac.update({src.constant(auth.prefix)} + data[:{auth.pdu}] + full)",
+            f"    if mac.finalize()[:{auth.mac_bytes}] != data[{auth.mac_at}:]: return None",
+        ]
+    lines += ["    last_ns = slot.last_ns", f"    if last_ns is not None and t_ns - last_ns > {timeout}: return None"]
+    if protection is not None:
+        lines += [
+            f"    if data[0] != crc(data, {src.constant(protection.data_ids)}): return None",
+            "    counter = data[1] & 0x0F",  # e2e.counter
+            "    expected = slot.rx_counter",
+            f"    if expected is not None and counter != (expected + 1) % {e2e.COUNTER_MODULUS}: return None",
+        ]
+    # accepted: the state decode leaves
+    if auth is not None and auth.cmac is not None:
+        lines.append("    auth.rx_fresh = fresh")
+    if protection is not None:
+        lines.append("    slot.rx_counter = counter")
+    lines += [
+        "    values, tick = unpack(data)",
+        "    slot.last_ns = t_ns",
+        f"    if t_ns + {timeout} < codec._no_timeout_until: codec._no_timeout_until = t_ns + {timeout}",
+        "    slot.accepted += 1",
+        "    totals[0] += 1",
+        "    streak = slot.streak = slot.streak + 1",
+        f"    if streak >= ({codec._debounce} if slot.recovering else 1): slot.valid = True",
+        f"    return decoded({slot.name!r}, values, tick, t_ns)",
+    ]
+    src.lines = lines
+    fast, _ = src.build("def fast_decode(msg, t_ns):", f"{slot.name} fast decode")
+    return fast
+
+
 #: the trailer's signals as the DBC names them: the freshness value's low bits, then the truncated MAC
 _SECOC_SIGNALS = ("SecOCFreshness", "SecOCMac")
 _SECOC_ATTRIBUTES = (
@@ -757,8 +817,11 @@ def _seal(auth: _Auth, data: bytearray) -> None:
     fresh = auth.tx_fresh
     auth.tx_fresh = fresh + 1
     pdu, mac_at = auth.pdu, auth.mac_at
-    data[pdu:mac_at] = (fresh & auth.tx_mask).to_bytes(auth.tx_bytes, "big")
-    data[mac_at:] = auth.cmac(auth.prefix + data[:pdu] + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes]
+    full = fresh.to_bytes(auth.fresh_bytes, "big")
+    data[pdu:mac_at] = full[-auth.tx_bytes :]  # the low bits sent
+    mac = auth.cmac.new()
+    mac.update(auth.prefix + data[:pdu] + full)
+    data[mac_at:] = mac.finalize()[: auth.mac_bytes]
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:
