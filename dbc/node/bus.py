@@ -120,7 +120,14 @@ class LocalBus(can.BusABC):
         self._deliver: Callable[[can.Message], None] | None = None
         self._segment = segment
         self._channel = channel  #: stamped on every frame: one word, as the log writers want it
-        segment.append(self)
+        #: the other buses of the segment as a send reaches them: the queues' puts, then the handlers
+        #: (``deliver_to``); rebuilt for the whole segment, under the lock, whenever a bus joins, leaves or takes a
+        #: handler, so that a send does not look at each bus of the segment for each frame
+        self._puts: tuple[Callable[[can.Message], None], ...] = ()
+        self._handlers: tuple[Callable[[can.Message], None], ...] = ()
+        with _SEGMENT_LOCK:
+            segment.append(self)
+            _rewire(segment)
         self.channel_info = f"absim local segment {channel}"
         super().__init__(channel=channel, **kwargs)
 
@@ -130,20 +137,15 @@ class LocalBus(can.BusABC):
     def send_many(self, frames: Sequence[can.Message]) -> None:
         """``send`` of each of ``frames`` in turn (a receiver's answer to one comes before the next goes out),
         in one call: a node's batch of a tick."""
-        channel, segment, clock = self._channel, self._segment, time.time
+        channel, clock = self._channel, time.time
         for frame in frames:
             # the sender's own frame, stamped, goes to every receiver: none of absim's nodes touches a frame after
             # sending it or changes one it received, and a copy costs more than the rest of a send
             frame.timestamp, frame.channel, frame.is_rx = clock(), channel, True
             with _SEGMENT_LOCK:
-                handlers = []
-                for bus in segment:
-                    if bus is self:
-                        continue
-                    if bus._deliver is None:
-                        bus._queue.put(frame)
-                    else:
-                        handlers.append(bus._deliver)
+                for put in self._puts:
+                    put(frame)
+                handlers = self._handlers
             # queues first, so that every queued receiver (the logger) has the frame before a synchronous
             # receiver's answer to it
             for handler in handlers:
@@ -160,6 +162,7 @@ class LocalBus(can.BusABC):
                 except queue.Empty:
                     break
             self._deliver = handler
+            _rewire(self._segment)
 
     def drain(self) -> list[can.Message]:
         """Every frame queued for this bus, in order, without waiting (a batch taker's ``recv``: the logger's)."""
@@ -188,6 +191,17 @@ class LocalBus(can.BusABC):
             return None, False
 
     def shutdown(self) -> None:
-        if self in self._segment:
-            self._segment.remove(self)
+        with _SEGMENT_LOCK:
+            if self in self._segment:
+                self._segment.remove(self)
+                _rewire(self._segment, self)
         super().shutdown()
+
+
+def _rewire(segment: list[LocalBus], *leaving: LocalBus) -> None:
+    """The receivers (``LocalBus._puts``, ``_handlers``) of each bus of ``segment``, and of the ``leaving`` ones
+    (which still send to it), as the segment is now; under the segment lock."""
+    for bus in (*segment, *leaving):
+        others = [b for b in segment if b is not bus]
+        bus._puts = tuple(b._queue.put for b in others if b._deliver is None)
+        bus._handlers = tuple(b._deliver for b in others if b._deliver is not None)
