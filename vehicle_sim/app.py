@@ -22,6 +22,9 @@ from vehicle_sim.plant import Plant, initial_state
 from vehicle_sim.scenario import SimScenario
 from vehicle_sim.sensor import sensor_measure, sensor_state
 
+#: the members the tick compares with, read once (an enum member's lookup costs a third of a microsecond)
+_ECU, _FALLBACK, _ABS_ACTIVE = BrakeSource.ECU, BrakeSource.DRIVER_FALLBACK, BrakeMode.ABS_ACTIVE
+
 
 class SimTick(NamedTuple):
     t: float  #: simulated time [s]
@@ -100,7 +103,7 @@ class SimApp:
         return round((self.k if k is None else k) * self.scenario.tick * 1e9)
 
     def done(self) -> bool:
-        return self.x[1] < self.scenario.v_stop or self.t >= self.scenario.t_max - 1e-12
+        return self.x.item(1) < self.scenario.v_stop or self.t >= self.scenario.t_max - 1e-12
 
     def frames(self) -> list[can.Message]:
         """The frames of tick k: periodic ones first, WheelSpeedFront last."""
@@ -152,17 +155,17 @@ class SimApp:
         self.codec.check_timeouts(t_ns)
         driver = sc.driver(t)
         if self.command is not None and self.codec.is_valid("BrakeCommand", t_ns) and self._recent(self.command):
-            source = BrakeSource.ECU
-            active = int(self.command.signals["BrakeMode"]) == BrakeMode.ABS_ACTIVE
+            source = _ECU
+            active = int(self.command.signals["BrakeMode"]) == _ABS_ACTIVE
             # the plant's modulator can only hold or release what the driver's pedal builds: whatever a frame
             # asks for, the pressure applied lies in [0, driver] (the ECU's own cap is the firmware's; this one
             # is physics, and holds for any sender)
             pb = min(max(self.command.signals["BrakePressureCmd"], 0.0), driver) if active else driver
         else:
-            source, pb = BrakeSource.DRIVER_FALLBACK, driver
+            source, pb = _FALLBACK, driver
         if source != self.source:
-            self.fallback_k = self.k if source == BrakeSource.DRIVER_FALLBACK else None
-            if source == BrakeSource.DRIVER_FALLBACK:
+            self.fallback_k = self.k if source == _FALLBACK else None
+            if source == _FALLBACK:
                 self.events.append(
                     (t, "WARN", "no valid brake command from the ECU: falling back to the driver's pressure")
                 )
@@ -180,6 +183,7 @@ class SimApp:
             pb = actuator_apply(self._actuator, pb, sc.tick, self._actuator_p)  # the modulator's pressure
         z, v, x3, d = self.x.tolist()
         self.x, _ = self.plant.advance(self.x, t, sc.tick, pb, sc.theta)
+        v_next = self.x.item(1)
         rec = SimTick(
             t=t,
             tick=self.k,
@@ -193,7 +197,7 @@ class SimApp:
             driver_pb=driver,
             pb_applied=pb,
             source=int(source),
-            accel=(float(self.x[1]) - v) / sc.tick,
+            accel=(v_next - v) / sc.tick,
         )
         self.last = rec
         self.k += 1
@@ -214,6 +218,6 @@ class SimApp:
             return None
         return (self.heard_k + 1) * self.scenario.tick
 
-    def omega_of(self, x) -> float:
-        """Wheel speed [rad/s] of plant state x."""
-        return float((x[1] + x[2]) / self._r)
+    def omega_of(self, x: np.ndarray) -> float:
+        """Wheel speed [rad/s] of plant state x (its items as floats: numpy's scalars cost more each)."""
+        return (x.item(1) + x.item(2)) / self._r
