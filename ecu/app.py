@@ -176,7 +176,8 @@ class EcuApp:
             eo,
         )
         # mode and faults as plain ints on the tick's path (an IntFlag operation costs a microsecond)
-        mode, faults, pb_cmd = int(eo[ek.EO_MODE]), int(eo[ek.EO_FAULTS]), float(eo[ek.EO_PB_CMD])
+        out = eo.tolist()  # the results as floats at once (numpy's scalars cost more, each)
+        mode, faults, pb_cmd = int(out[ek.EO_MODE]), int(out[ek.EO_FAULTS]), out[ek.EO_PB_CMD]
         self._note_changes(t_ns, mode, faults)
         faults |= self._rejection_faults()
         if implausible:
@@ -188,7 +189,7 @@ class EcuApp:
         if codec.auth_raised:
             faults |= _AUTH_FAILURES
         self._faults_seen |= faults
-        self.last = self._record(t_ns, float(eo[ek.EO_PB_CONTROL]), pb_cmd, mode, faults)
+        self.last = self._record(t_ns, out[ek.EO_PB_CONTROL], pb_cmd, mode, faults)
         frames = []
         if self.k % self._every_status == 0:
             frames.append(self._status())
