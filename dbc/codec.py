@@ -147,12 +147,16 @@ class _Auth:
     fresh_bytes: int = 0  #: [byte] of the full freshness value
     tx_bytes: int = 0  #: [byte] of the freshness bits sent
     mac_at: int = 0  #: [byte] where the truncated MAC starts
+    #: fills the SecOC trailer of a frame whose PDU is complete (``_sealer``); None without keys
+    seal: Callable[[bytearray], None] | None = None
 
     def __post_init__(self) -> None:
         self.prefix = self.data_id.to_bytes(2, "big")
         self.fresh_bytes = self.fresh_bits // 8
         self.tx_bytes = self.tx_bits // 8
         self.mac_at = self.pdu + self.tx_bytes
+        if self.cmac is not None:
+            self.seal = _sealer(self)
 
 
 @dataclass(slots=True, eq=False)
@@ -372,7 +376,7 @@ class Codec:
             # (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data)
             return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data)
         if auth.cmac is not None:
-            _seal(auth, data)
+            auth.seal(data)
         # (..., dlc, data, is_fd): CAN FD without bit-rate switch
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
@@ -394,7 +398,7 @@ class Codec:
         if auth is None or auth.cmac is None or len(msg.data) < auth.pdu:
             return msg
         data = bytearray(msg.data[: auth.pdu]).ljust(slot.length, b"\0")
-        _seal(auth, data)
+        auth.seal(data)
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
     def decode(self, msg: can.Message, t_ns: int) -> Decoded | None:
@@ -661,9 +665,7 @@ def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], ca
     names = [b[0] for b in slot.bounds]
     vs = [f"v{i}" for i in range(len(names))]
     src = _Source(slot.length)
-    src.namespace.update(
-        slot=slot, pack=slot.pack, crc=e2e.crc, seal=_seal, Message=can.Message, auth=slot.auth, KeyError=KeyError
-    )
+    src.namespace.update(slot=slot, pack=slot.pack, crc=e2e.crc, Message=can.Message, KeyError=KeyError)
     lines = [f"    if len(signals) != {len(names)}: return None"]
     if names:
         lines += ["    try:", *(f"        {v} = signals[{n!r}]" for v, n in zip(vs, names)), "    except KeyError:"]
@@ -689,7 +691,8 @@ def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], ca
         lines.append(f"    if not slot.frozen: slot.tx_counter = (counter + 1) % {e2e.COUNTER_MODULUS}")
     fd = slot.auth is not None
     if fd and slot.auth.cmac is not None:
-        lines.append("    seal(auth, data)")
+        src.namespace["seal"] = slot.auth.seal
+        lines.append("    seal(data)")
     # positional, as encode builds it: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
     # is_error_frame, channel, dlc, data[, is_fd])
     tail = ", True" if fd else ""
@@ -812,16 +815,23 @@ def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
     return _Auth(data_id=data_id, pdu=pdu, fresh_bits=fresh_bits, tx_bits=tx_bits, mac_bytes=auth_bits // 8, cmac=cmac)
 
 
-def _seal(auth: _Auth, data: bytearray) -> None:
-    """Fill the SecOC trailer of ``data`` (its PDU complete): the next freshness value's low bits and the MAC."""
-    fresh = auth.tx_fresh
-    auth.tx_fresh = fresh + 1
+def _sealer(auth: _Auth) -> Callable[[bytearray], None]:
+    """The function that fills the SecOC trailer of a frame of ``auth``'s message whose PDU is complete: the next
+    freshness value's low bits and the MAC, as straight-line Python with the layout's constants."""
+    src = _Source(auth.pdu + auth.tx_bytes + auth.mac_bytes)
+    src.namespace.update(auth=auth, new_mac=auth.cmac.new)
     pdu, mac_at = auth.pdu, auth.mac_at
-    full = fresh.to_bytes(auth.fresh_bytes, "big")
-    data[pdu:mac_at] = full[-auth.tx_bytes :]  # the low bits sent
-    mac = auth.cmac.new()
-    mac.update(auth.prefix + data[:pdu] + full)
-    data[mac_at:] = mac.finalize()[: auth.mac_bytes]
+    src.lines = [
+        "    fresh = auth.tx_fresh",
+        "    auth.tx_fresh = fresh + 1",
+        f"    full = fresh.to_bytes({auth.fresh_bytes}, 'big')",
+        f"    data[{pdu}:{mac_at}] = full[-{auth.tx_bytes}:]",  # the low bits sent
+        "    mac = new_mac()",
+        f"    mac.update({src.constant(auth.prefix)} + data[:{pdu}] + full)",
+        f"    data[{mac_at}:] = mac.finalize()[:{auth.mac_bytes}]",
+    ]
+    seal, _ = src.build("def seal(data):", f"SecOC {auth.data_id:#06x} seal")
+    return seal
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:
