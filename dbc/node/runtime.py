@@ -141,11 +141,17 @@ def stop_reason() -> str:
 
 class TxLog:
     """What a node put on the bus: frames per id and a digest of (id, data) in order, so a test can check
-    that the CAN log holds every frame, in order, byte for byte."""
+    that the CAN log holds every frame, in order, byte for byte. The digest folds the frames in batches of
+    ``FOLD_EVERY`` (a CRC over the frames one after the other is the CRC over their concatenation), so that a
+    frame costs a count and two appends: a node never changes a frame it sent."""
+
+    FOLD_EVERY = 256  #: frames noted before they are folded into the digest
 
     def __init__(self) -> None:
         self.counts: dict[int, int] = {}
         self._crc = 0
+        self._pending: list[bytes] = []  #: each frame's id (4 bytes, little-endian) and payload, not folded yet
+        self._ids: dict[int, bytes] = {}  #: an id's 4 bytes, made once
 
     def send(self, bus, frames) -> None:
         """Put ``frames`` on ``bus`` in order, each noted as it goes out; in one write where the bus can
@@ -160,21 +166,26 @@ class TxLog:
             self.add(f)
 
     def add(self, msg) -> None:
-        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
-        self._crc = frame_digest(self._crc, msg.arbitration_id, msg.data)
+        """Note one frame."""
+        self.add_all((msg,))
 
     def add_all(self, frames) -> None:
-        """``add`` of each frame, in order: the digest folds them in one pass (a CRC over the frames one after
-        the other is the CRC over their concatenation)."""
-        counts, chunks = self.counts, []
+        """Note each of ``frames``, in order."""
+        counts, pending, ids = self.counts, self._pending, self._ids
         for f in frames:
             i = f.arbitration_id
             counts[i] = counts.get(i, 0) + 1
-            chunks.append(i.to_bytes(4, "little"))
-            chunks.append(f.data)
-        self._crc = zlib.crc32(b"".join(chunks), self._crc)
+            pending.append(ids.get(i) or ids.setdefault(i, i.to_bytes(4, "little")))
+            pending.append(f.data)
+        if len(pending) >= 2 * self.FOLD_EVERY:
+            self._fold()
+
+    def _fold(self) -> None:
+        self._crc = zlib.crc32(b"".join(self._pending), self._crc)
+        self._pending.clear()
 
     def summary(self) -> dict:
+        self._fold()
         return {
             "frames": sum(self.counts.values()),
             "per_id": per_id(self.counts),
