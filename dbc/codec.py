@@ -534,12 +534,15 @@ class Codec:
         """
         if t_ns <= self._no_timeout_until:  # every tick: most find that nothing can have timed out yet
             return ()
-        stale = tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
-        self._no_timeout_until = min(
-            (slot.last_ns + slot.timeout_ns for slot in self._by_name.values() if slot.last_ns is not None),
-            default=math.inf,
-        )
-        return stale
+        stale: list[str] = []
+        bound = math.inf  # the new bound, in the same pass: the earliest timeout of the messages still fresh
+        for name, slot in self._by_name.items():
+            if self._expire(slot, t_ns):
+                stale.append(name)
+            elif slot.last_ns is not None and slot.last_ns + slot.timeout_ns < bound:
+                bound = slot.last_ns + slot.timeout_ns
+        self._no_timeout_until = bound
+        return tuple(stale)
 
     def counts(self, name: str | None = None) -> RxCounts:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
