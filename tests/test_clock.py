@@ -3,12 +3,14 @@ release by a frame, on a real python-can bus."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import can
+import numpy as np
 import pytest
 
-from dbc.node.clock import STALL_NS, Lateness, Ticker, percentiles_ms
+from dbc.node.clock import STALL_NS, Lateness, Ticker, round_trips_ms
 
 MS = 1_000_000
 
@@ -37,11 +39,52 @@ def test_two_stalls_and_no_ticks():
     assert Lateness.of([], MS) == Lateness(0.0, 0.0, 0.0, 0, 0, 0, 0, 0.0)
 
 
-def test_round_trip_percentiles():
-    rt = percentiles_ms([k * 10_000 for k in range(1, 101)])  # 0.01 .. 1.00 ms
-    assert rt["count"] == 100 and rt["max_ms"] == pytest.approx(1.0)
+def test_round_trip_figures_keep_a_host_stall_apart():
+    """Ordinary answers' p50/p99/max; an answer held 50 ms by a stall and the two caught up after it (still a
+    period or more late) are the stall's, the first answer on time again is ordinary."""
+    ordinary = [k * 10_000 for k in range(1, 101)]  # 0.01 .. 1.00 ms
+    rt = round_trips_ms(ordinary, MS)
+    assert rt["count"] == 100 and rt["max_ms"] == pytest.approx(1.0) and rt["stalls"] == 0
     assert rt["p50_ms"] == pytest.approx(0.505) and rt["p99_ms"] == pytest.approx(0.9901)
-    assert percentiles_ms([]) == {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+    held = ordinary[:50] + [50 * MS, 49 * MS, 3 * MS, MS // 2] + ordinary[50:]
+    rt = round_trips_ms(held, MS)
+    assert (rt["count"], rt["stalls"], rt["stall_answers"]) == (104, 1, 3)
+    assert rt["stall_max_ms"] == pytest.approx(50.0) and rt["max_ms"] == pytest.approx(1.0)
+    assert rt["p50_ms"] == pytest.approx(np.percentile(ordinary + [MS // 2], 50) / 1e6)
+    assert round_trips_ms([], MS) == {
+        "p50_ms": None,
+        "p99_ms": None,
+        "max_ms": None,
+        "count": 0,
+        "stalls": 0,
+        "stall_answers": 0,
+        "stall_max_ms": 0.0,
+    }
+
+
+def test_a_real_time_process_keeps_the_cpus_from_halting():
+    """``keep_cpus_awake``: the kernel's idle latency request reads 0 us while the process holds it, asked once
+    however often it is called; where the device is not writable (not root) the process says why not."""
+    import subprocess
+    import sys
+
+    from dbc.node.clock import CPU_LATENCY
+
+    code = (
+        "import os\nfrom dbc.node.clock import CPU_LATENCY, keep_cpus_awake\n"
+        "print(keep_cpus_awake()); print(keep_cpus_awake())\n"
+        "print(sum(os.path.realpath(f'/proc/self/fd/{fd}') == CPU_LATENCY for fd in os.listdir('/proc/self/fd')))\n"
+        "print(int.from_bytes(open(CPU_LATENCY, 'rb').read(4), 'little', signed=True) if os.path.exists(CPU_LATENCY)"
+        " else -1)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    got, again, held, value = res.stdout.split("\n")[:4]
+    if not os.access(CPU_LATENCY, os.W_OK):
+        assert got == again and got.startswith("CPUs may halt when idle (") and CPU_LATENCY in got
+        pytest.skip(f"{CPU_LATENCY} is not writable here")
+    assert got == again == "CPUs kept from halting when idle"
+    assert int(held) == 1 and int(value) == 0  # one request of its own (0 is also the least any other can hold)
 
 
 def releasing(seen: list[int], frame_id: int, at_ns: int):

@@ -229,6 +229,11 @@ def test_realtime_run_reports_tick_lateness(tmp_path, absim):
     assert tx_of_log(log, "VEHICLE_SIM") == node_json(tmp_path, "sim")["tx"]
     assert tx_of_log(log, "ECU") == node_json(tmp_path, "ecu")["tx"]
     assert s["ecu_ticks"] >= s["ticks"]  # the ECU ticks on its own clock, from before the simulator starts
+    sim, ecu = node_json(tmp_path, "sim"), node_json(tmp_path, "ecu")
+    assert sim["cores"] == ecu["cores"]  # the chain on the run's core, as in lockstep (or both everywhere)
+    assert all("CPUs kept from halting" in n["priority"] or "CPUs may halt" in n["priority"] for n in (sim, ecu))
+    rt = s["round_trip_ms"]
+    assert rt["count"] > rt["stall_answers"] and rt["p50_ms"] <= rt["p99_ms"] <= rt["max_ms"]
     et = read_trace(tmp_path / "ecu_trace.csv")
     heard = et["sim_tick"] >= 0
     np.testing.assert_allclose(et["t"][heard], et["sim_tick"][heard] * 1e-3)  # on the simulator's time base

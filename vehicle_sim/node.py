@@ -19,7 +19,7 @@ from dbc.base.errors import ConfigError
 from dbc.codec import Codec
 from dbc.messages import TICK_MODULUS
 from dbc.node import shell
-from dbc.node.clock import Lateness, Ticker, percentiles_ms
+from dbc.node.clock import Lateness, Ticker, round_trips_ms
 from dbc.node.runtime import STOP, node_main, stop_reason
 from dbc.node.telemetry import RerunOptions
 from vehicle_sim.answers import Answers
@@ -213,7 +213,7 @@ def _realtime(app: SimApp, bus, node: shell.Shell) -> dict:
         record(r.t, r.tick, r)  # the row to the recorder (the CSV trace and the telemetry)
     return {
         "lateness": Lateness.of(ticker.lateness_ns, period)._asdict(),
-        "round_trip_ms": percentiles_ms(round_trips),
+        "round_trip_ms": round_trips_ms(round_trips, period),
         "answers_missed": app.k - len(round_trips),
     }
 

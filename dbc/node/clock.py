@@ -54,6 +54,32 @@ def realtime_priority(priority: int = FIFO_PRIORITY) -> str:
         return f"normal (no SCHED_FIFO: {e})"
 
 
+CPU_LATENCY = "/dev/cpu_dma_latency"  #: Linux's PM QoS request for the CPUs' idle exit latency
+_awake: list[int] = []  #: the open request of this process, if it made one: it lasts while the file is open
+
+
+def keep_cpus_awake() -> str:
+    """Linux: ask for an idle exit latency of 0 us for as long as this process lives, as real-time test tools
+    do (cyclictest): an idle CPU then polls instead of halting. On a virtual machine a halted vCPU gives its core
+    back to the host, and the next frame's wake-up waits for the host to run it again and finds its caches cold:
+    on this 2-vCPU machine (``perf sched``, a second of a 5-s run) the ECU took 0.24 against 0.19 ms of CPU a
+    tick, the simulator 0.35 against 0.28, and the round trip's p50 was 0.53 against 0.31 ms. The cost: the
+    CPUs spin while the run lasts. Returns what was got, or why not (no permission: the device is root's)."""
+    if _awake:
+        return "CPUs kept from halting when idle"
+    try:
+        fd = os.open(CPU_LATENCY, os.O_WRONLY)
+    except OSError as e:
+        return f"CPUs may halt when idle (no {CPU_LATENCY}: {e.strerror})"
+    try:
+        os.write(fd, (0).to_bytes(4, "little", signed=True))  # the request: a binary s32, in us
+    except OSError as e:
+        os.close(fd)
+        return f"CPUs may halt when idle ({CPU_LATENCY}: {e.strerror})"
+    _awake.append(fd)
+    return "CPUs kept from halting when idle"
+
+
 def freeze_heap() -> None:
     """Collect once, then move every object alive into the collector's permanent generation (``gc.freeze``):
     the full collections that a loop's allocations trigger now and then would otherwise walk every object
@@ -149,17 +175,7 @@ class Lateness(NamedTuple):
     @classmethod
     def of(cls, lateness_ns: list[int] | np.ndarray, period_ns: int) -> Lateness:
         a = np.asarray(lateness_ns, dtype=np.int64)
-        stalled = np.zeros(a.size, dtype=bool)
-        stalls = 0
-        i = 0
-        for start in np.flatnonzero(a > STALL_NS):  # each stall and its catch-up, until a tick is on time again
-            if start < i:
-                continue
-            stalls += 1
-            i = start
-            while i < a.size and a[i] >= period_ns:
-                stalled[i] = True
-                i += 1
+        stalled, stalls = stall_mask(a, period_ns)
         ordinary = a[~stalled]
         if ordinary.size == 0:
             p50 = p99 = top = 0.0
@@ -178,14 +194,42 @@ class Lateness(NamedTuple):
         )
 
 
-def percentiles_ms(samples_ns: list[int]) -> dict:
-    """p50, p99 and max of durations [ns] in ms, with the count (a round trip's figures)."""
-    a = np.asarray(samples_ns, dtype=float)
-    if a.size == 0:
-        return {"p50_ms": None, "p99_ms": None, "max_ms": None, "count": 0}
+def stall_mask(a: np.ndarray, period_ns: int) -> tuple[np.ndarray, int]:
+    """Which of the durations ``a`` [ns] belong to a host stall, and how many stalls: one longer than STALL_NS
+    starts a stall, and those after it belong to it until one is within a period again (the catch-up)."""
+    stalled = np.zeros(a.size, dtype=bool)
+    stalls = 0
+    i = 0
+    for start in np.flatnonzero(a > STALL_NS):
+        if start < i:
+            continue
+        stalls += 1
+        i = start
+        while i < a.size and a[i] >= period_ns:
+            stalled[i] = True
+            i += 1
+    return stalled, stalls
+
+
+def round_trips_ms(samples_ns: list[int], period_ns: int) -> dict:
+    """A round trip's figures [ms] from its durations [ns], in the order the answers came: p50, p99 and max of
+    the ordinary ones, the count of all, and the host stalls apart as ``Lateness`` keeps them (an answer later
+    than STALL_NS starts one, the answers caught up after it belong to it): a stall of either node holds up
+    every answer that crosses it, and the catch-up after it would otherwise be the p99 of a short run."""
+    a = np.asarray(samples_ns, dtype=np.int64)
+    stalled, stalls = stall_mask(a, period_ns)
+    ordinary = a[~stalled].astype(float)
+    figures = {"p50_ms": None, "p99_ms": None, "max_ms": None}
+    if ordinary.size:
+        figures = {
+            "p50_ms": float(np.percentile(ordinary, 50) / 1e6),
+            "p99_ms": float(np.percentile(ordinary, 99) / 1e6),
+            "max_ms": float(ordinary.max() / 1e6),
+        }
     return {
-        "p50_ms": float(np.percentile(a, 50) / 1e6),
-        "p99_ms": float(np.percentile(a, 99) / 1e6),
-        "max_ms": float(a.max() / 1e6),
+        **figures,
         "count": int(a.size),
+        "stalls": stalls,
+        "stall_answers": int(stalled.sum()),
+        "stall_max_ms": float(a[stalled].max() / 1e6) if stalled.any() else 0.0,
     }

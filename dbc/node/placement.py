@@ -6,10 +6,12 @@ hand-over costs a few microseconds. Across cores it takes an inter-processor int
 the wake-up of an idle vCPU: tens of microseconds against a few on the 2-vCPU machines absim is measured on
 (``benchmarks/bench_bus.py`` prints both). The recorders, the CAN logger and ``absim run`` itself work beside the
 chain, not in it, and on the chain's core they would delay every link. So a lockstep ``absim run`` reserves a
-core for the chain (the simulator, the ECU, the bus server) and leaves the others to the rest. Not in real
-time: there the nodes run under SCHED_FIFO, each on its own deadlines, and on one core a node polling the last
-0.1 ms before its deadline would hold off the other's tick (ECU lateness p50 0.1 ms, round trip p50 1.6 ms,
-measured so).
+core for the chain (the simulator, the ECU, the bus server) and leaves the others to the rest. In real time too:
+there the chain's processes run under SCHED_FIFO on the one core, the ECU's tick released by the simulator's
+frame (it never polls before a deadline of its own while frames come) and the CPUs kept from halting
+(``dbc.node.clock.keep_cpus_awake``); two 5-s runs each way on this machine, pinned against not, gave a round
+trip p50 of 0.29 and 0.26 ms against 0.37 and 0.28, p99 0.64 and 0.48 against 0.99 and 7.8 (and the
+simulator's lateness p99 0.05 and 0.02 ms against 0.14 and 0.01).
 
 On that core the chain runs as SCHED_BATCH: a link woken by a frame does not preempt the one still sending the
 rest of its tick's frames, but waits until it blocks (preempted mid-batch, a sender hands over once a frame
@@ -81,14 +83,14 @@ def _lock(cpu: int) -> int | None:
 
 
 @contextlib.contextmanager
-def reserve(role: str | None, enabled: bool = True) -> Iterator[Cores | None]:
+def reserve(role: str | None) -> Iterator[Cores | None]:
     """Reserve a core for this run's chain while the block runs, put the plan into ``ABSIM_CORES`` for the
     processes it starts and pin the calling thread to the cores of ``role`` (None: leave it on every core);
-    yields the plan, or None (not ``enabled``, one core, none free: nothing pinned). On leaving, the lock is
+    yields the plan, or None (one core, none free: nothing pinned). On leaving, the lock is
     released, the variable as it was and this thread's cores and policy too."""
     cpus = _affinity() or frozenset()
     fd, cores = None, None
-    if enabled and len(cpus) >= 2:
+    if len(cpus) >= 2:
         for cpu in sorted(cpus):
             if (fd := _lock(cpu)) is not None:
                 cores = Cores(frozenset((cpu,)), cpus - {cpu})

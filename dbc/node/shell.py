@@ -27,7 +27,7 @@ from dbc import secoc
 from dbc.base.scenario_file import load_scenario
 from dbc.node import placement
 from dbc.node.bus import add_bus_arguments, describe, open_bus
-from dbc.node.clock import freeze_heap, precise_timers, realtime_priority
+from dbc.node.clock import freeze_heap, keep_cpus_awake, precise_timers, realtime_priority
 from dbc.node.faults import Fault, SendPath, add_fault_argument, all_faults
 from dbc.node.lifeline import die_with_parent
 from dbc.node.recorder import Recorder
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     precise_timers()
     # real time: the process under SCHED_FIFO, so that no recorder or test suite delays a tick (not lockstep,
     # which runs as fast as it can and would leave the recorders no core)
-    priority = realtime_priority() if args.mode == "realtime" else "normal"
+    priority = f"{realtime_priority()}, {keep_cpus_awake()}" if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
         rerun = options_from(args, node.name)
         serve(bus, Launch(out=args.out, mode=args.mode, bus_desc=describe(args), rerun=rerun, priority=priority))

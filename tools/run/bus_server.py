@@ -730,9 +730,9 @@ def main(argv: list[str] | None = None) -> int:
 
     die_with_parent()  # SIGTERM, which stops the hub cleanly: no relay outlives absim run
     if args.realtime_priority:
-        from dbc.node.clock import realtime_priority
+        from dbc.node.clock import keep_cpus_awake, realtime_priority
 
-        log(f"scheduling: {realtime_priority()}")
+        log(f"scheduling: {realtime_priority()}, {keep_cpus_awake()}")
     try:
         listener = listen(args.host, args.port)
     except ValueError as e:

@@ -135,11 +135,11 @@ def _run_planned(args: argparse.Namespace, plan: RunPlan, key_file: Path, t_star
     """The nodes run, then the run's outputs and what the command says of it; its exit status. An interrupted or
     failed run still writes its summary and recording before the exception goes on."""
     run = Run(args.out, args.out / args.log, args.mode, f"absim-{uuid.uuid4()}", _viewer(args), t_start)
-    # lockstep: a core of its own for the nodes' chain while they run (dbc.node.placement); in-process this thread
-    # is the chain. Else this thread stays on every core, so that the nodes it starts import and compile on all of
-    # them (each moves to the chain's core once built), and its layout thread imports beside the chain
+    # a core of its own for the nodes' chain while they run (dbc.node.placement), lockstep or real time; in-process
+    # this thread is the chain. Else this thread stays on every core, so that the nodes it starts import and
+    # compile on all of them (each moves to the chain's core once built), and its layout thread imports beside it
     role = placement.CHAIN if args.in_process else None
-    with placement.reserve(role, enabled=args.mode == "lockstep"):
+    with placement.reserve(role):
         layout = _start_layout(run, args.in_process)
         nodes = _nodes(args, plan, key_file, run)
         try:
@@ -251,7 +251,12 @@ def _print_figures(run: Run, summary: dict) -> None:
             f"{stalls.get('ecu', {}).get('count', 0)} host stall(s)"
         )
     if (rt := summary.get("round_trip_ms")) and rt.get("count"):
-        print(f"command round trip: p50 {rt['p50_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms, max {rt['max_ms']:.3f} ms")
+        stalled = f" besides {rt['stall_answers']} answers held by {rt['stalls']} host stall(s)" if rt["stalls"] else ""
+        if rt["p50_ms"] is not None:
+            print(
+                f"command round trip: p50 {rt['p50_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms, max {rt['max_ms']:.3f} ms"
+                f"{stalled}"
+            )
 
 
 def _print_warnings(summary: dict) -> None:
