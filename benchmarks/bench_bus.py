@@ -335,7 +335,8 @@ def main() -> int:
             f"p50 {rt['p50_ms']:.3f} ms, **p99 {rt['p99_ms']:.3f} ms**, max {rt['max_ms']:.1f} ms over "
             f"{rt['count'] - rt['stall_answers']} ordinary answers; host stalls {rt['stalls']} "
             f"({rt['stall_answers']} answers, longest {rt['stall_max_ms']:.0f} ms); "
-            f"{sim_j['answers_missed']} ticks without their answer; driver fallback {s['driver_fallback']}",
+            f"{sim_j['answers_missed']} ticks without their answer; {s['driver_fallback_ticks']} ticks on the driver's "
+            "pressure",
         )
     except (RuntimeError, subprocess.TimeoutExpired, KeyError) as e:
         row("real time, 1 ms tick, default bus", f"failed: {e}")

@@ -101,6 +101,7 @@ def test_summary_and_plot(default_run):
     assert s["mode"] == "lockstep" and s["bus"].startswith("absim ws://127.0.0.1:")
     assert s["v_final"] < 0.5 and 60 < s["stop_distance_m"] < 80
     assert s["frames_rejected"] == 0 and s["deadline_misses"] == 0 and not s["driver_fallback"]
+    assert s["driver_fallback_ticks"] == 0
     assert abs(s["theta_hat_final"] - s["theta_final"]) < 0.1
     import matplotlib.image as mpimg
 
@@ -160,6 +161,7 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
     assert "the ECU died (killed by signal 9)" in err and "fell back to the driver's pressure" in err
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["driver_fallback"] and s["ecu_exit"] == "killed by signal 9" and s["stop_time_s"] > 1.0
+    assert 0 < s["driver_fallback_ticks"] < s["ticks"]
     sim = node_json(tmp_path, "sim")
     assert any(level == "WARN" and "falling back to the driver" in text for _, level, text in sim["events"])
     log = read_log(tmp_path / "can.log")

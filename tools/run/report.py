@@ -70,6 +70,7 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         rx = node.get("rx", {})
         rejected += sum(rx.get(k, 0) for k in ("crc", "counter", "length", "unknown_id", "auth", "freshness"))
     lateness = ecu.get("lateness")
+    fallback = int(np.count_nonzero(st["source"] == 1)) if st.get("source", np.array([])).size else 0
     # the ECU's figures while it held the brake: before and after, the driver has it
     active = et["mode"] == 1 if et.get("mode", np.array([])).size else np.zeros(0, bool)
     summary = {
@@ -90,7 +91,8 @@ def summarize(out: Path, log: Path, mode: str, bus: str, extra: dict | None = No
         "deadline_misses": lateness["deadline_misses"] if lateness else 0,
         "mode": mode,
         "bus": bus,
-        "driver_fallback": bool(st.get("source", np.array([])).size and np.any(st["source"] == 1)),
+        "driver_fallback": bool(fallback),
+        "driver_fallback_ticks": fallback,
         "answers_missed": sim.get("answers_missed"),
         "authentication": _authentication(sim, ecu),
         "log": log.name,
