@@ -119,6 +119,29 @@ def test_the_logger_keeps_asammdf_for_a_mf4_log(tmp_path):
     assert "asammdf" in mods and "can.io.mf4" in mods
 
 
+def test_a_lean_process_logs_to_rerun_without_pandas(tmp_path):
+    """pyarrow asks for pandas on its first array of a Python list, which every archetype logged from Python makes:
+    in a lean process (a node's recorder, ``absim run``) it hears "not installed", and the event is logged all the
+    same (a failed conversion would be a RerunWarning, here an error)."""
+    code = node_import("rerun") + (
+        "import warnings\nwarnings.simplefilter('error')\nimport pyarrow as pa\n"
+        "assert pa.array(['x']).to_pylist() == ['x']\nrerun.TextLog('an event', level='WARN')\n"
+    )
+    assert not loaded(modules_after(code, tmp_path), ("pandas", "asammdf"))
+
+
+def test_a_replay_of_a_named_log_without_a_recording_imports_no_rerun_pandas_or_asammdf(tmp_path):
+    from tests.support.synthetic import drive_frames, write_log
+
+    log, out = tmp_path / "drive.log", tmp_path / "out"
+    write_log(str(log), drive_frames(300))
+    mods = modules_after(absim("replay", str(log), "--out", str(out), "--no-rerun", "--quiet"), tmp_path)
+    assert not loaded(mods, ("rerun", "pandas", "asammdf", "matplotlib"))
+    assert (out / "estimates.parquet").stat().st_size > 0 and not (out / "replay.rrd").exists()
+    # a folder of logs may hold a .mf4: a replay of one keeps asammdf (a .mf4 named: dbc.node.lean's own check)
+    assert cli.lean("replay", [str(log), "--out", str(out)]) and not cli.lean("replay", [str(tmp_path)])
+
+
 def test_needs_mf4():
     assert needs_mf4(["--log", "a/run.mf4"]) and needs_mf4(["--log=RUN.MF4"]) and needs_mf4(["--lo", "x.mf4"])
     assert not needs_mf4(["--log", "run.log"]) and not needs_mf4([]) and not needs_mf4(["mf4"])

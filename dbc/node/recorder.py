@@ -700,4 +700,7 @@ def _main() -> int:
 
 
 if __name__ == "__main__":
+    from dbc.node.lean import node_process
+
+    node_process(())  # before rerun's first archetype: pyarrow would import pandas for it
     sys.exit(_main())

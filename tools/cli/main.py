@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -34,9 +35,21 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("bench", "tools.scoreboard.command", "benchmarks of the firmwares: `absim bench control`"),
     ("campaign", "tools.campaign.command", "sweeps and Monte Carlo campaigns of the closed loop on Dask; `report DIR`"),
 )
-#: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf out (dbc.node.lean) before their
-#: module loads python-can (the nodes, and ``run``, which starts them and reads its own CAN log back).
+#: Subcommands that read no .mf4 unless their arguments name one: they keep asammdf and pandas out (dbc.node.lean)
+#: before their module loads python-can (the nodes, and ``run``, which starts them and reads its own CAN log back).
 NODES = frozenset({"sim", "ecu", "run"})
+
+
+def lean(command: str | None, argv: Sequence[str]) -> bool:
+    """Whether ``absim COMMAND ARGV`` keeps asammdf and pandas out (``dbc.node.lean``, unless an argument names a
+    .mf4 file): the ``NODES``, and ``replay`` of logs named one by one. A folder of logs may hold .mf4 files,
+    so a replay with a folder among its arguments (its ``--out`` aside) keeps them."""
+    if command in NODES:
+        return True
+    if command != "replay":
+        return False
+    after_out = [i + 1 for i, a in enumerate(argv) if a == "--out"]
+    return not any(os.path.isdir(a) for i, a in enumerate(argv) if i not in after_out and not a.startswith("-"))
 
 
 def command_in(argv: Sequence[str]) -> str | None:
@@ -85,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = command_in(argv)
     args: argparse.Namespace | None = None
     try:
-        if command in NODES:
+        if lean(command, argv):
             from dbc.node.lean import node_process
 
             node_process(argv)

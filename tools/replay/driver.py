@@ -140,12 +140,16 @@ class _Outputs:
     into place whole (or removed, where it got no sample)."""
 
     def __init__(self, out: Path, log: LogFile, columns: tuple[str, ...], table: str, rerun: bool) -> None:
-        # pyarrow and rerun only here: `absim replay --help` and `--to-bus` need neither
-        from tools.replay.output import RecordingSink, TableSink
+        # pyarrow only here (`absim replay --help` and `--to-bus` need it not), rerun only for a recording
+        from tools.replay.table import TableSink
 
         self.log = log
         self.final = {"table": out / f"estimates.{table}", "recording": out / "replay.rrd" if rerun else None}
-        self.recording = RecordingSink(partial_name(self.final["recording"])) if rerun else None
+        self.recording = None
+        if rerun:
+            from tools.replay.output import RecordingSink
+
+            self.recording = RecordingSink(partial_name(self.final["recording"]))
         self.table = TableSink(partial_name(self.final["table"]), log.unit, columns, table)
         self.reported = 0  #: the log's problems already in the recording as events
 
