@@ -25,30 +25,56 @@ def observer_run_dry():
     return run_loop(cfg)
 
 
-@pytest.fixture(scope="session")
-def default_run(tmp_path_factory, absim):
-    """One default ``absim run`` for the whole test run, shared by every test file and every xdist worker
-    (the first worker to ask runs it under a file lock; the others read its folder). Tests only read it.
-    Returns (run folder, the CompletedProcess of the run)."""
+def shared_run(tmp_path_factory, name: str, argv: list[str]) -> tuple:
+    """``argv`` (an ``absim run`` into ``--out`` the folder this returns) run once for the whole test run, shared by
+    every test file and every xdist worker: the first worker to ask runs it under a file lock; the others read
+    its folder. Tests only read it. Returns (run folder, the CompletedProcess of the run); ``argv`` is a function
+    of that folder."""
     import fcntl
     import json
 
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent  # the folder all workers share
-    out = root / "shared-default-run"
-    with open(root / "shared-default-run.lock", "w") as lock:
+    out = root / f"shared-{name}"
+    with open(root / f"shared-{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        done = root / "shared-default-run.json"
+        done = root / f"shared-{name}.json"
         if not done.exists():
-            res = subprocess.run([absim, "run", "--out", str(out)], capture_output=True, text=True, timeout=300)
+            res = subprocess.run(argv(out), capture_output=True, text=True, timeout=300)
             done.write_text(
                 json.dumps({"args": res.args, "returncode": res.returncode, "stdout": res.stdout, "stderr": res.stderr})
             )
         d = json.loads(done.read_text())
-    res = subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
+    return out, subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
+
+
+@pytest.fixture(scope="session")
+def default_run(tmp_path_factory, absim):
+    """One default ``absim run`` for the whole test run (``shared_run``). Returns (run folder, the CompletedProcess
+    of the run)."""
+    out, res = shared_run(tmp_path_factory, "default-run", lambda out: [absim, "run", "--out", str(out)])
     assert res.returncode == 0, res.stderr
     return out, res
+
+
+@pytest.fixture(scope="session")
+def short_run(tmp_path_factory, absim):
+    """One short ``absim run`` (tests/data/short.toml, 1 s) for the whole test run (``shared_run``), with the
+    options ``SHORT_RUN``: in-process, the CAN log as BLF, a Rerun viewer that is not there; SecOC keys of its own
+    in ``test.key`` beside the run folder, for a second run to compare with. Returns (run folder, the
+    CompletedProcess of the run, the key file)."""
+    from tests.support.runs import DATA, SHORT_RUN, write_test_keys
+
+    def argv(out):
+        keys = out.with_name(f"{out.name}-keys")
+        keys.mkdir(exist_ok=True)
+        key_file = write_test_keys(keys)
+        return [absim, "run", str(DATA / "short.toml"), "--out", str(out), "--key-file", str(key_file), *SHORT_RUN]
+
+    out, res = shared_run(tmp_path_factory, "short-run", argv)
+    assert res.returncode == 0, res.stderr
+    return out, res, out.with_name(f"{out.name}-keys") / "test.key"
 
 
 @pytest.fixture(scope="session")

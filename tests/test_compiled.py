@@ -10,7 +10,7 @@ from dbc.codec import Codec
 from ecu.app import EcuApp
 from ecu.calibration import Calibration
 from ecu.firmwares.observer_smc import ObserverSmc
-from tests.support.runs import CODEC, DATA, absim_run, read_log, write_test_keys
+from tests.support.runs import CODEC, DATA, SHORT_RUN, absim_run, read_log
 from tools.loop.closed_loop import LoopConfig, paper_controller, run_loop
 from vehicle_sim.params import PlantParams
 from vehicle_sim.plant import Plant
@@ -70,15 +70,14 @@ def test_the_ecu_app_compiled_and_interpreted_send_the_same_frames():
     np.testing.assert_allclose(apps[0].state, apps[1].state, rtol=TOL, atol=TOL)
 
 
-def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(tmp_path, absim):
-    logs = []
-    keys = write_test_keys(tmp_path)  # one key for both: the same PDU gets the same MAC
-    for flag in ([], ["--interpreted"]):
-        out = tmp_path / ("interpreted" if flag else "compiled")
-        res = absim_run(absim, out, str(DATA / "short.toml"), "--in-process", "--key-file", str(keys), *flag)
-        assert res.returncode == 0, res.stderr
-        logs.append(read_log(out / "can.log"))
-    fast, slow = logs
+def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(tmp_path, absim, short_run):
+    """The shared short run (compiled, conftest's ``short_run``) against the same run interpreted, with its keys:
+    the same PDU gets the same MAC."""
+    compiled, _, keys = short_run
+    interpreted = tmp_path / "interpreted"
+    res = absim_run(absim, interpreted, str(DATA / "short.toml"), "--key-file", str(keys), *SHORT_RUN, "--interpreted")
+    assert res.returncode == 0, res.stderr
+    fast, slow = (read_log(out / "run.blf") for out in (compiled, interpreted))
     assert [m.arbitration_id for m in fast] == [m.arbitration_id for m in slow]  # the same frames, in order
     assert len(fast) > 3000
     differ = steps = 0

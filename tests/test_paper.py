@@ -69,6 +69,18 @@ def test_paper_json(paper_out):
     assert "gains g1 g2 g3 = 0.3392 -2.5786 46.4196" in stdout
 
 
+def test_lumped_plant_prefers_tiny_slip_and_average_lumped_an_interior_one(paper_out):
+    """The best constant slip on theta = 1 (``tools.paper.slip_study.best_constant_slip``, in paper.json's study)
+    against the table's: monotone steady state on the lumped plant, an interior optimum on the average-lumped one."""
+    out, _ = paper_out
+    study = json.loads((out / "paper.json").read_text())["optimal_slip_study"]
+    lumped, average = study["lumped"]["roads"]["1"], study["average"]["roads"]["1"]
+    assert lumped["best_constant_slip"] < 0.02  # monotone steady state: less slip is always better
+    assert lumped["stop_distance_best_m"] < 0.9 * lumped["stop_distance_table_m"]
+    assert 0.1 < average["best_constant_slip"] < 0.8
+    assert average["stop_distance_best_m"] <= average["stop_distance_table_m"]
+
+
 def test_bad_theta_option_is_one_line(tmp_path, absim):
     res = subprocess.run(
         [absim, "paper", "--out", str(tmp_path), "--theta", "0:1,1:1:2"], capture_output=True, text=True

@@ -12,7 +12,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from dbc.node.runtime import read_trace
-from tests.support.runs import CODEC, absim_run, read_log, rrd_series, rrd_texts
+from tests.support.runs import CODEC, read_log, rrd_series, rrd_texts
 from tools.run.recording import rerun_cli
 
 DATA = Path(__file__).parent / "data"
@@ -105,10 +105,7 @@ def test_absim_view_prints_the_command_without_a_display(run_dir, absim, monkeyp
     assert res.returncode == 1 and "no run.rrd or replay.rrd here" in res.stderr
 
 
-def test_a_missing_viewer_degrades_to_the_file(tmp_path, absim):
-    res = absim_run(
-        absim, tmp_path, str(DATA / "short.toml"), "--in-process", "--rerun-connect", "rerun+http://127.0.0.1:9/proxy"
-    )
-    assert res.returncode == 0, res.stderr
+def test_a_missing_viewer_degrades_to_the_file(short_run):
+    out, res, _ = short_run  # with --rerun-connect to a port where no viewer listens
     assert "no Rerun viewer at rerun+http://127.0.0.1:9/proxy" in res.stderr
-    assert rrd_series(tmp_path / "run.rrd", "/ecu/pb_cmd")[0].size == 1000
+    assert rrd_series(out / "run.rrd", "/ecu/pb_cmd")[0].size == 1000

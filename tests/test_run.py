@@ -235,9 +235,8 @@ def test_realtime_run_reports_tick_lateness(tmp_path, absim):
     assert np.all(np.diff(et["ecu_t"]) > 0)
 
 
-def test_in_process_blf_log_reads_back(tmp_path, absim):
-    res = absim_run(absim, tmp_path, str(DATA / "short.toml"), "--in-process", "--log", "run.blf")
-    assert res.returncode == 0, res.stderr
-    log = read_log(tmp_path / "run.blf")
-    assert tx_of_log(log, "VEHICLE_SIM") == node_json(tmp_path, "sim")["tx"]
-    assert json.loads((tmp_path / "summary.json").read_text())["frames_logged"] == len(log) > 3000
+def test_in_process_blf_log_reads_back(short_run):
+    out, _, _ = short_run  # in-process, --log run.blf
+    log = read_log(out / "run.blf")
+    assert tx_of_log(log, "VEHICLE_SIM") == node_json(out, "sim")["tx"]
+    assert json.loads((out / "summary.json").read_text())["frames_logged"] == len(log) > 3000

@@ -18,6 +18,9 @@ CODEC = Codec.from_file()
 DATA = Path(__file__).parents[1] / "data"
 #: the SecOC keys of the nodes the tests start by hand (each test session makes its own)
 KEYS = secoc.Keys.generate(SECURED)
+#: the options of conftest's shared ``short_run`` (in-process, the CAN log as BLF, a Rerun viewer that is not
+#: there), which a test may give a run of its own with one more (``--interpreted``) to compare the two
+SHORT_RUN = ("--in-process", "--log", "run.blf", "--rerun-connect", "rerun+http://127.0.0.1:9/proxy")
 
 
 def assert_authentic(log: list[can.Message], key_file: Path) -> None:
