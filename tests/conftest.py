@@ -160,24 +160,27 @@ os.environ["ABSIM_TEST_SESSION"] = _MARK.split("=", 1)[1]
 
 
 def _absim_processes() -> set[tuple[int, str]]:
-    """Processes of absim's nodes (and its bus server) that this test session started, by command line."""
-    from pathlib import Path
-
+    """Processes of absim's nodes (and its bus server) that this test session started, by command line. It runs
+    twice a test: the command line, which rules out nearly every process, is read first, and with plain reads."""
     found = set()
     mark = _MARK.encode()
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
             continue
         try:
-            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
-            if state == "Z" or not any(m in cmd for m in _NODE_MARKERS):
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            if not any(m in cmd for m in _NODE_MARKERS):
                 continue
-            if mark not in (proc / "environ").read_bytes().split(b"\0"):
-                continue
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    continue
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if mark not in f.read().split(b"\0"):
+                    continue
         except OSError:
             continue
-        found.add((int(proc.name), cmd.strip()))
+        found.add((int(pid), cmd.strip()))
     return found
 
 
