@@ -63,6 +63,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _control(args: argparse.Namespace) -> int:
+    from ecu.interface import firmware_class
     from tools.scoreboard import board as sb
 
     if args.bus is not None:
@@ -72,6 +73,8 @@ def _control(args: argparse.Namespace) -> int:
     if unknown:
         raise ConfigError(f"--scenarios: unknown {', '.join(unknown)} (the library: {', '.join(sb.LIBRARY)})")
     firmwares = tuple(args.firmwares.split(",")) if args.firmwares else sb.FIRMWARES
+    for fw in firmwares:  # a firmware that cannot be loaded is refused at once, not after a scenario's limit
+        firmware_class(fw)
     t0 = time.perf_counter()
 
     def progress(i: int, n: int, c) -> None:
