@@ -35,6 +35,10 @@ DATA = Path(__file__).parent / "data"
 #: the whole default stop (5.2 s simulated) for the tests that stop a run in its middle: the compiled run is
 #: through a 3 s scenario in about 1.5 s, sooner than a busy machine's start-up settles
 MID_STOP = Path(__file__).parents[1] / "tools" / "scenarios" / "paper.toml"
+#: the nodes' tick for the runs stopped at a moment of the test's choosing: interpreted (the same source as the
+#: compiled tick, tests/test_compiled.py), so that the nodes start without numba's half a second each; how a run
+#: ends does not depend on it (tests/test_teardown.py does the same)
+KERNEL = "--interpreted"
 
 
 def reference(scenario: Path | None):
@@ -187,7 +191,7 @@ def test_ecu_killed_mid_stop_the_simulator_falls_back_to_the_driver(tmp_path, ab
 
 @pytest.mark.parametrize("victim", ["logger", "sim"])
 def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim):
-    proc = start_run(absim, tmp_path, MID_STOP)
+    proc = start_run(absim, tmp_path, MID_STOP, KERNEL)
     deadline = time.monotonic() + 60  # frames logged before the kill (a loaded host may not have flushed any yet)
     while (tmp_path / "can.log").stat().st_size == 0 and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -207,7 +211,7 @@ def test_a_dead_node_stops_the_run_and_leaves_no_process(tmp_path, absim, victim
 
 
 def test_ctrl_c_tears_down_cleanly(tmp_path, absim):
-    proc = start_run(absim, tmp_path, MID_STOP)
+    proc = start_run(absim, tmp_path, MID_STOP, KERNEL)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130

@@ -52,12 +52,15 @@ def absim_run(absim: str, out: Path, *args: str, timeout: float = 300) -> subpro
     return subprocess.run([absim, "run", "--out", str(out), *args], capture_output=True, text=True, timeout=timeout)
 
 
-def start_run(absim: str, out: Path, scenario: Path, settle_s: float = 0.5) -> subprocess.Popen:
-    """``absim run`` in the background, returned once its simulator is on the bus and running."""
+def start_run(absim: str, out: Path, scenario: Path, *args: str, settle_s: float = 0.5) -> subprocess.Popen:
+    """``absim run SCENARIO ARGS`` in the background, returned once its simulator is on the bus and running."""
     import time
 
     proc = subprocess.Popen(
-        [absim, "run", str(scenario), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [absim, "run", str(scenario), "--out", str(out), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     deadline = time.monotonic() + 120
     while not (out / ".sim.ready").exists():
