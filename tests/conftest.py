@@ -25,30 +25,56 @@ def observer_run_dry():
     return run_loop(cfg)
 
 
-@pytest.fixture(scope="session")
-def default_run(tmp_path_factory, absim):
-    """One default ``absim run`` for the whole test run, shared by every test file and every xdist worker
-    (the first worker to ask runs it under a file lock; the others read its folder). Tests only read it.
-    Returns (run folder, the CompletedProcess of the run)."""
+def shared_run(tmp_path_factory, name: str, argv: list[str]) -> tuple:
+    """``argv`` (an ``absim run`` into ``--out`` the folder this returns) run once for the whole test run, shared by
+    every test file and every xdist worker: the first worker to ask runs it under a file lock; the others read
+    its folder. Tests only read it. Returns (run folder, the CompletedProcess of the run); ``argv`` is a function
+    of that folder."""
     import fcntl
     import json
 
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent  # the folder all workers share
-    out = root / "shared-default-run"
-    with open(root / "shared-default-run.lock", "w") as lock:
+    out = root / f"shared-{name}"
+    with open(root / f"shared-{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        done = root / "shared-default-run.json"
+        done = root / f"shared-{name}.json"
         if not done.exists():
-            res = subprocess.run([absim, "run", "--out", str(out)], capture_output=True, text=True, timeout=300)
+            res = subprocess.run(argv(out), capture_output=True, text=True, timeout=300)
             done.write_text(
                 json.dumps({"args": res.args, "returncode": res.returncode, "stdout": res.stdout, "stderr": res.stderr})
             )
         d = json.loads(done.read_text())
-    res = subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
+    return out, subprocess.CompletedProcess(d["args"], d["returncode"], d["stdout"], d["stderr"])
+
+
+@pytest.fixture(scope="session")
+def default_run(tmp_path_factory, absim):
+    """One default ``absim run`` for the whole test run (``shared_run``). Returns (run folder, the CompletedProcess
+    of the run)."""
+    out, res = shared_run(tmp_path_factory, "default-run", lambda out: [absim, "run", "--out", str(out)])
     assert res.returncode == 0, res.stderr
     return out, res
+
+
+@pytest.fixture(scope="session")
+def short_run(tmp_path_factory, absim):
+    """One short ``absim run`` (tests/data/short.toml, 1 s) for the whole test run (``shared_run``), with the
+    options ``SHORT_RUN``: in-process, the CAN log as BLF, a Rerun viewer that is not there; SecOC keys of its own
+    in ``test.key`` beside the run folder, for a second run to compare with. Returns (run folder, the
+    CompletedProcess of the run, the key file)."""
+    from tests.support.runs import DATA, SHORT_RUN, write_test_keys
+
+    def argv(out):
+        keys = out.with_name(f"{out.name}-keys")
+        keys.mkdir(exist_ok=True)
+        key_file = write_test_keys(keys)
+        return [absim, "run", str(DATA / "short.toml"), "--out", str(out), "--key-file", str(key_file), *SHORT_RUN]
+
+    out, res = shared_run(tmp_path_factory, "short-run", argv)
+    assert res.returncode == 0, res.stderr
+    return out, res, out.with_name(f"{out.name}-keys") / "test.key"
 
 
 @pytest.fixture(scope="session")
@@ -134,24 +160,27 @@ os.environ["ABSIM_TEST_SESSION"] = _MARK.split("=", 1)[1]
 
 
 def _absim_processes() -> set[tuple[int, str]]:
-    """Processes of absim's nodes (and its bus server) that this test session started, by command line."""
-    from pathlib import Path
-
+    """Processes of absim's nodes (and its bus server) that this test session started, by command line. It runs
+    twice a test: the command line, which rules out nearly every process, is read first, and with plain reads."""
     found = set()
     mark = _MARK.encode()
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
             continue
         try:
-            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (proc / "stat").read_text().rsplit(")", 1)[1].split()[0]
-            if state == "Z" or not any(m in cmd for m in _NODE_MARKERS):
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            if not any(m in cmd for m in _NODE_MARKERS):
                 continue
-            if mark not in (proc / "environ").read_bytes().split(b"\0"):
-                continue
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    continue
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if mark not in f.read().split(b"\0"):
+                    continue
         except OSError:
             continue
-        found.add((int(proc.name), cmd.strip()))
+        found.add((int(pid), cmd.strip()))
     return found
 
 

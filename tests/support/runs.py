@@ -18,6 +18,9 @@ CODEC = Codec.from_file()
 DATA = Path(__file__).parents[1] / "data"
 #: the SecOC keys of the nodes the tests start by hand (each test session makes its own)
 KEYS = secoc.Keys.generate(SECURED)
+#: the options of conftest's shared ``short_run`` (in-process, the CAN log as BLF, a Rerun viewer that is not
+#: there), which a test may give a run of its own with one more (``--interpreted``) to compare the two
+SHORT_RUN = ("--in-process", "--log", "run.blf", "--rerun-connect", "rerun+http://127.0.0.1:9/proxy")
 
 
 def assert_authentic(log: list[can.Message], key_file: Path) -> None:
@@ -49,12 +52,15 @@ def absim_run(absim: str, out: Path, *args: str, timeout: float = 300) -> subpro
     return subprocess.run([absim, "run", "--out", str(out), *args], capture_output=True, text=True, timeout=timeout)
 
 
-def start_run(absim: str, out: Path, scenario: Path, settle_s: float = 0.5) -> subprocess.Popen:
-    """``absim run`` in the background, returned once its simulator is on the bus and running."""
+def start_run(absim: str, out: Path, scenario: Path, *args: str, settle_s: float = 0.5) -> subprocess.Popen:
+    """``absim run SCENARIO ARGS`` in the background, returned once its simulator is on the bus and running."""
     import time
 
     proc = subprocess.Popen(
-        [absim, "run", str(scenario), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [absim, "run", str(scenario), "--out", str(out), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     deadline = time.monotonic() + 120
     while not (out / ".sim.ready").exists():
