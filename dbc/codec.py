@@ -146,15 +146,17 @@ class _Auth:
     prefix: bytes = b""  #: the Data ID, big-endian
     fresh_bytes: int = 0  #: [byte] of the full freshness value
     tx_bytes: int = 0  #: [byte] of the freshness bits sent
-    tx_mask: int = 0  #: the freshness bits sent, as a mask
     mac_at: int = 0  #: [byte] where the truncated MAC starts
+    #: fills the SecOC trailer of a frame whose PDU is complete (``_sealer``); None without keys
+    seal: Callable[[bytearray], None] | None = None
 
     def __post_init__(self) -> None:
         self.prefix = self.data_id.to_bytes(2, "big")
         self.fresh_bytes = self.fresh_bits // 8
         self.tx_bytes = self.tx_bits // 8
-        self.tx_mask = (1 << self.tx_bits) - 1
         self.mac_at = self.pdu + self.tx_bytes
+        if self.cmac is not None:
+            self.seal = _sealer(self)
 
 
 @dataclass(slots=True, eq=False)
@@ -184,6 +186,9 @@ class _Slot:
     #: ``encode``'s common case compiled (``_fast_encoder``): the finished frame, or None where ``encode``'s own
     #: path must decide (a value not a plain int or float in range, a missing or unknown signal, a bad tick)
     fast: Callable[[Mapping[str, float], int | None], can.Message | None] | None = None
+    #: ``decode``'s common case compiled (``_fast_decoder``): the accepted frame, or None, before touching any
+    #: state, where ``decode``'s own path must decide (any rejection, a first frame, a timeout)
+    fast_decode: Callable[[can.Message, int], Decoded | None] | None = None
     tx_counter: int = 0
     frozen: bool = False  #: fault injection (``dbc.node.faults``): the alive counter does not advance
     last_ns: int | None = None  #: time of the last accepted frame; None if never or stale since
@@ -275,6 +280,8 @@ class Codec:
         self._auth_times: list[int] = []  #: receive times [ns] of the recent authentication rejections
         self.auth_raised = False  #: AUTH_FAILURES as ``auth_event`` last reported it
         self._by_id = {slot.message.frame_id: slot for slot in self._by_name.values()}
+        for slot in self._by_name.values():
+            slot.fast_decode = _fast_decoder(slot, self)
         #: [ns] no message can time out at or before this time: a lower bound of every fresh message's last
         #: accepted frame + its timeout, so that ``check_timeouts`` looks at the messages only when one may have
         self._no_timeout_until: float = math.inf
@@ -369,7 +376,7 @@ class Codec:
             # (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data)
             return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data)
         if auth.cmac is not None:
-            _seal(auth, data)
+            auth.seal(data)
         # (..., dlc, data, is_fd): CAN FD without bit-rate switch
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
@@ -391,7 +398,7 @@ class Codec:
         if auth is None or auth.cmac is None or len(msg.data) < auth.pdu:
             return msg
         data = bytearray(msg.data[: auth.pdu]).ljust(slot.length, b"\0")
-        _seal(auth, data)
+        auth.seal(data)
         return can.Message(0.0, slot.frame_id, False, False, False, None, slot.length, data, True)
 
     def decode(self, msg: can.Message, t_ns: int) -> Decoded | None:
@@ -403,6 +410,8 @@ class Codec:
                 raise DecodeError(f"{kind} frame id 0x{msg.arbitration_id:X} is not in the DBC")
             self._unknown += 1
             return None
+        if (decoded := slot.fast_decode(msg, t_ns)) is not None:
+            return decoded
         data = msg.data
         length = slot.length
         if msg.dlc != length or len(data) != length:
@@ -525,12 +534,15 @@ class Codec:
         """
         if t_ns <= self._no_timeout_until:  # every tick: most find that nothing can have timed out yet
             return ()
-        stale = tuple(name for name, slot in self._by_name.items() if self._expire(slot, t_ns))
-        self._no_timeout_until = min(
-            (slot.last_ns + slot.timeout_ns for slot in self._by_name.values() if slot.last_ns is not None),
-            default=math.inf,
-        )
-        return stale
+        stale: list[str] = []
+        bound = math.inf  # the new bound, in the same pass: the earliest timeout of the messages still fresh
+        for name, slot in self._by_name.items():
+            if self._expire(slot, t_ns):
+                stale.append(name)
+            elif slot.last_ns is not None and slot.last_ns + slot.timeout_ns < bound:
+                bound = slot.last_ns + slot.timeout_ns
+        self._no_timeout_until = bound
+        return tuple(stale)
 
     def counts(self, name: str | None = None) -> RxCounts:
         """Receive counts of message ``name``, or the codec-wide totals (with unknown ids) if None."""
@@ -656,9 +668,7 @@ def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], ca
     names = [b[0] for b in slot.bounds]
     vs = [f"v{i}" for i in range(len(names))]
     src = _Source(slot.length)
-    src.namespace.update(
-        slot=slot, pack=slot.pack, crc=e2e.crc, seal=_seal, Message=can.Message, auth=slot.auth, KeyError=KeyError
-    )
+    src.namespace.update(slot=slot, pack=slot.pack, crc=e2e.crc, Message=can.Message, KeyError=KeyError)
     lines = [f"    if len(signals) != {len(names)}: return None"]
     if names:
         lines += ["    try:", *(f"        {v} = signals[{n!r}]" for v, n in zip(vs, names)), "    except KeyError:"]
@@ -684,13 +694,69 @@ def _fast_encoder(slot: _Slot) -> Callable[[Mapping[str, float], int | None], ca
         lines.append(f"    if not slot.frozen: slot.tx_counter = (counter + 1) % {e2e.COUNTER_MODULUS}")
     fd = slot.auth is not None
     if fd and slot.auth.cmac is not None:
-        lines.append("    seal(auth, data)")
+        src.namespace["seal"] = slot.auth.seal
+        lines.append("    seal(data)")
     # positional, as encode builds it: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
     # is_error_frame, channel, dlc, data[, is_fd])
     tail = ", True" if fd else ""
     lines.append(f"    return Message(0.0, {slot.frame_id}, False, False, False, None, {slot.length}, data{tail})")
     src.lines = lines
     fast, _ = src.build("def fast(signals, tick):", f"{slot.name} fast encode")
+    return fast
+
+
+def _fast_decoder(slot: _Slot, codec: Codec) -> Callable[[can.Message, int], Decoded | None]:
+    """``decode`` of ``slot``'s message for its every-frame case, as straight-line Python with the layout's
+    constants: a frame of the right length whose freshness lies ahead of the last accepted one (not the first)
+    and whose MAC verifies, of a fresh message, with a good CRC and the next alive counter. It does what
+    ``decode`` does then (the receive state, the counts, the frame); for anything else it returns None before
+    touching any state, and ``decode``'s own path decides and counts, as before."""
+    src = _Source(slot.length)
+    auth, protection = slot.auth, slot.e2e
+    src.namespace.update(slot=slot, codec=codec, totals=codec._totals, unpack=slot.unpack, crc=e2e.crc)
+    src.namespace.update(decoded=_decoded, auth=auth)
+    n, timeout = slot.length, slot.timeout_ns
+    lines = ["    data = msg.data", f"    if msg.dlc != {n} or len(data) != {n}: return None"]
+    if auth is not None and auth.cmac is not None:
+        modulus = 1 << auth.tx_bits
+        src.namespace["new_mac"] = auth.cmac.new
+        lines += [
+            "    last = auth.rx_fresh",
+            "    if last < 0: return None",  # the first frame: which wrap it is in, decode's path tries
+            f"    step = (int.from_bytes(data[{auth.pdu}:{auth.mac_at}], 'big') - last) % {modulus}",
+            # secoc.lies_behind's test; past it, last + step is secoc.rebuild_freshness's value
+            f"    if step == 0 or step > {modulus // 2}: return None",
+            "    fresh = last + step",
+            "    mac = new_mac()",
+            f"    full = fresh.to_bytes({auth.fresh_bytes}, 'big')",
+            f"    mac.update({src.constant(auth.prefix)} + data[:{auth.pdu}] + full)",
+            f"    if mac.finalize()[:{auth.mac_bytes}] != data[{auth.mac_at}:]: return None",
+        ]
+    lines += ["    last_ns = slot.last_ns", f"    if last_ns is not None and t_ns - last_ns > {timeout}: return None"]
+    if protection is not None:
+        lines += [
+            f"    if data[0] != crc(data, {src.constant(protection.data_ids)}): return None",
+            "    counter = data[1] & 0x0F",  # e2e.counter
+            "    expected = slot.rx_counter",
+            f"    if expected is not None and counter != (expected + 1) % {e2e.COUNTER_MODULUS}: return None",
+        ]
+    # accepted: the state decode leaves
+    if auth is not None and auth.cmac is not None:
+        lines.append("    auth.rx_fresh = fresh")
+    if protection is not None:
+        lines.append("    slot.rx_counter = counter")
+    lines += [
+        "    values, tick = unpack(data)",
+        "    slot.last_ns = t_ns",
+        f"    if t_ns + {timeout} < codec._no_timeout_until: codec._no_timeout_until = t_ns + {timeout}",
+        "    slot.accepted += 1",
+        "    totals[0] += 1",
+        "    streak = slot.streak = slot.streak + 1",
+        f"    if streak >= ({codec._debounce} if slot.recovering else 1): slot.valid = True",
+        f"    return decoded({slot.name!r}, values, tick, t_ns)",
+    ]
+    src.lines = lines
+    fast, _ = src.build("def fast_decode(msg, t_ns):", f"{slot.name} fast decode")
     return fast
 
 
@@ -752,13 +818,23 @@ def _secoc_layout(message: Message, keys: secoc.Keys | None) -> _Auth:
     return _Auth(data_id=data_id, pdu=pdu, fresh_bits=fresh_bits, tx_bits=tx_bits, mac_bytes=auth_bits // 8, cmac=cmac)
 
 
-def _seal(auth: _Auth, data: bytearray) -> None:
-    """Fill the SecOC trailer of ``data`` (its PDU complete): the next freshness value's low bits and the MAC."""
-    fresh = auth.tx_fresh
-    auth.tx_fresh = fresh + 1
+def _sealer(auth: _Auth) -> Callable[[bytearray], None]:
+    """The function that fills the SecOC trailer of a frame of ``auth``'s message whose PDU is complete: the next
+    freshness value's low bits and the MAC, as straight-line Python with the layout's constants."""
+    src = _Source(auth.pdu + auth.tx_bytes + auth.mac_bytes)
+    src.namespace.update(auth=auth, new_mac=auth.cmac.new)
     pdu, mac_at = auth.pdu, auth.mac_at
-    data[pdu:mac_at] = (fresh & auth.tx_mask).to_bytes(auth.tx_bytes, "big")
-    data[mac_at:] = auth.cmac(auth.prefix + data[:pdu] + fresh.to_bytes(auth.fresh_bytes, "big"))[: auth.mac_bytes]
+    src.lines = [
+        "    fresh = auth.tx_fresh",
+        "    auth.tx_fresh = fresh + 1",
+        f"    full = fresh.to_bytes({auth.fresh_bytes}, 'big')",
+        f"    data[{pdu}:{mac_at}] = full[-{auth.tx_bytes}:]",  # the low bits sent
+        "    mac = new_mac()",
+        f"    mac.update({src.constant(auth.prefix)} + data[:{pdu}] + full)",
+        f"    data[{mac_at}:] = mac.finalize()[:{auth.mac_bytes}]",
+    ]
+    seal, _ = src.build("def seal(data):", f"SecOC {auth.data_id:#06x} seal")
+    return seal
 
 
 def _raise_signal_set(slot: _Slot, signals: Mapping[str, float]) -> None:
