@@ -87,7 +87,7 @@ def run(batches: list[list], out: Path | None) -> tuple[float, float]:
             tx.add(f)
         if rec:
             p = app.last
-            rec.tick(p.t, p.sim_tick, (*p, 0.0), tx.counts)
+            rec.tick(p.t, p.sim_tick, p + (0.0,), tx.counts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if rec:
         rec.close(len(batches) * 1e-3, len(batches), "bench done")

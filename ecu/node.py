@@ -159,7 +159,7 @@ def serve(
         # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
         send(bus, t_ns // period if lockstep else max(app.answer_tick, 0), app.step, t_ns)
         p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
-        record(p.t, p.sim_tick, (*p, late_ms))
+        record(p.t, p.sim_tick, p + (late_ms,))  # (a tuple concatenated: half the cost of (*p, late_ms))
 
     node.ready()
     stats["priority"] = priority

@@ -1,45 +1,55 @@
 """A node's CSV trace and Rerun telemetry, written by a recorder process of its own: recording costs the
 tick next to nothing and never waits.
 
-The node's side, ``Recorder``, packs each tick's row as it comes into the bytes of its doubles (``struct``:
-no object the collector tracks outlives the tick, so it has nothing more to walk) and every
-``flush_rows`` rows or ``flush_s`` of simulated time writes the buffer's bytes to a pipe, the recorder's
-stdin. The pipe is non-blocking and enlarged: a slow recorder makes the node keep the bytes and try again at
-the next flush, never wait; a dead one costs a warning and the recording, never the
-node. The recorder, ``python -m dbc.node.recorder`` (the only process that imports rerun and pyarrow), writes
-the trace (what ``dbc.node.runtime.read_trace`` reads) and the .rrd (``send_columns`` per batch, text logs on
-``/<node>/events``) and finishes both on end of file, whether the node closed the pipe or died: even a
-SIGKILLed node leaves a complete trace and .rrd up to its last flush. Last, the recorder writes
-``.<node>.recorded`` beside the trace; ``wait_recorded`` (``absim run``) waits for it before reading.
+The node's side, ``Recorder``, packs each tick's row into the bytes of its doubles (``struct.pack_into``), in
+place, in a ring of rows in a memory it shares with the recorder (a memfd): no object per row, no system call
+per tick. Every ``health_every`` ticks it samples the bus health into a second ring and stores the counts of
+what both rings hold in the memory, where the recorder finds them even after the node's death; every
+``flush_rows`` rows or ``flush_s`` of simulated time it also writes those counts to a pipe, the recorder's
+stdin (a few bytes: the write orders the rows before it for the recorder on any processor). The pipe is
+non-blocking and the rings fixed: a slow recorder never makes the node wait; one far behind (the rows' ring
+full, ``RING_BYTES``) costs the ticks that find no room, never the node's memory; a dead one costs a warning
+and the recording, never the node. The recorder, ``python -m dbc.node.recorder`` (the only process that
+imports rerun and pyarrow), takes the rows in batches, writes the trace (what ``dbc.node.runtime.read_trace``
+reads) and the .rrd (``send_columns`` per batch, text logs on ``/<node>/events``) and finishes both on end of
+file, whether the node closed the pipe or died: even a SIGKILLed node leaves a complete trace and .rrd up to
+its last health sample. Last, the recorder writes ``.<node>.recorded`` beside the trace; ``wait_recorded``
+(``absim run``) waits for it before reading.
 
 A row holds the trace's columns. The Rerun signals are expressions over them (``"vr_hat": "-x3_hat"``),
 computed by the recorder on whole batches; rows of tick < 0 (no place on the simulator's timeline yet)
 go to the trace only. The bus health (frames sent and accepted per message, rejections) is sampled every
 ``health_every`` ticks; the recorder turns new rejections into WARN events.
 
-Wire format: messages of a header (kind, payload size [B]: two little-endian u32) and a payload. ROWS and
-HEALTH: records of doubles in the machine's order (the same machine at both ends), each t [s], tick, wall [ns
-after the config's ``wall_base_ns``, 0 in lockstep], then the values (the config's columns, or its health
-fields). The others in ``marshal``'s format 2 (the same interpreter at both ends): CONFIG, a dict, first; EVENT,
-(t, tick, level, text); CLOSE, None (the node closed the recording: without it the recorder notes that the
-node died). The recorder polls the pipe (``POLL_S``) rather than wait on it: a write that has to wake a
-waiting reader costs the node more than twice as much.
+The shared memory: the counts (``WRITTEN``: rows and health samples the node wrote; ``TAKEN``: what the
+recorder took, so the node knows the room left; native u64 each, one store, never seen half-written), then
+from ``DATA`` on the rows' ring, then the health samples' ring. A record in either: doubles in the machine's
+order (the same machine at both ends), t [s], tick, wall [ns after the config's ``wall_base_ns``, 0 in
+lockstep], then the values (the config's columns, or its health fields); record k at slot k mod the ring's
+capacity. The pipe: messages of a header (kind, payload size [B]: two little-endian u32) and a payload.
+RINGS: the ``WRITTEN`` counts. The others in ``marshal``'s format 2 (the same interpreter at both ends):
+CONFIG, a dict, first (the rings' capacities and the memory's descriptor, passed on); EVENT, (t, tick,
+level, text); CLOSE, None (the node closed the recording: without it the recorder notes that the node died).
+The recorder polls the pipe (``POLL_S``) rather than wait on it: a write that has to wake a waiting reader
+costs the node more than twice as much.
 """
 
 from __future__ import annotations
 
 import csv
 import faulthandler
-import fcntl
 import io
 import json
 import marshal
+import mmap
+import operator
 import os
 import select
 import signal
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -51,10 +61,15 @@ from dbc.node import placement
 from dbc.node.lifeline import held_fds
 from dbc.node.telemetry import APP_ID, RerunOptions, log_event, sim_time_ns, viewer_reachable
 
-CONFIG, ROWS, HEALTH, EVENT, CLOSE = range(1, 6)
+CONFIG, RINGS, EVENT, CLOSE = range(1, 5)
 PREFIX = 3  #: t, tick, wall: a record's columns before its values
 HEADER = struct.Struct("<II")
-MAX_QUEUED = 64 << 20  #: what a node keeps for a recorder that falls behind [B] (minutes of a 1 kHz node)
+WRITTEN = struct.Struct("@QQ")  #: rows, health samples: the node's counts, at the shared memory's start
+TAKEN = struct.Struct("@QQ")  #: rows, health samples: the recorder's, right after
+DATA = 64  #: where the rows' ring starts in the shared memory [B]
+#: the rows' ring [B]: 20 s of the ECU's rows at a 1 kHz tick, for a recorder that falls behind
+RING_BYTES = 4 << 20
+MAX_QUEUED = 8 << 20  #: text events a node keeps for a recorder that falls behind [B]
 #: The recorder sends its batches to Rerun every EMIT_ROWS rows or EMIT_S of wall time, whichever comes first:
 #: one ``send_columns`` costs about 0.4 ms whatever its length, so 1000 rows a call cost 40 entities 15 us a
 #: row, 100 rows 150 us (at a 1 kHz tick a live viewer sees the data a second late, then)
@@ -77,6 +92,9 @@ REASONS = (
 )
 
 
+_ACCEPTED = operator.attrgetter("accepted")
+
+
 def _warn(name: str, text: str) -> None:
     print(f"{name}: warning: {text}", file=sys.stderr, flush=True)
 
@@ -95,13 +113,14 @@ class _BusHealth:
             + [f"bus/rx/{n}" for n in received]
             + [f"bus/rejected/{r}" for r, _ in REASONS]
         )
+        self._zeros = (0,) * len(self.sent)
         # the codec's own per-message counters: its public counts() builds a dataclass per message, ~1 us each
         self._slots = [codec._slot(n) for n in received]
 
     def values(self, tx_counts: Mapping[int, int]) -> tuple:
-        get = tx_counts.get
+        """The fields' values now (maps, not comprehensions: no frame of Python per value)."""
         # totals(): accepted, then the rejections in REASONS' order
-        return (*[get(i, 0) for i in self.sent], *[s.accepted for s in self._slots], *self.codec.totals()[1:])
+        return (*map(tx_counts.get, self.sent, self._zeros), *map(_ACCEPTED, self._slots), *self.codec.totals()[1:])
 
 
 class Recorder:
@@ -144,15 +163,12 @@ class Recorder:
         self._base_ns = time.time_ns()
         self._flush_rows, self._flush_s, self._flush_at = flush_rows, flush_s, flush_s
         self._every = health_every
-        self._left = 1  #: ticks to the next bus health sample and flush check
         self._close_timeout_s = close_timeout_s
-        self._row = struct.Struct(f"={PREFIX + len(self.columns)}d")  #: a record of ROWS
-        self._rows: list[bytes] = []  #: the records since the last flush
-        self._samples: list[bytes] = []  #: the bus health samples since the last flush, records of HEALTH
+        self._row = struct.Struct(f"={PREFIX + len(self.columns)}d")  #: a record of the rows' ring
         self._sample_of = struct.Struct(f"={PREFIX + len(self._health.fields)}d") if self._health else None
         self._tx: Mapping[int, int] = {}
         self._parts: list[bytes] = []  #: events and the like, for the next flush
-        self._queue: deque[memoryview] = deque()  #: packed, not yet taken by the pipe
+        self._queue: deque[memoryview] = deque()  #: messages packed, not yet taken by the pipe
         self._queued = 0
         self._said: set[str] = set()
         self._closed = False
@@ -161,6 +177,23 @@ class Recorder:
         self._off = trace is None and rerun is None  # nothing to record: no process, ticks cost nothing
         if self._off:
             return
+        # the rings: the rows' sized by RING_BYTES (whole stages), the health samples' for as many ticks
+        self._cap = max(RING_BYTES // self._row.size // health_every, 2) * health_every
+        self._hcap = self._cap // health_every + 2 if self._health else 0
+        self._hat = DATA + self._cap * self._row.size  #: where the health samples' ring starts in the mapping
+        self._pack, self._size = self._row.pack_into, self._row.size
+        #: the rows of the ticks to the next bus health sample, packed in place (memory the tick keeps in its
+        #: caches: a tick that wrote into the ring itself, a line it has not touched for a lap, waited for it)
+        self._stage = bytearray(health_every * self._size)
+        self._end = len(self._stage)
+        #: the stage's rows, and where the next one goes: the first row alone, in the stage's last place (its
+        #: health sample comes with it); in the ring, row k in slot (k + skew) mod capacity: a stage a block
+        self._from = self._at = self._end - self._size
+        self._skew = health_every - 1
+        self._n = self._hn = 0  #: rows and health samples in the rings
+        self._taken = self._htaken = 0  #: what the recorder had taken when last looked at
+        self._told = 0  #: rows the recorder was last told of
+        self._dropped = 0  #: rows that found the ring full
         folder = trace.parent if trace is not None else None
         cfg = {
             "name": name,
@@ -171,6 +204,7 @@ class Recorder:
             "realtime": realtime,
             "wall_base_ns": self._base_ns,
             "marker": str(folder / f".{name}.recorded") if folder else None,
+            "rings": {"rows": self._cap, "skew": self._skew, "health": self._hcap},
             "rerun": None
             if rerun is None
             else {
@@ -184,15 +218,27 @@ class Recorder:
     def _start(self, cfg: dict, folder: Path | None) -> None:
         if folder is not None:
             (folder / f".{self.name}.recorded").unlink(missing_ok=True)  # a previous run's
-        r, w = os.pipe()
-        _enlarge(w)
+        shm = -1
+        try:
+            shm, self._mm = _shared(self._hat + self._hcap * (self._sample_of.size if self._sample_of else 0))
+            r, w = os.pipe()
+        except OSError as e:
+            if shm >= 0:
+                os.close(shm)
+            self._off = True
+            _warn(self.name, f"could not set up the recording ({e}); no trace, no telemetry")
+            return
+        cfg["rings"]["fd"] = shm
         try:
             # a session of its own: a Ctrl-C or a signal to the node's group must not cut the files short;
             # no PR_SET_PDEATHSIG either: it has to outlive a killed node to finish them. It holds the run
             # folder's lock (dbc.node.lifeline) while it writes there.
             with placement.starting(placement.SIDE):  # its start-up too off the chain's core
                 self._proc = subprocess.Popen(
-                    [sys.executable, "-m", "dbc.node.recorder"], stdin=r, start_new_session=True, pass_fds=held_fds()
+                    [sys.executable, "-m", "dbc.node.recorder"],
+                    stdin=r,
+                    start_new_session=True,
+                    pass_fds=(*held_fds(), shm),
                 )
         except OSError as e:
             os.close(w)
@@ -201,6 +247,7 @@ class Recorder:
             return
         finally:
             os.close(r)
+            os.close(shm)  # the mapping stays
         self._fd = w
         if folder is not None:  # before the node says it is ready: absim run then knows there is one to wait for
             (folder / f".{self.name}.recorder").write_text(str(self._proc.pid))
@@ -211,31 +258,56 @@ class Recorder:
         self._write()
 
     def tick(self, t_s: float, tick: int, values: Sequence[float], tx_counts: Mapping[int, int] | None = None) -> None:
-        """One tick's row: ``values`` in the order of ``columns``, kept until the next flush (so a tuple, or
-        a sequence the caller leaves alone); t_s is the simulated time [s], ``tick`` the simulator's tick
-        (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
+        """One tick's row: ``values`` in the order of ``columns``; t_s is the simulated time [s], ``tick`` the
+        simulator's tick (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
         if self._off:
             return
+        at = self._at
         try:
             wall = time.time_ns() - self._base_ns if self._realtime else 0
-            self._rows.append(self._row.pack(t_s, tick, wall, *values))
+            self._pack(self._stage, at, t_s, tick, wall, *values)
         except (struct.error, TypeError):  # not a row of the columns' numbers: dropped, and said once
             self._say("row", f"dropped a row at tick {tick} that is not {len(self.columns)} numbers: {values!r:.80}")
             return
-        self._left -= 1
-        if self._left <= 0:
+        self._at = at = at + self._size
+        if at >= self._end:
             self._every_few(t_s, tick, tx_counts)
         if len(self._events) > self._seen and tick >= 0:
             self._forward(t_s, tick)
 
     def _every_few(self, t_s: float, tick: int, tx_counts: Mapping[int, int] | None) -> None:
-        """Every health_every ticks: a bus health sample (one costs as much as ten rows), the flush when due."""
-        self._left = self._every
+        """Every health_every ticks: the stage's rows into the ring, a bus health sample (one costs as much as a
+        few rows), the counts of what the rings hold where the recorder finds them even after the node's death,
+        the flush when due."""
+        self._staged()
         if self._health is not None:
             self._tx = tx_counts if tx_counts is not None else {}
             self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
-        if len(self._rows) >= self._flush_rows or t_s >= self._flush_at:
+        WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
+        if self._n - self._told >= self._flush_rows or t_s >= self._flush_at:
             self._flush(t_s)
+
+    def _staged(self) -> None:
+        """The stage's rows into the rows' ring (around its end where they reach it), the stage emptied; when the
+        ring has no room for them, they are dropped and that is said once (the recorder is far behind: ticks go,
+        never the node's memory)."""
+        size, start, end = self._size, self._from, self._at
+        self._from = self._at = 0
+        k = (end - start) // size
+        if self._n + k - self._taken > self._cap:
+            self._taken, self._htaken = TAKEN.unpack_from(self._mm, WRITTEN.size)
+            if self._n + k - self._taken > self._cap:
+                self._dropped += k
+                self._say(
+                    "behind", "the recorder falls behind; ticks are dropped from the recording until it catches up"
+                )
+                return
+        block = DATA + (self._n + self._skew - start // size) % self._cap * size  # the stage's block in the ring
+        if end - start == self._end:  # a whole stage, as nearly always
+            self._mm[block : block + end] = self._stage
+        else:  # the first row, or the last few
+            self._mm[block + start : block + end] = memoryview(self._stage)[start:end]
+        self._n += k
 
     def event(self, t_s: float, tick: int, level: str, text: str) -> None:
         """A text log entry (start, stop, mode change, fault) at simulated time t_s [s] and ``tick``."""
@@ -253,12 +325,15 @@ class Recorder:
         if not self._off:
             if len(self._events) > self._seen:
                 self._forward(t_s, tick)
+            self._staged()
             if self._health is not None and tick >= 0:  # the final counts
                 self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
             if text:
                 self.event(t_s, tick, "INFO", text)
-            self._parts.append(_message(CLOSE, None))
-            self._flush(t_s)
+            if self._dropped:
+                _warn(self.name, f"{self._dropped} ticks were dropped from the recording: the recorder fell behind")
+            WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
+            self._flush(t_s, last=True)
             while self._queue and not self._off:
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -279,25 +354,39 @@ class Recorder:
                 self._proc.wait()
 
     def _sample(self, t_s: float, tick: int, wall: float) -> None:
-        self._samples.append(self._sample_of.pack(t_s, tick, wall, *self._health.values(self._tx)))
+        hn = self._hn
+        if hn - self._htaken >= self._hcap and not self._health_room():
+            return
+        h = self._health
+        self._sample_of.pack_into(
+            self._mm, self._hat + hn % self._hcap * self._sample_of.size, t_s, tick, wall, *h.values(self._tx)
+        )
+        self._hn = hn + 1
+
+    def _health_room(self) -> bool:
+        self._taken, self._htaken = TAKEN.unpack_from(self._mm, WRITTEN.size)
+        return self._hn - self._htaken < self._hcap
 
     def _forward(self, t_s: float, tick: int) -> None:
         for _, level, text in self._events[self._seen :]:
             self.event(t_s, tick, level, text)
         self._seen = len(self._events)
 
-    def _flush(self, t_s: float) -> None:
+    def _flush(self, t_s: float, last: bool = False) -> None:
+        """Tell the recorder what the rings hold (the pipe's write makes the rows written before it visible to
+        the recorder on any processor), with the events since the last flush; the close message too if
+        ``last``."""
         self._flush_at = t_s + self._flush_s
-        rows, self._rows = self._rows, []
-        samples, self._samples = self._samples, []
         parts, self._parts = self._parts, []
-        if self._queued > MAX_QUEUED:  # the recorder is far behind: drop ticks, never the node's memory
-            self._say("behind", f"the recorder falls behind; {len(rows)} ticks and more dropped from the recording")
-        else:
-            if samples:
-                parts.insert(0, _raw(HEALTH, samples))
-            if rows:
-                parts.insert(0, _raw(ROWS, rows))
+        if self._queued > MAX_QUEUED:  # a recorder stalled for long, a node full of events: they go, not memory
+            self._say("queued", "the recorder falls behind; text events are dropped from the recording")
+            parts = []
+        # a pipe still full since the last flush holds a count already: the newer one comes with a later flush
+        if not self._queue or last:
+            parts.insert(0, HEADER.pack(RINGS, WRITTEN.size) + WRITTEN.pack(self._n, self._hn))
+            self._told = self._n
+        if last:
+            parts.append(_message(CLOSE, None))
         if parts:
             chunk = b"".join(parts)
             self._queue.append(memoryview(chunk))
@@ -324,12 +413,13 @@ class Recorder:
 
     def _shut(self) -> None:
         self._off = True
-        self._rows, self._samples, self._parts = [], [], []
+        self._parts = []
         self._queue.clear()
         self._queued = 0
         if self._fd >= 0:
             os.close(self._fd)  # end of file for the recorder: it finishes the files
             self._fd = -1
+            self._mm.close()  # the recorder keeps its own mapping
 
     def _say(self, key: str, text: str) -> None:
         if key not in self._said:
@@ -337,10 +427,20 @@ class Recorder:
             _warn(self.name, text)
 
 
-def _raw(kind: int, records: list[bytes]) -> bytes:
-    """One ROWS or HEALTH message of packed records."""
-    body = b"".join(records)
-    return HEADER.pack(kind, len(body)) + body
+def _shared(size: int) -> tuple[int, mmap.mmap]:
+    """A memory the node and its recorder share: its descriptor (to pass on) and the node's mapping of it, every
+    page of it in memory from the start (a tick that writes into a page for the first time costs a page fault,
+    2 us, every 20 ticks)."""
+    try:
+        fd = os.memfd_create("absim-recorder")
+    except (AttributeError, OSError):  # not Linux: an unlinked temporary file
+        fd = os.dup(tempfile.TemporaryFile().fileno())
+    try:
+        os.ftruncate(fd, size)
+        return fd, mmap.mmap(fd, size, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0))
+    except OSError:
+        os.close(fd)
+        raise
 
 
 def _message(kind: int, obj) -> bytes:
@@ -356,15 +456,6 @@ def _check_signals(signals: Mapping[str, str], columns: Sequence[str]) -> None:
         unknown = set(compile(expr, f"<signal {sig}>", "eval").co_names) - set(columns)
         if unknown:
             raise ValueError(f"signal {sig} = {expr!r}: not a column: {', '.join(sorted(unknown))}")
-
-
-def _enlarge(fd: int) -> None:
-    """The pipe as large as this system lets a user make it (1 MiB by default on Linux: ~5 s of a node)."""
-    try:
-        size = min(int(Path("/proc/sys/fs/pipe-max-size").read_text()), 4 << 20)
-        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
-    except (OSError, ValueError, AttributeError):
-        pass  # the default pipe: the node keeps more in memory instead
 
 
 def wait_recorded(out: Path, timeout_s: float = 15.0) -> list[str]:
@@ -408,6 +499,33 @@ def _alive(pid: int) -> bool:
 # --- the recorder process --------------------------------------------------------------------------------
 
 
+class _Ring:
+    """The recorder's side of a ring in the shared memory: ``capacity`` records of ``width`` doubles from
+    ``offset`` [B] on, record k in slot (k + skew) mod capacity; ``taken`` records so far."""
+
+    def __init__(self, mm: mmap.mmap, offset: int, width: int, capacity: int, skew: int) -> None:
+        self.mm, self.offset, self.width, self.capacity, self.skew = mm, offset, width, capacity, skew
+        self.taken = 0
+
+    def take(self, upto: int) -> np.ndarray:
+        """Records ``taken`` to ``upto`` - 1, copied out (an array of ``width`` columns); ``ValueError`` where
+        ``upto`` is no count of this ring (behind what was taken, or more than it holds)."""
+        n = upto - self.taken
+        if n < 0 or n > self.capacity:
+            raise ValueError(f"a ring of {self.capacity} records said to hold {n}")
+        if not n:
+            return np.empty((0, self.width))
+        first = (self.taken + self.skew) % self.capacity
+        parts = [(first, min(n, self.capacity - first))]
+        if n > parts[0][1]:
+            parts.append((0, n - parts[0][1]))  # around the end
+        out = np.concatenate(
+            [np.frombuffer(self.mm, np.float64, k * self.width, self.offset + i * self.width * 8) for i, k in parts]
+        ).reshape(-1, self.width)
+        self.taken = upto
+        return out
+
+
 class _Files:
     """The recorder's side: the node's CSV trace and its Rerun recording."""
 
@@ -449,6 +567,28 @@ class _Files:
         if cfg["rerun"]:
             self._open_rerun(cfg["rerun"])
         self.signals = {sig: compile(expr, f"<signal {sig}>", "eval") for sig, expr in cfg["signals"].items()}
+        rings = cfg["rings"]
+        width, hwidth = PREFIX + len(self.columns), PREFIX + len(self.fields)
+        size = DATA + rings["rows"] * width * 8 + rings["health"] * hwidth * 8
+        self._mm = mmap.mmap(rings["fd"], size)
+        os.close(rings["fd"])
+        self._rows = _Ring(self._mm, DATA, width, rings["rows"], rings["skew"])
+        self._health = _Ring(self._mm, DATA + rings["rows"] * width * 8, hwidth, rings["health"], 0)
+
+    def take(self, rows: int, health: int) -> None:
+        """The rings' records up to the node's counts ``rows`` and ``health``: the rows to the trace and the
+        telemetry, the samples to the telemetry; then the node may write over their slots."""
+        block, hblock = self._rows.take(rows), self._health.take(health)
+        TAKEN.pack_into(self._mm, WRITTEN.size, self._rows.taken, self._health.taken)
+        if len(block):
+            self.on_rows(block)
+        if len(hblock):
+            self.on_health(hblock)
+
+    def take_last(self) -> None:
+        """What the node wrote up to its last counts in the memory: after the end of its input (closed, or
+        the node dead), the rows after its last message too."""
+        self.take(*WRITTEN.unpack_from(self._mm, 0))
 
     def _open_rerun(self, opts: dict) -> None:
         try:
@@ -470,13 +610,6 @@ class _Files:
             self.rr, self.rec = rr, rec
         except Exception as e:  # the trace still gets written
             _warn(self.name, f"no Rerun recording ({e})")
-
-    def block(self, payload: bytes, width: int) -> np.ndarray:
-        """A ROWS or HEALTH payload as an array of PREFIX + width columns (``ValueError`` if it is not one)."""
-        a = np.frombuffer(payload, dtype=np.float64)
-        if a.size % (PREFIX + width):
-            raise ValueError(f"a batch of {a.size} numbers is not records of {PREFIX + width}")
-        return a.reshape(-1, PREFIX + width)
 
     def on_rows(self, block: np.ndarray) -> None:
         if self._f is not None:
@@ -630,13 +763,13 @@ class _Stream:
         buf, pos, out = self.buf, 0, []
         while len(buf) - pos >= HEADER.size and (limit is None or len(out) < limit):
             kind, size = HEADER.unpack_from(buf, pos)
-            if not CONFIG <= kind <= CLOSE:
-                raise ValueError(f"not a recorder stream (message kind {kind})")
+            if not CONFIG <= kind <= CLOSE or (kind == RINGS and size != WRITTEN.size):
+                raise ValueError(f"not a recorder stream (message kind {kind} of {size} bytes)")
             end = pos + HEADER.size + size
             if end > len(buf):
                 break  # the rest is still on its way (or, at the end, was cut off by the node's death)
             body = bytes(buf[pos + HEADER.size : end])
-            out.append((kind, body if kind in (ROWS, HEALTH) else marshal.loads(body)))
+            out.append((kind, WRITTEN.unpack(body) if kind == RINGS else marshal.loads(body)))
             pos = end
         del buf[:pos]
         return out
@@ -674,15 +807,14 @@ def _main() -> int:
         emitted = time.monotonic()
         while True:
             for kind, payload in stream.messages():
-                if kind == ROWS:
-                    files.on_rows(files.block(payload, len(files.columns)))
-                elif kind == HEALTH:
-                    files.on_health(files.block(payload, len(files.fields)))
+                if kind == RINGS:
+                    files.take(*payload)
                 elif kind == EVENT:
                     files.on_event(*payload)
                 elif kind == CLOSE:
                     files.closed = True
             if stream.eof:
+                files.take_last()
                 break
             files.flush_trace()
             # large batches to Rerun: few, long chunks, whatever the node's flush rate
