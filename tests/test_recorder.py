@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -17,6 +18,7 @@ import numpy as np
 from rerun.chunk import RrdReader
 
 from dbc.codec import Codec
+from dbc.node import recorder
 from dbc.node.recorder import Recorder, _alive, wait_recorded
 from dbc.node.runtime import TxLog, read_trace
 from dbc.node.telemetry import RerunOptions
@@ -165,6 +167,70 @@ def test_a_stalled_recorder_never_makes_the_node_wait(tmp_path):
     assert worst < 1.0, f"a tick waited {worst:.1f} s for the recorder"  # (a preempted tick takes ms, not s)
     rec.close(40.0, 40_000)
     assert read_trace(tmp_path / "trace.csv")["tick"].size == 40_000
+
+
+def test_rows_go_round_the_ring_many_times_and_all_reach_the_trace(tmp_path, monkeypatch):
+    """A ring of 300 rows (the shared memory's, made small) and 4000 rows: each stage lands in its block, round
+    and round, and the trace reads back every row in order."""
+    monkeypatch.setattr(recorder, "RING_BYTES", 300 * 8 * (recorder.PREFIX + len(Row._fields)))
+    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields)
+    assert rec._cap == 300
+    rows = rows_of(4000, before=3)
+    for i, r in enumerate(rows):
+        rec.tick(r[0], r[1], r)
+        deadline = time.monotonic() + 30
+        while i % 100 == 99 and time.monotonic() < deadline:  # a full ring would drop ticks: the node waits here
+            taken = recorder.TAKEN.unpack_from(rec._mm, recorder.WRITTEN.size)[0]  # for the recorder to take them
+            if rec._n - taken < 150:
+                break
+            time.sleep(0.01)
+    rec.close(4.0, 3999)
+    np.testing.assert_array_equal(
+        np.column_stack([read_trace(tmp_path / "trace.csv")[c] for c in Row._fields]), np.array(rows, dtype=float)
+    )
+
+
+def test_rows_a_stalled_recorder_has_no_room_for_are_held_and_all_recorded_at_close(tmp_path, monkeypatch):
+    """The ring (300 rows) full while the recorder is stopped: the node holds the other 2700 rows, in order, and
+    hands them over as the recorder, running again, makes room; close returns once it has them all."""
+    monkeypatch.setattr(recorder, "RING_BYTES", 300 * 8 * (recorder.PREFIX + len(Row._fields)))
+    rec = Recorder("sim", tmp_path / "trace.csv", Row._fields)
+    pid = int((tmp_path / ".sim.recorder").read_text())
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        rows = rows_of(3000)
+        for r in rows:
+            rec.tick(r[0], r[1], r)
+        assert rec._held_bytes > 0  # beyond the ring
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    rec.close(3.0, 2999)
+    np.testing.assert_array_equal(
+        np.column_stack([read_trace(tmp_path / "trace.csv")[c] for c in Row._fields]), np.array(rows, dtype=float)
+    )
+
+
+def test_a_node_killed_between_flushes_leaves_its_rows_up_to_its_last_health_sample(tmp_path):
+    """No flush at all (their thresholds out of reach), then SIGKILL: the recorder takes from the shared memory
+    what the node's counts there say, every row up to the last bus health sample's tick."""
+    code = (
+        "import os, signal, sys\n"
+        "from dbc.node.recorder import Recorder\n"
+        f"rec = Recorder('sim', __import__('pathlib').Path({str(tmp_path / 'trace.csv')!r}), {Row._fields!r},"
+        " flush_rows=10**9, flush_s=1e9)\n"
+        "for k in range(1005):\n"
+        "    rec.tick(k * 1e-3, k, (k * 1e-3, k, 30.0 - 0.01 * k, -0.001 * (k % 7), k % 3))\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    assert wait_recorded(tmp_path) == []
+    marker = json.loads((tmp_path / ".sim.recorded").read_text())
+    assert marker == {"pid": marker["pid"], "rows": 1001, "closed": False}  # samples at rows 1, 11, ..., 1001
+    np.testing.assert_array_equal(
+        np.column_stack([read_trace(tmp_path / "trace.csv")[c] for c in Row._fields]),
+        np.array(rows_of(1001), dtype=float),
+    )
 
 
 # --- a real node: the ECU process on the default bus ---------------------------------------------------

@@ -67,8 +67,9 @@ HEADER = struct.Struct("<II")
 WRITTEN = struct.Struct("@QQ")  #: rows, health samples: the node's counts, at the shared memory's start
 TAKEN = struct.Struct("@QQ")  #: rows, health samples: the recorder's, right after
 DATA = 64  #: where the rows' ring starts in the shared memory [B]
-#: the rows' ring [B]: 20 s of the ECU's rows at a 1 kHz tick, for a recorder that falls behind
-RING_BYTES = 4 << 20
+RING_BYTES = 4 << 20  #: the rows' ring [B]: 20 s of the ECU's rows at a 1 kHz tick
+#: what a node holds of its rows beyond the ring for a recorder that falls behind [B] (6 min of the ECU's at 1 kHz)
+MAX_HELD = 64 << 20
 MAX_QUEUED = 8 << 20  #: text events a node keeps for a recorder that falls behind [B]
 #: The recorder sends its batches to Rerun every EMIT_ROWS rows or EMIT_S of wall time, whichever comes first:
 #: one ``send_columns`` costs about 0.4 ms whatever its length, so 1000 rows a call cost 40 entities 15 us a
@@ -193,7 +194,9 @@ class Recorder:
         self._n = self._hn = 0  #: rows and health samples in the rings
         self._taken = self._htaken = 0  #: what the recorder had taken when last looked at
         self._told = 0  #: rows the recorder was last told of
-        self._dropped = 0  #: rows that found the ring full
+        self._held: deque[tuple[bytearray, int]] = deque()  #: stages the ring had no room for, and their start
+        self._held_bytes = 0
+        self._dropped = 0  #: rows dropped: the ring full and MAX_HELD held
         folder = trace.parent if trace is not None else None
         cfg = {
             "name": name,
@@ -288,26 +291,38 @@ class Recorder:
             self._flush(t_s)
 
     def _staged(self) -> None:
-        """The stage's rows into the rows' ring (around its end where they reach it), the stage emptied; when the
-        ring has no room for them, they are dropped and that is said once (the recorder is far behind: ticks go,
-        never the node's memory)."""
-        size, start, end = self._size, self._from, self._at
+        """The stage's rows into the rows' ring, the stage emptied. Where the ring has no room (the recorder is
+        behind), the node holds them, in order, until it has (at most ``MAX_HELD`` bytes: past that, ticks are
+        dropped and that is said once; never the node's memory)."""
+        start, end = self._from, self._at
         self._from = self._at = 0
-        k = (end - start) // size
+        if not self._held and self._put(self._stage if end - start == self._end else self._stage[start:end], start):
+            return
+        self._held.append((self._stage[start:end], start))
+        self._held_bytes += end - start
+        self._drain()
+        if self._held_bytes > MAX_HELD:
+            rows, _ = self._held.pop()
+            self._held_bytes -= len(rows)
+            self._dropped += len(rows) // self._size
+            self._say("behind", "the recorder falls behind; ticks are dropped from the recording until it catches up")
+
+    def _drain(self) -> None:
+        """The rows held, oldest first, into the ring as far as it has room."""
+        while self._held and self._put(*self._held[0]):
+            self._held_bytes -= len(self._held.popleft()[0])
+
+    def _put(self, rows: bytes | bytearray, start: int) -> bool:
+        """Rows of the stage from its byte ``start`` on into their block of the ring, if it has room for them."""
+        size, k = self._size, len(rows) // self._size
         if self._n + k - self._taken > self._cap:
             self._taken, self._htaken = TAKEN.unpack_from(self._mm, WRITTEN.size)
             if self._n + k - self._taken > self._cap:
-                self._dropped += k
-                self._say(
-                    "behind", "the recorder falls behind; ticks are dropped from the recording until it catches up"
-                )
-                return
-        block = DATA + (self._n + self._skew - start // size) % self._cap * size  # the stage's block in the ring
-        if end - start == self._end:  # a whole stage, as nearly always
-            self._mm[block : block + end] = self._stage
-        else:  # the first row, or the last few
-            self._mm[block + start : block + end] = memoryview(self._stage)[start:end]
+                return False
+        at = DATA + (self._n + self._skew - start // size) % self._cap * size + start  # the stage's block, then start
+        self._mm[at : at + len(rows)] = rows
         self._n += k
+        return True
 
     def event(self, t_s: float, tick: int, level: str, text: str) -> None:
         """A text log entry (start, stop, mode change, fault) at simulated time t_s [s] and ``tick``."""
@@ -326,6 +341,16 @@ class Recorder:
             if len(self._events) > self._seen:
                 self._forward(t_s, tick)
             self._staged()
+            while self._held and not self._off:  # the rows held for a recorder behind: in as it makes room
+                if time.monotonic() > deadline:
+                    _warn(
+                        self.name, f"the recorder did not take the last {self._held_bytes // self._size} rows in time"
+                    )
+                    break
+                WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
+                self._flush(t_s)
+                time.sleep(POLL_S)
+                self._drain()
             if self._health is not None and tick >= 0:  # the final counts
                 self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
             if text:
