@@ -6,10 +6,12 @@ Each variant runs the same ECU ticks (decode the simulator's frames, one firmwar
 in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the row and the bus health to
 a ``dbc.node.recorder.Recorder``, whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
 start and its finishing the files are outside the timing; its work runs beside the loop, as in a run).
-Off and on alternate, best of R each, as wall time and as this process's CPU time (the node's cost: the
-recorder process's work is not in it, the price of a core of its own on a busy machine is in the wall
-time); then ``Recorder.tick``'s own cost per tick, alone, on the same rows. The loop runs where a lockstep
-run's node does (``dbc.node.placement``): on a core reserved for it, the recorder on the others.
+Off, on and on with the recorder process stopped (SIGSTOP, its rows waiting in the shared ring: the node's
+side alone, without the recorder working beside it on the other core) alternate, best of R each, as wall
+time and as this process's CPU time (the node's cost: the recorder process's work is not in it, the price of
+a core of its own on a busy machine is in the wall time); then ``Recorder.tick``'s own cost per tick, alone,
+on the same rows. The loop runs where a lockstep run's node does (``dbc.node.placement``): on a core reserved
+for it, the recorder on the others.
 
 First, the recording file a run leaves: one default ``absim run``, then the files its end merges into
 run.rrd (the nodes' .rrd, the layout, the run's own part) merged by ``rerun rrd merge`` alone and by
@@ -21,6 +23,8 @@ and its chunks (the recording's, read back with rerun's RrdReader, and the layou
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -73,12 +77,15 @@ def frames(ticks: int) -> list[list]:
     return out
 
 
-def run(batches: list[list], out: Path | None) -> tuple[float, float]:
+def run(batches: list[list], out: Path | None, stopped: bool = False) -> tuple[float, float]:
     """Mean wall time and CPU time of this process of one ECU tick [us], recording into ``out`` (None: no
-    recording)."""
+    recording), with the recorder process stopped while the ticks run if ``stopped``."""
     app, tx = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     app.warm_up()
     rec = recorder(out, app) if out else None
+    pid = int((out / ".ecu.recorder").read_text()) if stopped else None
+    if pid:
+        os.kill(pid, signal.SIGSTOP)
     t0, c0 = time.perf_counter(), time.process_time()
     for k, batch in enumerate(batches):
         for f in batch:
@@ -89,6 +96,8 @@ def run(batches: list[list], out: Path | None) -> tuple[float, float]:
             p = app.last
             rec.tick(p.t, p.sim_tick, p + (0.0,), tx.counts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if pid:
+        os.kill(pid, signal.SIGCONT)
     if rec:
         rec.close(len(batches) * 1e-3, len(batches), "bench done")
     return wall / len(batches) * 1e6, cpu / len(batches) * 1e6
@@ -175,19 +184,23 @@ def main() -> None:
     # on the others
     with tempfile.TemporaryDirectory() as d, placement.reserve(placement.CHAIN):
         run(batches[:200], None)  # warm up imports and caches
-        offs, ons, alone = [], [], []
-        for i in range(args.repeat):  # alternated, so a busy moment of the machine hits both alike
+        offs, ons, stops, alone = [], [], [], []
+        for i in range(args.repeat):  # alternated, so a busy moment of the machine hits all alike
             offs.append(run(batches, None))
-            (Path(d) / f"on{i}").mkdir()
-            ons.append(run(batches, Path(d) / f"on{i}"))
+            for name, runs in (("on", ons), ("stopped", stops)):
+                (Path(d) / f"{name}{i}").mkdir()
+                runs.append(run(batches, Path(d) / f"{name}{i}", stopped=name == "stopped"))
         for i in range(args.repeat):
             (Path(d) / f"alone{i}").mkdir()
             alone.append(recorder_alone(args.ticks, Path(d) / f"alone{i}"))
-    (wall_off, cpu_off), (wall_on, cpu_on) = (tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons))
+    (wall_off, cpu_off), (wall_on, cpu_on), (wall_st, cpu_st) = (
+        tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons, stops)
+    )
     out(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
     out(
-        f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us; "
-        f"Recorder.tick alone {min(alone):.2f} us"
+        f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us, on with the "
+        f"recorder stopped (the node's side alone) {wall_st:.2f} / {cpu_st:.2f} us; Recorder.tick alone "
+        f"{min(alone):.2f} us"
     )
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
     out(

@@ -282,7 +282,13 @@ class Recorder:
         """Every health_every ticks: the stage's rows into the ring, a bus health sample (one costs as much as a
         few rows), the counts of what the rings hold where the recorder finds them even after the node's death,
         the flush when due."""
-        self._staged()
+        n = self._n
+        if self._from == 0 and n + self._every - self._taken <= self._cap and not self._held:  # as nearly always
+            at = DATA + (n + self._skew) % self._cap * self._size  # a whole stage into its block, in one copy
+            self._mm[at : at + self._end] = self._stage
+            self._n, self._at = n + self._every, 0
+        else:
+            self._staged()
         if self._health is not None:
             self._tx = tx_counts if tx_counts is not None else {}
             self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
