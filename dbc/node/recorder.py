@@ -356,7 +356,9 @@ class Recorder:
                 WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
                 self._flush(t_s)
                 time.sleep(POLL_S)
-                self._drain()
+                if not self._off:  # (the recorder gone meanwhile: nothing more to hand over)
+                    self._drain()
+        if not self._off:
             if self._health is not None and tick >= 0:  # the final counts
                 self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
             if text:
