@@ -2,11 +2,11 @@
 
     .venv/bin/python benchmarks/bench_tests.py [--write FILE | --no-write]
 
-It runs the suite from the repository's root with this interpreter (pytest's addopts: two pytest-xdist workers)
-and writes the wall time, the CPU time and pytest's last line (tests passed, skipped, failed) to
-docs/figures/tests.md; it exits with pytest's status. The CPU time (user + system of pytest and of every process
-it started and waited for, ``getrusage(RUSAGE_CHILDREN)``) is what the suite costs whatever else the machine
-runs: on two cores kept busy the wall time is about half of it.
+It runs the suite from the repository's root with this interpreter (pytest's addopts: pytest-xdist workers,
+one more than the cores, ``tests/conftest.py``) and writes the wall time, the CPU time and pytest's last line
+(tests passed, skipped, failed) to docs/figures/tests.md; it exits with pytest's status. The CPU time (user +
+system of pytest and of every process it started and waited for, ``getrusage(RUSAGE_CHILDREN)``) is what the
+suite costs whatever else the machine runs: on two cores kept busy the wall time is about half of it.
 """
 
 from __future__ import annotations

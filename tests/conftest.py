@@ -123,6 +123,15 @@ LONGEST_FIRST = (
 )
 
 
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto`` (pyproject's addopts): one worker more than the cores this process may use. Many tests spend
+    part of their time waiting on the processes they start (a run's nodes, a cluster, a replay), and a third
+    worker fills those waits on two cores: the suite took 157 s with three workers against 190 s with two
+    (CPU 295 against 341 s), measured one after the other on this machine."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return cores + 1
+
+
 def pytest_collection_modifyitems(config, items):
     """The modules of ``LONGEST_FIRST`` first, in its order; the others after them, as collected. The sort is
     stable: each module's tests keep their order (and its module-scoped fixtures their single set-up)."""
