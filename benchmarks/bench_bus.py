@@ -16,7 +16,8 @@ path still exists (the interpreted tick, python-can-remote's own server):
 - real time at a 1 ms tick on the default bus for ``--realtime-s`` simulated seconds: the ECU's and the
   simulator's tick lateness (p50/p99/max of ordinary ticks), deadline misses besides host stalls, the stalls
   (a tick later than 20 ms and its catch-up), and the command round trip (wheel-speed frame sent to the
-  BrakeCommand that echoes it arriving at the simulator).
+  BrakeCommand that echoes it arriving at the simulator), its answers held by a stall apart; ``--repeat`` runs,
+  the one of the median round-trip p99 shown, with each run's p99.
 - the closed loop with no bus (``tools.loop.closed_loop``), observer mode, compiled against interpreted.
 - ``absim --help`` against ``python -c "import numpy"``; ``absim run`` of the default scenario, warm cache.
 - the recording's cost on the ECU's tick (``benchmarks/bench_telemetry.py``, run as it is).
@@ -306,14 +307,21 @@ def main() -> int:
             f"{s['frames_logged']} frames, {s['frames_rejected']} rejected",
         )
 
-    rt_out = root / "realtime"
     try:
-        steal0 = steal_s()
-        wall, s = run(buses()[0].argv(realtime_scenario(args.realtime_s, root), rt_out, "realtime"), rt_out)
+        # a p99 over 10 s is 100 answers: one host hiccup of a few ms (short of a stall) moves it by tenths of a
+        # ms from run to run, so real time runs --repeat times and the run of the median round-trip p99 is shown
+        steal0, runs = steal_s(), []
+        for k in range(args.repeat):
+            rt_out = root / f"realtime-{k}"
+            wall, s = run(buses()[0].argv(realtime_scenario(args.realtime_s, root), rt_out, "realtime"), rt_out)
+            runs.append((json.loads((rt_out / "sim.json").read_text())["round_trip_ms"]["p99_ms"], k, wall, s))
         stolen = steal_s() - steal0
-        cpu_s = wall * (os.cpu_count() or 1)
+        cpu_s = sum(wall for _, _, wall, _ in runs) * (os.cpu_count() or 1)
+        p99s = ", ".join(f"{p:.3f}" for p, *_ in runs)
+        _, k, wall, s = sorted(runs)[len(runs) // 2]
+        rt_out = root / f"realtime-{k}"
         row(
-            "real time: CPU time the hypervisor took from this machine during the run (/proc/stat steal)",
+            "real time: CPU time the hypervisor took from this machine during the runs (/proc/stat steal)",
             f"{stolen:.1f} s of {cpu_s:.1f} s of CPU ({100 * stolen / cpu_s:.0f} %)"
             if stolen == stolen
             else "not reported by this kernel",
@@ -336,7 +344,7 @@ def main() -> int:
             f"{rt['count'] - rt['stall_answers']} ordinary answers; host stalls {rt['stalls']} "
             f"({rt['stall_answers']} answers, longest {rt['stall_max_ms']:.0f} ms); "
             f"{sim_j['answers_missed']} ticks without their answer; {s['driver_fallback_ticks']} ticks on the driver's "
-            "pressure",
+            f"pressure; the median of {len(runs)} runs (p99 of each: {p99s} ms), its other rows above",
         )
     except (RuntimeError, subprocess.TimeoutExpired, KeyError) as e:
         row("real time, 1 ms tick, default bus", f"failed: {e}")
