@@ -42,7 +42,6 @@ from typing import Any
 from dbc.base.errors import ConfigError
 
 HOST = "127.0.0.1"  #: every server of a LocalCluster binds here
-WORKERS_TIMEOUT_S = 120  #: a LocalCluster whose workers have not all joined by then did not start
 #: How a LocalCluster starts its worker processes (module docstring): forked from this one where Linux has fork.
 START_METHOD = "fork" if sys.platform == "linux" and "fork" in multiprocessing.get_all_start_methods() else "spawn"
 
@@ -201,7 +200,7 @@ class Engine:
                     self._register_setup()
                     n = o.workers or cores()
                     self.cluster.scale(n)
-                    self.client.wait_for_workers(n, timeout=WORKERS_TIMEOUT_S)  # TimeoutError: said below
+                    self.client.wait_for_workers(n)
                 self.client.run(_close_http)
             else:
                 security = None
