@@ -391,48 +391,33 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
                 eng.client.sync(connect, a, timeout=3, **stranger.get_connection_args("client"))
 
 
-def test_local_cluster_workers_are_forked_after_the_setup_ran_here():
-    """A LocalCluster's workers are forked from this process once it has run the worker setup: they start with
-    what it holds (the setup's mark, set here only), their setup runs again there (a worker that joins later
-    needs it), every worker loads quick_exit and runs no statistical profiler (nothing serves its samples); a
-    serial engine runs the setup here and starts no process."""
-    from tools.campaign.engine import START_METHOD, Engine
-
-    assert START_METHOD == ("fork" if sys.platform == "linux" else "spawn")
+def test_lean_local_cluster_workers_start_without_asammdf():
+    """``lean``: the workers' python-can finds no asammdf (blocked before absim is unpickled there), as a node's
+    does; without it they keep it, and this process keeps it either way. Every worker loads quick_exit and runs
+    no statistical profiler (nothing serves its samples)."""
+    from tools.campaign.engine import Engine
 
     def probe():
         import dask
 
         quick = "tools.campaign.quick_exit" in sys.modules
-        return (
-            getattr(sys, "_absim_setup_runs", []),
-            os.getppid(),
-            quick and not dask.config.get("distributed.worker.profile.enabled"),
+        return sys.modules.get("asammdf", "not imported"), quick and not dask.config.get(
+            "distributed.worker.profile.enabled"
         )
 
-    sys._absim_setup_runs = []
-    try:
-        with Engine(EngineOptions(workers=2), _mark_setup) as eng:
-            assert sys._absim_setup_runs == [os.getpid()]
-            rows = list(eng.client.run(probe).values())
-        assert len(rows) == 2
-        for runs, parent, quick_exit in rows:
-            assert quick_exit
-            if START_METHOD == "fork":  # the parent's mark came with the fork, then the worker's own run
-                assert runs[0] == os.getpid() and len(runs) == 2 and runs[1] != os.getpid()
-                assert parent == os.getpid()
-        sys._absim_setup_runs = []
-        with Engine(EngineOptions(serial=True), _mark_setup) as eng:
-            assert eng.client is None and sys._absim_setup_runs == [os.getpid()]
-    finally:
-        del sys._absim_setup_runs
+    for lean in (True, False):
+        with Engine(EngineOptions(workers=1), lean=lean) as eng:
+            (asammdf, quick_exit), *_ = eng.client.run(probe).values()
+            can_mf4 = eng.client.submit(_python_can_has_mf4, pure=False).result()
+        assert (asammdf is None) == lean and quick_exit
+        assert can_mf4 == (not lean)
+    assert sys.modules.get("asammdf", "not imported") is not None
 
 
-def _mark_setup() -> None:
-    """A worker setup that leaves the process's id in ``sys._absim_setup_runs`` (where there is one)."""
-    runs = getattr(sys, "_absim_setup_runs", None)
-    if runs is not None:
-        runs.append(os.getpid())
+def _python_can_has_mf4() -> bool:
+    import can.io.mf4
+
+    return can.io.mf4.asammdf is not None
 
 
 # -- fleet replay --------------------------------------------------------------------------------------------
@@ -441,7 +426,7 @@ def _mark_setup() -> None:
 def test_fleet_tasks_shrink_to_one_log_and_keep_the_order():
     """The fleet's logs are sent in order, in tasks of at most MAX_BATCH logs that shrink towards the end (the
     workers finish within about one log of each other); a fleet reads .mf4 where one of its logs is one."""
-    from tools.replay.fleet import MAX_BATCH, fleet_batches
+    from tools.replay.fleet import MAX_BATCH, fleet_batches, reads_mf4
 
     for n, workers in ((200, 2), (200, 1), (17, 2), (3, 2), (1, 4)):
         tasks = fleet_batches(list(range(n)), workers)
@@ -449,6 +434,8 @@ def test_fleet_tasks_shrink_to_one_log_and_keep_the_order():
         assert sum(tasks, []) == list(range(n))
         assert max(sizes) <= MAX_BATCH and sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
     assert len(fleet_batches(list(range(200)), 2)) < 50
+    assert not reads_mf4([Path("a.log"), Path("b.asc.gz"), Path("mf4.blf")])
+    assert reads_mf4([Path("a.log"), Path("drive.MF4")])
 
 
 def test_fleet_replay_of_a_folder_with_a_bad_log(tmp_path, absim):

@@ -78,7 +78,7 @@ def run_campaign(
         warm_up, [str(p) for _, p in spec.scenarios], spec.settings.firmwares, spec.settings.oracle
     )
     try:
-        with Engine(engine, setup) as eng:
+        with Engine(engine, setup, lean=True) as eng:  # a campaign reads no CAN log, .mf4 or other
             summary["workers"] = eng.workers
             summary["start_s"] = round(time.perf_counter() - t0, 3)  # the cluster up, its kernels loaded
             t_runs = time.perf_counter()

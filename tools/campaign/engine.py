@@ -14,23 +14,14 @@ caller to write it down at once). Three ways, one code path for the first two:
   benchmark measures Dask against, and the reference the tests compare the clusters' tables with.
 
 Workers get ``worker_setup`` once, when they join (a ``WorkerPlugin``): it is where the compiled kernels are
-compiled or loaded from numba's cache, once per worker process instead of once per task.
-
-A LocalCluster's workers are **forked from this process** once it has run ``worker_setup`` itself (on Linux;
-elsewhere spawned, as Dask does by default). A spawned worker imports Dask and absim and loads the kernels
-again, about 1.9 s of CPU each on this 2-core machine, both at once: the fleet replay of 200 logs spent 2 s of
-its 23 s on that. A forked one starts with all of it in memory, in about 0.4 s, and its ``worker_setup`` finds
-the kernels loaded. Forking a process that has threads copies only the forking one, so a child that needed a
-lock another thread held at that moment would wait for ever: absim's commands start the cluster before any
-thread of their own, and what the children use (Dask's worker, numba's compiled code, a Rerun recording of their
-own) takes no lock of Dask's threads, which are all that run then. The workers also load the Dask preload
-``tools.campaign.quick_exit`` (their processes end without the last garbage collection, which the command would
-wait for).
+compiled or loaded from numba's cache, once per worker process instead of once per task. A LocalCluster's workers
+also load two Dask preloads as they start: ``tools.campaign.quick_exit`` (their processes end without the last
+garbage collection, which the command would wait for) and, with ``lean`` (work that reads no .mf4 file),
+``tools.campaign.lean_worker`` (asammdf and pandas kept out).
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import sys
 import threading
@@ -42,8 +33,6 @@ from typing import Any
 from dbc.base.errors import ConfigError
 
 HOST = "127.0.0.1"  #: every server of a LocalCluster binds here
-#: How a LocalCluster starts its worker processes (module docstring): forked from this one where Linux has fork.
-START_METHOD = "fork" if sys.platform == "linux" and "fork" in multiprocessing.get_all_start_methods() else "spawn"
 
 
 @dataclass(frozen=True)
@@ -139,12 +128,15 @@ def cores() -> int:
 class Engine:
     """A context manager: ``Engine(options, worker_setup)``, then ``map(fn, batches)`` any number of times.
 
-    ``worker_setup()`` runs once in each worker process as it joins, and once in this process when serial or
-    when it starts a LocalCluster, before forking its workers (module docstring)."""
+    ``worker_setup()`` runs once in each worker process as it joins (and once in this process when serial);
+    ``lean``: the work reads no .mf4 file, so a LocalCluster's workers start without asammdf (module docstring)."""
 
-    def __init__(self, options: EngineOptions, worker_setup: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, options: EngineOptions, worker_setup: Callable[[], None] | None = None, lean: bool = False
+    ) -> None:
         self.options = options
         self.worker_setup = worker_setup
+        self.lean = lean
         self.cluster = None
         self.client = None
 
@@ -168,24 +160,19 @@ class Engine:
 
         try:
             if o.scheduler is None:
-                if self.worker_setup is not None:
-                    self.worker_setup()  # here first: the workers forked from this process start with it done
                 security = Security.temporary()  # a certificate and key for this run only, in memory
                 # the scheduler and each worker also start an HTTP server (status pages, metrics), without TLS
                 # or any check of the client: given no pages to serve, and closed once they are up
                 # and without those pages nothing shows the workers' statistical profiler's samples: it is off
                 # (a thread that takes the GIL every 10 ms to walk the task's stack; 8-11 ms/s of an idle worker)
                 local = {
-                    "distributed.worker.multiprocessing-method": START_METHOD,
                     "distributed.scheduler.http.routes": [],
                     "distributed.worker.http.routes": [],
                     "distributed.worker.profile.enabled": False,
                 }
                 with dask.config.set(local):
-                    # no worker yet: the scheduler's HTTP server closes before any worker is forked (a fork
-                    # holds every socket of this process), and the setup is in place when the first one joins
                     self.cluster = LocalCluster(
-                        n_workers=0,
+                        n_workers=o.workers or cores(),
                         threads_per_worker=1,
                         processes=True,
                         host=HOST,
@@ -193,14 +180,10 @@ class Engine:
                         security=security,
                         dashboard_address=f"{HOST}:0",
                         silence_logs=40,
-                        preload=["tools.campaign.quick_exit"],
+                        preload=["tools.campaign.quick_exit", *(["tools.campaign.lean_worker"] if self.lean else [])],
                     )
-                    self.client = Client(self.cluster, security=security)
-                    self.client.run_on_scheduler(_close_http)
-                    self._register_setup()
-                    n = o.workers or cores()
-                    self.cluster.scale(n)
-                    self.client.wait_for_workers(n)
+                self.client = Client(self.cluster, security=security)
+                self.client.run_on_scheduler(_close_http)
                 self.client.run(_close_http)
             else:
                 security = None
@@ -212,17 +195,13 @@ class Engine:
                         require_encryption=True,
                     )
                 self.client = Client(o.scheduler, security=security, timeout="20s")
-                self._register_setup()
+            if self.worker_setup is not None:
+                self.client.register_plugin(_setup_plugin(self.worker_setup), name="absim-setup")
         except (OSError, TimeoutError) as e:
             self.__exit__(None, None, None)
             where = o.scheduler or "a LocalCluster on 127.0.0.1"
             raise ConfigError(f"cannot start or reach the Dask cluster ({where}): {e}") from None
         return self
-
-    def _register_setup(self) -> None:
-        """``worker_setup`` in every worker of the cluster, and in every one that joins later."""
-        if self.worker_setup is not None:
-            self.client.register_plugin(_setup_plugin(self.worker_setup), name="absim-setup")
 
     def __exit__(self, *exc) -> None:
         for part in (self.client, self.cluster):

@@ -61,6 +61,13 @@ def fleet_logs(paths: list[Path]) -> list[Path]:
     return list(dict.fromkeys(logs))
 
 
+def reads_mf4(logs: list[Path]) -> bool:
+    """Whether any of the logs is an .mf4 file (python-can reads those through asammdf)."""
+    from tools.replay.logfile import _format_of
+
+    return any(_format_of(log)[0] == ".mf4" for log in logs)
+
+
 def out_name(log: Path) -> str:
     """A log's folder under the fleet's --out: its file name and 8 hex digits of its absolute path (two logs of
     one name in two folders get two folders)."""
@@ -153,7 +160,8 @@ def replay_fleet(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     outcome, start_s, run_s, workers = "failed", None, None, None
     try:
-        with Engine(engine, functools.partial(warm_up, o)) as eng:
+        # no .mf4 among the logs: the workers start without asammdf (tools.campaign.lean_worker)
+        with Engine(engine, functools.partial(warm_up, o), lean=not reads_mf4(logs)) as eng:
             start_s = time.perf_counter() - t0  # the cluster up, replay's kernel loaded in each worker
             for got in eng.map(functools.partial(replay_batch, o=o), fleet_batches(work, eng.workers)):
                 rows += got
