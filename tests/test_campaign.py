@@ -392,9 +392,9 @@ def test_the_local_cluster_serves_only_its_own_run_on_loopback():
 
 
 def test_lean_local_cluster_workers_start_without_asammdf():
-    """``lean``: the workers' python-can finds no asammdf (blocked before absim is unpickled there), as a node's
-    does; without it they keep it, and this process keeps it either way. Every worker loads quick_exit and runs
-    no statistical profiler (nothing serves its samples)."""
+    """``lean``: the workers' python-can finds no asammdf and their pyarrow no pandas (blocked before absim is
+    unpickled there), as a node's does; without it they keep both, and this process keeps it either way. Every
+    worker loads quick_exit and runs no statistical profiler (nothing serves its samples)."""
     from tools.campaign.engine import Engine
 
     def probe():
@@ -409,9 +409,18 @@ def test_lean_local_cluster_workers_start_without_asammdf():
         with Engine(EngineOptions(workers=1), lean=lean) as eng:
             (asammdf, quick_exit), *_ = eng.client.run(probe).values()
             can_mf4 = eng.client.submit(_python_can_has_mf4, pure=False).result()
+            has_pandas = eng.client.submit(_pandas_imports, pure=False).result()
         assert (asammdf is None) == lean and quick_exit
-        assert can_mf4 == (not lean)
+        assert can_mf4 == (not lean) and has_pandas == (not lean)
     assert sys.modules.get("asammdf", "not imported") is not None
+
+
+def _pandas_imports() -> bool:
+    try:
+        import pandas  # noqa: F401
+    except ModuleNotFoundError:
+        return False
+    return True
 
 
 def _python_can_has_mf4() -> bool:
