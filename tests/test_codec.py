@@ -891,6 +891,51 @@ def test_the_compiled_common_case_of_encode_gives_the_frames_of_its_general_path
             )
 
 
+def test_the_compiled_common_case_of_decode_gives_what_its_general_path_gives():
+    # decode's every-frame case is compiled per message (``_fast_decoder``); with it switched off, the general path
+    # must accept and reject the same frames and leave the same counts, validity and timeouts, frame after frame,
+    # on a stream of every message with replays, re-orderings, corrupted bytes, losses and silences
+    from dbc import secoc
+    from dbc.messages import SECURED
+
+    keys = secoc.Keys.generate(SECURED)
+    tx = Codec.from_file(keys=keys)
+    fast, general = Codec.from_file(keys=keys), Codec.from_file(keys=keys)
+    for slot in general._by_name.values():  # noqa: SLF001 - the path under test is the codec's own
+        slot.fast_decode = lambda msg, t_ns: None
+    rng = random.Random(11)
+    frames = []
+    for k in range(300):
+        for name, spec in MESSAGES.items():
+            signals = {
+                s.name: rng.uniform(s.minimum, s.maximum)
+                for s in ABSIM_DB.get_message_by_name(name).signals
+                if s.name not in _filled_by_codec(spec)
+            }
+            frames.append(tx.encode(name, signals, tick=k if spec.tick else None))
+    t_ns, held = 0, None
+    for msg in frames:
+        roll = rng.random()
+        if roll < 0.03:
+            continue  # lost
+        if roll < 0.06:
+            msg = corrupted(msg, rng.randrange(len(msg.data)), 1 << rng.randrange(8))
+        elif roll < 0.09:
+            held, msg = msg, held  # re-ordered: this one later, the one held now (a replay when it is old)
+            if msg is None:
+                continue
+        t_ns += MS if rng.random() > 0.01 else 200 * MS  # now and then a silence past every timeout
+        a, b = fast.decode(msg, t_ns), general.decode(msg, t_ns)
+        assert a == b
+        assert fast.check_timeouts(t_ns) == general.check_timeouts(t_ns)
+        assert fast.totals() == general.totals()
+        assert [(s.valid, s.accepted, s.streak) for s in fast._by_name.values()] == [  # noqa: SLF001
+            (s.valid, s.accepted, s.streak)
+            for s in general._by_name.values()  # noqa: SLF001
+        ]
+    assert fast.totals()[0] > 0.8 * len(frames)  # most frames took the compiled path and were accepted
+
+
 def _filled_by_codec(spec) -> set[str]:
     filled = {spec.e2e.crc, spec.e2e.counter} if spec.e2e else set()
     return filled | ({spec.tick} if spec.tick else set()) | ({"SecOCFreshness", "SecOCMac"} if spec.secoc else set())
