@@ -94,7 +94,7 @@ def absim():
 #: processes for tens of seconds). pytest-xdist's loadscope hands a worker a whole module at a time, in the order
 #: of the collection (``--no-loadscope-reorder`` in pyproject's addopts: by default it orders modules by their
 #: number of tests, which put these, with few tests each, last, and left one worker alone at the end). Started
-#: first, they leave the short modules to even out the two workers' ends. test_campaign comes second so that the
+#: first, they leave the short modules to even out the workers' ends. test_campaign comes second so that the
 #: other worker does not begin by waiting for the shared ``default_run``, which test_replay starts.
 LONGEST_FIRST = (
     "test_replay.py",

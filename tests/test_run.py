@@ -15,6 +15,7 @@ import pytest
 
 from dbc.base.scenario_file import load_scenario
 from dbc.messages import BrakeMode, BrakeSource
+from dbc.node.clock import AWAKE, CPU_LATENCY
 from dbc.node.runtime import read_trace
 from tests.support.runs import (
     CODEC,
@@ -237,7 +238,8 @@ def test_realtime_run_reports_tick_lateness(tmp_path, absim):
     assert s["ecu_ticks"] >= s["ticks"]  # the ECU ticks on its own clock, from before the simulator starts
     sim, ecu = node_json(tmp_path, "sim"), node_json(tmp_path, "ecu")
     assert sim["cores"] == ecu["cores"]  # the chain on the run's core, as in lockstep (or both everywhere)
-    assert all("CPUs kept from halting" in n["priority"] or "CPUs may halt" in n["priority"] for n in (sim, ecu))
+    awake = AWAKE if os.access(CPU_LATENCY, os.W_OK) else "CPUs may halt when idle ("  # root here; elsewhere why not
+    assert all(awake in n["priority"] for n in (sim, ecu))
     rt = s["round_trip_ms"]
     assert rt["count"] > rt["stall_answers"] and rt["p50_ms"] <= rt["p99_ms"] <= rt["max_ms"]
     et = read_trace(tmp_path / "ecu_trace.csv")

@@ -55,6 +55,7 @@ def realtime_priority(priority: int = FIFO_PRIORITY) -> str:
 
 
 CPU_LATENCY = "/dev/cpu_dma_latency"  #: Linux's PM QoS request for the CPUs' idle exit latency
+AWAKE = "CPUs kept from halting when idle"  #: what ``keep_cpus_awake`` says when it holds the request
 _awake: list[int] = []  #: the open request of this process, if it made one: it lasts while the file is open
 
 
@@ -66,7 +67,7 @@ def keep_cpus_awake() -> str:
     tick, the simulator 0.35 against 0.28, and the round trip's p50 was 0.53 against 0.31 ms. The cost: the
     CPUs spin while the run lasts. Returns what was got, or why not (no permission: the device is root's)."""
     if _awake:
-        return "CPUs kept from halting when idle"
+        return AWAKE
     try:
         fd = os.open(CPU_LATENCY, os.O_WRONLY)
     except OSError as e:
@@ -77,7 +78,7 @@ def keep_cpus_awake() -> str:
         os.close(fd)
         return f"CPUs may halt when idle ({CPU_LATENCY}: {e.strerror})"
     _awake.append(fd)
-    return "CPUs kept from halting when idle"
+    return AWAKE
 
 
 def freeze_heap() -> None:

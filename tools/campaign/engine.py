@@ -129,7 +129,8 @@ class Engine:
     """A context manager: ``Engine(options, worker_setup)``, then ``map(fn, batches)`` any number of times.
 
     ``worker_setup()`` runs once in each worker process as it joins (and once in this process when serial);
-    ``lean``: the work reads no .mf4 file, so a LocalCluster's workers start without asammdf (module docstring)."""
+    ``lean``: the work reads no .mf4 file, so a LocalCluster's workers start without asammdf and pandas (module
+    docstring)."""
 
     def __init__(
         self, options: EngineOptions, worker_setup: Callable[[], None] | None = None, lean: bool = False

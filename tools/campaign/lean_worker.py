@@ -13,5 +13,5 @@ from dbc.node.lean import node_process
 
 
 def dask_setup(worker) -> None:
-    """Block asammdf in this worker process (``worker``: Dask's, unused)."""
+    """Keep asammdf and pandas out of this worker process (``worker``: Dask's, unused)."""
     node_process(())

@@ -160,7 +160,7 @@ def replay_fleet(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     outcome, start_s, run_s, workers = "failed", None, None, None
     try:
-        # no .mf4 among the logs: the workers start without asammdf (tools.campaign.lean_worker)
+        # no .mf4 among the logs: the workers start without asammdf and pandas (tools.campaign.lean_worker)
         with Engine(engine, functools.partial(warm_up, o), lean=not reads_mf4(logs)) as eng:
             start_s = time.perf_counter() - t0  # the cluster up, replay's kernel loaded in each worker
             for got in eng.map(functools.partial(replay_batch, o=o), fleet_batches(work, eng.workers)):
