@@ -3,14 +3,15 @@
     .venv/bin/python benchmarks/bench_telemetry.py [--ticks N] [--repeat R] [--no-run-file] [--write FILE | --no-write]
 
 Each variant runs the same ECU ticks (decode the simulator's frames, one firmware tick, encode the answer)
-in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the row and the bus health to
-a ``dbc.node.recorder.Recorder``, whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
+in one process with no bus; "on" adds what ``ecu.node.serve`` does per tick: the records the compiled tick
+wrote (``EcuApp.record_to``, a block every few ticks) and the bus health to a ``dbc.node.recorder.Recorder``,
+whose recorder process writes ecu_trace.csv and ecu.rrd as in a run (its
 start and its finishing the files are outside the timing; its work runs beside the loop, as in a run).
 Off, on and on with the recorder process stopped (SIGSTOP, its rows waiting in the shared ring: the node's
 side alone, without the recorder working beside it on the other core) alternate, best of R each, as wall
 time and as this process's CPU time (the node's cost: the recorder process's work is not in it, the price of
-a core of its own on a busy machine is in the wall time); then ``Recorder.tick``'s own cost per tick, alone,
-on the same rows. The loop runs where a lockstep run's node does (``dbc.node.placement``): on a core reserved
+a core of its own on a busy machine is in the wall time); then ``Recorder.tick_rows``' own cost per tick,
+alone, on the same records. The loop runs where a lockstep run's node does (``dbc.node.placement``): on a core reserved
 for it, the recorder on the others.
 
 First, the recording file a run leaves: one default ``absim run``, then the files its end merges into
@@ -31,6 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from figure_file import Printout, add_write_argument
 
 from dbc.codec import Codec
@@ -38,7 +40,7 @@ from dbc.node import placement
 from dbc.node.recorder import Recorder
 from dbc.node.runtime import TxLog
 from dbc.node.telemetry import RerunOptions
-from ecu.app import EcuApp
+from ecu.app import BLOCK, EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, signals, trace_columns
 from tools.run import recording
@@ -46,9 +48,9 @@ from tools.run import recording
 MS = 1_000_000
 
 
-def recorder(out: Path, app: EcuApp) -> Recorder:
-    """The ECU node's recorder, writing into ``out``, returned once its process is up (it has opened the
-    .rrd): in a run it starts with the node, long before the simulator's first tick."""
+def recorder(out: Path, app: EcuApp, tx: TxLog) -> Recorder:
+    """The ECU node's recorder, writing into ``out`` (``tx``: what the node sent), returned once its process is
+    up (it has opened the .rrd): in a run it starts with the node, long before the simulator's first tick."""
     rec = Recorder(
         "ecu",
         out / "ecu_trace.csv",
@@ -58,6 +60,8 @@ def recorder(out: Path, app: EcuApp) -> Recorder:
         NODE,
         signals=signals(app.fw),
         events=app.events,
+        tx_counts=tx.counts,
+        health_every=BLOCK,  # as the ECU node's
     )
     deadline = time.monotonic() + 30
     while not (out / "ecu.rrd").exists() and time.monotonic() < deadline:
@@ -82,7 +86,8 @@ def run(batches: list[list], out: Path | None, stopped: bool = False) -> tuple[f
     recording), with the recorder process stopped while the ticks run if ``stopped``."""
     app, tx = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     app.warm_up()
-    rec = recorder(out, app) if out else None
+    rec = recorder(out, app, tx) if out else None
+    app.record_to(rec.tick_rows if rec else None)
     pid = int((out / ".ecu.recorder").read_text()) if stopped else None
     if pid:
         os.kill(pid, signal.SIGSTOP)
@@ -92,28 +97,30 @@ def run(batches: list[list], out: Path | None, stopped: bool = False) -> tuple[f
             app.receive(f, k * MS)
         for f in app.step(k * MS):
             tx.add(f)
-        if rec:
-            p = app.last
-            rec.tick(p.t, p.sim_tick, p + (0.0,), tx.counts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if pid:
         os.kill(pid, signal.SIGCONT)
     if rec:
+        app.hand_over()
         rec.close(len(batches) * 1e-3, len(batches), "bench done")
     return wall / len(batches) * 1e6, cpu / len(batches) * 1e6
 
 
 def recorder_alone(rows: int, out: Path) -> float:
-    """Mean cost of ``Recorder.tick`` [us] on ECU-sized rows, with nothing else in the loop."""
+    """Mean cost per tick [us] of ``Recorder.tick_rows`` on the ECU's records, a block at a time as
+    ``EcuApp.record_to`` hands them over, with nothing else in the loop."""
     app, tx = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
     for f in app.step(0):
         tx.add(f)
-    p = app.last
-    rows_ = [(k * 1e-3, k, (*p[:2], k, *p[3:], 0.0)) for k in range(rows)]
-    rec = recorder(out, app)
+    blocks = []
+    for k in range(0, rows, BLOCK):
+        b = np.repeat(app.records[:1], BLOCK, axis=0)
+        b[:, 0], b[:, 1] = (k + np.arange(BLOCK)) * 1e-3, k + np.arange(BLOCK)
+        blocks.append(b)
+    rec = recorder(out, app, tx)
     t0 = time.perf_counter()
-    for t, k, row in rows_:
-        rec.tick(t, k, row, tx.counts)
+    for b in blocks:
+        rec.tick_rows(b)
     elapsed = time.perf_counter() - t0
     rec.close(rows * 1e-3, rows, "bench done")
     return elapsed / rows * 1e6
@@ -199,13 +206,13 @@ def main() -> None:
     out(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
     out(
         f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us, on with the "
-        f"recorder stopped (the node's side alone) {wall_st:.2f} / {cpu_st:.2f} us; Recorder.tick alone "
+        f"recorder stopped (the node's side alone) {wall_st:.2f} / {cpu_st:.2f} us; Recorder.tick_rows alone "
         f"{min(alone):.2f} us"
     )
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
     out(
         f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
-        f"({cpu_on - cpu_off:+.2f} us; Recorder.tick alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
+        f"({cpu_on - cpu_off:+.2f} us; Recorder.tick_rows alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
         f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}"
     )
     out.write(args.write, __doc__)

@@ -6,15 +6,18 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections import namedtuple
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
+import numpy as np
 
 from dbc.codec import Codec, Decoded
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
-from ecu import firmware as ek
-from ecu.firmware import ES_STARTED, FirmwareKernel, ecu_tick
+from dbc.node.recorder import PREFIX
+from ecu.firmware import EO_FAULTS, EO_MODE, EO_PB_CMD, EO_PB_CONTROL, ES_STARTED, FirmwareKernel, ecu_tick
 from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_TICK, Firmware
 from ecu.plausibility import Plausibility
 
@@ -30,16 +33,17 @@ _IMPLAUSIBLE, _WHEEL_TIMEOUT = int(FaultFlag.WHEEL_SPEED_IMPLAUSIBLE), int(Fault
 _new = tuple.__new__
 
 
-def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb_cmd, mode, faults) -> tuple:
+def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb_cmd, mode, faults, late_ms) -> tuple:
     """One tick's ``record`` (``tick_record``), built by name; its signature is the record's declaration.
 
     t: simulated time of the tick this tick answers [s] (the ECU's own clock before the first); ecu_t: the
     ECU's own clock [s] (t in lockstep, the wall clock in real time); sim_tick: the simulator tick it answers
     (-1: none yet); omega: measured wheel speed [rad/s]; signals: the firmware's, in its ``SIGNALS``' order;
     pb_control: the firmware's command (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa];
-    mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints. ``signals`` must hold one value per signal of
-    the record: the tuple is made directly (namedtuple's ``_make`` would check, at a call's cost per tick)."""
-    return _new(record, (t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults))
+    mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints; late_ms: how late the tick started [ms] (real
+    time; 0 in lockstep). ``signals`` must hold one value per signal of the record: the tuple is made directly
+    (namedtuple's ``_make`` would check, at a call's cost)."""
+    return _new(record, (t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults, late_ms))
 
 
 _NAMED = tick_row.__code__.co_varnames[1 : 1 + tick_row.__code__.co_kwonlyargcount]
@@ -47,6 +51,73 @@ _NAMED = tick_row.__code__.co_varnames[1 : 1 + tick_row.__code__.co_kwonlyargcou
 HEAD = _NAMED[: _NAMED.index("signals")]
 #: ... and after them
 TAIL = _NAMED[_NAMED.index("signals") + 1 :]
+#: Where ``ecu_tick_row`` writes each field of the record: HEAD's from the start, TAIL's from the end
+R_T, R_ECU_T, R_SIM_TICK, R_OMEGA = (HEAD.index(n) for n in ("t", "ecu_t", "sim_tick", "omega"))
+R_SIGNALS = len(HEAD)
+N_TAIL = len(TAIL)
+R_PB_CONTROL, R_PB_CMD, R_MODE, R_FAULTS, R_LATE_MS = (
+    TAIL.index(n) - N_TAIL for n in ("pb_control", "pb_cmd", "mode", "faults", "late_ms")
+)
+
+#: What the tick's record takes besides the tick's own results (``ecu_tick_row``), by name (``RI_*``): the
+#: tick's time [ns], the newest wheel-speed frame's tick (unwrapped; -1: none yet), the tick [s], the wheel
+#: speed last used [rad/s], the fault bits the app adds (``FaultFlag``: the rejections of this tick, the
+#: implausible wheel speed, the authentication alarm), whether wheel-speed frames come (1: the supervisor's
+#: timeout is an implausible sensor, not a timeout), how late the tick started [ms], the wall clock for the
+#: recorder's record [ns after its base; 0 in lockstep].
+ROW_IN = ("t_ns", "answer_tick", "tick_s", "omega", "faults", "frames_come", "late_ms", "wall_ns")
+RI_T_NS, RI_ANSWER_TICK, RI_TICK_S, RI_OMEGA, RI_FAULTS, RI_FRAMES_COME, RI_LATE_MS, RI_WALL_NS = range(len(ROW_IN))
+_NOT_TIMEOUT = ~int(FaultFlag.WHEEL_SPEED_TIMEOUT)
+#: The records the app keeps for its node to take (``EcuApp.records``): a node takes them every BLOCK ticks
+#: (or sooner, with an event to place), one copy for all, and its recorder samples the bus health as often (the
+#: ECU node's ``health_every``): a hand-over and its sample cost the tick, cold between its own work, about 7 us,
+#: 5 % of the compiled tick every 10 ticks, 1 % every 50. So the ECU's .rrd has its bus health every 50 ms (its
+#: trace has the rejections of each tick in ``faults``). Tick k's record is in row (k - 1) mod BLOCK: the first
+#: alone at the end, as the recorder takes a node's first row alone with its first sample, so that each later
+#: block fills the recorder's stage whole (``record_row``).
+BLOCK = 50
+
+
+def record_row(k: int) -> int:
+    """The row of ``EcuApp.records`` that holds tick k's record."""
+    return (k + BLOCK - 1) % BLOCK
+
+
+def ecu_tick_row(st, es, inp, have_sample: bool, wheel_ok: bool, driver_ok: bool, p_ecu, p, sig, eo, ri, row, rows):
+    """``ecu_tick``, then the tick's record into the float64 vector ``row`` (``tick_row``'s fields, in order;
+    the firmware's signals between HEAD and TAIL) from ``ri`` (``ROW_IN``), and into row k mod BLOCK of
+    ``rows`` as the recorder takes a record (``dbc.node.recorder``: t, tick, wall, then the fields): written in
+    the compiled tick, so that recording it costs its node no Python per tick. Before the firmware has started
+    the record has no wheel speed, signals or command of its own (NaN, NaN, 0) and its time is the ECU's clock."""
+    ecu_tick(st, es, inp, have_sample, wheel_ok, driver_ok, p_ecu, p, sig, eo)
+    started = es[ES_STARTED] != 0.0
+    answer = ri[RI_ANSWER_TICK]
+    ecu_t = ri[RI_T_NS] / 1e9
+    row[R_T] = answer * ri[RI_TICK_S] if answer >= 0.0 and started else ecu_t
+    row[R_ECU_T] = ecu_t
+    row[R_SIM_TICK] = answer
+    row[R_OMEGA] = ri[RI_OMEGA] if started else math.nan
+    n = row.shape[0]
+    for i in range(n - R_SIGNALS - N_TAIL):
+        row[R_SIGNALS + i] = sig[i] if started else math.nan
+    faults = int(eo[EO_FAULTS])
+    if ri[RI_FRAMES_COME] != 0.0:
+        faults &= _NOT_TIMEOUT
+    row[n + R_PB_CONTROL] = eo[EO_PB_CONTROL] if started else 0.0
+    row[n + R_PB_CMD] = eo[EO_PB_CMD]
+    row[n + R_MODE] = eo[EO_MODE]
+    row[n + R_FAULTS] = faults | int(ri[RI_FAULTS])
+    row[n + R_LATE_MS] = ri[RI_LATE_MS]
+    rec = rows[record_row(int(inp[I_TICK]))]
+    rec[0], rec[1], rec[2] = row[R_T], answer, ri[RI_WALL_NS]  # the record's prefix: t [s], tick, wall [ns]
+    for i in range(n):
+        rec[PREFIX + i] = row[i]
+
+
+_INPUTS = struct.Struct("=4d")  #: inp's I_TICK, I_DT, I_OMEGA, I_DRIVER_PB, in one store (four setitems cost 4x)
+_ROW_IN = struct.Struct(f"={len(ROW_IN)}d")  #: ROW_IN, in one store
+assert (I_TICK, I_DT, I_OMEGA, I_DRIVER_PB) == (0, 1, 2, 3)
+
 
 #: EcuStatus's signals and the firmware signal each carries (0 where the firmware has none)
 STATUS = {
@@ -76,13 +147,23 @@ class EcuApp:
     def __post_init__(self) -> None:
         pb_step = self.codec.db.get_message_by_name("BrakeCommand").get_signal_by_name("BrakePressureCmd").scale
         self.kernel = FirmwareKernel(self.fw, self.compiled, pb_step=float(pb_step))
-        self._tick = self.kernel.of(ecu_tick)
+        self._tick = self.kernel.of(ecu_tick_row)
         #: the firmware's state vector (its ``STATE``), the tick's own (``ecu.firmware.ECU_STATE``), the inputs,
         #: the firmware's signals (the last computed ones, when a tick had no new sample), the tick's results
         self.state, self._es, self._inp, self._sig, self._eo = self.kernel.new_state()
         self.Record = tick_record(self.fw.SIGNALS)
-        self._n_signals = len(self.fw.SIGNALS)
-        self._no_signals = (math.nan,) * self._n_signals  #: before the firmware has started
+        #: the last tick's record as the compiled tick wrote it (``ecu_tick_row``; what a node records) and its
+        #: inputs besides the tick's (``ROW_IN``)
+        self.row = np.full(len(self.Record._fields), math.nan)
+        #: the records of the last ticks as a node records them (``ecu_tick_row``): tick k's in row record_row(k)
+        self.records = np.full((BLOCK, PREFIX + len(self.Record._fields)), math.nan)
+        self._ri = np.zeros(len(ROW_IN))
+        self._ri[RI_TICK_S] = self.tick_s
+        self._pack_inputs, self._pack_row_in = _INPUTS.pack_into, _ROW_IN.pack_into
+        self._values: list | None = None  #: ``row`` as floats, once a tick has run
+        self._take: Callable[[np.ndarray], None] | None = None  #: where the records go (``record_to``)
+        self._taken = 0  #: the ticks whose records ``take`` has
+        self._seen = 0  #: the events there were then
         self._status_of = {msg: self.Record._fields.index(sig) for msg, sig in STATUS.items() if sig in self.fw.SIGNALS}
         self.fresh: Decoded | None = None  #: newest wheel-speed frame not yet used
         self.driver_pb = 0.0
@@ -90,7 +171,8 @@ class EcuApp:
         self.sim_tick = -1  #: unwrapped simulator tick of the last measurement used
         self.answer_tick = -1  #: unwrapped tick of the newest wheel-speed frame: BrakeCommand echoes it
         self.omega = math.nan  #: the last wheel speed used [rad/s]
-        self.last = None  #: the last tick's record (``tick_record``)
+        self.t = math.nan  #: the last tick's time on the simulator's timeline [s] (its record's ``t``)
+        self.mode, self.faults = -1, 0  #: the last tick's mode and faults (``BrakeMode``, ``FaultFlag`` bits)
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
         self.plausibility = Plausibility()  #: the front-left wheel speed against front-right
@@ -113,16 +195,28 @@ class EcuApp:
         """The firmware's state, as a snapshot."""
         return tuple(float(v) for v in self.state)
 
+    @property
+    def last(self):
+        """The last tick's record (``tick_record``; None before the first tick), made from ``row``."""
+        v = self._values
+        if v is None:
+            return None
+        return _new(
+            self.Record,
+            (*v[:R_SIM_TICK], int(v[R_SIM_TICK]), *v[R_SIM_TICK + 1 : R_MODE], self.mode, self.faults, v[R_LATE_MS]),
+        )
+
     def warm_up(self) -> None:
         """Compile the tick (or load it from the cache) now, on a scratch state: never inside the timed loop."""
         st, es, inp, sig, eo = self.kernel.new_state()
         inp[I_OMEGA] = 90.0
-        self._tick(st, es, inp, True, True, True, self.kernel.p_ecu, self.kernel.p, sig, eo)
-        self.kernel.mark_cached(ecu_tick)
+        row, ri, rows = self.row.copy(), self._ri.copy(), self.records.copy()
+        self._tick(st, es, inp, True, True, True, self.kernel.p_ecu, self.kernel.p, sig, eo, ri, row, rows)
+        self.kernel.mark_cached(ecu_tick_row)
 
     def is_cached(self) -> bool:
         """Whether the compiled tick of this firmware is in the on-disk cache already."""
-        return self.kernel.is_cached(ecu_tick)
+        return self.kernel.is_cached(ecu_tick_row)
 
     def receive(self, msg: can.Message, t_ns: int) -> Decoded | None:
         """Take one received frame at t_ns [ns]; rejected frames are counted by the codec and ignored."""
@@ -135,8 +229,10 @@ class EcuApp:
             self.driver_pb = d.signals["DriverPressure"]
         return d
 
-    def step(self, t_ns: int) -> list[can.Message]:
-        """One ECU tick at t_ns [ns]: the frames to send, BrakeCommand last."""
+    def step(self, t_ns: int, late_ms: float = 0.0, wall_ns: int = 0) -> list[can.Message]:
+        """One ECU tick at t_ns [ns], late_ms [ms] after its time (real time: for the record): the frames to
+        send, BrakeCommand last. The tick's record is then in ``row`` (and ``last``) and in ``records``, with
+        wall_ns (the recorder's wall clock, real time) in its prefix."""
         codec = self.codec
         codec.check_timeouts(t_ns)
         wheel_ok = bool(codec.is_valid("WheelSpeedFront", t_ns))
@@ -161,54 +257,88 @@ class EcuApp:
             if wheel_ok:
                 dt = (self.answer_tick - self.sim_tick) * self.tick_s
                 self.sim_tick = self.answer_tick
-        inp, eo = self._inp, self._eo
-        inp[I_TICK], inp[I_DT], inp[I_OMEGA], inp[I_DRIVER_PB] = self.k, dt, omega, float(self.driver_pb)
+        # the faults the app adds to the tick's (ints on the tick's path: an IntFlag operation costs a microsecond)
+        added = self._rejection_faults()
+        if implausible:
+            added |= _IMPLAUSIBLE
+        auth = codec.auth_event(t_ns)
+        if codec.auth_raised:
+            added |= _AUTH_FAILURES
+        self._pack_inputs(self._inp, 0, self.k, dt, omega, float(self.driver_pb))  # I_TICK .. I_DRIVER_PB
+        self._pack_row_in(
+            self._ri,
+            0,
+            t_ns,
+            self.answer_tick,
+            self.tick_s,
+            self.omega,
+            added,
+            implausible and wheel_fresh,
+            late_ms,
+            wall_ns,
+        )
         self._tick(
             self.state,
             self._es,
-            inp,
+            self._inp,
             d is not None,
             wheel_ok,
             driver_ok,
             self.kernel.p_ecu,
             self.kernel.p,
             self._sig,
-            eo,
+            self._eo,
+            self._ri,
+            self.row,
+            self.records,
         )
-        # mode and faults as plain ints on the tick's path (an IntFlag operation costs a microsecond)
-        out = eo.tolist()  # the results as floats at once (numpy's scalars cost more, each)
-        mode, faults, pb_cmd = int(out[ek.EO_MODE]), int(out[ek.EO_FAULTS]), out[ek.EO_PB_CMD]
+        v = self._values = self.row.tolist()  # the record as floats at once (numpy's scalars cost more, each)
+        self.t = v[R_T]
+        mode, faults = int(v[R_MODE]), int(v[R_FAULTS])
         self._note_changes(t_ns, mode, faults)
-        faults |= self._rejection_faults()
-        if implausible:
-            faults |= _IMPLAUSIBLE
-            if wheel_fresh:  # the frames come: not a timeout
-                faults &= ~_WHEEL_TIMEOUT
-        if (event := codec.auth_event(t_ns)) is not None:
-            self.events.append((t_ns / 1e9, *event))
-        if codec.auth_raised:
-            faults |= _AUTH_FAILURES
+        self.mode, self.faults = mode, faults
+        if auth is not None:
+            self.events.append((t_ns / 1e9, *auth))
         self._faults_seen |= faults
-        self.last = self._record(t_ns, out[ek.EO_PB_CONTROL], pb_cmd, mode, faults)
         frames = []
         if self.k % self._every_status == 0:
             frames.append(self._status())
         if self.k % self._every_diagnostic == 0:
             frames.append(self._diagnostic())
         frames.append(
-            codec.encode("BrakeCommand", {"BrakeMode": mode, "BrakePressureCmd": pb_cmd}, tick=max(self.answer_tick, 0))
+            codec.encode(
+                "BrakeCommand", {"BrakeMode": mode, "BrakePressureCmd": v[R_PB_CMD]}, tick=max(self.answer_tick, 0)
+            )
         )
-        self.k += 1
+        self.k = k = self.k + 1
+        # the block's last row written (``record_row``), or an event to place at its tick: the records out
+        if self._take is not None and (k % BLOCK == 1 or len(self.events) != self._seen):
+            self.hand_over()
         return frames
 
+    def record_to(self, take: Callable[[np.ndarray], None] | None) -> None:
+        """From now on, hand the ticks' records (``records``: what a recorder's ``tick_rows`` takes) to ``take``
+        in pieces: every BLOCK ticks, sooner when the tick had an event to place at its tick; the rest with
+        ``hand_over``. None: keep them (the last BLOCK ticks') to itself."""
+        self._take, self._taken, self._seen = take, self.k, len(self.events)
+
+    def hand_over(self) -> None:
+        """The records of the ticks since the last hand-over to ``take`` (``record_to``), in one piece: they never
+        wrap in between, as each block is handed over once its last row is written."""
+        k = self.k
+        if self._take is not None and k > self._taken:
+            self._take(self.records[record_row(self._taken) : record_row(k - 1) + 1])
+            self._taken, self._seen = k, len(self.events)
+
     def _note_changes(self, t_ns: int, mode: int, faults: int) -> None:
-        prev = self.last
-        if prev is None or prev.mode != mode:
+        """Events for a change of mode or of the faults that hold (not the rejections, reported per tick)."""
+        if mode != self.mode:
             level = "WARN" if mode == BrakeMode.FAULT else "INFO"
             self.events.append((t_ns / 1e9, level, f"mode {BrakeMode(mode).name}"))
-        if prev is not None and prev.faults & ~_REJECTIONS != faults:
-            if faults:
-                self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(faults)!s}"))
+        held = faults & ~_REJECTIONS
+        if self.k and held != self.faults & ~_REJECTIONS:
+            if held:
+                self.events.append((t_ns / 1e9, "WARN", f"fault {FaultFlag(held).name}"))
             else:
                 self.events.append((t_ns / 1e9, "INFO", "faults cleared"))
 
@@ -227,25 +357,9 @@ class EcuApp:
         self._reported = now
         return f
 
-    def _record(self, t_ns: int, pb_control: float, pb_cmd: float, mode: int, faults: int):
-        started = self.started
-        t = self.answer_tick * self.tick_s if self.answer_tick >= 0 and started else t_ns / 1e9
-        return tick_row(
-            self.Record,
-            t=t,
-            ecu_t=t_ns / 1e9,
-            sim_tick=self.answer_tick,
-            omega=self.omega if started else math.nan,
-            signals=self._sig.tolist()[: self._n_signals] if started else self._no_signals,
-            pb_control=pb_control if started else 0.0,
-            pb_cmd=pb_cmd,
-            mode=int(mode),
-            faults=int(faults),
-        )
-
     def _status(self) -> can.Message:
-        p = self.last
-        vals = {msg: p[i] for msg, i in self._status_of.items()}
+        v = self._values
+        vals = {msg: v[i] for msg, i in self._status_of.items()}
         vals = {msg: (vals.get(msg, 0.0) if math.isfinite(vals.get(msg, 0.0)) else 0.0) for msg in STATUS}
         return self.codec.encode("EcuStatus", vals, saturate=True)
 

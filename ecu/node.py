@@ -31,7 +31,7 @@ from dbc.node.bus import LocalBus
 from dbc.node.clock import Lateness, Ticker
 from dbc.node.runtime import STOP, node_main, stop_reason
 from dbc.node.telemetry import RerunOptions
-from ecu.app import HEAD, TAIL, EcuApp
+from ecu.app import BLOCK, HEAD, TAIL, EcuApp
 from ecu.interface import Firmware
 from ecu.scenario import add_firmware_argument, bus_firmware
 
@@ -47,14 +47,14 @@ WATCHDOG = 0.5
 
 
 def trace_columns(fw: Firmware) -> tuple[str, ...]:
-    """ecu_trace.csv's columns: a tick's row (``ecu.app.tick_record``), what the recorder gets."""
-    return (*HEAD, *fw.SIGNALS, *TAIL, "late_ms")
+    """ecu_trace.csv's columns: a tick's record (``ecu.app.tick_record``), what the recorder gets."""
+    return (*HEAD, *fw.SIGNALS, *TAIL)
 
 
 def signals(fw: Firmware) -> dict[str, str]:
     """The Rerun entities /ecu/<name>, each an expression over the row's columns (computed by the recorder):
     the measured wheel speed, the firmware's signals and its further entities, the commands, mode and faults."""
-    return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES, **{s: s for s in (*TAIL, "late_ms")}}
+    return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES, **{s: s for s in TAIL}}
 
 
 def _own_arguments(ap: argparse.ArgumentParser) -> None:
@@ -125,6 +125,7 @@ def serve(
         mode=mode,
         tick_s=app.tick_s,
         columns=trace_columns(app.fw),
+        health_every=BLOCK,  # with each hand-over of the app's records
         signals=signals(app.fw),
         events=app.events,
         rerun=rerun,
@@ -153,13 +154,15 @@ def serve(
     ticker = None
     node.event(0.0, 0, "INFO", f"ECU started ({mode}, {bus_desc}, firmware {app.fw.name})")
 
-    send, record, lockstep = node.send, node.record, mode == "lockstep"
+    send, lockstep = node.send, mode == "lockstep"
+    app.record_to(node.record_rows)  # the records its compiled tick writes, a block at a time
+    wall = None if lockstep else node.rec.wall_ns
 
     def answer(t_ns: int, late_ms: float = 0.0) -> None:
         # the faults' windows in simulated ticks: lockstep's time is the tick's; real time's, the newest wheel speed's
-        send(bus, t_ns // period if lockstep else max(app.answer_tick, 0), app.step, t_ns)
-        p = app.last  # sim_tick < 0 (before the simulator's first frame): the trace only, no place on its timeline
-        record(p.t, p.sim_tick, p + (late_ms,))  # (a tuple concatenated: half the cost of (*p, late_ms))
+        send(
+            bus, t_ns // period if lockstep else max(app.answer_tick, 0), app.step, t_ns, late_ms, wall() if wall else 0
+        )
 
     node.ready()
     stats["priority"] = priority
@@ -171,6 +174,7 @@ def serve(
             _realtime(app, bus, answer, ticker, running, hangs, watchdog_ns=round(WATCHDOG * period))
         stats["end"] = stop_reason() if stop is STOP else "stopped"
     finally:
+        app.hand_over()
         if ticker is not None:
             stats["lateness"] = Lateness.of(ticker.while_released(), period)._asdict()  # while the simulator ran
         stats.update(ticks=app.k, **node.report())

@@ -93,3 +93,20 @@ def test_a_lockstep_run_puts_the_same_frames_on_the_bus_compiled_or_interpreted(
             steps = max(steps, abs(da[sig.name] - db_[sig.name]))
     print(f"{differ} of {len(fast)} frames differ; the largest difference is {steps} quantization step(s)")
     assert steps <= 1  # the issue asks for at most one step; the same bits give none
+
+
+def test_the_compile_cache_is_another_when_a_constant_the_tick_reads_changes(monkeypatch):
+    """numba freezes the globals a kernel reads: the ECU's record block (``BLOCK``) or the recorder's record prefix
+    (``PREFIX``, a module outside the tick's tree of functions) edited means a cache of its own, never the old
+    compiled tick writing the old layout."""
+    from dbc.base import jit
+    from ecu import app as ecu_app
+    from ecu.firmware import FirmwareKernel
+
+    bind = FirmwareKernel(ObserverSmc()).bind
+    before = jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind))
+    assert jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind)) == before
+    monkeypatch.setattr(ecu_app, "BLOCK", ecu_app.BLOCK + 1)
+    block = jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind))
+    monkeypatch.setattr(ecu_app, "PREFIX", ecu_app.PREFIX + 1)
+    assert len({before, block, jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind))}) == 3

@@ -151,3 +151,20 @@ def test_a_long_tick_keeps_the_10ms_messages_fresh():
                 ecu.receive(f, t)
         ecu.step(t)
         assert ecu.last.mode == BrakeMode.ABS_ACTIVE, k
+
+
+def test_an_implausible_wheel_speed_is_one_fault_event_while_it_lasts():
+    """FL disagreeing with FR for 100 ticks: the fault's event when it is raised and when it clears, not one a
+    tick (the faults that hold are compared tick to tick, with the app's own bits in them)."""
+    b = Bench()
+    for k in range(300):
+        fl = 70.0 if 100 <= k < 200 else 92.0
+        frames = [b.tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
+        b.tick(k, [*frames, b.tx.encode("WheelSpeedFront", {"WheelSpeedFL": fl, "WheelSpeedFR": 92.0}, tick=k)])
+        if k == 150:
+            assert b.ecu.last.faults & FaultFlag.WHEEL_SPEED_IMPLAUSIBLE and b.ecu.last.mode == BrakeMode.FAULT
+            assert not b.ecu.last.faults & FaultFlag.WHEEL_SPEED_TIMEOUT  # the frames come: not a timeout
+    faults = [(t, text) for t, _, text in b.ecu.events if text.startswith("fault ")]
+    assert [text for _, text in faults] == ["fault WHEEL_SPEED_IMPLAUSIBLE"], b.ecu.events
+    assert [text for _, _, text in b.ecu.events].count("faults cleared") == 1
+    assert 0.1 < faults[0][0] < 0.11  # raised after the plausibility check's debounce

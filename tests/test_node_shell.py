@@ -52,7 +52,17 @@ def test_an_ecu_tick_record_is_built_by_name():
     record = tick_record(fw.SIGNALS)
     sig = [float(i) for i in range(len(fw.SIGNALS))]
     r = tick_row(
-        record, t=0.5, ecu_t=0.6, sim_tick=500, omega=90.0, signals=sig, pb_control=1e6, pb_cmd=2e6, mode=2, faults=4
+        record,
+        t=0.5,
+        ecu_t=0.6,
+        sim_tick=500,
+        omega=90.0,
+        signals=sig,
+        pb_control=1e6,
+        pb_cmd=2e6,
+        mode=2,
+        faults=4,
+        late_ms=0.5,
     )
     assert r._fields == (*HEAD, *fw.SIGNALS, *TAIL)
     assert (r.t, r.ecu_t, r.sim_tick, r.omega, r.pb_control, r.pb_cmd, r.mode, r.faults) == (

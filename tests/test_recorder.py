@@ -18,11 +18,12 @@ import numpy as np
 from rerun.chunk import RrdReader
 
 from dbc.codec import Codec
+from dbc.messages import FaultFlag
 from dbc.node import recorder
 from dbc.node.recorder import Recorder, _alive, wait_recorded
 from dbc.node.runtime import TxLog, read_trace
 from dbc.node.telemetry import RerunOptions
-from ecu.app import EcuApp
+from ecu.app import BLOCK, EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
 from ecu.node import NODE, signals, trace_columns
 from tests.support.runs import KEYS, exchange, rrd_series, rrd_texts
@@ -121,7 +122,9 @@ def test_the_bus_health_and_its_rejections(tmp_path):
         NODE,
         signals=signals(app.fw),
         events=app.events,
+        tx_counts=tx.counts,
     )
+    app.record_to(rec.tick_rows)  # the ECU node's way: the records its compiled tick wrote
     for k in range(200):
         frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
         frames.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": 90.0, "WheelSpeedFR": 90.0}, tick=k))
@@ -133,7 +136,7 @@ def test_the_bus_health_and_its_rejections(tmp_path):
             app.receive(f, k * MS)
         for f in app.step(k * MS):
             tx.add(f)
-        rec.tick(app.last.t, app.last.sim_tick, (*app.last, 0.0), tx.counts)
+    app.hand_over()
     rec.close(0.2, 199, "done")
     rrd = tmp_path / "ecu.rrd"
     counts = app.codec.counts
@@ -272,3 +275,62 @@ def test_a_dead_recorder_does_not_stop_the_node(ecu_on_bus):
     said = ecu.stdout.read()
     assert said.count("the recorder process is gone") == 1, said
     assert json.loads((out / "ecu.json").read_text())["ticks"] == 300
+
+
+def test_the_records_a_compiled_tick_wrote_read_back_as_its_ticks(tmp_path, capfd):
+    """The ECU's way (``EcuApp.record_to``: its compiled tick's records, a block at a time, sooner for an event): the
+    trace holds every tick's record, 137 ticks (not whole blocks), and an event of the app lands on the tick it
+    came at; rows that are not records of the columns are dropped, said once, and cost nothing recorded."""
+    sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
+    rec = Recorder(
+        "ecu",
+        tmp_path / "ecu_trace.csv",
+        trace_columns(app.fw),
+        RerunOptions("absim-test", tmp_path / "ecu.rrd"),
+        app.codec,
+        NODE,
+        signals=signals(app.fw),
+        events=app.events,
+        tx_counts=tx.counts,
+        health_every=BLOCK,  # as the ECU node's
+    )
+    app.record_to(rec.tick_rows)
+    records = []
+    for k in range(137):
+        frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
+        fl = 70.0 if k >= 60 else 90.0  # implausible from tick 60: an event, mid-block, after the debounce
+        frames.append(sim.encode("WheelSpeedFront", {"WheelSpeedFL": fl, "WheelSpeedFR": 90.0}, tick=k))
+        for f in frames:
+            app.receive(f, k * MS)
+        for f in app.step(k * MS):
+            tx.add(f)
+        records.append(app.last)
+        if k == 70:
+            rec.tick_rows(app.records[:, :-1])  # a column short
+            rec.tick_rows(app.records.astype(np.float32))
+            rec.tick_rows(app.records[:, ::2])  # not contiguous, and short
+    app.hand_over()
+    rec.close(0.137, 136, "done")
+    trace = read_trace(tmp_path / "ecu_trace.csv")
+    np.testing.assert_array_equal(
+        np.column_stack([trace[c] for c in trace_columns(app.fw)]), np.array(records, dtype=float)
+    )
+    assert capfd.readouterr().err.count("ecu: warning: dropped rows that are not records of") == 1
+    (at,) = [t for t, _, text in app.events if text == "wheel speed FL implausible against FR"]
+    tick, _, faults = rrd_series(tmp_path / "ecu.rrd", "/ecu/faults")
+    raised = tick[faults.astype(int) & FaultFlag.WHEEL_SPEED_IMPLAUSIBLE != 0][0]
+    assert at == raised * 1e-3 and event_ticks(tmp_path / "ecu.rrd", "wheel speed FL implausible against FR") == [
+        raised
+    ]
+
+
+def event_ticks(rrd, text: str) -> list[int]:
+    """The ticks of a .rrd's text log entries ``text``, read with RrdReader."""
+    out = []
+    for chunk in RrdReader(rrd).stream():
+        rb = chunk.to_record_batch()
+        if "TextLog:text" in rb.schema.names and "tick" in rb.schema.names:
+            out += [
+                k for k, t in zip(rb.column("tick").to_pylist(), rb.column("TextLog:text").to_pylist()) if t[0] == text
+            ]
+    return out

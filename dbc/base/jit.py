@@ -11,6 +11,8 @@ shared.
 numba is imported on the first ``compiled`` call only, so nothing that stays interpreted pays for it. Compiled code is
 cached on disk (numba's cache) under ``~/.cache/absim/numba/<hash>``, the hash taken over the source of every module the
 kernel's tree of functions comes from: numba's own cache notices an edit only in the file of the outermost function.
+The hash also takes the value of every global constant a function of the tree reads (numba freezes them in), so that
+editing a constant in a module outside the tree (the recorder's ``PREFIX``, in the ECU's record) compiles anew.
 ``NUMBA_CACHE_DIR`` overrides the place (and then the hash is the user's business).
 """
 
@@ -95,8 +97,16 @@ def cache_dir(fn: Callable, fma: bool = False, bind: dict[str, Callable] | None 
 @functools.cache
 def _hashed_dir(fn: Callable, fma: bool, bind: Binding = ()) -> Path:
     h = hashlib.sha256(b"fma" if fma else b"ieee")
-    for path in sorted({f.__code__.co_filename for f in _tree(fn, bind)}):
+    tree = _tree(fn, bind)
+    for path in sorted({f.__code__.co_filename for f in tree}):
         h.update(Path(path).name.encode() + Path(path).read_bytes())
+    for f in tree:  # numba freezes the globals a kernel reads: a constant imported from another module's edit too
+        for name in f.__code__.co_names:
+            value = f.__globals__.get(name)
+            if isinstance(value, (bool, int, float, str, tuple)):
+                h.update(f"{f.__module__}.{name}={value!r}".encode())
+            elif isinstance(value, types.ModuleType) and getattr(value, "__file__", None):
+                h.update(Path(value.__file__).read_bytes())  # its attributes, read as ``module.NAME``
     for name, f in bind:
         h.update(f"{name}={f.__module__}.{f.__qualname__}".encode())
     from importlib.metadata import version

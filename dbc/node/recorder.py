@@ -3,8 +3,9 @@ tick next to nothing and never waits.
 
 The node's side, ``Recorder``, packs each tick's row into the bytes of its doubles (``struct.pack_into``), in
 place, in a ring of rows in a memory it shares with the recorder (a memfd): no object per row, no system call
-per tick. Every ``health_every`` ticks it samples the bus health into a second ring and stores the counts of
-what both rings hold in the memory, where the recorder finds them even after the node's death; every
+per tick; or it takes the records a compiled tick wrote itself (``tick_rows``), a few ticks' in one copy. Every
+``health_every`` ticks it samples the bus health into a second ring and stores the counts of what both rings
+hold in the memory, where the recorder finds them even after the node's death; every
 ``flush_rows`` rows or ``flush_s`` of simulated time it also writes those counts to a pipe, the recorder's
 stdin (a few bytes: the write orders the rows before it for the recorder on any processor). The pipe is
 non-blocking and the rings fixed: a slow recorder never makes the node wait; one far behind (the rows' ring
@@ -63,6 +64,9 @@ from dbc.node.telemetry import APP_ID, RerunOptions, log_event, sim_time_ns, vie
 
 CONFIG, RINGS, EVENT, CLOSE = range(1, 5)
 PREFIX = 3  #: t, tick, wall: a record's columns before its values
+#: Ticks between two bus health samples (and hand-overs of the stage to the ring), unless a node says otherwise: 10 ms
+#: at a 1 kHz tick, the bound on when a rejection shows on the timeline
+HEALTH_EVERY = 10
 HEADER = struct.Struct("<II")
 WRITTEN = struct.Struct("@QQ")  #: rows, health samples: the node's counts, at the shared memory's start
 TAKEN = struct.Struct("@QQ")  #: rows, health samples: the recorder's, right after
@@ -131,7 +135,8 @@ class Recorder:
     ``columns`` names the values of a row (the trace's columns, in order); ``signals`` maps each Rerun
     entity ``/<name>/<signal>`` to an expression over the columns (default: every column as itself).
     ``rerun`` None or disabled: the trace only; no trace either: nothing runs and ``tick`` costs nothing.
-    ``codec`` and ``dbc_node`` give the bus health, ``events`` a list the node's app appends
+    ``codec`` and ``dbc_node`` give the bus health (with ``tx_counts``, the frames the node has sent per id,
+    read at each sample), ``events`` a list the node's app appends
     (t, level, text) to; ``realtime`` adds the ``wall_time`` timeline."""
 
     def __init__(
@@ -146,9 +151,10 @@ class Recorder:
         *,
         signals: Mapping[str, str] | None = None,
         events: list | None = None,
+        tx_counts: Mapping[int, int] | None = None,
         flush_rows: int = 50,
         flush_s: float = 0.05,
-        health_every: int = 10,
+        health_every: int = HEALTH_EVERY,
         close_timeout_s: float = 10.0,
     ) -> None:
         self.name = name
@@ -167,7 +173,7 @@ class Recorder:
         self._close_timeout_s = close_timeout_s
         self._row = struct.Struct(f"={PREFIX + len(self.columns)}d")  #: a record of the rows' ring
         self._sample_of = struct.Struct(f"={PREFIX + len(self._health.fields)}d") if self._health else None
-        self._tx: Mapping[int, int] = {}
+        self._tx: Mapping[int, int] = tx_counts if tx_counts is not None else {}
         self._parts: list[bytes] = []  #: events and the like, for the next flush
         self._queue: deque[memoryview] = deque()  #: messages packed, not yet taken by the pipe
         self._queued = 0
@@ -186,6 +192,7 @@ class Recorder:
         #: the rows of the ticks to the next bus health sample, packed in place (memory the tick keeps in its
         #: caches: a tick that wrote into the ring itself, a line it has not touched for a lap, waited for it)
         self._stage = bytearray(health_every * self._size)
+        self._width = PREFIX + len(self.columns)  #: a record's doubles
         self._end = len(self._stage)
         #: the stage's rows, and where the next one goes: the first row alone, in the stage's last place (its
         #: health sample comes with it); in the ring, row k in slot (k + skew) mod capacity: a stage a block
@@ -260,9 +267,9 @@ class Recorder:
         os.set_blocking(w, False)
         self._write()
 
-    def tick(self, t_s: float, tick: int, values: Sequence[float], tx_counts: Mapping[int, int] | None = None) -> None:
+    def tick(self, t_s: float, tick: int, values: Sequence[float]) -> None:
         """One tick's row: ``values`` in the order of ``columns``; t_s is the simulated time [s], ``tick`` the
-        simulator's tick (< 0: none yet), ``tx_counts`` the frames sent per id so far."""
+        simulator's tick (< 0: none yet)."""
         if self._off:
             return
         at = self._at
@@ -274,14 +281,54 @@ class Recorder:
             return
         self._at = at = at + self._size
         if at >= self._end:
-            self._every_few(t_s, tick, tx_counts)
+            self._every_few(t_s, tick)
         if len(self._events) > self._seen and tick >= 0:
             self._forward(t_s, tick)
 
-    def _every_few(self, t_s: float, tick: int, tx_counts: Mapping[int, int] | None) -> None:
+    def wall_ns(self) -> int:
+        """The wall clock for a record's prefix: ns after ``wall_base_ns`` in real time, 0 in lockstep."""
+        return time.time_ns() - self._base_ns if self._realtime else 0
+
+    def tick_rows(self, rows: np.ndarray) -> None:
+        """Whole records at once, in order, as their producer wrote them: ``rows`` a C-contiguous float64 array
+        of shape (n, ``PREFIX`` + len(columns)), each row t [s], tick (< 0: none yet), wall [ns after
+        ``wall_base_ns``; 0 in lockstep], then the columns' values. A compiled tick writes its own record
+        (``ecu.app.ecu_tick_row``) and its node hands over a few ticks' at a time: one copy, no Python per tick.
+        Events appended since the last call are placed at the last row's time."""
+        if self._off or not len(rows):
+            return
+        try:
+            if rows.dtype != np.float64 or rows.shape[1:] != (self._width,):
+                raise ValueError
+            data = memoryview(rows).cast("B")  # C-contiguous, or a TypeError
+        except (AttributeError, TypeError, ValueError):  # not records of the columns: dropped, and said once
+            self._say("row", f"dropped rows that are not records of {len(self.columns)} columns: {rows!r:.80}")
+            return
+        stage, done, size, staged = self._stage, 0, len(data), False
+        while done < size:  # into the stage, and each full stage into the ring
+            at = self._at
+            take = min(self._end - at, size - done)
+            stage[at : at + take] = data[done : done + take]
+            self._at = at = at + take
+            done += take
+            if at >= self._end:
+                self._to_ring()
+                staged = True
+        t_s, tick = float(rows[-1, 0]), int(rows[-1, 1])
+        if staged:  # one bus health sample a call, at the newest row: the counts it takes are now's
+            self._publish(t_s, tick)
+        if len(self._events) > self._seen and tick >= 0:
+            self._forward(t_s, tick)
+
+    def _every_few(self, t_s: float, tick: int) -> None:
         """Every health_every ticks: the stage's rows into the ring, a bus health sample (one costs as much as a
         few rows), the counts of what the rings hold where the recorder finds them even after the node's death,
         the flush when due."""
+        self._to_ring()
+        self._publish(t_s, tick)
+
+    def _to_ring(self) -> None:
+        """The full stage into the ring."""
         n = self._n
         if self._from == 0 and n + self._every - self._taken <= self._cap and not self._held:  # as nearly always
             at = DATA + (n + self._skew) % self._cap * self._size  # a whole stage into its block, in one copy
@@ -289,8 +336,10 @@ class Recorder:
             self._n, self._at = n + self._every, 0
         else:
             self._staged()
+
+    def _publish(self, t_s: float, tick: int) -> None:
+        """A bus health sample at t_s [s] and ``tick``, the counts of what the rings hold, the flush when due."""
         if self._health is not None:
-            self._tx = tx_counts if tx_counts is not None else {}
             self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
         WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
         if self._n - self._told >= self._flush_rows or t_s >= self._flush_at:

@@ -30,7 +30,7 @@ from dbc.node.bus import add_bus_arguments, describe, open_bus
 from dbc.node.clock import freeze_heap, keep_cpus_awake, precise_timers, realtime_priority
 from dbc.node.faults import Fault, SendPath, add_fault_argument, all_faults
 from dbc.node.lifeline import die_with_parent
-from dbc.node.recorder import Recorder
+from dbc.node.recorder import HEALTH_EVERY, Recorder
 from dbc.node.runtime import STOP_GRACE_S, TxLog, install_stop_handlers, per_id, signal_ready, write_json
 from dbc.node.telemetry import RerunOptions, add_rerun_arguments, options_from
 
@@ -112,9 +112,9 @@ def run(args: argparse.Namespace, node: Node, start: Start) -> int:
 
 class Shell:
     """One node's frames out and records, around its ``serve``. ``tick_s`` [s]: the node's tick,
-    which the frame faults' windows count in; ``columns``, ``signals``, ``events``: the recorder's (see
-    ``dbc.node.recorder.Recorder``); ``faults``: the run's faults, of which the frame faults on the node's own
-    messages act in ``send``. Creates ``out`` (None: no files)."""
+    which the frame faults' windows count in; ``columns``, ``signals``, ``events``, ``health_every``: the
+    recorder's (see ``dbc.node.recorder.Recorder``); ``faults``: the run's faults, of which the frame faults on
+    the node's own messages act in ``send``. Creates ``out`` (None: no files)."""
 
     def __init__(
         self,
@@ -129,6 +129,7 @@ class Shell:
         events: list,
         rerun: RerunOptions,
         faults=(),
+        health_every: int = HEALTH_EVERY,
     ) -> None:
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
@@ -146,7 +147,13 @@ class Shell:
             mode == "realtime",
             signals=signals,
             events=events,
+            tx_counts=self.tx.counts,
+            health_every=health_every,
         )
+        #: a tick's row (the values of ``columns``) at simulated time t_s [s] and the simulator's tick:
+        #: ``record(t_s, tick, row)``; ``record_rows(rows)``: whole records a compiled tick wrote, a few ticks' at
+        #: a time (the recorder's own methods: no call between)
+        self.record, self.record_rows = self.rec.tick, self.rec.tick_rows
 
     def event(self, t_s: float, tick: int, level: str, text: str) -> None:
         """A text event (``INFO``, ``WARN``, ``ERROR``) at simulated time t_s [s] and ``tick``."""
@@ -161,10 +168,6 @@ class Shell:
         frames = path.frames(batch(*args), tick)
         self.tx.send(bus, frames)  # what the faults let out is what the node sent
         return frames
-
-    def record(self, t_s: float, tick: int, row) -> None:
-        """A tick's row (the values of ``columns``) at simulated time t_s [s] and the simulator's ``tick``."""
-        self.rec.tick(t_s, tick, row, self.tx.counts)
 
     def ready(self) -> None:
         """Keep the collector off what was built so far, then tell ``absim run`` the node is on the bus: the

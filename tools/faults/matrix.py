@@ -201,8 +201,8 @@ def frames_lost(out: Path, log_name: str = "can.log") -> tuple[int | None, int, 
     Per frame id, the log must hold what every sender of it (the simulator, the ECU, the injector) says it sent
     after its own injected drops. A node's account is its report (``tx``), or, for a node that was killed, the
     last bus sample of its .rrd. Where the log ended before the run (its logger or the bus was killed), the
-    accounts are taken at the last tick the log holds whole, from the nodes' .rrd samples (every 10 ticks),
-    and what was sent after is counted apart."""
+    accounts are taken at the last tick the log holds whole, from the nodes' .rrd samples (the simulator's every 10
+    ticks, the ECU's every 50), and what was sent after is counted apart."""
     import can
 
     with can.LogReader(str(out / log_name)) as reader:

@@ -14,8 +14,8 @@ from dbc.base.scenario_file import load_scenario
 from dbc.codec import Codec, load_file
 from dbc.messages import SECURED
 from dbc.node.faults import BUS_KINDS, Fault, all_faults, check_for_run
-from ecu.app import EcuApp
-from ecu.firmware import FirmwareKernel, ecu_tick
+from ecu.app import EcuApp, ecu_tick_row
+from ecu.firmware import FirmwareKernel
 from ecu.interface import Firmware
 from ecu.scenario import bus_firmware
 from tools.run.canlog import check_log_name
@@ -80,7 +80,7 @@ def _apps(
     """The simulator's and the ECU's apps as the nodes build them: interpreted first (a scenario the DBC cannot
     carry is refused before any compile); compiled only where this process runs them (--in-process) or must fill
     the on-disk cache, once, so that the nodes only load them."""
-    compile_here = not args.interpreted and not (Plant.is_cached() and FirmwareKernel(fw).is_cached(ecu_tick))
+    compile_here = not args.interpreted and not (Plant.is_cached() and FirmwareKernel(fw).is_cached(ecu_tick_row))
     compiled = not args.interpreted and (args.in_process or compile_here)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
