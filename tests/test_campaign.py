@@ -415,6 +415,46 @@ def test_lean_local_cluster_workers_start_without_asammdf():
     assert sys.modules.get("asammdf", "not imported") is not None
 
 
+def test_local_cluster_housekeeping_is_slowed_and_glibc_trims_by_itself():
+    """The LocalCluster's scheduler, nanny and worker run Dask's health tick, system monitor and memory checks at
+    the engine's slower intervals (QUIET_HOUSEKEEPING, read back from the running servers' periodic callbacks),
+    and the worker process starts without the nanny's MALLOC_TRIM_THRESHOLD_."""
+    import dask
+    import distributed  # noqa: F401  (its defaults into dask.config)
+    from dask.utils import parse_timedelta
+
+    from tools.campaign.engine import QUIET_HOUSEKEEPING, Engine
+
+    def ms(key: str) -> float:
+        return parse_timedelta(QUIET_HOUSEKEEPING[key]) * 1000
+
+    def callbacks(dask_worker=None, dask_scheduler=None) -> dict:
+        node = dask_worker if dask_worker is not None else dask_scheduler
+        return {name: pc.callback_time for name, pc in node.periodic_callbacks.items()}
+
+    tick, monitor = ms("distributed.admin.tick.interval"), ms("distributed.admin.system-monitor.interval")
+    memory = ms("distributed.worker.memory.monitor-interval")
+    for key, value in (
+        ("distributed.admin.tick.interval", tick),
+        ("distributed.admin.system-monitor.interval", monitor),
+        ("distributed.worker.memory.monitor-interval", memory),
+    ):  # slower than Dask's defaults, which this process keeps
+        assert value > parse_timedelta(dask.config.get(key)) * 1000
+    trim_here = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    with Engine(EngineOptions(workers=1)) as eng:
+        (worker, env), *_ = eng.client.run(
+            lambda dask_worker: (callbacks(dask_worker), os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+        ).values()
+        scheduler = eng.client.run_on_scheduler(callbacks)
+        (nanny,) = eng.cluster.workers.values()
+        nanny_memory = nanny.periodic_callbacks["memory_monitor"].callback_time
+    assert (worker["tick"], worker["monitor"], worker["memory_monitor"]) == (tick, monitor, memory)
+    assert "profile" not in worker
+    assert (scheduler["tick"], scheduler["monitor"]) == (tick, monitor)
+    assert nanny_memory == memory
+    assert env == trim_here  # the nanny's 65536 not set; whatever this process has, the worker inherits
+
+
 def _pandas_imports() -> bool:
     try:
         import pandas  # noqa: F401

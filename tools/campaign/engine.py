@@ -34,6 +34,24 @@ from dbc.base.errors import ConfigError
 
 HOST = "127.0.0.1"  #: every server of a LocalCluster binds here
 
+#: A LocalCluster's housekeeping, slowed (dask.config; Dask's defaults: the event loop's health tick every 20 ms,
+#: the memory checks every 100 ms, psutil's host figures every 500 ms). Each wake-up of a worker's event-loop
+#: thread takes the GIL from the task thread: ~1,500 switches a second in a worker running 5-s stops, a few %
+#: more CPU for its task, and the loop's own. And the nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536,
+#: which fixes glibc's thresholds so that a run's arrays go back to the kernel and fault in again (~340 page
+#: faults and 1-2 ms of system time a run). With Dask's defaults a worker's run cost ~60 ms of CPU against ~54 ms
+#: in a plain process, ~56 ms with these (the scheduler's and nanny's share included: an A/B by CPU time of
+#: run_batch on 60 runs, worker against a fresh process; bench_campaign.py's figure 1 is that ratio in wall
+#: time). Nothing needs them faster: the tick only warns of a loop blocked for 3 s, no dashboard shows the host
+#: figures, and a worker past its memory limit is paused or ended within 1 s instead of 0.1 s. None: glibc's own
+#: dynamic thresholds (or what this process's environment says).
+QUIET_HOUSEKEEPING = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
+
 
 @dataclass(frozen=True)
 class TlsFiles:
@@ -170,6 +188,7 @@ class Engine:
                     "distributed.scheduler.http.routes": [],
                     "distributed.worker.http.routes": [],
                     "distributed.worker.profile.enabled": False,
+                    **QUIET_HOUSEKEEPING,
                 }
                 with dask.config.set(local):
                     self.cluster = LocalCluster(
