@@ -10,6 +10,11 @@
    they come. Runs per second of each, the campaign's counted from the first batch sent to the last row
    (the cluster's start and its kernels' loading are its fixed cost, printed beside). Goal >= 0.9x.
 2. **One worker to two**: the same campaign on two workers. Goal >= 1.7x.
+
+   The plain loop, the campaign on one worker and on two run ``--repeat`` times (default 3), alternately, so
+   that the machine's drift lands in none of the ratios; each figure is the best of its N. Each run's figure is
+   printed with its CPU time (the plain loop's: this process; a campaign's: this process and its workers, its
+   runs apart from its cluster's start), a check on a busy machine.
 3. **A 10,000-run Monte Carlo**: the ECU's kb, mass and sigma0 each uniform within +-20 %, a random road of
    dry, wet and icy patches per point, the paper's observer SMC and the peak-seeking SMC on each (5,000
    points x 2 firmwares), on the default LocalCluster, then ``absim campaign report``. Goal <= 10 min.
@@ -18,9 +23,8 @@
    ``absim replay FOLDER --workers 2`` (its handler, called in this process: the cluster's start, the workers'
    imports and warm-up, the per-log outputs, OUT/fleet.parquet and fleet.json, and the cluster's close, all
    included); both sides replay the same logs into the same per-log outputs (replay.rrd, estimates.parquet,
-   summary.json). ``--repeat N`` runs the two sides N times, alternately, each figure the best of its N; each
-   run's CPU time (this process and the workers) is printed beside it, a check on a busy machine. Goal >= 1.6x
-   faster.
+   summary.json). The two sides run ``--repeat`` times too, alternately, each figure the best of its N, each
+   run's CPU time (this process and the workers) printed beside it. Goal >= 1.6x faster.
 
 ``--only campaign|mc|fleet`` measures one part alone (``campaign``: figures 1 and 2), for work on it; the figures
 file is then written only to a ``--write FILE`` given (``--no-write`` prints). Everything is compiled (and
@@ -33,6 +37,7 @@ ratio against kb into docs/figures/campaign-ratio-vs-kb.png.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -110,9 +115,10 @@ def main() -> None:
     ap.add_argument(
         "--repeat",
         type=int,
-        default=1,
+        default=3,
         metavar="N",
-        help="the fleet replay's two sides N times, alternately, each figure the best of its N (default 1)",
+        help="the sides of figures 1-2 (plain loop, 1 and 2 workers) and of the fleet replay N times, alternately, "
+        "each figure the best of its N (default 3)",
     )
     ap.add_argument(
         "--only",
@@ -133,7 +139,7 @@ def main() -> None:
     try:
         # 1 and 2 --------------------------------------------------------------------------------------------
         if "campaign" in parts:
-            fig.update(campaign_figures(tmp, args.runs))
+            fig.update(campaign_figures(tmp, args.runs, args.repeat))
         # 4 --------------------------------------------------------------------------------------------------
         if "fleet" in parts:
             fig["fleet"] = fleet(tmp, args.logs, args.repeat)
@@ -147,45 +153,73 @@ def main() -> None:
     write_doc(args.write, fig, load_before, load_after)
 
 
-def campaign_figures(tmp: Path, n: int) -> dict[str, str]:
-    """Figures 1 and 2: n runs in a plain loop in this process, then as a campaign on 1 and on 2 workers."""
+def campaign_figures(tmp: Path, n: int, repeat: int) -> dict[str, str]:
+    """Figures 1 and 2: n runs in a plain loop in this process, then as a campaign on 1 and on 2 workers, the
+    three ``repeat`` times, alternately, each figure the best of its runs."""
     from tools.campaign.driver import run_campaign
     from tools.campaign.engine import EngineOptions
     from tools.campaign.runs import run_batch, warm_up
     from tools.campaign.spec import load_spec
 
-    fig = {}
     spec_path = tmp / "one.toml"
     spec_path.write_text(ONE.format(n=n))
     spec = load_spec(spec_path)
     runs = spec.runs()
     warm_up([str(p) for _, p in spec.scenarios], spec.settings.firmwares, False)
     run_batch(runs[:2])
-    t = time.perf_counter()
-    rows = run_batch(runs)
-    plain = time.perf_counter() - t
-    assert all(r["status"] == "ok" for r in rows)
-    per = {}
-    for w in (1, 2):
-        s = run_campaign(spec, tmp / f"one-{w}", EngineOptions(workers=w))
-        assert s["rows"] == len(runs) and s["failed"] == 0
-        per[w] = s
-        print(
-            f"  campaign, {w} worker(s): {len(runs) / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; the "
-            f"cluster's start and warm-up {s['start_s']:.1f} s)",
-            flush=True,
-        )
-    rate_plain, rate1, rate2 = len(runs) / plain, len(runs) / per[1]["run_s"], len(runs) / per[2]["run_s"]
-    print(f"  plain loop: {rate_plain:.1f} runs/s ({plain:.1f} s)", flush=True)
-    fig["one"] = (
-        f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
-        f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s: **{rate1 / rate_plain:.2f}x** (the "
-        f"cluster's start and warm-up: {per[1]['start_s']:.1f} s more) | >= 0.9x |"
-    )
-    fig["two"] = (
-        f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s: **{rate2 / rate1:.2f}x** | >= 1.7x |"
-    )
-    return fig
+    best: dict[str, float] = {}
+    for k in range(repeat):  # the three sides alternately, so that the machine's drift lands in none of the ratios
+        c, t = cpu_s(), time.perf_counter()
+        rows = run_batch(runs)
+        got = {"plain": time.perf_counter() - t}
+        assert all(r["status"] == "ok" for r in rows)
+        plain_cpu = cpu_s() - c
+        print(f"  plain loop: {n / got['plain']:.1f} runs/s ({got['plain']:.1f} s; CPU {plain_cpu:.1f} s)", flush=True)
+        for w in (1, 2):
+            # run_campaign reports once the cluster is up and warmed up, just before it sends the batches: the
+            # CPU time until then (this process and the live workers) is the start's, the rest the runs'
+            c, start_cpu = cpu_s(), []
+            report = functools.partial(cpu_since, c, start_cpu)
+            s = run_campaign(spec, tmp / f"one-{w}-{k}", EngineOptions(workers=w), report=report)
+            runs_cpu = cpu_s() - c - start_cpu[0]  # the workers' part counted once they ended, with the close
+            assert s["rows"] == len(runs) and s["failed"] == 0
+            got[f"run{w}"], got[f"start{w}"] = s["run_s"], s["start_s"]
+            print(
+                f"  campaign, {w} worker(s): {n / s['run_s']:.1f} runs/s ({s['run_s']:.1f} s; CPU {runs_cpu:.1f} s, "
+                f"this process and the workers; the cluster's start and warm-up {s['start_s']:.1f} s, CPU "
+                f"{start_cpu[0]:.1f} s)",
+                flush=True,
+            )
+            shutil.rmtree(tmp / f"one-{w}-{k}")
+        best = {key: min(v, best.get(key, v)) for key, v in got.items()}
+    rate_plain, rate1, rate2 = n / best["plain"], n / best["run1"], n / best["run2"]
+    of = f", the best of {repeat} each" if repeat > 1 else ""
+    return {
+        "one": (
+            f"| runs per second of 5-s observer stops, 1 worker, against a plain loop in one process | "
+            f"{rate1:.1f} runs/s against {rate_plain:.1f} runs/s{of}: **{rate1 / rate_plain:.2f}x** (the "
+            f"cluster's start and warm-up: {best['start1']:.1f} s more) | >= 0.9x |"
+        ),
+        "two": (
+            f"| speed-up from 1 to 2 workers | {rate1:.1f} to {rate2:.1f} runs/s{of}: **{rate2 / rate1:.2f}x** | "
+            f">= 1.7x |"
+        ),
+    }
+
+
+def cpu_since(c0: float, into: list[float], _message: str = "") -> None:
+    """Append the CPU time [s] since ``cpu_s()`` was ``c0``, of this process and of its children, those that
+    ended and those that still run (a LocalCluster's workers, while it is up); as ``run_campaign``'s report."""
+    import psutil
+
+    live = 0.0
+    for proc in psutil.Process().children(recursive=True):
+        try:
+            t = proc.cpu_times()
+        except psutil.Error:  # gone since the listing
+            continue
+        live += t.user + t.system
+    into.append(cpu_s() - c0 + live)
 
 
 def monte_carlo(tmp: Path, n: int, write_docs: bool) -> str:
