@@ -39,12 +39,12 @@ HOST = "127.0.0.1"  #: every server of a LocalCluster binds here
 #: thread takes the GIL from the task thread: ~1,500 switches a second in a worker running 5-s stops, a few %
 #: more CPU for its task, and the loop's own. And the nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536,
 #: which fixes glibc's thresholds so that a run's arrays go back to the kernel and fault in again (~340 page
-#: faults and 1-2 ms of system time a run). With Dask's defaults a worker's run cost ~60 ms of CPU against ~54 ms
-#: in a plain process, ~56 ms with these (the scheduler's and nanny's share included: an A/B by CPU time of
-#: run_batch on 60 runs, worker against a fresh process; bench_campaign.py's figure 1 is that ratio in wall
-#: time). Nothing needs them faster: the tick only warns of a loop blocked for 3 s, no dashboard shows the host
-#: figures, and a worker past its memory limit is paused or ended within 1 s instead of 0.1 s. None: glibc's own
-#: dynamic thresholds (or what this process's environment says).
+#: faults and 1-2 ms of system time a run). With Dask's defaults a worker's 5-s stop cost 58.6 ms of CPU against
+#: 52.2 ms in a fresh plain process, 51.8 ms with these (medians, the scheduler's and nanny's share included: an
+#: A/B by CPU time of run_batch on 60 runs, 12 rounds each, alternated; bench_campaign.py's figure 1 is that
+#: ratio in wall time). Nothing needs them faster: the tick only warns of a loop blocked for 3 s, no dashboard
+#: shows the host figures, and a worker past its memory limit is paused or ended within 1 s instead of 0.1 s.
+#: None: glibc's own dynamic thresholds (or what this process's environment says).
 QUIET_HOUSEKEEPING = {
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
