@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from dbc.base.jit import per_tick
 from dbc.codec import Codec, Decoded
 from dbc.messages import BrakeMode, FaultFlag, unwrap_tick
 from dbc.node.recorder import PREFIX
@@ -83,6 +84,7 @@ def record_row(k: int) -> int:
     return (k + BLOCK - 1) % BLOCK
 
 
+@per_tick
 def ecu_tick_row(st, es, inp, have_sample: bool, wheel_ok: bool, driver_ok: bool, p_ecu, p, sig, eo, ri, row, rows):
     """``ecu_tick``, then the tick's record into the float64 vector ``row`` (``tick_row``'s fields, in order;
     the firmware's signals between HEAD and TAIL) from ``ri`` (``ROW_IN``), and into row k mod BLOCK of

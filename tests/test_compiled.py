@@ -110,3 +110,19 @@ def test_the_compile_cache_is_another_when_a_constant_the_tick_reads_changes(mon
     block = jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind))
     monkeypatch.setattr(ecu_app, "PREFIX", ecu_app.PREFIX + 1)
     assert len({before, block, jit._hashed_dir.__wrapped__(ecu_app.ecu_tick_row, False, jit._binding(bind))}) == 3
+
+
+def test_the_per_tick_kernels_keep_the_gil_and_a_chunk_kernel_releases_it():
+    """A node's tick kernels (the ECU's, the plant's step) hold the GIL through their microseconds: releasing it
+    would hand the interpreter to any waiting thread of an in-process run at every call. Replay's observer over a
+    chunk releases it, so that the next chunk is decoded beside it."""
+    from tools.replay import kernel as replay_kernel
+
+    app = EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3))
+    plant = Plant(PlantParams())
+    plant.advance(np.array([0.0, 25.0, 0.0, 0.0]), 0.0, 1e-3, 1000.0, ThetaProfile.parse(DEFAULT_THETA))
+    replay_kernel.run_observer(np.full(3, 1e-3), np.full(3, 90.0), np.zeros(3), np.zeros(3, bool), app.fw.design)
+    from dbc.base.jit import compiled
+
+    assert app._tick.targetoptions["nogil"] is False and plant._advance.targetoptions["nogil"] is False
+    assert compiled(replay_kernel._loop, fma=True).targetoptions["nogil"] is True

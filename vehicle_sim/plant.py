@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from dbc.base.errors import SimulationError
-from dbc.base.jit import is_cached, kernel, mark_cached
+from dbc.base.jit import is_cached, kernel, mark_cached, per_tick
 from dbc.base.slip import longitudinal_slip_array
 from vehicle_sim.params import PlantParams
 from vehicle_sim.road import Profile, profile_value
@@ -195,6 +195,7 @@ def solve_stage(
     return y0, y1, y2, y3, -1
 
 
+@per_tick
 def plant_advance(x, t: float, dt: float, pb: float, th_times, th_values, max_step: float, pp) -> tuple:
     """Integrate the plant state x (z, v, x3, d; updated in place) from t to t + dt [s] with brake pressure pb
     [Pa] held (zero-order hold) and theta from the knots (th_times [s], th_values), in substeps of at most

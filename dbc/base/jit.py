@@ -32,6 +32,8 @@ _PACKAGES = ("ecu", "vehicle_sim", "dbc", "tools")
 #: fast-math: the compiled code does the interpreted code's IEEE operations in the same order, so both paths
 #: give the same bits (a run on the bus puts the same frames out either way, where a difference of 1e-16
 #: would now and then round to another DBC step and, through the closed loop, grow).
+#: nogil: a kernel runs without the GIL, so that another thread runs beside it (replay's observer over a chunk
+#: while the next one is decoded), but for a kernel marked ``per_tick``.
 OPTIONS: dict[str, Any] = dict(nogil=True, cache=True, error_model="numpy")
 #: ``fma=True`` adds contract: each a * b + c one fused multiply-add, rounded once instead of twice. That
 #: shortens chains of dependent operations (replay's observer loop: 1.6x) and moves results by rounding only.
@@ -43,6 +45,19 @@ Binding = tuple[tuple[str, Callable], ...]  #: (global name, the function put in
 
 _compiled: dict[tuple[Callable, bool, Binding], Callable] = {}
 _interpreted: dict[tuple[Callable, Binding], Callable] = {}
+
+
+def per_tick(fn: Callable) -> Callable:
+    """Mark kernel ``fn`` as one a node calls each tick, for microseconds: compiled, it keeps the GIL. Releasing
+    the GIL around so short a call buys nothing, and hands the interpreter to any thread waiting for it (an
+    in-process run's logger and idle node threads): taking it back cost the ECU's tick 17 us a call instead of
+    3.6, the plant's step 7.9 instead of 2.1, in an in-process lockstep run."""
+    fn.__absim_per_tick__ = True
+    return fn
+
+
+def _nogil(fn: Callable) -> bool:
+    return not getattr(fn, "__absim_per_tick__", False)
 
 
 def register_module(name: str) -> None:
@@ -96,7 +111,7 @@ def cache_dir(fn: Callable, fma: bool = False, bind: dict[str, Callable] | None 
 
 @functools.cache
 def _hashed_dir(fn: Callable, fma: bool, bind: Binding = ()) -> Path:
-    h = hashlib.sha256(b"fma" if fma else b"ieee")
+    h = hashlib.sha256((b"fma" if fma else b"ieee") + (b"" if _nogil(fn) else b" per tick"))
     tree = _tree(fn, bind)
     for path in sorted({f.__code__.co_filename for f in tree}):
         h.update(Path(path).name.encode() + Path(path).read_bytes())
@@ -140,7 +155,7 @@ def _compile(fn: Callable, fma: bool, numba, bind: Binding) -> Callable:
     clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
     clone.__qualname__ = fn.__qualname__
     clone.__module__ = fn.__module__
-    jitted = numba.njit(**OPTIONS, **(FMA if fma else {}))(clone)
+    jitted = numba.njit(**{**OPTIONS, "nogil": _nogil(fn)}, **(FMA if fma else {}))(clone)
     _compiled[key] = jitted
     return jitted
 
