@@ -179,7 +179,7 @@ def run_file(repeat: int, out: Printout) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000)
-    ap.add_argument("--repeat", type=int, default=5, help="alternate off and on this many times; best of each")
+    ap.add_argument("--repeat", type=int, default=7, help="alternate off and on this many times; best of each")
     ap.add_argument("--no-run-file", action="store_true", help="skip the run.rrd figures (and their absim run)")
     add_write_argument(ap, "telemetry.md")
     args = ap.parse_args()
