@@ -173,7 +173,6 @@ class EcuApp:
         self.sim_tick = -1  #: unwrapped simulator tick of the last measurement used
         self.answer_tick = -1  #: unwrapped tick of the newest wheel-speed frame: BrakeCommand echoes it
         self.omega = math.nan  #: the last wheel speed used [rad/s]
-        self.t = math.nan  #: the last tick's time on the simulator's timeline [s] (its record's ``t``)
         self.mode, self.faults = -1, 0  #: the last tick's mode and faults (``BrakeMode``, ``FaultFlag`` bits)
         self.events: list[tuple[float, str, str]] = []  #: (t [s], level, text): mode and fault changes
         self._reported = self.codec.totals()
@@ -295,7 +294,6 @@ class EcuApp:
             self.records,
         )
         v = self._values = self.row.tolist()  # the record as floats at once (numpy's scalars cost more, each)
-        self.t = v[R_T]
         mode, faults = int(v[R_MODE]), int(v[R_FAULTS])
         self._note_changes(t_ns, mode, faults)
         self.mode, self.faults = mode, faults
