@@ -42,8 +42,8 @@ def tick_row(record: type, *, t, ecu_t, sim_tick, omega, signals, pb_control, pb
     (-1: none yet); omega: measured wheel speed [rad/s]; signals: the firmware's, in its ``SIGNALS``' order;
     pb_control: the firmware's command (0 on a tick without a new sample) [Pa]; pb_cmd: the command sent [Pa];
     mode (``BrakeMode``), faults (``FaultFlag`` bits) as ints; late_ms: how late the tick started [ms] (real
-    time; 0 in lockstep). ``signals`` must hold one value per signal of the record: the tuple is made directly
-    (namedtuple's ``_make`` would check, at a call's cost)."""
+    time; 0 in lockstep). ``signals`` must hold one value per signal of the record. The compiled tick writes the
+    same fields into a vector itself (``ecu_tick_row``); ``EcuApp.last`` is this record of its last tick."""
     return _new(record, (t, ecu_t, sim_tick, omega, *signals, pb_control, pb_cmd, mode, faults, late_ms))
 
 
@@ -87,7 +87,7 @@ def record_row(k: int) -> int:
 @per_tick
 def ecu_tick_row(st, es, inp, have_sample: bool, wheel_ok: bool, driver_ok: bool, p_ecu, p, sig, eo, ri, row, rows):
     """``ecu_tick``, then the tick's record into the float64 vector ``row`` (``tick_row``'s fields, in order;
-    the firmware's signals between HEAD and TAIL) from ``ri`` (``ROW_IN``), and into row k mod BLOCK of
+    the firmware's signals between HEAD and TAIL) from ``ri`` (``ROW_IN``), and into row ``record_row(k)`` of
     ``rows`` as the recorder takes a record (``dbc.node.recorder``: t, tick, wall, then the fields): written in
     the compiled tick, so that recording it costs its node no Python per tick. Before the firmware has started
     the record has no wheel speed, signals or command of its own (NaN, NaN, 0) and its time is the ECU's clock."""

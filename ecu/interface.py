@@ -26,6 +26,7 @@ the built-in names of ``BUILTIN``: the scenario key ``[ecu] firmware`` and ``abs
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
 import importlib.util
 import sys
@@ -115,7 +116,9 @@ def firmware_class(spec: str, where: str = "firmware") -> type[Firmware]:
         path = Path(module_name)
         if not path.is_file():
             raise ConfigError(f"{where}: no firmware file {path}")
-        name = f"absim_user_firmware_{path.stem}"
+        # a module of its own per file, by its place: numba's compiled functions are named by module and name, and two
+        # users' bang_bang.py in two folders must not share one
+        name = f"absim_user_firmware_{path.stem}_{hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:8]}"
         loader = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(loader)
         sys.modules[name] = module  # numba's cache and pickling find it by name

@@ -126,3 +126,57 @@ def test_the_per_tick_kernels_keep_the_gil_and_a_chunk_kernel_releases_it():
 
     assert app._tick.targetoptions["nogil"] is False and plant._advance.targetoptions["nogil"] is False
     assert compiled(replay_kernel._loop, fma=True).targetoptions["nogil"] is True
+
+
+COLLIDE = """
+import sys
+import numpy as np
+from dbc.codec import Codec
+from ecu.app import EcuApp
+from ecu.calibration import Calibration
+from ecu.interface import load_firmware
+from ecu.supervisor import SupervisorLimits
+
+SPECS = {"user": sys.argv[1] + ":BangBang", "rule-based": "rule-based"}
+tx = Codec.from_file()
+frames = []
+for k in range(400):
+    omega = 92.0 - 0.15 * k
+    batch = [tx.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
+    batch.append(tx.encode("WheelSpeedFront", {"WheelSpeedFL": omega, "WheelSpeedFR": omega}, tick=k))
+    frames.append(batch)
+for name in sys.argv[2:]:
+    rows = []
+    for compiled in (True, False):
+        fw = load_firmware(SPECS[name], Calibration(), SupervisorLimits())
+        app = EcuApp(fw, Codec.from_file(tick_s=1e-3), compiled=compiled)
+        out = []
+        for k, batch in enumerate(frames):
+            for f in batch:
+                app.receive(f, k * 1_000_000)
+            app.step(k * 1_000_000)
+            out.append(app.row.copy())
+        rows.append(np.array(out))
+    print(name, np.array_equal(rows[0], rows[1], equal_nan=True))
+"""
+
+
+def test_two_firmwares_cached_by_two_processes_each_run_their_own_step(tmp_path):
+    """The ECU's tick bound to a user's firmware and to the rule-based one (parameters of the same types), each
+    compiled and cached by a process of its own, then both loaded from the cache in one process: each runs its
+    own step (numba links a cached library's callees by name: the first of one name loaded would win)."""
+    import subprocess
+    import sys
+
+    env = {**__import__("os").environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    env.pop("NUMBA_CACHE_DIR", None)
+    user = str(DATA.parent.parent / "docs" / "examples" / "bang_bang.py")
+
+    def run(*names: str) -> str:
+        res = subprocess.run([sys.executable, "-c", COLLIDE, user, *names], env=env, capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr[-2000:]
+        return res.stdout
+
+    run("user")
+    run("rule-based")
+    assert run("user", "rule-based").split() == ["user", "True", "rule-based", "True"]

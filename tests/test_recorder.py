@@ -309,6 +309,12 @@ def test_the_records_a_compiled_tick_wrote_read_back_as_its_ticks(tmp_path, capf
             rec.tick_rows(app.records[:, :-1])  # a column short
             rec.tick_rows(app.records.astype(np.float32))
             rec.tick_rows(app.records[:, ::2])  # not contiguous, and short
+            rec.tick_rows(np.ascontiguousarray(app.records[:, ::2].T))  # not contiguous, and short
+            rec.tick_rows(None)
+            rec.tick_rows(np.float64(1.0))
+            nan_tick = app.records.copy()
+            nan_tick[-1, 1] = np.nan  # nothing of it copied: no row twice
+            rec.tick_rows(nan_tick)
     app.hand_over()
     rec.close(0.137, 136, "done")
     trace = read_trace(tmp_path / "ecu_trace.csv")

@@ -153,11 +153,28 @@ def _compile(fn: Callable, fma: bool, numba, bind: Binding) -> Callable:
     for name, callee in _callees(fn, bind).items():
         env[name] = _compile(callee, fma, numba, bind)
     clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
-    clone.__qualname__ = fn.__qualname__
+    # numba names a compiled function's symbol by its module, qualname, a counter per process and its types; a
+    # cached library links its callees under those names, and where two loaded libraries carry one name the first
+    # wins (numba/numba#10486). ecu_tick bound to two firmwares whose parameters have the same types, each cached
+    # by another process, would then run one firmware's step for both (a closed loop of the other's signals, or
+    # memory written past an array's end): a function that reaches the binding is named for it.
+    clone.__qualname__ = f"{fn.__qualname__}__{_binding_tag(key[2])}" if key[2] else fn.__qualname__
     clone.__module__ = fn.__module__
     jitted = numba.njit(**{**OPTIONS, "nogil": _nogil(fn)}, **(FMA if fma else {}))(clone)
     _compiled[key] = jitted
     return jitted
+
+
+@functools.cache
+def _binding_tag(bind: Binding) -> str:
+    """A name for a binding: the bound functions' modules, names and the sources of their files (two users'
+    firmware files of one name in two folders are two bindings)."""
+    h = hashlib.sha256()
+    for name, f in bind:
+        h.update(f"{name}={f.__module__}.{f.__qualname__}@{f.__code__.co_filename}".encode())
+        if Path(f.__code__.co_filename).is_file():
+            h.update(Path(f.__code__.co_filename).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def interpreted(fn: Callable, bind: dict[str, Callable] | None = None) -> Callable:

@@ -295,13 +295,16 @@ class Recorder:
         ``wall_base_ns``; 0 in lockstep], then the columns' values. A compiled tick writes its own record
         (``ecu.app.ecu_tick_row``) and its node hands over a few ticks' at a time: one copy, no Python per tick.
         Events appended since the last call are placed at the last row's time."""
-        if self._off or not len(rows):
+        if self._off:
             return
         try:
-            if rows.dtype != np.float64 or rows.shape[1:] != (self._width,):
+            if rows.ndim != 2 or rows.dtype != np.float64 or rows.shape[1] != self._width:
                 raise ValueError
+            if not len(rows):
+                return
+            t_s, tick = float(rows[-1, 0]), int(rows[-1, 1])  # a tick that is no number: ValueError
             data = memoryview(rows).cast("B")  # C-contiguous, or a TypeError
-        except (AttributeError, TypeError, ValueError):  # not records of the columns: dropped, and said once
+        except (AttributeError, TypeError, ValueError, OverflowError):  # not records of the columns: dropped, said once
             self._say("row", f"dropped rows that are not records of {len(self.columns)} columns: {rows!r:.80}")
             return
         stage, done, size, staged = self._stage, 0, len(data), False
@@ -314,7 +317,6 @@ class Recorder:
             if at >= self._end:
                 self._to_ring()
                 staged = True
-        t_s, tick = float(rows[-1, 0]), int(rows[-1, 1])
         if staged:  # one bus health sample a call, at the newest row: the counts it takes are now's
             self._publish(t_s, tick)
         if len(self._events) > self._seen and tick >= 0:
