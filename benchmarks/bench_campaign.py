@@ -30,8 +30,8 @@
 file is then written only to a ``--write FILE`` given (``--no-write`` prints). Everything is compiled (and
 cached) before anything is timed. The machine's load (``uptime``) is printed
 before and after: on a shared machine the figures move with it. It writes docs/figures/campaign.md
-(``figure_file``) and, with the Monte Carlo, its report's tables into docs/campaigns.md and its plot of the
-ratio against kb into docs/figures/campaign-ratio-vs-kb.png.
+(``figure_file``) and, with the Monte Carlo, its report's tables into docs/campaigns.md (its spec and first table
+into README) and its plot of the ratio against kb into docs/figures/campaign-ratio-vs-kb.png.
 """
 
 from __future__ import annotations
@@ -247,7 +247,7 @@ def monte_carlo(tmp: Path, n: int, write_docs: bool) -> str:
         f"**{wall / 60:.1f} min** ({s['run_s']:.0f} s of runs, {s['failed']} failed) | <= 10 min |"
     )
     if write_docs:
-        report_into_docs(tmp / "mc")
+        report_into_docs(tmp / "mc", n)
     return figure
 
 
@@ -312,19 +312,49 @@ def cpu_s() -> float:
 
 
 MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py -->", "<!-- /report -->")
+#: README's campaign example: the Monte Carlo's spec and its report's first table
+README_MARKERS = ("<!-- campaign: written by benchmarks/bench_campaign.py -->", "<!-- /campaign -->")
 
 
-def report_into_docs(folder: Path) -> None:
-    """The Monte Carlo's report (its tables) into docs/campaigns.md between the markers, and its plot of the ratio
-    against the ECU's kb as docs/figures/campaign-ratio-vs-kb.png."""
+def between(path: Path, markers: tuple[str, str], body: str) -> None:
+    """``body`` into the file at ``path``, in place of what stands between the two markers."""
+    start, end = markers
+    head, rest = path.read_text().split(start, 1)
+    path.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end) :])
+
+
+def report_into_docs(folder: Path, n: int) -> None:
+    """The Monte Carlo's report (its tables) into docs/campaigns.md between the markers, its spec and first table
+    into README (``readme_example``), and its plot of the ratio against the ECU's kb as
+    docs/figures/campaign-ratio-vs-kb.png."""
     shutil.copy(folder / "report-ratio-vs-ecu.model.kb.png", ROOT / "docs" / "figures" / "campaign-ratio-vs-kb.png")
-    doc = ROOT / "docs" / "campaigns.md"
-    text = doc.read_text()
-    start, end = MARKERS
     body = (folder / "report.md").read_text().split("\n", 2)[2]  # without its title
     body = "\n".join(line for line in body.splitlines() if not line.startswith("Spec `"))
-    head, rest = text.split(start, 1)
-    doc.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end) :])
+    between(ROOT / "docs" / "campaigns.md", MARKERS, body)
+    between(ROOT / "README.md", README_MARKERS, readme_example(body, n))
+
+
+def readme_example(report: str, n: int) -> str:
+    """README's example: the Monte Carlo's spec, the commands, and the report's table of the distance ratio."""
+    first = report.strip().split("\n\n## ", 1)[0]  # the first section: the ratio per firmware
+    table = "\n".join(line for line in first.splitlines() if line.startswith("|"))
+    return "\n".join(
+        [
+            "```toml",
+            MC.format(n=n // 2).strip(),
+            "```",
+            "",
+            "```sh",
+            f".venv/bin/absim campaign mc.toml --out runs/mc    # {n} runs on a LocalCluster, a worker per core",
+            ".venv/bin/absim campaign report runs/mc           # runs/mc/report.md and its plots",
+            "```",
+            "",
+            "The report's distance ratio (stopping distance / the physical limit) per firmware, as the benchmark's",
+            "run of this spec wrote it (`benchmarks/bench_campaign.py`):",
+            "",
+            table,
+        ]
+    )
 
 
 def write_doc(path: Path | None, fig: dict, before: str, after: str) -> None:
