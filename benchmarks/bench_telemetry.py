@@ -42,7 +42,8 @@ from dbc.node.runtime import TxLog
 from dbc.node.telemetry import RerunOptions
 from ecu.app import BLOCK, EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
-from ecu.node import NODE, signals, trace_columns
+from ecu.node import NODE
+from ecu.node import recording as ecu_recording
 from tools.run import recording
 
 MS = 1_000_000
@@ -54,14 +55,11 @@ def recorder(out: Path, app: EcuApp, tx: TxLog) -> Recorder:
     rec = Recorder(
         "ecu",
         out / "ecu_trace.csv",
-        trace_columns(app.fw),
-        RerunOptions("bench", out / "ecu.rrd"),
-        app.codec,
-        NODE,
-        signals=signals(app.fw),
-        events=app.events,
+        rerun=RerunOptions("bench", out / "ecu.rrd"),
+        codec=app.codec,
+        dbc_node=NODE,
         tx_counts=tx.counts,
-        health_every=BLOCK,  # as the ECU node's
+        **ecu_recording(app),  # as the ECU node's
     )
     deadline = time.monotonic() + 30
     while not (out / "ecu.rrd").exists() and time.monotonic() < deadline:

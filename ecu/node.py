@@ -57,6 +57,13 @@ def signals(fw: Firmware) -> dict[str, str]:
     return {"omega_meas": "omega", **{s: s for s in fw.SIGNALS}, **fw.ENTITIES, **{s: s for s in TAIL}}
 
 
+def recording(app: EcuApp) -> dict:
+    """What the ECU records, by the recorder's names (``dbc.node.recorder.Recorder``, ``dbc.node.shell.Shell``):
+    its trace's columns, its Rerun entities, the app's events, and its bus health with each hand-over of the
+    app's records (``EcuApp.record_to``)."""
+    return {"columns": trace_columns(app.fw), "signals": signals(app.fw), "events": app.events, "health_every": BLOCK}
+
+
 def _own_arguments(ap: argparse.ArgumentParser) -> None:
     add_firmware_argument(ap)
     ap.add_argument(
@@ -124,12 +131,9 @@ def serve(
         out=out,
         mode=mode,
         tick_s=app.tick_s,
-        columns=trace_columns(app.fw),
-        health_every=BLOCK,  # with each hand-over of the app's records
-        signals=signals(app.fw),
-        events=app.events,
         rerun=rerun,
         faults=faults,
+        **recording(app),
     )
     period = round(app.tick_s * 1e9)
     stats: dict = {"mode": mode, "bus": bus_desc, "tick_s": app.tick_s, "firmware": app.fw.name, "end": "stopped"}

@@ -23,9 +23,9 @@ from dbc.node import recorder
 from dbc.node.recorder import Recorder, _alive, wait_recorded
 from dbc.node.runtime import TxLog, read_trace
 from dbc.node.telemetry import RerunOptions
-from ecu.app import BLOCK, EcuApp
+from ecu.app import EcuApp
 from ecu.firmwares.observer_smc import ObserverSmc
-from ecu.node import NODE, signals, trace_columns
+from ecu.node import NODE, recording, trace_columns
 from tests.support.runs import KEYS, exchange, rrd_series, rrd_texts
 from tools.run.recording import rerun_cli
 
@@ -111,19 +111,22 @@ def test_a_row_that_is_not_the_columns_numbers_is_dropped_said_once_and_the_rest
     assert capfd.readouterr().err.count("sim: warning: dropped a row at tick 3 that is not 5 numbers") == 1
 
 
+def ecu_recorder(app: EcuApp, tx: TxLog, trace, rrd) -> Recorder:
+    """The ECU node's recorder (``ecu.node.recording``) into ``trace`` and ``rrd``."""
+    return Recorder(
+        "ecu",
+        trace,
+        rerun=RerunOptions("absim-test", rrd),
+        codec=app.codec,
+        dbc_node=NODE,
+        tx_counts=tx.counts,
+        **recording(app),
+    )
+
+
 def test_the_bus_health_and_its_rejections(tmp_path):
     sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
-    rec = Recorder(
-        "ecu",
-        None,
-        trace_columns(app.fw),
-        RerunOptions("absim-test", tmp_path / "ecu.rrd"),
-        app.codec,
-        NODE,
-        signals=signals(app.fw),
-        events=app.events,
-        tx_counts=tx.counts,
-    )
+    rec = ecu_recorder(app, tx, None, tmp_path / "ecu.rrd")
     app.record_to(rec.tick_rows)  # the ECU node's way: the records its compiled tick wrote
     for k in range(200):
         frames = [sim.encode("DriverBrakeDemand", {"DriverPressure": 5000.0})] if k % 10 == 0 else []
@@ -282,18 +285,7 @@ def test_the_records_a_compiled_tick_wrote_read_back_as_its_ticks(tmp_path, capf
     trace holds every tick's record, 137 ticks (not whole blocks), and an event of the app lands on the tick it
     came at; rows that are not records of the columns are dropped, said once, and cost nothing recorded."""
     sim, app, tx = Codec.from_file(), EcuApp(ObserverSmc(), Codec.from_file(tick_s=1e-3)), TxLog()
-    rec = Recorder(
-        "ecu",
-        tmp_path / "ecu_trace.csv",
-        trace_columns(app.fw),
-        RerunOptions("absim-test", tmp_path / "ecu.rrd"),
-        app.codec,
-        NODE,
-        signals=signals(app.fw),
-        events=app.events,
-        tx_counts=tx.counts,
-        health_every=BLOCK,  # as the ECU node's
-    )
+    rec = ecu_recorder(app, tx, tmp_path / "ecu_trace.csv", tmp_path / "ecu.rrd")
     app.record_to(rec.tick_rows)
     records = []
     for k in range(137):
