@@ -3,6 +3,7 @@ the sensor faults, the ECU's plausibility check, and two rows of the fault matri
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 
@@ -246,10 +247,18 @@ def test_two_rows_of_the_matrix_on_live_runs(absim, tmp_path):
     from tools.faults import matrix as fm
 
     rows = [r for r in fm.ROWS if r[0] in ("drop burst", "kill logger")]
-    procs = {name: fm.start(spec, tmp_path / fm.slug(name), absim) for name, spec in rows}
-    codes = {name: p.wait(300) for name, p in procs.items()}
-    for p in procs.values():
-        p.stderr.close()
+    # the command itself, as a user runs two rows of it: their runs beside the baseline's, faults.json and the table
+    res = subprocess.run(
+        [absim, "faults", "--out", str(tmp_path), "--only", "drop burst", "--only", "kill logger"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    done = json.loads((tmp_path / "faults.json").read_text())["rows"]
+    assert [r["fault"] for r in done] == ["drop burst", "kill logger"] and all(r["detected"] for r in done)
+    assert "| drop burst | yes |" in (tmp_path / "faults.md").read_text()
+    codes = {r["fault"]: r["exit_code"] for r in done}
     burst = fm.evaluate("drop burst", rows[0][1], tmp_path / "drop-burst", codes["drop burst"], {}, 1e-3)
     assert burst.exit_code == 0 and burst.detected and burst.frames_lost == 0 and burst.rrd_ok, burst
     assert "ECU FAULT" in burst.reaction and burst.recovered is True

@@ -75,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     tick = fm.tick_of_scenario(fm.SCENARIO)
     from dbc.node.runtime import write_json
+    from tools.run.report import read_json
 
-    base = fm._json(args.out / "baseline" / "summary.json")
+    base = read_json(args.out / "baseline" / "summary.json")
     if codes["baseline"] != 0 or not base:
         raise ConfigError(
             f"{args.out / 'baseline'}: the baseline run failed (exit {codes['baseline']}): "
