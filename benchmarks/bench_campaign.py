@@ -316,22 +316,22 @@ MARKERS = ("<!-- report: written by benchmarks/bench_campaign.py -->", "<!-- /re
 README_MARKERS = ("<!-- campaign: written by benchmarks/bench_campaign.py -->", "<!-- /campaign -->")
 
 
-def between(path: Path, markers: tuple[str, str], body: str) -> None:
-    """``body`` into the file at ``path``, in place of what stands between the two markers."""
-    start, end = markers
-    head, rest = path.read_text().split(start, 1)
-    path.write_text(head + start + "\n" + body.strip() + "\n" + rest[rest.index(end) :])
-
-
 def report_into_docs(folder: Path, n: int) -> None:
     """The Monte Carlo's report (its tables) into docs/campaigns.md between the markers, its spec and first table
     into README (``readme_example``), and its plot of the ratio against the ECU's kb as
     docs/figures/campaign-ratio-vs-kb.png."""
+    from tools.doc_block import write_block
+
     shutil.copy(folder / "report-ratio-vs-ecu.model.kb.png", ROOT / "docs" / "figures" / "campaign-ratio-vs-kb.png")
     body = (folder / "report.md").read_text().split("\n", 2)[2]  # without its title
     body = "\n".join(line for line in body.splitlines() if not line.startswith("Spec `"))
-    between(ROOT / "docs" / "campaigns.md", MARKERS, body)
-    between(ROOT / "README.md", README_MARKERS, readme_example(body, n))
+
+    for path, markers, block in (
+        (ROOT / "docs" / "campaigns.md", MARKERS, body),
+        (ROOT / "README.md", README_MARKERS, readme_example(body, n)),
+    ):
+        if not write_block(path, markers, block.strip()):
+            raise SystemExit(f"bench_campaign: {path} lacks its markers {markers}")
 
 
 def readme_example(report: str, n: int) -> str:

@@ -105,3 +105,15 @@ def test_bench_control_names_a_bad_argument(tmp_path, absim, args, match):
     res = subprocess.run([absim, "bench", "control", "--out", str(tmp_path), *args], capture_output=True, text=True)
     assert res.returncode == 1
     assert res.stderr.startswith("absim bench: error:") and match in res.stderr
+
+
+def test_a_written_block_replaces_what_stood_between_its_markers_and_nothing_else(tmp_path):
+    from tools.doc_block import write_block
+
+    markers = ("<!-- t: written by a test -->", "<!-- /t -->")
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"# Title\n\nbefore\n{markers[0]}\nold\nlines\n{markers[1]}\nafter <!-- /t --> too\n")
+    assert write_block(doc, markers, "| a |\n|---|\n\n")
+    assert doc.read_text() == f"# Title\n\nbefore\n{markers[0]}\n| a |\n|---|\n{markers[1]}\nafter <!-- /t --> too\n"
+    (tmp_path / "bare.md").write_text("no markers\n")
+    assert not write_block(tmp_path / "bare.md", markers, "x") and (tmp_path / "bare.md").read_text() == "no markers\n"

@@ -8,6 +8,7 @@
 - ``tools.paper``: ``absim paper`` and ``absim slip-table``: the paper's figures and Proposition 1;
 - ``tools.scoreboard``: ``absim bench control``: every firmware on every scenario;
 - ``tools.faults``: ``absim faults``: the fault matrix.
+- ``tools.doc_block``: the blocks of README and docs/ that those commands and the benchmarks write.
 
 May import: ``dbc``, ``ecu``, ``vehicle_sim`` and itself. Never ``tests``.
 """

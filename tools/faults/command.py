@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "faults.md"
-BEGIN, END = "<!-- matrix: written by absim faults -->", "<!-- /matrix -->"
+MARKERS = ("<!-- matrix: written by absim faults -->", "<!-- /matrix -->")
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     tick = fm.tick_of_scenario(fm.SCENARIO)
     from dbc.node.runtime import write_json
+    from tools.doc_block import write_block
     from tools.run.report import read_json
 
     base = read_json(args.out / "baseline" / "summary.json")
@@ -92,12 +93,8 @@ def run(args: argparse.Namespace) -> int:
         f"\n{len(rows)} faults and the baseline in {wall:.0f} s of wall time, {args.jobs} runs at a time "
         f"({os.cpu_count()} cores, shared).\n"
     )
-    if not args.only and args.doc.exists():
-        text = args.doc.read_text()
-        if BEGIN in text and END in text:
-            head, rest = text.split(BEGIN, 1)
-            args.doc.write_text(head + BEGIN + "\n" + table + END + rest.split(END, 1)[1])
-            print(f"absim faults: the table in {args.doc}")
+    if not args.only and args.doc.exists() and write_block(args.doc, MARKERS, table):
+        print(f"absim faults: the table in {args.doc}")
     bad = [r for r in result if not r.detected or r.frames_lost != 0 or not r.rrd_ok]
     for r in bad:
         print(

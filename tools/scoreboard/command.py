@@ -111,13 +111,9 @@ def _docs(board: dict) -> list[Path]:
     sb.to_png(board, fig / "scoreboard.png")
     table = sb.to_markdown(board)
     written = [fig / "scoreboard.png"]
-    for path in (ROOT / "docs" / "scoreboard.md", ROOT / "README.md"):
-        text = path.read_text()
-        start, end = MARKERS
-        if start in text and end in text:
-            head, rest = text.split(start, 1)
-            path.write_text(head + start + "\n" + table + rest[rest.index(end) :])
-            written.append(path)
+    from tools.doc_block import write_block
+
+    written += [p for p in (ROOT / "docs" / "scoreboard.md", ROOT / "README.md") if write_block(p, MARKERS, table)]
     return written
 
 
