@@ -68,7 +68,7 @@ R_PB_CONTROL, R_PB_CMD, R_MODE, R_FAULTS, R_LATE_MS = (
 #: recorder's record [ns after its base; 0 in lockstep].
 ROW_IN = ("t_ns", "answer_tick", "tick_s", "omega", "faults", "frames_come", "late_ms", "wall_ns")
 RI_T_NS, RI_ANSWER_TICK, RI_TICK_S, RI_OMEGA, RI_FAULTS, RI_FRAMES_COME, RI_LATE_MS, RI_WALL_NS = range(len(ROW_IN))
-_NOT_TIMEOUT = ~int(FaultFlag.WHEEL_SPEED_TIMEOUT)
+_NOT_TIMEOUT = ~_WHEEL_TIMEOUT  #: the supervisor's timeout bit cleared
 #: The records the app keeps for its node to take (``EcuApp.records``): a node takes them every BLOCK ticks
 #: (or sooner, with an event to place), one copy for all, and its recorder samples the bus health as often (the
 #: ECU node's ``health_every``): a hand-over and its sample cost the tick, cold between its own work, about 7 us,
@@ -185,11 +185,6 @@ class EcuApp:
     @property
     def tick_s(self) -> float:
         return self.fw.calibration.controller.tick
-
-    @property
-    def started(self) -> bool:
-        """Whether the firmware has started (from the first valid wheel speed)."""
-        return self._es[ES_STARTED] != 0.0
 
     @property
     def firmware_state(self) -> tuple[float, ...]:

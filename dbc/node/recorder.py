@@ -274,8 +274,7 @@ class Recorder:
             return
         at = self._at
         try:
-            wall = time.time_ns() - self._base_ns if self._realtime else 0
-            self._pack(self._stage, at, t_s, tick, wall, *values)
+            self._pack(self._stage, at, t_s, tick, self.wall_ns(), *values)
         except (struct.error, TypeError):  # not a row of the columns' numbers: dropped, and said once
             self._say("row", f"dropped a row at tick {tick} that is not {len(self.columns)} numbers: {values!r:.80}")
             return
@@ -342,7 +341,7 @@ class Recorder:
     def _publish(self, t_s: float, tick: int) -> None:
         """A bus health sample at t_s [s] and ``tick``, the counts of what the rings hold, the flush when due."""
         if self._health is not None:
-            self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
+            self._sample(t_s, tick, self.wall_ns())
         WRITTEN.pack_into(self._mm, 0, self._n, self._hn)
         if self._n - self._told >= self._flush_rows or t_s >= self._flush_at:
             self._flush(t_s)
@@ -411,7 +410,7 @@ class Recorder:
                     self._drain()
         if not self._off:
             if self._health is not None and tick >= 0:  # the final counts
-                self._sample(t_s, tick, time.time_ns() - self._base_ns if self._realtime else 0)
+                self._sample(t_s, tick, self.wall_ns())
             if text:
                 self.event(t_s, tick, "INFO", text)
             if self._dropped:
