@@ -48,23 +48,37 @@ def lu_factor(a, piv, nb: int, bs: int) -> bool:
 
 def lu_solve(lu, piv, b, nb: int, bs: int) -> None:
     """Solve A x = b in place of b (n,), with lu and piv from ``lu_factor`` of A (nb blocks of bs)."""
+    # block by block rather than a row's block from its index: the same operations in the same order, without an
+    # integer division per row (the car's Newton iteration solves one of these per iteration)
     n = lu.shape[0]
     m = nb * bs
     for k in range(n):
         p = piv[k]
         if p != k:
             b[k], b[p] = b[p], b[k]
-    for i in range(n):  # L y = P b
+    for blk in range(nb):  # L y = P b: a block's rows reach back within their block only
+        lo = blk * bs
+        for i in range(lo + 1, lo + bs):
+            s = b[i]
+            for j in range(lo, i):
+                s -= lu[i, j] * b[j]
+            b[i] = s
+    for i in range(m, n):  # ... the border's, to every column before them
         s = b[i]
-        for j in range((i // bs) * bs if i < m else 0, i):
+        for j in range(i):
             s -= lu[i, j] * b[j]
         b[i] = s
-    for i in range(n - 1, -1, -1):  # U x = y
+    for i in range(n - 1, m - 1, -1):  # U x = y: the border first
         s = b[i]
-        hi = (i // bs + 1) * bs if i < m else n
-        for j in range(i + 1, hi):
+        for j in range(i + 1, n):
             s -= lu[i, j] * b[j]
-        if i < m:
+        b[i] = s / lu[i, i]
+    for blk in range(nb - 1, -1, -1):  # then each block, from its own columns and the border's
+        lo, hi = blk * bs, (blk + 1) * bs
+        for i in range(hi - 1, lo - 1, -1):
+            s = b[i]
+            for j in range(i + 1, hi):
+                s -= lu[i, j] * b[j]
             for j in range(m, n):
                 s -= lu[i, j] * b[j]
-        b[i] = s / lu[i, i]
+            b[i] = s / lu[i, i]

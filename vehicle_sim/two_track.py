@@ -94,14 +94,15 @@ def _tyre(x, i: int, px: float, py: float, c: float, s: float, theta: float, cv,
     return mux, mux * c - muy * s, mux * s + muy * c
 
 
-def car_rates(x, pb, delta: float, theta, cv, locked: int, dx, aux) -> None:
-    """dx/dt of the car (``STATE`` layout, SI units) into dx, and the loads and accelerations (``AUX``) into aux, for
-    the state x, brake pressures pb (4,) [Pa], front wheel angle delta [rad], each wheel's road condition theta (4,)
-    and the car vector cv (``car_vector``). Bit i of locked holds wheel i at omega = 0 (the integrator fixes it for
-    a whole step, so that Newton's method never sees the switch)."""
+def car_rates(x, pb, c: float, s: float, theta, cv, locked: int, dx, aux) -> None:
+    """dx/dt of the car's core states (``STATE`` up to ``N_CORE``, SI units) into dx, and the loads and accelerations
+    (``AUX``) into aux, for the state x, brake pressures pb (4,) [Pa], the front wheel angle's cosine c and sine s
+    (held over a call of ``car_advance``, so taken once there), each wheel's road condition theta (4,) and the car
+    vector cv (``car_vector``). Bit i of locked holds wheel i at omega = 0 (the integrator fixes it for a whole step,
+    so that Newton's method never sees the switch). Not the pose's rates: the integrator gives the pose exactly from
+    the core states (``solve_stage``), so Newton's iterations leave them out."""
     vx, vy, r = x[S_VX], x[S_VY], x[S_YAW_RATE]
     a, b, tf, tr = cv[CV_A], cv[CV_B], 0.5 * cv[CV_TF], 0.5 * cv[CV_TR]
-    c, s = math.cos(delta), math.sin(delta)
     m0, ux0, uy0 = _tyre(x, 0, a, tf, c, s, theta[0], cv, dx)
     m1, ux1, uy1 = _tyre(x, 1, a, -tf, c, s, theta[1], cv, dx)
     m2, ux2, uy2 = _tyre(x, 2, -b, tr, 1.0, 0.0, theta[2], cv, dx)
@@ -123,11 +124,6 @@ def car_rates(x, pb, delta: float, theta, cv, locked: int, dx, aux) -> None:
             dx[S_RW + WS * i] = 0.0  # the brake holds the wheel, never reverses it
         else:
             dx[S_RW + WS * i] = -k_load * fn * mu - k_w * x[S_RW + WS * i] - k_pb * kb * pb[i]
-    cp, sp = math.cos(x[S_PSI]), math.sin(x[S_PSI])
-    dx[S_X] = vx * cp - vy * sp
-    dx[S_Y] = vx * sp + vy * cp
-    dx[S_PSI] = r
-    dx[S_DISTANCE] = math.sqrt(vx * vx + vy * vy)
     aux[A_FN], aux[A_FN + 1], aux[A_FN + 2], aux[A_FN + 3] = f0, f1, f2, f3
     aux[A_AX], aux[A_AY] = ax, ay
 
@@ -151,9 +147,10 @@ def wheel_thetas(x, tau: float, cv, edges, starts, xs, values, theta) -> None:
         theta[i] = road_theta(wx, wy, edges, starts, xs, values)
 
 
-def lock_mask(x, pb, delta: float, theta, cv, dx, aux) -> int:
-    """The wheels the brake holds over the next step: standing (r omega <= 0) with the brake out-torquing the ground."""
-    car_rates(x, pb, delta, theta, cv, 0, dx, aux)
+def lock_mask(x, pb, c: float, s: float, theta, cv, dx, aux) -> int:
+    """The wheels the brake holds over the next step: standing (r omega <= 0) with the brake out-torquing the ground
+    (c, s: the front wheel angle's cosine and sine)."""
+    car_rates(x, pb, c, s, theta, cv, 0, dx, aux)
     mask = 0
     for i in range(4):
         if x[S_RW + WS * i] <= 1e-12 and dx[S_RW + WS * i] <= 0.0:
@@ -161,11 +158,11 @@ def lock_mask(x, pb, delta: float, theta, cv, dx, aux) -> int:
     return mask
 
 
-def newton_matrix(x, pb, delta: float, theta, cv, locked: int, hg: float, mat, piv, f0, f1, y, aux) -> bool:
+def newton_matrix(x, pb, c: float, s: float, theta, cv, locked: int, hg: float, mat, piv, f0, f1, y, aux) -> bool:
     """Factor the simplified Newton matrix I - hg J of the core states into mat, piv (``lu_factor``: no wheel's
     states touch another's, so it is block-diagonal but for the body's border), J the
     forward-difference Jacobian at x (its exactness only sets Newton's speed, never the answer). False if singular."""
-    car_rates(x, pb, delta, theta, cv, locked, f0, aux)
+    car_rates(x, pb, c, s, theta, cv, locked, f0, aux)
     for k in range(N_STATES):
         y[k] = x[k]
     for j in range(N_CORE):
@@ -176,19 +173,19 @@ def newton_matrix(x, pb, delta: float, theta, cv, locked: int, hg: float, mat, p
         else:
             e = 1e-9
         y[j] = x[j] + e
-        car_rates(y, pb, delta, theta, cv, locked, f1, aux)
+        car_rates(y, pb, c, s, theta, cv, locked, f1, aux)
         y[j] = x[j]
         for i in range(N_CORE):
             mat[i, j] = (1.0 if i == j else 0.0) - hg * (f1[i] - f0[i]) / e
     return lu_factor(mat, piv, 4, WS)
 
 
-def solve_stage(base, y, pb, delta: float, theta, cv, locked: int, hg: float, mat, piv, f, r, aux) -> int:
+def solve_stage(base, y, pb, c: float, s: float, theta, cv, locked: int, hg: float, mat, piv, f, r, aux) -> int:
     """Simplified Newton on the stage equation Y = base + hg f(Y) from the guess y (overwritten with Y): the core
     states iterate, the pose then follows exactly (it feeds nothing back). Returns the iterations, -1 if it did not
     converge."""
     for it in range(1, NEWTON_MAX):
-        car_rates(y, pb, delta, theta, cv, locked, f, aux)
+        car_rates(y, pb, c, s, theta, cv, locked, f, aux)
         for k in range(N_CORE):
             r[k] = y[k] - base[k] - hg * f[k]
         lu_solve(mat, piv, r, 4, WS)
@@ -255,6 +252,7 @@ def car_advance(
     n = max(1, math.ceil(dt / max_step - 1e-9))
     h = dt / n
     delta = sw / cv[CV_RATIO]
+    c, s = math.cos(delta), math.sin(delta)
     f, f1, r, y1, y2, base = (
         np.empty(N_STATES),
         np.empty(N_STATES),
@@ -277,13 +275,13 @@ def car_advance(
         for w in range(4):
             if x[S_RW + WS * w] <= 1e-12:  # a wheel stands: does the brake hold it?
                 wheel_thetas(x, 0.0, cv, edges, starts, xs, values, th0)
-                locked = lock_mask(x, pb, delta, th0, cv, f, aux)
+                locked = lock_mask(x, pb, c, s, th0, cv, f, aux)
                 break
         it1 = it2 = -1
         for stage in range(2):
             th = th1 if stage == 0 else th2
             if matrix_stale(locked, th, hg, key):
-                if not newton_matrix(x, pb, delta, th, cv, locked, hg, mat, piv, f, f1, y1, aux):
+                if not newton_matrix(x, pb, c, s, th, cv, locked, hg, mat, piv, f, f1, y1, aux):
                     key[K_LOCKED] = -1.0
                     return pieces, -1
                 key[K_LOCKED], key[K_HG], key[K_STALE] = locked, hg, 0.0
@@ -293,15 +291,15 @@ def car_advance(
             if stage == 0:
                 for k in range(N_STATES):
                     y1[k] = x[k] + GAMMA * step[k] if key[K_STEP] == hp else x[k]  # the last step's change, on
-                it1 = solve_stage(x, y1, pb, delta, th, cv, locked, hg, mat, piv, f, r, aux)
+                it1 = solve_stage(x, y1, pb, c, s, th, cv, locked, hg, mat, piv, f, r, aux)
                 if it1 < 0:
                     break
-                c = hp * (1.0 - GAMMA)
+                c2 = hp * (1.0 - GAMMA)
                 for k in range(N_STATES):
-                    base[k] = x[k] + c * (y1[k] - x[k]) / hg
+                    base[k] = x[k] + c2 * (y1[k] - x[k]) / hg
                     y2[k] = x[k] + (y1[k] - x[k]) / GAMMA  # the guess: stage 1's rate over the whole step
             else:  # stiffly accurate: the stage value is the new state
-                it2 = solve_stage(base, y2, pb, delta, th, cv, locked, hg, mat, piv, f, r, aux)
+                it2 = solve_stage(base, y2, pb, c, s, th, cv, locked, hg, mat, piv, f, r, aux)
         if it1 < 0 or it2 < 0:
             key[K_STALE] = 1.0
             if fresh:  # a fresh matrix failed too (a wheel braked past zero within the step): halve the step
@@ -333,7 +331,8 @@ def car_observe(x, pb, sw: float, edges, starts, xs, values, cv, aux, theta) -> 
     for a record."""
     dx = np.empty(N_STATES)
     wheel_thetas(x, 0.0, cv, edges, starts, xs, values, theta)
-    car_rates(x, pb, sw / cv[CV_RATIO], theta, cv, 0, dx, aux)
+    delta = sw / cv[CV_RATIO]
+    car_rates(x, pb, math.cos(delta), math.sin(delta), theta, cv, 0, dx, aux)
 
 
 def car_initial_state(v0: float, psi0: float = 0.0) -> np.ndarray:
