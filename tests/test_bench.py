@@ -12,6 +12,7 @@ import pytest
 from tools.loop.limits import peak_table
 from tools.paper.slip_study import stopping_distance
 from tools.scoreboard.board import ROW_FIELDS, case, row_figures, run_row, score_case
+from tools.scoreboard.car_board import CAR_ROW_FIELDS
 from vehicle_sim.params import PlantParams
 
 
@@ -44,7 +45,7 @@ def test_bench_control_writes_the_scoreboard(tmp_path, absim):
             "bench",
             "control",
             "--scenarios",
-            "dry",
+            "dry,split-mu-50",
             "--firmwares",
             "rule-based,peak-seeking",
             "--out",
@@ -76,6 +77,24 @@ def test_bench_control_writes_the_scoreboard(tmp_path, absim):
     assert by["average", "peak-seeking"]["lock_time_s"] == 0.0
     assert by["average", "peak-seeking"]["stop_distance_m"] < by["average", "rule-based"]["stop_distance_m"]
     assert board["summary"]["ours_vs_rule_based_max"] < 1.0
+    # the car's rows: beside the quarter car's, in their own csv and table, against the four-wheel limit
+    car = board["car_rows"]
+    assert [(r["scenario"], r["firmware"]) for r in car] == [
+        ("split-mu-50", "rule-based"),
+        ("split-mu-50", "peak-seeking"),
+    ]
+    with open(tmp_path / "scoreboard_car.csv") as f:
+        car_back = list(csv.DictReader(f))
+    assert tuple(car_back[0]) == CAR_ROW_FIELDS
+    for r, b in zip(car, car_back, strict=True):
+        assert (
+            float(b["ratio_to_limit"])
+            == r["ratio_to_limit"]
+            == pytest.approx(r["stop_distance_m"] / r["limit_distance_m"])
+        )
+        assert 0.0 < r["steering_first_2s_deg"] <= r["steering_max_deg"]  # the driver steers against the yaw
+        assert r["lateral_deviation_max_m"] > 0.0 and r["v_ref_error_max_mps"] >= 0.0
+    assert "| split-mu-50 |" in md and "four-wheel limit" in md
 
 
 def test_bench_control_checks_a_row_on_the_bus(tmp_path, absim):

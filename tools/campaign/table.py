@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 from dbc.base.errors import ConfigError
 from dbc.node.runtime import atomic_output, remove_partials
 from tools.campaign.fingerprint import changed
-from tools.campaign.runs import METRICS
+from tools.campaign.runs import metrics
 from tools.campaign.spec import ROAD_KEY, Spec
 
 TABLE, PARTS = "runs.parquet", "runs.parts"
@@ -41,7 +41,7 @@ def schema(spec: Spec) -> pa.Schema:
     if spec.road is not None:
         fields.append(pa.field(ROAD_KEY, pa.string()))
     fields += [pa.field("seed", pa.int64()), pa.field("status", pa.string()), pa.field("error", pa.string())]
-    fields += [pa.field(m, pa.float64()) for m in METRICS]
+    fields += [pa.field(m, pa.float64()) for m in metrics([str(p) for _, p in spec.scenarios])]
     meta = {
         "fingerprint": spec.fingerprint,
         "inputs": spec.inputs,

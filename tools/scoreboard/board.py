@@ -194,12 +194,13 @@ def _fmt(v, digits: int = 3) -> str:
     return "" if v is None else f"{v:.{digits}f}" if isinstance(v, float) else str(v)
 
 
-def to_csv(rows: list[dict]) -> str:
+def to_csv(rows: list[dict], fields: Sequence[str] = ROW_FIELDS) -> str:
+    """The rows as csv, a column per field (None: empty)."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=ROW_FIELDS, lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in ROW_FIELDS})
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
     return buf.getvalue()
 
 
@@ -302,13 +303,16 @@ def to_png(board: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def write(board: dict, out: Path) -> list[Path]:
-    """scoreboard.json, scoreboard.csv, scoreboard.md and scoreboard.png in ``out``, each written whole."""
+def write(board: dict, out: Path, tail: str = "", more: dict[str, str] | None = None) -> list[Path]:
+    """scoreboard.json, scoreboard.csv, scoreboard.md (``tail`` after its table: the car's,
+    ``tools.scoreboard.car_board``) and scoreboard.png in ``out``, and the files ``more`` gives by name, each
+    written whole."""
     out.mkdir(parents=True, exist_ok=True)
     files = {
         "scoreboard.json": json.dumps({**board, "summary": summary(board["rows"])}, indent=1) + "\n",
         "scoreboard.csv": to_csv(board["rows"]),
-        "scoreboard.md": to_markdown(board),
+        "scoreboard.md": to_markdown(board) + (f"\n{tail}" if tail else ""),
+        **(more or {}),
     }
     for name, text in files.items():
         write_text_atomic(out / name, text)

@@ -1,6 +1,8 @@
 """``absim bench control``: every firmware on every scenario of the library, against the physical limit and
-the oracle (``tools.scoreboard.board``). It writes scoreboard.json, scoreboard.csv, scoreboard.md and scoreboard.png
-into --out; ``--docs`` also writes the table into docs/scoreboard.md and README.md and the chart into docs/figures/.
+the oracle (``tools.scoreboard.board``), and on the two-track car's scenarios against the four-wheel limit
+(``tools.scoreboard.car_board``). It writes scoreboard.json (the car's rows as ``car_rows``), scoreboard.csv (the
+quarter car's rows), scoreboard_car.csv (the car's), scoreboard.md (both tables) and scoreboard.png into --out;
+``--docs`` also writes the tables into docs/scoreboard.md and README.md and the chart into docs/figures/.
 ``--bus SCENARIO:FIRMWARE`` runs that row through ``absim run`` (the default bus, lockstep) and checks that it
 stops where the closed loop does.
 """
@@ -39,7 +41,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--scenarios",
         default=None,
         metavar="NAMES",
-        help="comma-separated library names (default: the whole library, tools/scenarios/)",
+        help="comma-separated library names, the quarter car's and the car's (default: the whole library, "
+        "tools/scenarios/)",
     )
     c.add_argument(
         "--firmwares",
@@ -68,13 +71,15 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _control(args: argparse.Namespace) -> int:
     from ecu.interface import firmware_class
     from tools.scoreboard import board as sb
+    from tools.scoreboard import car_board as cb
 
     if args.bus is not None:
         return _bus_check(args.bus, args.out)
-    names = tuple(args.scenarios.split(",")) if args.scenarios else sb.LIBRARY
-    unknown = [n for n in names if n not in sb.LIBRARY]
+    library = sb.LIBRARY + cb.CAR_LIBRARY
+    names = tuple(args.scenarios.split(",")) if args.scenarios else library
+    unknown = [n for n in names if n not in library]
     if unknown:
-        raise ConfigError(f"--scenarios: unknown {', '.join(unknown)} (the library: {', '.join(sb.LIBRARY)})")
+        raise ConfigError(f"--scenarios: unknown {', '.join(unknown)} (the library: {', '.join(library)})")
     firmwares = tuple(args.firmwares.split(",")) if args.firmwares else sb.FIRMWARES
     for fw in firmwares:  # a firmware that cannot be loaded is refused at once, not after a scenario's limit
         firmware_class(fw)
@@ -87,16 +92,28 @@ def _control(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    board = sb.scoreboard(sb.cases(names), firmwares, progress=progress)
+    board = sb.scoreboard(sb.cases([n for n in names if n in sb.LIBRARY]), firmwares, progress=progress)
+    car_names = [n for n in names if n in cb.CAR_LIBRARY]
+    board["car_rows"] = []
+    for i, name in enumerate(car_names):
+        board["car_rows"] += cb.score_car_case(cb.car_case(name), firmwares)
+        print(
+            f"absim bench control: {i + 1}/{len(car_names)} {name} (two-track) {time.perf_counter() - t0:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
     board["wall_s"] = time.perf_counter() - t0  # compiling included
-    paths = sb.write(board, args.out)
+    car_md = cb.to_car_markdown(board["car_rows"], firmwares) if car_names else ""
+    more = {"scoreboard_car.csv": cb.to_car_csv(board["car_rows"])} if car_names else {}
+    paths = sb.write(board, args.out, car_md, more)
     if args.docs:
-        paths += _docs(board)
+        paths += _docs(board, car_md)
     s = sb.summary(board["rows"])
     print(
-        f"absim bench control: {len(board['rows'])} rows in {board['wall_s']:.0f} s; {s['ours']}: at most "
-        f"{s['ours_ratio_to_limit_max']:.3f} of the limit (median {s['ours_ratio_to_limit_median']:.3f}); wrote "
-        + ", ".join(str(p) for p in paths)
+        f"absim bench control: {len(board['rows'])} rows and {len(board['car_rows'])} of the car in "
+        f"{board['wall_s']:.0f} s; {s['ours']}: at most "
+        f"{sb._fmt(s['ours_ratio_to_limit_max'])} of the limit (median {sb._fmt(s['ours_ratio_to_limit_median'])}) "
+        "on the quarter car; wrote " + ", ".join(str(p) for p in paths)
     )
     return 0
 
@@ -104,15 +121,15 @@ def _control(args: argparse.Namespace) -> int:
 MARKERS = ("<!-- scoreboard: written by absim bench control --docs -->", "<!-- /scoreboard -->")
 
 
-def _docs(board: dict) -> list[Path]:
-    """The table between the scoreboard markers of docs/scoreboard.md and README.md, and the chart
-    docs/figures/scoreboard.png."""
+def _docs(board: dict, car_md: str) -> list[Path]:
+    """The tables (the quarter car's, then the car's ``car_md``) between the scoreboard markers of
+    docs/scoreboard.md and README.md, and the chart docs/figures/scoreboard.png."""
     from tools.scoreboard import board as sb
 
     fig = ROOT / "docs" / "figures"
     fig.mkdir(parents=True, exist_ok=True)
     sb.to_png(board, fig / "scoreboard.png")
-    table = sb.to_markdown(board)
+    table = sb.to_markdown(board) + (f"\n{car_md}" if car_md else "")
     written = [fig / "scoreboard.png"]
     from tools.doc_block import write_block
 
