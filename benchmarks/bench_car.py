@@ -3,14 +3,15 @@
     .venv/bin/python benchmarks/bench_car.py [--repeat R] [--write FILE | --no-write]
 
 Each row is a whole stop of the two-track car (``vehicle_sim.two_track``) at a 1 ms tick, pressures held, in
-``tests.support.car_loop``'s compiled loop (no firmware, no bus): the state advanced by ``car_advance`` in
-substeps of at most 0.5 ms (``MAX_STEP``), the loads and thetas recorded each tick, the lane driver steering where
-the row says so. Best of R runs (``perf_counter``; the compile is loaded from the cache before timing). The
-real-time factor is simulated time over wall time; issue 24 asks >= 100x of the two-track closed loop, of which
-this is the world's share. The closed-loop rows are that goal's figure: ``tools.loop.car_loop``'s compiled loop
-of the car's simulator tick and the four-wheel ECU tick (the vehicle layer, the firmware on each wheel), on the
-library's scenario files with their firmware (the paper's observer SMC) and a row with peak-seeking. The machine is
-shared: the load average in the head moves every figure.
+``tests.support.car_loop``'s compiled loop (no firmware, no bus): the state advanced by ``car_advance`` in substeps
+of at most 0.5 ms (``MAX_STEP``), the loads and thetas recorded each tick, the lane driver steering where the row
+says so. Best of R runs (``perf_counter``; the compile is loaded from the cache before timing), and the best of
+their CPU times (``process_time``: what the process itself spent, which a shared machine's load moves far less than
+the wall clock). The real-time factor is simulated time over wall time (cpu: over CPU time); issue 24 asks >= 100x
+of the two-track closed loop, of which this is the world's share. The closed-loop rows are that goal's figure:
+``tools.loop.car_loop``'s compiled loop of the car's simulator tick and the four-wheel ECU tick (the vehicle layer,
+the firmware on each wheel), on the library's scenario files with their firmware (the paper's observer SMC) and a
+row with peak-seeking. The machine is shared: the load average in the head moves every figure.
 """
 
 from __future__ import annotations
@@ -54,26 +55,28 @@ def main() -> None:
     args = ap.parse_args()
     out = Printout("The four-wheel car's stop, compiled: open loop and closed", __file__, ("numba",))
     run_car(t_end=0.01)  # compiled, or loaded from the cache, outside the timing
-    out(f"{'case':46} {'stop (s)':>9} {'wall (s)':>9} {'x real time':>12} {'us/tick':>8}")
+    out(f"{'case':46} {'stop (s)':>9} {'wall (s)':>9} {'x real time':>12} {'us/tick':>8} {'x (cpu)':>8}")
     for name, case in CASES.items():
-        best = float("inf")
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            r = run_car(t_end=20.0, **case)
-            best = min(best, time.perf_counter() - t0)
+        (wall, cpu), r = best_of(args.repeat, lambda case=case: run_car(t_end=20.0, **case))
         sim = float(r["t"][-1])
-        out(f"{name:46} {sim:9.3f} {best:9.3f} {sim / best:12.1f} {best / len(r.rows) * 1e6:8.1f}")
+        out(f"{name:46} {sim:9.3f} {wall:9.3f} {sim / wall:12.1f} {wall / len(r.rows) * 1e6:8.1f} {sim / cpu:8.1f}")
     for name, (scenario, firmware) in LOOPS.items():
         cfg, fw = scenario_car_loop(*load_scenario(LIBRARY / f"{scenario}.toml"), firmware)
         run_car_loop(cfg, fw)  # compiled, or loaded from the cache, outside the timing
-        best = float("inf")
-        for _ in range(args.repeat):
-            t0 = time.perf_counter()
-            r = run_car_loop(cfg, fw)
-            best = min(best, time.perf_counter() - t0)
+        (wall, cpu), r = best_of(args.repeat, lambda cfg=cfg, fw=fw: run_car_loop(cfg, fw))
         sim = float(r["t"][-1])
-        out(f"{name:46} {sim:9.3f} {best:9.3f} {sim / best:12.1f} {best / len(r['t']) * 1e6:8.1f}")
+        out(f"{name:46} {sim:9.3f} {wall:9.3f} {sim / wall:12.1f} {wall / len(r['t']) * 1e6:8.1f} {sim / cpu:8.1f}")
     out.write(args.write, __doc__)
+
+
+def best_of(repeat: int, run):
+    """((the best wall time, the best CPU time) [s], the last result) of ``repeat`` calls of ``run``."""
+    wall = cpu = float("inf")
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = run()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return (wall, cpu), r
 
 
 if __name__ == "__main__":
