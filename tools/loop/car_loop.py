@@ -4,8 +4,9 @@
 bound into it, the whole stop one compiled call (``dbc.base.jit``).
 
 Each tick the ECU gets the four wheel speeds the sensors measured (quantized as the bus does), the driver's demand
-at its frame's cycle and, for a firmware on true states, each wheel's truth (``wheel_truth``) and the car's true
-speed; its four commands go to the four wheels while it is in ABS_ACTIVE, else the driver's pressure does.
+at its frame's cycle, the car's true speed (for the speed reference's error) and, for a firmware on true states
+(``TRUTH``), each wheel's truth (``wheel_truth``); any other firmware sees NaN there, as on a bus. Its four
+commands go to the four wheels while it is in ABS_ACTIVE, else the driver's pressure does.
 """
 
 from __future__ import annotations
@@ -50,12 +51,13 @@ class CarLoopResult(NamedTuple):
 
 
 def car_closed_loop(
-    sim, sim_in, sim_p, sim_out, noise, n_max: int, s, drv_t, drv_v, st, es, inp, veh, p_ecu, p_veh, p, sig, wo, eo,
-    rows, world,
+    sim, sim_in, sim_p, sim_out, noise, n_max: int, s, truth: bool, drv_t, drv_v, st, es, inp, veh, p_ecu, p_veh, p,
+    sig, wo, eo, rows, world,
 ) -> int:  # fmt: skip
     """The car's closed loop from the simulator's state ``sim`` for up to n_max ticks (``s``: the loop's settings,
-    ``tools.loop.closed_loop.SETTINGS``; ``noise`` (ticks, 4) [rad/s]): each tick the four-wheel ECU's tick on the
-    four measured wheel speeds, then the simulator's with its commands. Rows (``COLUMNS``, then the firmware's
+    ``tools.loop.closed_loop.SETTINGS``; ``noise`` (ticks, 4) [rad/s]; ``truth``: the firmware reads the wheels'
+    true states): each tick the four-wheel ECU's tick on the four measured wheel speeds, then the simulator's with
+    its commands. Rows (``COLUMNS``, then the firmware's
     signals, wheel after wheel) into ``rows``, the simulator's state at the tick and its tick's outputs into
     ``world``. Returns the number of rows, or -(rows + 1) if the car's integrator failed after them."""
     dt = s[L_DT]
@@ -79,7 +81,9 @@ def car_closed_loop(
             omega = sim_out[vt.SO_OMEGA_MEASURED + w]
             if quant:
                 omega = quantize(omega, s[L_Q_WHEEL])
-            z, v, x3, th = wheel_truth(sim, sim_p, w)
+            z = v = x3 = th = math.nan
+            if truth:
+                z, v, x3, th = wheel_truth(sim, sim_p, w)
             inp[w, I_TICK], inp[w, I_DT], inp[w, I_OMEGA], inp[w, I_DRIVER_PB] = k, dt if k else 0.0, omega, driver
             inp[w, I_Z], inp[w, I_V], inp[w, I_X3], inp[w, I_THETA], inp[w, I_DTHETA] = z, v, x3, th, 0.0
         veh[V.v_true] = sim[two_track.S_VX]
@@ -151,6 +155,7 @@ def run_car_loop(cfg: LoopConfig, fw: Firmware4) -> CarLoopResult:
         noise,
         n_max,
         settings,
+        fw.TRUTH,
         drv.times,
         drv.values,
         a.st,
