@@ -94,6 +94,7 @@ def test_bench_control_writes_the_scoreboard(tmp_path, absim):
         )
         assert 0.0 < r["steering_first_2s_deg"] <= r["steering_max_deg"]  # the driver steers against the yaw
         assert r["lateral_deviation_max_m"] > 0.0 and r["v_ref_error_max_mps"] >= 0.0
+        assert r["ratio_to_limit"] > 1.0  # the car keeps its lane: the limit bounds it
     assert "| split-mu-50 |" in md and "four-wheel limit" in md
 
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import pytest
 
-from tools.loop.car_limit import car_deceleration, car_limit_distance, lane_pose
+from tools.loop.car_limit import brake_start, car_deceleration, car_limit_distance, lane_pose
 from tools.loop.closed_loop import LoopConfig
 from tools.loop.limits import limit_distance, peak_mu, peak_table
 from vehicle_sim.car_scenario import CarWorld
@@ -47,14 +46,15 @@ def test_the_front_axle_meets_ice_first():
     assert car_deceleration(jump, TABLE, v, 12.0) == car_deceleration(ice, TABLE, v, 0.0)
 
 
-def test_the_stop_counts_from_the_brakes_application():
-    """A driver who brakes from 1 s: the car coasts till then under the resistance alone, v' = -sigma_v g v, and the
-    stop from there is the limit's from that speed."""
-    car = WORLD.car
-    cfg = LoopConfig(v0=15.0, t_end=10.0, car=WORLD)
-    late = dataclasses.replace(cfg, driver=PressureProfile.parse("0:0,1:0,1:5000"))
-    coasted = dataclasses.replace(cfg, v0=15.0 * math.exp(-car.sigma_v * car.g * 1.0))
-    assert car_limit_distance(late) == pytest.approx(car_limit_distance(coasted), rel=1e-5)
+def test_the_limit_starts_where_the_brake_is_applied():
+    """From a speed and a place along the lane: from the ice patch's start at 10 m/s it is the icy road's limit from
+    10 m/s; the brake is applied where the demand leaves 0."""
+    jump = dataclasses.replace(WORLD, road=RoadMap.parse([{"theta": "0:1,50:1,50:4"}]))
+    cfg = LoopConfig(v0=20.0, t_end=10.0, car=jump)
+    icy = LoopConfig(v0=10.0, t_end=10.0, car=dataclasses.replace(WORLD, road=RoadMap.uniform(4.0)))
+    assert car_limit_distance(cfg, 10.0, 60.0) == pytest.approx(car_limit_distance(icy), rel=1e-6)
+    assert brake_start(PressureProfile.parse("0:0,2:0,2.1:5000")) == 2.0
+    assert brake_start(PressureProfile.parse("0:5000")) == brake_start(None) == 0.0
 
 
 def test_the_lanes_point_at_a_distance_lies_on_its_circle():

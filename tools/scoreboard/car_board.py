@@ -2,8 +2,9 @@
 physical limit (``tools.loop.car_limit``: every wheel at its own friction peak under its own load, yaw left free).
 
 A row is one firmware on one car scenario, run in the compiled car loop (``tools.loop.car_loop``) as the scenario
-describes it (its car, road, lane, driver and ECU), read as the regulation's runs are (``tools.regulation.runs``:
-from the driver's first demand on). Its figures (``CAR_ROW_FIELDS``):
+describes it (its car, road, lane, driver and ECU), read as the regulation's runs are (``tools.regulation.runs``)
+from the brake's application on (``car_limit.brake_start``: the instant the driver's demand leaves 0). Its
+figures (``CAR_ROW_FIELDS``):
 
 - ``stop_distance_m``: from the brake's application until the speed over the ground is below the scenario's
   v_stop (None: it did not stop);
@@ -20,6 +21,7 @@ from the driver's first demand on). Its figures (``CAR_ROW_FIELDS``):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,8 +30,8 @@ from typing import NamedTuple
 import numpy as np
 
 from dbc.base.scenario_file import load_scenario
-from tools.loop.car_limit import car_limit_distance
-from tools.loop.car_loop import scenario_car_loop
+from tools.loop.car_limit import brake_start, car_limit_distance
+from tools.loop.car_loop import run_car_loop, scenario_car_loop
 from tools.regulation.procedures import steering_correction
 from tools.regulation.runs import Run, run, stop_trace
 from tools.scoreboard.board import LOCK_SLIP, LOCK_V, SCENARIOS_DIR, to_csv
@@ -77,14 +79,23 @@ def car_case(name: str, path: Path | None = None) -> CarCase:
 
 
 def car_case_of(name: str, doc: dict, origin: str) -> CarCase:
-    """The case a loaded car scenario describes; ``absim campaign``'s runs."""
-    cfg, _ = scenario_car_loop(doc, origin, "no-abs")
-    return CarCase(name, doc, origin, cfg.v_stop, car_limit_distance(cfg))
+    """The case a loaded car scenario describes, its limit from the car's state at the brake's application (the
+    car run until then: no brake acts before it, so every firmware's car is there alike); ``absim campaign``'s
+    runs."""
+    cfg, fw = scenario_car_loop(doc, origin, "no-abs")
+    t_brake = brake_start(cfg.driver)
+    v, s = cfg.v0, 0.0
+    if t_brake > 0.0:
+        w = run_car_loop(dataclasses.replace(cfg, t_end=t_brake), fw).world
+        v, s = math.hypot(w["vx"][-1], w["vy"][-1]), float(w["distance"][-1])
+    return CarCase(name, doc, origin, cfg.v_stop, car_limit_distance(cfg, v, s))
 
 
 def car_row(c: CarCase, firmware: str) -> dict:
     """The figures (module docstring) of firmware ``firmware`` (a built-in name or a spec) on the car case ``c``."""
-    return car_row_figures(run(c.doc, c.origin, firmware), c.v_stop, c.limit_m)
+    r = run(c.doc, c.origin, firmware)
+    drv = scenario_car_loop(c.doc, c.origin, "no-abs")[0].driver
+    return car_row_figures(r._replace(t_brake=brake_start(drv)), c.v_stop, c.limit_m)
 
 
 def car_row_figures(r: Run, v_stop: float, limit_m: float) -> dict:
