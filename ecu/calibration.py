@@ -167,16 +167,18 @@ class VehicleCalibration:
     margin: float = 1.0  #: ... its margin over the measured deceleration [-]
     a_rise: float = 5.0  #: the fastest the reference rises [m/s^2]: a braked car does not speed up
     a_start: float = 9.0  #: the reference's slope before its first measurement [m/s^2]
-    #: the yaw limiter: the high-mu wheel's pressure rises no faster than to the driver's demand in this time [s],
-    #: of the order of a driver's reaction to a yaw (docs/decisions.md, "The vehicle layer") ...
-    yaw_build_time: float = 1.0
-    yaw_split: float = 0.1  #: ... beyond this fraction of the demand above the other front wheel's pressure [-]
+    #: the yaw limiter: from a front wheel's coming into control the front wheels' pressures may differ by this at
+    #: once [Pa] ...
+    yaw_free: float = 100.0
+    #: ... and by this more each second [Pa/s]: the default car's front brakes' yaw moment grows by 1.7 kN m/s, the
+    #: full split-mu moment in about 1.8 s (docs/car.md, "The yaw-moment build-up limiter")
+    yaw_rate: float = 500.0
 
     def __post_init__(self) -> None:
         check_ranges(
             self,
-            positive=("a_min", "a_max", "margin", "a_rise", "a_start", "yaw_build_time"),
-            nonnegative=("yaw_split",),
+            positive=("a_min", "a_max", "margin", "a_rise", "a_start", "yaw_rate"),
+            nonnegative=("yaw_free",),
         )
         if not self.a_min <= self.a_max:
             raise ConfigError(f"a_min ({self.a_min}) must not be above a_max ({self.a_max})")

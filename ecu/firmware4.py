@@ -58,8 +58,9 @@ from ecu.vehicle_layer import (
 
 #: The tick's own state: whether the firmware has started, the ticks and wheels whose command the supervisor
 #: clamped up to 0 and down to the driver's demand (``ecu.supervisor.hold_in``), the last commands sent [Pa] (four,
-#: in ``WHEELS``' order), the reference's state (``ecu.vehicle_layer``). ``ES4`` is its index table.
-ECU_STATE4 = ("started", "clamped_low", "clamped_high", "pb_cmd", "reference")
+#: in ``WHEELS``' order), the reference's state and the yaw limiter's allowance (``ecu.vehicle_layer``). ``ES4`` is its
+#: index table.
+ECU_STATE4 = ("started", "clamped_low", "clamped_high", "pb_cmd", "reference", "yaw_allow")
 ES4_SIZES = {"pb_cmd": len(WHEELS), "reference": REFERENCE_SIZE}
 ES4 = indices(ECU_STATE4, ES4_SIZES)
 
@@ -136,7 +137,7 @@ def ecu_tick4(
             wo[WO.pb_limited, w] = wo[WO.pb_control, w]
             wo[WO.pb_applied, w] = inp[w, I_PB_APPLIED]
         vehicle_layer(
-            wo[WO.pb_limited], wo[WO.pb_applied], wo[WO.pb_control], driver_pb, dt, p_veh,
+            wo[WO.pb_limited], wo[WO.pb_control], driver_pb, dt, p_veh, es, ES4.yaw_allow,
             wo[WO.select_low], wo[WO.yaw_limited],
         )  # fmt: skip
     started = es[ES4.started] != 0.0
@@ -211,6 +212,7 @@ class FirmwareKernel4(FirmwareKernel):
         """The tick's arrays before power-up."""
         es = np.zeros(size(ECU_STATE4, ES4_SIZES))
         es[ES4.pb_cmd : ES4.pb_cmd + 4] = math.nan  # no command sent yet
+        es[ES4.yaw_allow] = math.nan  # no split yet
         veh = np.full(len(VEHICLE), math.nan)
         return Tick4Arrays(
             st=np.ascontiguousarray(self.fw.new_state()),

@@ -17,12 +17,16 @@ off by calibration (``ecu.calibration.VehicleCalibration``).
   *Fahrwerktechnik: Radschlupf-Regelsysteme*, 1993).
 - Yaw-moment build-up limiter (Bosch's "Giermomentaufbauverzoegerung", GMA). On split-mu the front wheel on the
   low friction comes into control first; if the other front wheel's pressure followed the driver's at once, the
-  difference of the braking forces would yaw the car faster than a driver can steer against it. So while one
-  front wheel is in control (its firmware takes pressure away from the driver's demand), the other front wheel's
-  pressure runs ahead of it freely by ``yaw_split`` of the driver's demand only, and beyond that rises no faster
-  than to the driver's demand in ``yaw_build_time``: the delayed pressure build-up on the high-mu wheel that the
-  Bosch Automotive Handbook describes (its rate and split are absim's choice, docs/decisions.md). It never lowers
-  a command: a firmware that dumps still dumps.
+  difference of the braking forces would yaw the car faster than a driver can steer against it. So from the tick a
+  front wheel comes into control (its firmware takes pressure away from the driver's demand), the front wheels'
+  commands may differ by ``yaw_free`` at once and by ``yaw_rate`` more each second: the yaw moment of the front
+  brakes builds up at a bounded rate, the delayed build-up on the high-mu wheel that the Bosch Automotive Handbook
+  describes. The bound is on the difference to the other wheel's command, not on the wheel's own rise:
+  once the allowance has grown past the high-mu wheel's own lock pressure that wheel is in its own ABS control and
+  the limiter no longer binds, however often its firmware dumps and builds again; until then the high-mu wheel
+  follows the low-mu wheel's dumps, as a GMA modulates it. The numbers are pressures of the car's own brake (as a
+  real ECU's bar/s, calibrated per car; docs/car.md derives the default car's). It never raises a command: a
+  firmware that dumps still dumps.
 """
 
 from __future__ import annotations
@@ -37,9 +41,9 @@ from ecu.firmwares.speed_reference import REFERENCE, R, speed_ref_start, speed_r
 from ecu.vectors import indices, pack
 
 #: The vehicle layer's numbers (``vehicle_params``), by name: each part on (1) or off (0); the reference's slope
-#: bounds [m/s^2], its margin [-], its rise bound and its slope at the start [m/s^2]; the yaw limiter's build-up
-#: time [s] and split [-] (fractions of the driver's demand: they hold whatever the car's brake gains); the four
-#: wheels' radii [m] (the ECU's calibration), from VP.r_fl in ``WHEELS``' order.
+#: bounds [m/s^2], its margin [-], its rise bound and its slope at the start [m/s^2]; the yaw limiter's front
+#: pressure difference allowed at once [Pa] and its growth [Pa/s]; the four wheels' radii [m] (the ECU's
+#: calibration), from VP.r_fl in ``WHEELS``' order.
 VEHICLE_PARAMS = (
     "reference",
     "select_low_rear",
@@ -49,8 +53,8 @@ VEHICLE_PARAMS = (
     "margin",
     "a_rise",
     "a_start",
-    "yaw_build_time",
-    "yaw_split",
+    "yaw_free",
+    "yaw_rate",
     "r_fl",
     "r_fr",
     "r_rl",
@@ -98,24 +102,33 @@ def in_control(pb_control: float, driver_pb: float) -> bool:
     return pb_control < driver_pb
 
 
-def yaw_limit(
-    cmd: float, applied: float, other_applied: float, other_in_control: bool, driver_pb: float, dt: float, p_veh
-) -> float:
-    """A front wheel's command [Pa] under the yaw-moment build-up limiter: while the other front wheel is in
-    control, this wheel's pressure may rise freely to yaw_split of the driver's demand driver_pb [Pa] above the
-    other's pressure in force, and beyond that from its own (applied [Pa]) at most as fast as the driver's demand
-    over yaw_build_time, over dt [s]. Otherwise, or where it falls, cmd as it is."""
-    if other_in_control and cmd > applied:
-        free = other_applied + p_veh[VP.yaw_split] * driver_pb
-        return min(cmd, max(free, applied + driver_pb / p_veh[VP.yaw_build_time] * dt))
+def yaw_allowance(allow: float, fl_in_control: bool, fr_in_control: bool, dt: float, p_veh) -> float:
+    """The front pressure difference the yaw limiter allows this tick [Pa], from last tick's ``allow`` (NaN: none
+    yet): yaw_free on the tick a front wheel first comes into control, then yaw_rate more each dt [s]; NaN again
+    while neither front wheel is in control (the next split starts afresh)."""
+    if not (fl_in_control or fr_in_control):
+        return math.nan
+    if math.isnan(allow):
+        return p_veh[VP.yaw_free]
+    return allow + p_veh[VP.yaw_rate] * dt
+
+
+def yaw_limit(cmd: float, other_cmd: float, other_in_control: bool, allow: float) -> float:
+    """A front wheel's command [Pa] under the yaw-moment build-up limiter: while the other front wheel is in control,
+    no more than ``allow`` [Pa] above the other's command (other_cmd [Pa]); otherwise cmd as it is. The bound is on
+    the difference: two wheels that build together (a uniform road) build freely, and a high-mu wheel whose firmware
+    filled it at once follows the low-mu wheel's dumps until the allowance has grown."""
+    if other_in_control:
+        return min(cmd, other_cmd + allow)
     return cmd
 
 
-def vehicle_layer(cmd, applied, control, driver_pb: float, dt: float, p_veh, low_flags, yaw_flags) -> None:
+def vehicle_layer(cmd, control, driver_pb: float, dt: float, p_veh, st, i: int, low_flags, yaw_flags) -> None:
     """Select-low on the rear axle and the yaw limiter on the front axle, on the four commands ``cmd`` [Pa] in
-    place (each where the calibration turns it on). applied: the four pressures in force [Pa]; control: the
-    firmware's four commands [Pa] (which wheels are in control); low_flags, yaw_flags: (4,) flags it sets, per
-    wheel, whether select-low or the yaw limiter changed the command (1) or not (0)."""
+    place (each where the calibration turns it on). control: the firmware's four commands [Pa] (which wheels are
+    in control, against the driver's demand driver_pb [Pa]); st[i]: the limiter's allowance (``yaw_allowance``),
+    carried from tick to tick of dt [s]; low_flags, yaw_flags: (4,) flags it sets, per wheel, whether select-low or
+    the yaw limiter changed the command (1) or not (0)."""
     for w in range(4):
         low_flags[w], yaw_flags[w] = 0.0, 0.0
     if p_veh[VP.select_low_rear] != 0.0:
@@ -125,8 +138,10 @@ def vehicle_layer(cmd, applied, control, driver_pb: float, dt: float, p_veh, low
                 cmd[w], low_flags[w] = low, 1.0
     if p_veh[VP.yaw_limiter] != 0.0:
         fl_ctl, fr_ctl = in_control(control[W_FL], driver_pb), in_control(control[W_FR], driver_pb)
-        fl = yaw_limit(cmd[W_FL], applied[W_FL], applied[W_FR], fr_ctl, driver_pb, dt, p_veh)
-        fr = yaw_limit(cmd[W_FR], applied[W_FR], applied[W_FL], fl_ctl, driver_pb, dt, p_veh)
+        allow = yaw_allowance(st[i], fl_ctl, fr_ctl, dt, p_veh)
+        st[i] = allow
+        fl = yaw_limit(cmd[W_FL], cmd[W_FR], fr_ctl, allow)
+        fr = yaw_limit(cmd[W_FR], cmd[W_FL], fl_ctl, allow)
         if fl != cmd[W_FL]:
             cmd[W_FL], yaw_flags[W_FL] = fl, 1.0
         if fr != cmd[W_FR]:

@@ -88,7 +88,8 @@ def test_a_split_mu_stop_gets_four_pressures_through_the_bus_and_the_front_wheel
     bench, answers = split_mu_stop
     assert all(a["Tick"] == k and a["BrakeMode"] == BrakeMode.ABS_ACTIVE for k, a in enumerate(answers))
     last = answers[-1]
-    assert last["BrakePressureFL"] > 2 * last["BrakePressureFR"]  # the dry front wheel brakes harder
+    # the dry front wheel brakes harder, by up to the yaw limiter's allowance (100 Pa + 500 Pa/s: 400 Pa at 0.6 s)
+    assert last["BrakePressureFR"] + 300 < last["BrakePressureFL"] <= last["BrakePressureFR"] + 400.01
     assert all(a["BrakePressureRL"] == a["BrakePressureRR"] for a in answers)  # select-low on the rear axle
     # the front wheels disagree by far more than the quarter car's plausibility allows, and no fault is raised
     assert max(abs(a["omegas"][0] - a["omegas"][1]) for a in answers) > 5.0

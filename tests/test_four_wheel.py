@@ -169,18 +169,18 @@ def test_every_built_in_firmware_loads_on_four_wheels():
 
 
 def test_on_split_mu_the_yaw_limiter_holds_the_dry_front_wheel_back_while_the_icy_one_is_in_control():
-    """The paper's firmware on four wheels, dry left and icy right: with the limiter the dry front wheel's pressure
-    runs ahead of the icy one's by the split at once, and beyond it rises at the driver's demand over
-    yaw_build_time; without it the dry wheel takes what its own firmware asks at once."""
-    cals = [Calibration()] * 4
-    on = split_mu_stop(load_firmware4("observer-smc", cals, SupervisorLimits(), VehicleCalibration()), True, 0.4)
+    """The paper's firmware on four wheels, dry left and icy right: with the limiter the dry front wheel's command
+    stays within the allowance above the icy one's (yaw_free, growing at yaw_rate from the first tick a front wheel
+    is in control); without it the dry wheel takes what its own firmware asks at once."""
+    cals, vehicle = [Calibration()] * 4, VehicleCalibration()
+    on = split_mu_stop(load_firmware4("observer-smc", cals, SupervisorLimits(), vehicle), True, 0.4)
     off = split_mu_stop(
         load_firmware4("observer-smc", cals, SupervisorLimits(), VehicleCalibration(yaw_limiter=False)), True, 0.4
     )
     limited = on["yaw_limited"][:, 0] != 0
     assert limited.any() and not on["yaw_limited"][:, 1].any()  # the dry (left) front wheel only
-    pb, k = on["pb"], np.flatnonzero(limited[1:]) + 1
-    # free up to 10 % of the demand above the icy wheel's pressure in force, else 1 s to the demand (0.01 Pa grid)
-    assert (pb[k, 0] <= np.maximum(pb[k - 1, 1] + 0.1 * DRIVER, pb[k - 1, 0] + DRIVER / 1.0 * DT) + 0.01).all()
-    assert (np.abs(np.diff(pb[:, 0])[k - 1] - DRIVER * DT) <= 0.01).sum() > 20  # mostly at the rate
-    assert on["pb"][50, 0] < off["pb"][50, 0] - 500  # 50 ms in: held back by more than 10 % of the demand
+    k0 = int(np.flatnonzero((on["control"][:, :2] < DRIVER).any(axis=1))[0])  # a front wheel first in control
+    k = np.flatnonzero(limited)
+    allow = vehicle.yaw_free + vehicle.yaw_rate * DT * (k - k0)
+    assert np.allclose(on["pb"][k, 0], on["pb"][k, 1] + allow, atol=0.01)  # at the bound (0.01 Pa grid)
+    assert on["pb"][50, 0] < off["pb"][50, 0] - 200  # 50 ms in: held back

@@ -14,7 +14,6 @@ from ecu.vehicle_layer import (
     REFERENCE_SIZE,
     W_FL,
     W_FR,
-    W_RL,
     W_RR,
     reference_error,
     reference_start,
@@ -79,64 +78,64 @@ def test_in_a_turn_the_reference_reads_high_by_the_yaw_rate_times_half_the_track
     assert reference_error(v_ref[-1], v) == pytest.approx(yaw_rate * track / 2, rel=1e-12)
 
 
-def limit(cmd, applied, control, driver, p) -> tuple[np.ndarray, np.ndarray]:
-    """The vehicle layer on one tick's commands: (the commands, flags per wheel: select-low, yaw limiter)."""
+def limit(cmd, control, driver, p, st=None) -> tuple[np.ndarray, np.ndarray]:
+    """The vehicle layer on one tick's commands: (the commands, flags per wheel: select-low, yaw limiter); st: the
+    limiter's allowance carried in (a (1,) array; none yet if not given)."""
     cmd = np.array(cmd, dtype=float)
     low, yaw = np.zeros(4), np.zeros(4)
-    vehicle_layer(cmd, np.array(applied, float), np.array(control, float), driver, DT, p, low, yaw)
+    st = np.array([math.nan]) if st is None else st
+    vehicle_layer(cmd, np.array(control, float), driver, DT, p, st, 0, low, yaw)
     return cmd, np.stack([low, yaw], 1)
 
 
 def test_select_low_gives_both_rear_wheels_the_lower_command_and_is_off_by_calibration():
-    cmd, flags = limit([9e6, 9e6, 3e6, 7e6], [0.0] * 4, [9e6, 9e6, 3e6, 7e6], 9e6, params(yaw_limiter=False))
+    cmd, flags = limit([9e6, 9e6, 3e6, 7e6], [9e6, 9e6, 3e6, 7e6], 9e6, params(yaw_limiter=False))
     assert cmd.tolist() == [9e6, 9e6, 3e6, 3e6]
     assert flags[:, 0].tolist() == [0, 0, 0, 1] and not flags[:, 1].any()
-    cmd, flags = limit(
-        [9e6, 9e6, 3e6, 7e6], [0.0] * 4, [9e6] * 4, 9e6, params(select_low_rear=False, yaw_limiter=False)
-    )
+    cmd, flags = limit([9e6, 9e6, 3e6, 7e6], [9e6] * 4, 9e6, params(select_low_rear=False, yaw_limiter=False))
     assert cmd.tolist() == [9e6, 9e6, 3e6, 7e6] and not flags.any()
 
 
-def test_the_yaw_limiter_builds_the_high_mu_front_wheel_up_at_its_bounded_rate():
-    """Split-mu: FL (icy) is in control at 1 MPa, FR (dry) has 4 MPa in force and its firmware asks for the
-    driver's 10 MPa: FR rises by 10 MPa / 1 s per 1 ms tick. FL's own command is left alone."""
-    p = params(select_low_rear=False)
-    driver = 10e6
-    cmd, flags = limit([1e6, driver, driver, driver], [1.2e6, 4e6, 0, 0], [1e6, driver, driver, driver], driver, p)
-    assert cmd[W_FR] == pytest.approx(4e6 + driver / 1.0 * DT)
+def test_the_yaw_limiter_bounds_the_front_wheels_difference_by_an_allowance_that_grows_at_its_rate():
+    """Split-mu: FL (icy) in control at 1 MPa, FR (dry) asks for the driver's 10 MPa: FR gets FL's command plus
+    yaw_free on the first tick a front wheel is in control, and yaw_rate more each tick after. FL is left alone."""
+    p = params(select_low_rear=False, yaw_free=0.2e6, yaw_rate=2e6)
+    driver, st = 10e6, np.array([math.nan])
+    cmd, flags = limit([1e6, driver, driver, driver], [1e6, driver, driver, driver], driver, p, st)
+    assert cmd[W_FR] == 1e6 + 0.2e6 and st[0] == 0.2e6
     assert cmd[W_FL] == 1e6 and flags[:, 1].tolist() == [0, 1, 0, 0]
-    # FR at FL's pressure: it rises freely to the split above FL's (10 % of the demand), no further
-    cmd, flags = limit([1e6, driver, 0, 0], [1.2e6, 1.2e6, 0, 0], [1e6, driver, 0, 0], driver, p)
-    assert cmd[W_FR] == 1.2e6 + 0.1 * driver and flags[W_FR, 1] == 1
-    # FL not in control (its firmware asks for the driver's demand): both build freely
-    cmd, _ = limit([driver, driver, 0, 0], [1.2e6, 4e6, 0, 0], [driver, driver, 0, 0], driver, p)
-    assert cmd[W_FR] == driver
-    # a command that falls is never held up
-    cmd, _ = limit([1e6, 3e6, 0, 0], [1.2e6, 4e6, 0, 0], [1e6, 3e6, 0, 0], driver, p)
-    assert cmd[W_FR] == 3e6
+    for k in range(1, 11):
+        cmd, _ = limit([1e6, driver, 0, 0], [1e6, driver, 0, 0], driver, p, st)
+        assert cmd[W_FR] == pytest.approx(1e6 + 0.2e6 + 2e6 * DT * k)
+    # the icy wheel dumps: the dry one follows it down, by the allowance above it
+    cmd, _ = limit([0.0, driver, 0, 0], [0.0, driver, 0, 0], driver, p, st)
+    assert cmd[W_FR] == pytest.approx(0.2e6 + 2e6 * DT * 11)
+    # a command under the bound is left alone, and the limiter never raises one
+    cmd, flags = limit([1e6, 1.1e6, 0, 0], [1e6, 1.1e6, 0, 0], driver, p, st)
+    assert cmd[W_FR] == 1.1e6 and not flags[:, 1].any()
+    # neither front wheel in control: both build freely, and the next split starts from yaw_free again
+    cmd, _ = limit([driver, driver, 0, 0], [driver, driver, 0, 0], driver, p, st)
+    assert cmd[W_FR] == driver and math.isnan(st[0])
     # off by calibration
     off = params(select_low_rear=False, yaw_limiter=False)
-    cmd, flags = limit([1e6, driver, 0, 0], [1.2e6, 4e6, 0, 0], [1e6, driver, 0, 0], driver, off)
+    cmd, flags = limit([1e6, driver, 0, 0], [1e6, driver, 0, 0], driver, off)
     assert cmd[W_FR] == driver and not flags.any()
 
 
-def test_a_split_mu_stop_with_the_limiter_takes_the_high_mu_wheel_a_build_time_to_the_drivers_demand():
-    """Over ticks, with the pressure in force the last command: the high-mu wheel reaches the demand after
-    yaw_build_time (less the split it started above the low wheel), the low one held in control throughout."""
-    p = params(select_low_rear=False, yaw_build_time=0.5)
-    driver, applied = 8e6, np.array([0.5e6, 0.5e6, 0.0, 0.0])
-    ticks = 0
-    while applied[W_FR] < driver:
-        cmd, _ = limit([0.5e6, driver, 0, 0], applied, [0.5e6, driver, 0, 0], driver, p)
-        applied = cmd
-        ticks += 1
-    # the first ticks to the split go at once (the limiter not yet engaged), then 16 Pa/us
-    assert ticks == pytest.approx((driver - 0.5e6 - 0.1 * driver) / (driver / 0.5) / DT + 1, abs=1)
-    assert applied[W_RL] == applied[W_RR] == 0.0
+def test_two_front_wheels_in_control_on_one_road_build_together_without_the_limiter_holding_either():
+    """Both front wheels in control, their firmwares building both to the same pressure, tick after tick: the bound
+    is on their difference, so neither is held back (no leapfrogging by the allowance either)."""
+    p = params(select_low_rear=False)
+    st = np.array([math.nan])
+    for target in np.linspace(0.1e6, 5e6, 50):
+        cmd, flags = limit([target, target, 0, 0], [target, target, 0, 0], 8e6, p, st)
+        assert cmd[W_FL] == cmd[W_FR] == target and not flags[:, 1].any()
 
 
 def test_the_vehicle_calibration_refuses_what_cannot_stand():
-    with pytest.raises(ConfigError, match="yaw_build_time"):
-        VehicleCalibration(yaw_build_time=0.0)
+    with pytest.raises(ConfigError, match="yaw_rate"):
+        VehicleCalibration(yaw_rate=0.0)
+    with pytest.raises(ConfigError, match="yaw_free"):
+        VehicleCalibration(yaw_free=-1.0)
     with pytest.raises(ConfigError, match="a_min"):
         VehicleCalibration(a_min=5.0, a_max=2.0)
