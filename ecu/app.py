@@ -340,6 +340,11 @@ class EcuApp:
             self.hand_over()
         return frames
 
+    def in_abs_control(self, t_ns: int) -> bool:
+        """Whether the ABS is in control of a wheel (``CarEcuApp``'s): a quarter car's four wheel speeds are its one
+        wheel's, and never differ for it."""
+        return False
+
     def restart(self) -> None:
         """A hard reset (UDS ECUReset): the firmware's state and the tick's as at power-up, the plausibility
         check anew. The codec's counters and SecOC freshness go on, as an ECU keeps them across a reset (else

@@ -232,6 +232,13 @@ class CarEcuApp(EcuApp):
                 self.events.append((t_ns / 1e9, "WARN" if not was else "INFO", text))
         return any(c.implausible for c in self.axles)
 
+    def in_abs_control(self, t_ns: int) -> bool:
+        """Whether a wheel's firmware asked for less than the driver's demand within the plausibility checks' hold
+        before t_ns [ns]: the wheels differ for real, and no wheel-against-wheel test reads them
+        (``ecu.diag.monitor``)."""
+        hold_ns = self.axles[0].limits.control_hold_s * 1e9
+        return t_ns - max(self.in_control_ns) <= hold_ns
+
     @property
     def clamped(self) -> dict[str, int]:
         counted = {CLAMP_LOW: self._es[ES4.clamped_low], CLAMP_HIGH: self._es[ES4.clamped_high]}

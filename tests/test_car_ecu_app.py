@@ -16,6 +16,8 @@ from dbc.codec import Codec
 from dbc.messages import COMMAND, SECURED, WHEEL_PRESSURES, BrakeMode, FaultFlag, wrong_command
 from ecu.calibration import Calibration, VehicleCalibration
 from ecu.car_app import CarEcuApp
+from ecu.diag import dtc
+from ecu.diag.service import Diagnostics
 from ecu.four_wheel import load_firmware4
 from ecu.scenario import bus_firmware4, ecu_firmware
 from ecu.supervisor import SupervisorLimits
@@ -61,7 +63,7 @@ class CarBench:
         return {**d.signals, "Tick": d.tick}
 
 
-def split_mu(bench: CarBench, ticks: int) -> list[dict]:
+def split_mu(bench: CarBench, ticks: int, service: Diagnostics | None = None) -> list[dict]:
     roads = [ThetaProfile.parse(th) for th in ("0:1", "0:4", "0:1", "0:4")]  # left dry, right icy
     plants = [Plant(PlantParams()) for _ in range(4)]
     x = [initial_state(25.0) for _ in range(4)]
@@ -69,6 +71,8 @@ def split_mu(bench: CarBench, ticks: int) -> list[dict]:
     for k in range(ticks):
         omegas = [(xi[1] + xi[2]) / R for xi in x]
         cmd = bench.tick(k, bench.frames(k, omegas))
+        if service is not None:
+            service.at_tick(k * MS, 0.0, False)
         pb = [cmd[name] if cmd["BrakeMode"] == BrakeMode.ABS_ACTIVE else DRIVER for name in WHEEL_PRESSURES]
         x = [plants[w].advance(x[w], k * 1e-3, 1e-3, min(pb[w], DRIVER), roads[w])[0] for w in range(4)]
         answers.append({**cmd, "omegas": omegas})
@@ -77,9 +81,22 @@ def split_mu(bench: CarBench, ticks: int) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def split_mu_stop() -> tuple[CarBench, list[dict]]:
-    """600 ms of the split-mu stop, once for the tests that read it."""
+    """600 ms of the split-mu stop, once for the tests that read it, with the ECU's diagnostics sampling it."""
     bench = CarBench()
-    return bench, split_mu(bench, 600)
+    bench.diag = Diagnostics(bench.ecu, None)
+    return bench, split_mu(bench, 600, bench.diag)
+
+
+def test_the_diagnostics_read_the_cars_live_values_and_confirm_no_fault_on_a_clean_split_mu_stop(split_mu_stop):
+    """The live values (ReadDataByIdentifier's) are the car's: the speed reference and the front left wheel's
+    signals, not NaN; the front wheels differ, and no DTC has failed."""
+    bench, answers = split_mu_stop
+    live = bench.diag.live
+    assert all(math.isfinite(live[k]) for k in ("v_hat", "theta_hat", "slip", "pb_cmd"))
+    assert live["v_hat"] == pytest.approx(bench.ecu.last.v_ref) and live["pb_cmd"] == bench.ecu.last.pb_cmd_fl
+    assert bench.ecu.in_abs_control(599 * MS)  # the stop is in ABS control to its end
+    failed = dtc.TEST_FAILED | dtc.PENDING | dtc.CONFIRMED
+    assert not any(rec.status & failed for rec in bench.diag.memory.records.values()), bench.diag.memory.records
 
 
 def test_a_split_mu_stop_gets_four_pressures_through_the_bus_and_the_front_wheels_differ_without_a_fault(

@@ -93,6 +93,18 @@ def test_the_stuck_monitor_fails_a_wheel_that_holds_still_while_the_others_slow(
     assert results[0]["wheel_rr_implausible"] is False and results[0]["tick_overrun"] is None
 
 
+def test_a_wheel_far_off_the_others_is_implausible_but_not_tested_while_the_abs_controls_a_wheel():
+    """Split-mu: the icy right wheels in ABS control run half the dry ones' speed. Outside ABS control that is an
+    implausible sensor; in control it is what the road does, and the test waits (None: not tested)."""
+    valid = dict.fromkeys(("WheelSpeedFront", "WheelSpeedRear", "DriverBrakeDemand"), True)
+    wheels = {"fl": 80.0, "fr": 40.0, "rl": 80.0, "rr": 79.0}
+    free = Monitor().sample(valid, wheels, 0, False, None, 0.0)
+    assert free["wheel_fr_implausible"] is True and free["wheel_rl_implausible"] is False
+    braking = Monitor().sample(valid, wheels, 0, False, None, 0.0, in_control=True)
+    assert all(braking[f"wheel_{w}_implausible"] is None for w in ("fr", "rl", "rr"))
+    assert braking["wheel_fr_stuck"] is False  # the other monitors still run
+
+
 def test_nvm_round_trips_and_leaves_no_temporary_file(tmp_path):
     path = tmp_path / "nvm.json"
     mem = feed(dtc.FaultMemory(), "wheel_fl_stuck", [True] * 10, t=3.25)

@@ -12,7 +12,11 @@ What each monitor tests:
   never looks like one frame missing: DriverBrakeDemand, 10 times the wheels' cycle, outlived them by 45 ms at
   every run's end, long enough to confirm all four wheels missing.
 * ``wheel_fl_implausible``: the supervisor's WHEEL_SPEED_IMPLAUSIBLE (FL against FR, ``ecu.plausibility``); the
-  other wheels: more than ``IMPLAUSIBLE_REL`` off the median of the other three, tested above ``MOVING``.
+  other wheels: more than ``IMPLAUSIBLE_REL`` off the median of the other three, tested above ``MOVING`` and only
+  while the ABS controls no wheel (nor did within the plausibility checks' hold): in ABS control the wheels differ
+  for real (on split-mu the icy wheels run 10-100 % below the dry ones), as a real ECU's sensor monitoring, which
+  compares the wheels in unbraked and lightly braked driving, suspends it (docs/decisions.md, "Diagnostics on the
+  car"). A sensor that fails during a stop is caught once the stop's ABS control has ended.
 * ``wheel_<w>_stuck``: the wheel's value has not changed for ``STUCK_S`` while the median of the other wheels
   moved more than ``STUCK_MOVE`` since it last changed (and stays stuck while it does not change, even once the
   others have stopped: a sensor frozen at speed on a car that stands still).
@@ -57,11 +61,20 @@ class Monitor:
         #: per wheel: (its value, since when [s], the others' median then)
         self.last: dict[str, tuple[float, float, float]] = {}
 
-    def sample(self, valid: dict[str, bool], wheels: dict[str, float], faults: int, auth: bool, overrun, t_s: float):
+    def sample(
+        self,
+        valid: dict[str, bool],
+        wheels: dict[str, float],
+        faults: int,
+        auth: bool,
+        overrun,
+        t_s: float,
+        in_control: bool = False,
+    ):
         """Each DTC's result (``dtc.SPECS``' names) from one sample at t_s [s]: ``valid``, each message's
         validity; ``wheels``, the newest speed of each wheel [rad/s] (NaN: none yet); ``faults``, the tick's
         FaultFlag bits; ``auth``, the authentication alarm; ``overrun``, whether a tick overran (None: no deadline
-        to overrun, lockstep)."""
+        to overrun, lockstep); ``in_control``, whether the ABS controls a wheel (no wheel-against-median test)."""
         self.seen |= {m for m, ok in valid.items() if ok}
         out: dict[str, bool | None] = {}
         for w in WHEELS:
@@ -71,7 +84,7 @@ class Monitor:
             others = [wheels[o] for o in WHEELS if o != w and math.isfinite(wheels[o])]
             ref = median(others) if others else math.nan
             v = wheels[w]
-            moving = present and math.isfinite(v) and ref > MOVING
+            moving = present and math.isfinite(v) and ref > MOVING and not in_control
             if w == "fl":
                 out["wheel_fl_implausible"] = bool(faults & _IMPLAUSIBLE) if present else None
             else:
@@ -100,3 +113,22 @@ class Monitor:
 def wheel_speeds(signals: dict[str, dict]) -> dict[str, float]:
     """Each wheel's newest speed [rad/s] from the newest decoded signals of each message (NaN: none yet)."""
     return {w: float(signals.get(_FRAME[w], {}).get(_SIGNAL[w], math.nan)) for w in WHEELS}
+
+
+def live_signals(record) -> dict[str, float]:
+    """The live values the firmware gives (``dids.LIVE``: v_hat, theta_hat, slip, pb_cmd) from the ECU's last tick
+    record (``EcuApp.last``; None: no tick yet, all NaN). A quarter car's record has them by their names; a car's
+    has its vehicle layer's speed reference (v_hat) and each wheel's signals and command by ``<name>_<wheel>``, of
+    which the DIDs, one value each, read the front left wheel's (the wheel ``wheel_fl_implausible`` names)."""
+    sig = {} if record is None else record._asdict()
+    car = "v_ref" in sig
+
+    def get(name: str) -> float:
+        return float(sig.get(f"{name}_fl" if car else name, math.nan))
+
+    return {
+        "v_hat": float(sig["v_ref"]) if car else get("v_hat"),
+        "theta_hat": get("theta_hat"),
+        "slip": get("slip_hat"),
+        "pb_cmd": get("pb_cmd"),
+    }

@@ -106,15 +106,11 @@ class Diagnostics:
         wheels = monitor.wheel_speeds(app.signals)
         overrun, self._overrun = (self._overrun if realtime else None), False
         t_s = t_ns / 1e9
-        results = self._monitor.sample(valid, wheels, app.faults, codec.auth_raised, overrun, t_s)
-        last = app.last
+        in_control = app.in_abs_control(t_ns)
+        results = self._monitor.sample(valid, wheels, app.faults, codec.auth_raised, overrun, t_s, in_control)
         live = {f"wheel_{w}": v for w, v in wheels.items()}
-        sig = {} if last is None else last._asdict()
         live.update(
-            v_hat=sig.get("v_hat", math.nan),
-            theta_hat=sig.get("theta_hat", math.nan),
-            slip=sig.get("slip_hat", math.nan),
-            pb_cmd=sig.get("pb_cmd", math.nan),
+            monitor.live_signals(app.last),
             faults=float(app.faults),
             mode=float(app.mode) if app.mode >= 0 else math.nan,
         )
