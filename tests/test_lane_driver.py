@@ -39,6 +39,19 @@ def test_he_acts_a_reaction_time_late_and_steers_back_towards_the_line():
     assert sw[-1] == pytest.approx(16.0 * math.atan(2.68 * -2.0 * 0.5 / d**2), rel=1e-12)  # the preview law, at rest
 
 
+def test_his_arms_turn_the_steering_wheel_no_faster_than_his_fastest_rate():
+    """2 m off the line at walking pace (his preview at D_min): he asks for far more than his arms can do in a tick,
+    so the wheel turns at sw_rate_max until it nears the command, then by the arm's lag."""
+    p = DriverParams(reaction_time=0.0, arm_lag=0.1)
+    dt = 1e-3
+    st, dp = driver_state(p, dt), driver_vector(p, 16.0, 2.68, dt)
+    sw = np.array([driver_step(st, 0.0, 2.0, 0.0, 2.0, Path().vector(), dp) for _ in range(1000)])
+    rate = np.abs(np.diff(sw)) / dt
+    assert rate.max() == pytest.approx(p.sw_rate_max, rel=1e-9) and (rate <= p.sw_rate_max * (1 + 1e-12)).all()
+    assert abs(sw[0]) == pytest.approx(p.sw_rate_max * dt)  # the first tick at the bound
+    assert sw[-1] == pytest.approx(16.0 * math.atan(2.68 * -2.0 * 2.0 / 8.0**2), rel=1e-3)  # then at the command
+
+
 def test_on_a_straight_lane_he_brings_the_car_back_to_the_line():
     r = run_car(v0=25.0, driver=DriverParams(), path=Path(y0=1.0), t_end=8.0)  # the car starts 1 m right of it
     assert abs(r["y"][-1] - 1.0) < 0.02

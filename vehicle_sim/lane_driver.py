@@ -6,8 +6,9 @@ the curvature that reaches it, kappa_cmd = kappa_path - 2 (e + T_d e') / D^2 wit
 point's offset (the pure-pursuit law for small errors, MacAdam's preview driver in its simplest form, with a lead
 T_d on the error's rate that makes up for his delay), turns it into the front wheels' angle by the kinematic
 (Ackermann) relation delta = L kappa_cmd and the steering wheel's by the steering ratio. What he does is what he
-saw a reaction time ago (a delay line of ticks), and his arms follow the command with a first-order lag; the
-steering wheel angle is bounded. Plain scalar code that a compiled loop calls (``dbc.base.jit``).
+saw a reaction time ago (a delay line of ticks), and his arms follow the command with a first-order lag, no faster
+than a human turns a steering wheel; the steering wheel angle is bounded. Plain scalar code that a compiled loop
+calls (``dbc.base.jit``).
 
 The lane (``Path``): a centre line from a point and heading, straight (curvature 0) or of constant radius.
 """
@@ -34,11 +35,14 @@ class DriverParams:
     reaction_time: float = 0.15  #: from seeing to acting [s]
     arm_lag: float = 0.1  #: the first-order lag of the steering wheel behind the command [s]
     sw_max: float = 7.85  #: the largest steering wheel angle, 450 degrees either way [rad]
+    #: the fastest he turns the steering wheel, 700 degrees a second: the top of the 400-700 deg/s a driver reaches
+    #: in an emergency steer [rad/s]
+    sw_rate_max: float = 12.2
 
     def __post_init__(self) -> None:
         check_ranges(
             self,
-            positive=("preview_time", "preview_min", "sw_max"),
+            positive=("preview_time", "preview_min", "sw_max", "sw_rate_max"),
             nonnegative=("lead_time", "reaction_time", "arm_lag"),
         )
 
@@ -65,7 +69,7 @@ class Path:
 
 PATH_X0, PATH_Y0, PATH_PSI0, PATH_KAPPA = range(4)
 #: The driver's flat parameter vector (``driver_vector``)
-DP_TP, DP_DMIN, DP_TD, DP_LAG, DP_SW_MAX, DP_RATIO, DP_WHEELBASE, DP_DT = range(8)
+DP_TP, DP_DMIN, DP_TD, DP_LAG, DP_SW_MAX, DP_RATIO, DP_WHEELBASE, DP_DT, DP_SW_RATE = range(9)
 #: The driver's state: the steering wheel angle [rad], the delay line's write index, the preview error of the last
 #: tick [m] (NaN before the first), then the delay line
 D_SW, D_INDEX, D_ERROR, D_LINE = 0, 1, 2, 3
@@ -75,7 +79,9 @@ def driver_vector(p: DriverParams, steering_ratio: float, wheelbase: float, dt: 
     """The driver's parameters for a loop of tick dt [s] on a car of that steering ratio and wheelbase [m]; the arm's
     lag is kept as its exact discrete factor 1 - exp(-dt / lag)."""
     lag = 1.0 if p.arm_lag == 0.0 else -math.expm1(-dt / p.arm_lag)
-    return np.array([p.preview_time, p.preview_min, p.lead_time, lag, p.sw_max, steering_ratio, wheelbase, dt])
+    return np.array(
+        [p.preview_time, p.preview_min, p.lead_time, lag, p.sw_max, steering_ratio, wheelbase, dt, p.sw_rate_max]
+    )
 
 
 def driver_state(p: DriverParams, dt: float, sw0: float = 0.0) -> np.ndarray:
@@ -121,6 +127,8 @@ def driver_step(st, x: float, y: float, psi: float, v: float, path, dp) -> float
         i = D_LINE + int(st[D_INDEX])
         sw_cmd, st[i] = st[i], sw_cmd
         st[D_INDEX] = (st[D_INDEX] + 1.0) % n
-    sw = st[D_SW] + dp[DP_LAG] * (sw_cmd - st[D_SW])
+    step = dp[DP_LAG] * (sw_cmd - st[D_SW])
+    most = dp[DP_SW_RATE] * dp[DP_DT]  # his arms' fastest over the tick
+    sw = st[D_SW] + min(max(step, -most), most)
     st[D_SW] = min(max(sw, -dp[DP_SW_MAX]), dp[DP_SW_MAX])
     return st[D_SW]
