@@ -10,7 +10,10 @@ start and its finishing the files are outside the timing; its work runs beside t
 Off, on and on with the recorder process stopped (SIGSTOP, its rows waiting in the shared ring: the node's
 side alone, without the recorder working beside it on the other core) alternate, best of R each, as wall
 time and as this process's CPU time (the node's cost: the recorder process's work is not in it, the price of
-a core of its own on a busy machine is in the wall time); then ``Recorder.tick_rows``' own cost per tick,
+a core of its own on a busy machine is in the wall time). The ratio on against off is the median of the R
+ratios of an "on" and the "off" run just before it: on this shared machine the same ticks cost 12 or 21 us
+from one run to the next, so that the ratio of two bests compares a fast run with a slow one as often as not,
+while two neighbouring runs mostly share the machine's state. Then ``Recorder.tick_rows``' own cost per tick,
 alone, on the same records. The loop runs where a lockstep run's node does (``dbc.node.placement``): on a core reserved
 for it, the recorder on the others.
 
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -177,7 +181,7 @@ def run_file(repeat: int, out: Printout) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000)
-    ap.add_argument("--repeat", type=int, default=7, help="alternate off and on this many times; best of each")
+    ap.add_argument("--repeat", type=int, default=9, help="alternate off and on this many times; best of each")
     ap.add_argument("--no-run-file", action="store_true", help="skip the run.rrd figures (and their absim run)")
     add_write_argument(ap, "telemetry.md")
     args = ap.parse_args()
@@ -201,6 +205,9 @@ def main() -> None:
     (wall_off, cpu_off), (wall_on, cpu_on), (wall_st, cpu_st) = (
         tuple(min(r[i] for r in runs) for i in (0, 1)) for runs in (offs, ons, stops)
     )
+    # the pairs' ratios (wall, CPU): each "on" against the "off" just before it
+    wall_ratio, cpu_ratio = (statistics.median(on[i] / off[i] for on, off in zip(ons, offs)) for i in (0, 1))
+    cpu_extra = statistics.median(on[1] - off[1] for on, off in zip(ons, offs))
     out(f"ECU tick over {args.ticks} ticks, best of {args.repeat}, wall time / CPU time of the node's process:")
     out(
         f"  recording off {wall_off:.2f} / {cpu_off:.2f} us, on {wall_on:.2f} / {cpu_on:.2f} us, on with the "
@@ -209,9 +216,9 @@ def main() -> None:
     )
     # the last line is the figure (benchmarks/bench_bus.py quotes it)
     out(
-        f"on against off: CPU {cpu_on:.2f} against {cpu_off:.2f} us per tick, ratio {cpu_on / cpu_off:.2f} "
-        f"({cpu_on - cpu_off:+.2f} us; Recorder.tick_rows alone {min(alone):.2f} us, {min(alone) / cpu_off:.1%}); "
-        f"wall {wall_on:.2f} against {wall_off:.2f} us, ratio {wall_on / wall_off:.2f}"
+        f"on against off, median of {args.repeat} neighbouring pairs: CPU ratio {cpu_ratio:.2f} "
+        f"({cpu_extra:+.2f} us per tick; best {cpu_on:.2f} against {cpu_off:.2f} us; Recorder.tick_rows alone "
+        f"{min(alone):.2f} us, {min(alone) / cpu_off:.1%}); wall ratio {wall_ratio:.2f}"
     )
     out.write(args.write, __doc__)
 

@@ -109,6 +109,10 @@ class FaultMemory:
         return self.records[name].status
 
 
+#: the status bits a passed test clears once its counter is down at FDC_MIN
+_PASSED_CLEARS = TEST_FAILED | NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE
+
+
 def _cleared(names) -> Mapping[str, DtcRecord]:
     return MappingProxyType(dict.fromkeys(names, DtcRecord()))
 
@@ -126,6 +130,8 @@ def report(memory: FaultMemory, results: Mapping[str, bool | None], freeze, t_s:
             continue
         rec, spec = memory.records[name], SPECS[name]
         fdc = rec.fdc
+        if not failed and fdc == FDC_MIN and not rec.status & _PASSED_CLEARS:
+            continue  # passed again: nothing to change (the common case, every sample of a healthy ECU)
         if failed:
             fdc = min(FDC_MAX, max(fdc, 0) + spec.inc)
         else:
@@ -141,7 +147,7 @@ def report(memory: FaultMemory, results: Mapping[str, bool | None], freeze, t_s:
             status &= ~(NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE)
             new["aging"] = 0
         elif fdc == FDC_MIN:
-            status &= ~(TEST_FAILED | NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE)
+            status &= ~_PASSED_CLEARS
         new["status"] = status
         if any(getattr(rec, k) != v for k, v in new.items()):
             changed[name] = replace(rec, **new)
