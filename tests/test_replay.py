@@ -677,3 +677,18 @@ def test_a_read_only_output_folder_is_one_error_before_anything_is_read(tmp_path
     assert res.stderr.startswith(f"absim replay: error: cannot write the replay's outputs into {out}: ")
     assert len(res.stderr.splitlines()) == 1, res.stderr
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"] and (out / "summary.json").read_text() == "{}\n"
+
+
+def test_a_shadow_firmware_that_crashes_is_one_line_and_the_replay_never_starts(tmp_path, absim, default_run):
+    """``--shadow --firmware`` of a user's file goes through the firmware probe first (as ``absim run``'s does): a
+    firmware that segfaults at import is one line naming it, and no output folder is made."""
+    run, _ = default_run
+    (tmp_path / "bad.py").write_text("import ctypes\nctypes.string_at(0)\n\nclass X:\n    pass\n")
+    out = tmp_path / "r"
+    res = replay(absim, run / "can.log", out, "--shadow", "--firmware", f"{tmp_path / 'bad.py'}:X")
+    assert res.returncode == 1, res.stderr
+    assert res.stderr.strip().splitlines() == [
+        f"absim replay: error: --firmware: firmware {tmp_path / 'bad.py'}:X: its process was killed by signal 11 "
+        "(SIGSEGV) during import"
+    ]
+    assert not out.exists()

@@ -21,7 +21,7 @@ from tools.engine.cluster import add_engine_arguments
 from tools.replay import player
 from tools.replay.engine import ReplayOptions
 from tools.replay.logfile import KINDS, LogFile, Problem, Problems
-from tools.replay.setup import flags_of, replay_into, replay_setup
+from tools.replay.setup import check_shadow_firmware, flags_of, replay_into, replay_setup
 from tools.replay.timebase import TIME_BASES
 from tools.replay.user_dbc import LENIENCY_KINDS, UserDbc
 
@@ -142,6 +142,7 @@ def _run(args: argparse.Namespace) -> int:
         return _to_bus(args, log)
     flags = flags_of(args)
     su = replay_setup(flags)
+    check_shadow_firmware(flags)
     if su.dbc.lenient and not args.quiet:
         print(f"absim replay: warning: {_lenient_text(args.dbc, su.dbc)}", file=sys.stderr)
     out = args.out if args.out is not None else default_out(args.log)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from dbc.base.errors import AbsimError, ConfigError, one_line
-from tools.replay.setup import ReplayFlags, flags_of, replay_into, replay_setup
+from tools.replay.setup import ReplayFlags, check_shadow_firmware, flags_of, replay_into, replay_setup
 
 TABLE = "fleet.parquet"
 COLUMNS = (
@@ -152,6 +152,7 @@ def replay_fleet(args: argparse.Namespace) -> int:
     logs = fleet_logs(list(args.log))
     o = flags_of(args)
     replay_setup(o)  # a bad --dbc, --signals or --scenario is the command's error, before any log goes out
+    check_shadow_firmware(o)
     out = args.out if args.out is not None else Path("runs/replay") / f"fleet-{out_name(logs[0])}"
     out.mkdir(parents=True, exist_ok=True)
     work = [(str(log), str(out / out_name(log))) for log in logs]

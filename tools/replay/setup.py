@@ -104,6 +104,16 @@ def replay_setup(o: ReplayFlags, wheel: str | None = None) -> ReplaySetup:
     return ReplaySetup(doc=doc, origin=origin, calibration=cal, dbc=dbc, absim=absim, signal_map=smap, options=opts)
 
 
+def check_shadow_firmware(o: ReplayFlags) -> None:
+    """With ``--shadow``, a user's ``--firmware`` tried in a process of its own first
+    (``tools.loop.firmware_probe``): one that crashes or never returns is one line, and cannot take the replay,
+    and what it has written, with it."""
+    if o.shadow:
+        from tools.loop.firmware_probe import check_firmware
+
+        check_firmware(o.firmware, o.scenario, "--firmware")
+
+
 def wheels_of(o: ReplayFlags) -> tuple[str, ...]:
     """The wheels a car's signal map names (fl, fr, rl, rr), or () for one wheel."""
     from tools.replay.signalmap import read_signal_map
