@@ -31,6 +31,7 @@ from dbc.node import shell
 from dbc.node.bus import LocalBus
 from dbc.node.clock import Lateness, Ticker
 from dbc.node.runtime import STOP, node_main, stop_reason
+from dbc.node.startup import STAGES
 from dbc.node.telemetry import RerunOptions
 from ecu.app import BLOCK, EcuApp
 from ecu.car_app import CarEcuApp
@@ -99,8 +100,10 @@ def _start(args: argparse.Namespace, setup: shell.Setup):
     car = vehicle_model(setup.doc, setup.origin) == "two-track"
     fw = (bus_firmware4 if car else bus_firmware)(setup.doc, setup.origin, args.firmware)
     codec = Codec.from_file(tick_s=fw.calibration.controller.tick, keys=setup.keys)
+    STAGES.mark("codec")  # and the firmware
     # compiled (or loaded from the cache) before ready; a four-wheel car's ECU answers with four pressures
     app = (CarEcuApp if car else EcuApp)(fw, codec, compiled=not args.interpreted)
+    STAGES.mark("kernels")
     nvm = args.nvm if args.nvm is not None else (args.out / NVM if args.out is not None else None)
     diag = Diagnostics(app, nvm, script=load_script(args.diag) if args.diag is not None else ())
 

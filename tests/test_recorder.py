@@ -234,7 +234,8 @@ def test_a_node_killed_between_flushes_leaves_its_rows_up_to_its_last_health_sam
     assert res.returncode == -signal.SIGKILL, res.stderr
     assert wait_recorded(tmp_path) == []
     marker = json.loads((tmp_path / ".sim.recorded").read_text())
-    assert marker == {"pid": marker["pid"], "rows": 1001, "closed": False}  # samples at rows 1, 11, ..., 1001
+    assert (marker["rows"], marker["closed"]) == (1001, False)  # samples at rows 1, 11, ..., 1001
+    assert marker["start_unix"] < marker["ready_unix"] <= marker["finished_unix"]  # for absim run's timeline
     np.testing.assert_array_equal(
         np.column_stack([read_trace(tmp_path / "trace.csv")[c] for c in Row._fields]),
         np.array(rows_of(1001), dtype=float),

@@ -114,6 +114,34 @@ def test_summary_and_plot(default_run):
     assert "summary.json" in res.stdout
 
 
+def test_the_summary_says_where_the_start_up_and_the_end_go(default_run):
+    """summary.json's startup_stages_s (tools.run.timeline): the command's milestones in the order a run must
+    pass them, each node's stages from its process's start to its first tick, and the end's stages from the last
+    tick, which add up to its total."""
+    out, _ = default_run
+    s = json.loads((out / "summary.json").read_text())
+    at = s["startup_stages_s"]["at"]
+    order = ["imported", "planned", "bus_server_up", "ecu_ready", "sim_ready", "first_tick"]
+    assert [k for k in at if k in order] == order, at
+    assert 0 < at["imported"] < at["first_tick"]
+    assert at["logger_ready"] <= at["sim_ready"] and at["ecu_recorder_ready"] > at["planned"]
+    # startup_s counts from the command's own start (its imports done) to the first tick
+    assert at["first_tick"] - at["imported"] == pytest.approx(s["startup_s"], abs=0.05)
+    sim = json.loads((out / "sim.json").read_text())
+    for node, stages in (("ecu", s["startup_stages_s"]["ecu"]), ("sim", s["startup_stages_s"]["sim"])):
+        assert list(stages)[:4] == ["imports", "setup", "codec", "kernels"] and list(stages)[-1] == "ready", node
+        assert all(v >= 0 for v in stages.values()) and stages["imports"] > 0.05, (node, stages)
+    # the simulator's stages end where its first tick begins
+    assert sim["startup"]["start_unix"] + sum(s["startup_stages_s"]["sim"].values()) == pytest.approx(
+        sim["start_unix"], abs=0.01
+    )
+    end = s["end_stages_s"]
+    assert list(end)[:6] == ["nodes_stopped", "recorders_closed", "summary", "rrd_merge", "plot", "total"]
+    assert all(v >= 0 for v in end.values() if isinstance(v, float))
+    assert end["total"] == pytest.approx(sum(end[k] for k in list(end)[:5]), abs=1e-3)
+    assert set(end["recorders_finished_at"]) == {"sim", "ecu"}
+
+
 def test_no_process_is_left_behind(default_run):
     out, _ = default_run
     assert len(pids(out)) == 3  # logger, ECU, simulator

@@ -22,6 +22,7 @@ from dbc.messages import TICK_MODULUS
 from dbc.node import shell
 from dbc.node.clock import Lateness, Ticker, round_trips_ms
 from dbc.node.runtime import STOP, node_main, stop_reason
+from dbc.node.startup import STAGES
 from dbc.node.telemetry import RerunOptions
 from vehicle_sim.answers import Answers
 from vehicle_sim.app import SimApp, record_fields
@@ -69,7 +70,9 @@ def _start(args: argparse.Namespace, setup: shell.Setup):
         raise ConfigError(f"--answer-timeout {args.answer_timeout}: must be a positive number of seconds")
     sc = sim_scenario(setup.doc, setup.origin)
     codec = Codec.from_file(tick_s=sc.tick, keys=setup.keys)
+    STAGES.mark("codec")
     app = SimApp(sc, codec, compiled=not args.interpreted, faults=setup.faults)  # compiles before ready
+    STAGES.mark("kernels")
 
     def serve_on(bus, launch: shell.Launch) -> dict:
         return serve(
@@ -118,6 +121,7 @@ def serve(
     stats = {"mode": mode, "bus": bus_desc, "answers_missed": 0}
     while not all(Path(f).exists() for f in start_after) and not STOP.is_set():
         time.sleep(0.005)
+    STAGES.mark("others")  # the other nodes ready
     node.ready()  # ready means running: the first tick follows at once
     stats["priority"] = priority
     stats["start_unix"] = time.time()  #: when the simulated part began: what came before is start-up

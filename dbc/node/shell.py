@@ -31,6 +31,7 @@ from dbc.node.faults import Fault, SendPath, add_fault_argument, all_faults
 from dbc.node.lifeline import die_with_parent
 from dbc.node.recorder.handle import HEALTH_EVERY, Recorder
 from dbc.node.runtime import STOP_GRACE_S, TxLog, install_stop_handlers, per_id, signal_ready, write_json
+from dbc.node.startup import STAGES
 from dbc.node.telemetry import RerunOptions, add_rerun_arguments, options_from
 
 
@@ -91,12 +92,15 @@ Start = Callable[[argparse.Namespace, Setup], Callable[[object, Launch], object]
 def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     """The process of ``node``: signals, the scenario, the app (``start``: compiled, or loaded from the
     cache, before the node reports ready), the bus, then the node's serve until it ends or is stopped."""
+    STAGES.begin()  # the interpreter's start and the imports: the first stage of the start-up
     install_stop_handlers(STOP_GRACE_S)
     die_with_parent(signal.SIGKILL)  # compiled code may keep any handler from running: no clean stop to wait for
     doc, origin = load_scenario(args.scenario)
     faults = tuple(all_faults(doc, origin, args.fault))
     setup = Setup(doc=doc, origin=origin, faults=faults, keys=secoc.node_keys(args.key_file))
-    serve = start(args, setup)
+    STAGES.mark("setup")
+    serve = start(args, setup)  # marks its own stages (codec, kernels)
+    STAGES.mark("app")
     # onto the chain's core once built: the two nodes' imports and compiles do not share one core
     placement.apply(placement.CHAIN)
     precise_timers()
@@ -104,6 +108,7 @@ def run(args: argparse.Namespace, node: Node, start: Start) -> int:
     # which runs as fast as it can and would leave the recorders no core)
     priority = f"{realtime_priority()}, {keep_cpus_awake()}" if args.mode == "realtime" else "normal"
     with open_bus(args) as bus:
+        STAGES.mark("bus")
         rerun = options_from(args, node.name)
         serve(bus, Launch(out=args.out, mode=args.mode, bus_desc=describe(args), rerun=rerun, priority=priority))
     return 0
@@ -149,6 +154,7 @@ class Shell:
             tx_counts=self.tx.counts,
             health_every=health_every,
         )
+        STAGES.mark("recorder")  # its process started (it gets ready beside the node: its marker says when)
         #: a tick's row (the values of ``columns``) at simulated time t_s [s] and the simulator's tick:
         #: ``record(t_s, tick, row)``; ``record_rows(rows)``: whole records a compiled tick wrote, a few ticks' at
         #: a time (the recorder's own methods: no call between)
@@ -172,13 +178,17 @@ class Shell:
         """Keep the collector off what was built so far, then tell ``absim run`` the node is on the bus: the
         collection is start-up, and must not run while the other nodes' first ticks wait on this one."""
         freeze_heap()
+        STAGES.mark("ready")
         signal_ready(self.out, self.name)
 
     def report(self) -> dict:
         """The report's bus part: what the node sent (``tx``), what it received (``rx``, the codec's counts),
-        the cores it ran on (``cores``, ``dbc.node.placement``) and, with frame faults, what they took off the
-        bus per id (``faults_dropped``)."""
+        the cores it ran on (``cores``, ``dbc.node.placement``), when its start-up's stages ended (``startup``,
+        ``dbc.node.startup``; a process's only) and, with frame faults, what they took off the bus per id
+        (``faults_dropped``)."""
         doc = {"tx": self.tx.summary(), "rx": self.codec.counts()._asdict(), "cores": placement.cores()}
+        if startup := STAGES.doc():
+            doc["startup"] = startup
         if self.path or self.path.freeze:
             doc["faults_dropped"] = per_id(self.path.dropped)
         return doc

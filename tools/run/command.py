@@ -32,11 +32,13 @@ from dbc.base.errors import NodeError
 from dbc.node import placement
 from dbc.node.bus import add_bus_arguments
 from dbc.node.faults import add_fault_argument
+from dbc.node.runtime import write_json
+from dbc.node.startup import Stages
 from ecu.diag.nvm import NAME as NVM
 from ecu.diag.nvm import check_path as check_nvm
 from ecu.diag.script import load_script
 from ecu.scenario import add_firmware_argument
-from tools.run import folder, recording, report
+from tools.run import folder, recording, report, timeline
 from tools.run import lock as run_lock
 from tools.run.in_process import InProcessNodes
 from tools.run.outcome import EcuEnd, silent_ecu
@@ -142,12 +144,15 @@ class Run:
     connect: str | None  #: the live viewer's URL, if any
     t_start: float  #: when the command started (``time.time()``) [s]
     nvm: Path  #: the ECU's NVM file (--nvm, or in ``out``)
+    stages: Stages  #: the command's stages, for the timeline (``tools.run.timeline``)
 
 
 def _run(args: argparse.Namespace) -> int:
     """The command: under its signals (``tools.run.signals``), the run checked whole (``tools.run.plan``) before
     anything starts, then the run folder locked and cleared, then the run."""
     t_start = time.time()
+    stages = Stages()
+    stages.begin()
     with RUN_SIGNALS.installed():
         plan = plan_run(args)
         if args.diag is not None:
@@ -155,14 +160,15 @@ def _run(args: argparse.Namespace) -> int:
         check_nvm(args.nvm or args.out / NVM)
         with run_lock.hold(args.out):  # before anything in it is touched: a second run fails here
             key_file = folder.prepare(args.out, args.log, plan.keys, args.key_file)
-            return _run_planned(args, plan, key_file, t_start)
+            stages.mark("planned")
+            return _run_planned(args, plan, key_file, t_start, stages)
 
 
-def _run_planned(args: argparse.Namespace, plan: RunPlan, key_file: Path, t_start: float) -> int:
+def _run_planned(args: argparse.Namespace, plan: RunPlan, key_file: Path, t_start: float, stages: Stages) -> int:
     """The nodes run, then the run's outputs and what the command says of it; its exit status. An interrupted or
     failed run still writes its summary and recording before the exception goes on."""
     nvm = args.nvm or args.out / NVM
-    run = Run(args.out, args.out / args.log, args.mode, f"absim-{uuid.uuid4()}", _viewer(args), t_start, nvm)
+    run = Run(args.out, args.out / args.log, args.mode, f"absim-{uuid.uuid4()}", _viewer(args), t_start, nvm, stages)
     # a core of its own for the nodes' chain while they run (dbc.node.placement), lockstep or real time; in-process
     # this thread is the chain. Else this thread stays on every core, so that the nodes it starts import and
     # compile on all of them (each moves to the chain's core once built), and its layout thread imports beside it
@@ -207,7 +213,7 @@ def _nodes(args: argparse.Namespace, plan: RunPlan, key_file: Path, run: Run) ->
         run.rerun_id,
         *(["--rerun-connect", run.connect] if run.connect else []),
     ]
-    return NodeProcesses(args, run.out, run.log, node_argv, injector=plan.bus_faults)
+    return NodeProcesses(args, run.out, run.log, node_argv, injector=plan.bus_faults, stages=run.stages)
 
 
 def _judged(ecu: EcuEnd, out: Path, plan: RunPlan) -> EcuEnd:
@@ -243,7 +249,7 @@ def _join_layout(layout: threading.Thread) -> None:
 def _summary_fields(run: Run, plan: RunPlan, ecu: EcuEnd) -> dict:
     """What the command adds to summary.json: the faults, what became of the ECU, the wall-clock figures."""
     faults = {"faults": [f.spec() for f in plan.faults]} if plan.faults else {}
-    return {**faults, **ecu.summary_fields(), **timing(run.out, run.t_start)}
+    return {**faults, **ecu.summary_fields(), **timing(run.out, run.t_start, run.stages)}
 
 
 def _record_stopped(
@@ -267,6 +273,7 @@ def _finish(run: Run, plan: RunPlan, bus: str, ecu: EcuEnd, layout: threading.Th
     summary = report.summarize(
         run.out, run.log, run.mode, bus, _summary_fields(run, plan, ecu), with_plot=False, nvm=run.nvm
     )
+    run.stages.mark("summary")
     # the plot beside the recording's merge (a process of its own): a second off the command's end
     plotter = threading.Thread(target=report.plot_run, args=(run.out,), name="plot", daemon=True)
     plotter.start()
@@ -275,9 +282,14 @@ def _finish(run: Run, plan: RunPlan, bus: str, ecu: EcuEnd, layout: threading.Th
     events += ecu.events()
     events.append((summary["stop_time_s"] or 0.0, "INFO", f"stopped after {summary['stop_distance_m']:.1f} m"))
     recording.finish(run.out, run.rerun_id, events, plan.scenario.tick)
+    run.stages.mark("rrd_merge")
     plotter.join(END_TIMEOUT_S)
     if plotter.is_alive():
         print(f"absim run: warning: the plot took over {END_TIMEOUT_S:.0f} s; no run.png", file=sys.stderr)
+    run.stages.mark("plot")
+    if end := timeline.end(run.out, run.stages):  # the end's stages, once they are over
+        summary["end_stages_s"] = end
+        write_json(run.out / "summary.json", summary)
     return summary
 
 
@@ -364,10 +376,10 @@ def _send_live_layout(connect: str, recording_id: str) -> None:
         print(f"absim run: warning: the live viewer's layout: {e}", file=sys.stderr)
 
 
-def timing(out: Path, t_start: float) -> dict:
+def timing(out: Path, t_start: float, stages: Stages) -> dict:
     """The run's wall-clock figures from the simulator's report: ``wall_s`` (the simulated part),
-    ``startup_s`` (from the command's start to the simulated part) and ``realtime_factor`` (simulated s per
-    wall s)."""
+    ``startup_s`` (from the command's start to the simulated part), where it went (``startup_stages_s``:
+    ``tools.run.timeline``) and ``realtime_factor`` (simulated s per wall s)."""
     try:
         sim = json.loads((out / "sim.json").read_text())
     except (OSError, ValueError):
@@ -375,7 +387,12 @@ def timing(out: Path, t_start: float) -> dict:
     wall, start, t_end = sim.get("wall_s"), sim.get("start_unix"), sim.get("t_end_s")
     if wall is None or start is None:
         return {}
-    return {"wall_s": wall, "startup_s": start - t_start, "realtime_factor": t_end / wall if wall > 0 else None}
+    return {
+        "wall_s": wall,
+        "startup_s": start - t_start,
+        "startup_stages_s": timeline.startup(out, stages),
+        "realtime_factor": t_end / wall if wall > 0 else None,
+    }
 
 
 def _viewer(args: argparse.Namespace) -> str | None:

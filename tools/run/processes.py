@@ -19,6 +19,7 @@ from dbc.node.bus import bus_argv, bus_given, describe
 from dbc.node.lifeline import PARENT_ENV, held_fds
 from dbc.node.recorder.handle import wait_recorded
 from dbc.node.runtime import open_fresh
+from dbc.node.startup import Stages
 from tools.run.folder import BUS_SECRET
 from tools.run.outcome import EcuEnd
 from tools.run.signals import RUN_SIGNALS
@@ -147,11 +148,19 @@ class NodeProcesses:
     summary of a run however it ends: the bus's description once it is known, and what became of the ECU."""
 
     def __init__(
-        self, args: argparse.Namespace, out: Path, log: Path, node_argv: list[str], injector: bool = False
+        self,
+        args: argparse.Namespace,
+        out: Path,
+        log: Path,
+        node_argv: list[str],
+        injector: bool = False,
+        stages: Stages | None = None,
     ) -> None:
         """``args``: absim run's; ``node_argv``: what the ECU and the simulator are also given; ``injector``: the run
-        has bus or process faults, so the injector node (``tools.run.injector``) joins the bus too."""
+        has bus or process faults, so the injector node (``tools.run.injector``) joins the bus too; ``stages``: the
+        command's, where the teardown's are marked (``tools.run.timeline``)."""
         self.args, self.out, self.log, self.injector = args, out, log, injector
+        self.stages = stages or Stages()
         self.node_argv = [*node_argv, *self._fault_flags()]
         self.bus = describe(args) if bus_given(args) else "absim bus server (not started)"
         self.ecu = EcuEnd()
@@ -217,7 +226,9 @@ class NodeProcesses:
         RUN_SIGNALS.shield()
         for names in STOP_ORDER:
             stop_together([c for c in self.children if c.name in names])
+        self.stages.mark("nodes_stopped")
         wait_recorded(self.out)
+        self.stages.mark("recorders_closed")
 
     def _spawn(self, name: str, argv: list[str]) -> Child:
         child = spawn(name, argv, self.out)

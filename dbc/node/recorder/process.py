@@ -43,6 +43,7 @@ from dbc.node.recorder.protocol import (
     slot,
     warn,
 )
+from dbc.node.startup import process_start_unix
 from dbc.node.telemetry import APP_ID, log_event, sim_time_ns, viewer_reachable
 
 #: The recorder sends its batches to Rerun every EMIT_ROWS records or EMIT_S of wall time, whichever comes
@@ -134,6 +135,7 @@ class Files:
         os.close(rings["fd"])
         self._rows = Ring(self._mm, DATA, width, rings["rows"], rings["skew"])
         self._health = Ring(self._mm, DATA + rings["rows"] * width * 8, hwidth, rings["health"], 0)
+        self.ready_unix = time.time()  #: when the files were open and the SDK imported (the marker says it)
 
     def take(self, rows: int, health: int) -> None:
         """The rings' records up to the node's counts ``rows`` and ``health``: the rows to the trace and the
@@ -287,7 +289,10 @@ class Files:
             warn(self.name, f"could not finish the trace: {e}")
         if self.marker is not None:
             tmp = self.marker.with_name(self.marker.name + ".tmp")
-            tmp.write_text(json.dumps({"pid": os.getpid(), "rows": self.rows, "closed": self.closed}) + "\n")
+            doc = {"pid": os.getpid(), "rows": self.rows, "closed": self.closed}
+            # the recorder's start-up and end, for absim run's timeline (dbc.node.startup)
+            doc.update(start_unix=process_start_unix(), ready_unix=self.ready_unix, finished_unix=time.time())
+            tmp.write_text(json.dumps(doc) + "\n")
             os.replace(tmp, self.marker)  # atomically: whoever sees it sees finished files
 
     def _say(self, key: str, text: str) -> None:
