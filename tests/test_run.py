@@ -136,9 +136,10 @@ def test_the_summary_says_where_the_start_up_and_the_end_go(default_run):
         sim["start_unix"], abs=0.01
     )
     end = s["end_stages_s"]
-    assert list(end)[:6] == ["nodes_stopped", "recorders_closed", "summary", "rrd_merge", "plot", "total"]
+    stages = ["sim_ended", "ecu_sim_stopped", "logger_stopped", "bus_server_stopped", "recorders_closed", "summary"]
+    assert list(end)[:9] == [*stages, "rrd_merge", "plot", "total"], end
     assert all(v >= 0 for v in end.values() if isinstance(v, float))
-    assert end["total"] == pytest.approx(sum(end[k] for k in list(end)[:5]), abs=1e-3)
+    assert end["total"] == pytest.approx(sum(end[k] for k in list(end)[:8]), abs=1e-3)
     assert set(end["recorders_finished_at"]) == {"sim", "ecu"}
 
 

@@ -18,8 +18,8 @@ from dbc.codec import Codec, Decoded
 from dbc.messages import TICK_MODULUS, BrakeMode, BrakeSource
 from dbc.node.faults import Fault, Sensor
 from vehicle_sim import tick, two_track
-from vehicle_sim.car_params import WHEELS, car_vector
-from vehicle_sim.car_record import CAR_SIGNALS, CarStats, CarTick, car_tick_record
+from vehicle_sim.car_params import WHEELS
+from vehicle_sim.car_record import CAR_SIGNALS, CarRecord, CarTick
 from vehicle_sim.plant import MAX_STEP, N_STATES
 from vehicle_sim.scenario import SimScenario
 
@@ -95,8 +95,8 @@ class SimApp:
         #: measures its end)
         n = round(sc.t_max / sc.tick) + 2
         self._noise = sc.sensor.noise_samples(n * self.wheels).reshape(n, self.wheels)
-        self._cv = car_vector(car.car) if car is not None else None
-        self.car_stats = CarStats(sc.tick) if car is not None else None  #: the car's figures for the summary
+        #: the car's record each tick and its figures for the summary
+        self.car_stats = CarRecord(self.compiled) if car is not None else None
         self._r = sc.plant.vehicle.r
         self._every_driver = self.codec.every("DriverBrakeDemand")
         self.sensor = Sensor(self.faults, sc.tick)  #: the front-left wheel-speed sensor, with its faults
@@ -108,8 +108,8 @@ class SimApp:
         self.command: Decoded | None = None  #: newest valid brake command (zero-order hold)
         #: the commands the simulator takes: the quarter car BrakeCommand; the car WheelBrakeCommand (four pressures)
         #: and, until every ECU sends that, BrakeCommand's one pressure on all four wheels
-        self._commands = ("BrakeCommand",) if car is None else ("WheelBrakeCommand", "BrakeCommand")
-        self._brake_ids = {self.codec.db.get_message_by_name(n).frame_id for n in self._commands}
+        self.commands = ("BrakeCommand",) if car is None else ("WheelBrakeCommand", "BrakeCommand")
+        self._brake_ids = {self.codec.db.get_message_by_name(n).frame_id for n in self.commands}
         self.heard_k = -1  #: the tick during which the last BrakeCommand frame came, valid or not (-1: none yet)
         self.fallback_k: int | None = None  #: the tick since which the driver has had the brake (None: the ECU has it)
         self.source = BrakeSource.ECU
@@ -178,7 +178,7 @@ class SimApp:
         if msg.arbitration_id in self._brake_ids:
             self.heard_k = self.k
         d = self.codec.decode(msg, t_ns)
-        if d is not None and d.name in self._commands:
+        if d is not None and d.name in self.commands:
             self.command = d
         return d
 
@@ -261,11 +261,7 @@ class SimApp:
         self._tick(self._st, self._inp, self._p, self._out)
         if self._out[tick.SO_NEWTON_ITERATIONS] < 0:
             raise SimulationError(f"two-track integrator did not converge at state {x} (pb {command} Pa, t {t} s)")
-        pb = self._out[tick.SO_PB_APPLIED : tick.SO_PB_APPLIED + 4]
-        sw = self._out.item(tick.SO_SW)
-        sc = self.scenario
-        rec = car_tick_record(self.k, t, x, self.x, sw, pb, driver, int(source), sc.car, self._cv, sc.tick)
-        self.car_stats.add(rec)
+        rec = self.car_stats.record(self.k, int(source), x, self.x, self._inp, self._out, self._p)
         self.last = rec
         self.k += 1
         return rec

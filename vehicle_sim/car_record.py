@@ -1,24 +1,34 @@
-"""What the simulator records of the four-wheel car each tick (``CarTick``) and sums up at the end (``CarStats``).
+"""What the simulator records of the four-wheel car each tick (``CarTick``) and sums up at the end (``CarRecord``).
 
 The record is the state at the tick's start, as the quarter car's ``SimTick`` is; the wheels' normal loads are the
 loads the car carries (``load_transfer.wheel_loads`` of the lagged accelerations), each wheel's theta the road
 under its contact patch and its slip the longitudinal slip in the wheel's own axes (eq 2 with the wheel centre's
-speed along the wheel).
+speed along the wheel). The record and the stop's figures come from one compiled call per tick
+(``car_record_row``), as the tick itself: a record of 34 values in Python cost the simulator's tick several times
+the tick (benchmarks/bench_car_bus.py).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
+from dbc.base.jit import kernel, per_tick
 from dbc.base.slip import longitudinal_slip
+from vehicle_sim import tick as tk
 from vehicle_sim import two_track as tt
-from vehicle_sim.car_params import WHEELS, CarParams
+from vehicle_sim.car_params import CV_A, CV_B, CV_R, CV_RATIO, CV_TF, CV_TR, WHEELS, CarParams, car_vector
 from vehicle_sim.lane_driver import path_errors
 from vehicle_sim.load_transfer import wheel_loads
+from vehicle_sim.road_map import road_theta
+from vehicle_sim.two_track import wheel_point
+
+#: a wheel is locked when it turns slower than this [rad/s] while the car moves (summary's lock times)
+LOCK_OMEGA = 0.1
+#: the first part of a stop whose largest steering wheel angle the summary reports apart [s] (a driver's reflex)
+FIRST_S = 2.0
 
 #: each wheel's series in the record: its true speed [rad/s], slip [-], road theta [-], normal load [N] and the
 #: pressure applied over the tick [Pa]
@@ -55,106 +65,113 @@ CAR_SIGNALS = {
 }
 
 
+def wheel_position(w: int, cv) -> tuple:
+    """Wheel w's (x, y) in body axes from the centre of gravity [m] (``CarParams.wheel_positions``) from the car's
+    vector cv (``car_vector``)."""
+    px = cv[CV_A] if w < 2 else -cv[CV_B]
+    half = (cv[CV_TF] if w < 2 else cv[CV_TR]) / 2.0
+    return px, (half if w % 2 == 0 else -half)
+
+
+def wheel_slip(x, w: int, delta: float, cv) -> float:
+    """Wheel w's longitudinal slip (eq 2) in its own axes at the car's state x, the front wheels turned by delta
+    [rad]: its centre's speed along the wheel against its r omega."""
+    px, py = wheel_position(w, cv)
+    d = delta if w < 2 else 0.0
+    r = x[tt.S_YAW_RATE]
+    v_w = (x[tt.S_VX] - r * py) * math.cos(d) + (x[tt.S_VY] + r * px) * math.sin(d)
+    return longitudinal_slip(v_w, x[tt.S_RW + tt.WS * w] - v_w, 0.0)
+
+
 def wheel_slips(x: np.ndarray, delta: float, car: CarParams) -> list[float]:
-    """Each wheel's longitudinal slip (eq 2) in its own axes at the car's state x, front wheels turned by delta
-    [rad]."""
-    vx, vy, r = x[tt.S_VX], x[tt.S_VY], x[tt.S_YAW_RATE]
-    out = []
-    for i, (px, py) in enumerate(car.wheel_positions()):
-        d = delta if i < 2 else 0.0
-        v_w = (vx - r * py) * math.cos(d) + (vy + r * px) * math.sin(d)  # the wheel centre's speed along it
-        out.append(longitudinal_slip(v_w, x[tt.S_RW + tt.WS * i] - v_w, 0.0))
-    return out
+    """Each wheel's longitudinal slip (``wheel_slip``) at the car's state x, front wheels turned by delta [rad]."""
+    cv = car_vector(car)
+    return [wheel_slip(x, w, delta, cv) for w in range(4)]
 
 
-def car_tick_record(
-    k: int,
-    t: float,
-    x: np.ndarray,
-    x_next: np.ndarray,
-    sw: float,
-    pb: np.ndarray,
-    driver: float,
-    source: int,
-    world,
-    cv: np.ndarray,
-    dt: float,
-) -> CarTick:
-    """The record of tick k at t [s] from the state x at its start and x_next at its end, the steering wheel sw
-    [rad] and the pressures pb (4,) [Pa] held over it; ``world`` the scenario's ``CarWorld``, cv its car vector."""
-    car, road = world.car, world.road
+N_RECORD = len(CarTick._fields)
+_R = {name: i for i, name in enumerate(CarTick._fields)}
+R_T, R_TICK, R_E_Y, R_SW, R_DRIVER, R_SOURCE, R_ACCEL = (
+    _R[n] for n in ("t", "tick", "e_y", "sw", "driver_pb", "source", "accel")
+)
+R_OMEGA, R_SLIP, R_THETA, R_FN, R_PB = (_R[f"{s}_fl"] for s in WHEEL_SERIES)  #: each the first of four
+
+#: ``CarStats``' figures, in a vector the compiled record updates each tick: each wheel's time locked [s] and peak
+#: slip, the largest lateral deviation [m], the peak yaw rate [rad/s], the largest steering wheel angle in the
+#: first ``FIRST_S`` and over the stop [rad]
+STATS = ("lock_s_fl", "lock_s_fr", "lock_s_rl", "lock_s_rr", "peak_slip_fl", "peak_slip_fr", "peak_slip_rl",
+         "peak_slip_rr", "lateral_deviation_m", "peak_yaw_rate", "sw_first_s", "sw_max")  # fmt: skip
+T_LOCK, T_PEAK_SLIP, T_LATERAL, T_YAW, T_SW_FIRST, T_SW_MAX = 0, 4, 8, 9, 10, 11
+
+
+#: the state's index of each of the record's body fields, v to distance
+_BODY = (tt.S_VX, tt.S_VY, tt.S_YAW_RATE, tt.S_X, tt.S_Y, tt.S_PSI, tt.S_DISTANCE)
+
+
+@per_tick
+def car_record_row(row, stats, k: int, source: int, x, x_next, inp, out, p) -> None:
+    """The record of tick k (``CarTick``'s fields, in order, into ``row``) from the state x at its start and
+    x_next at its end, the tick's inputs and outputs (``vehicle_sim.tick``: the time, the driver's demand, the
+    steering wheel and the pressures held over it) and its numbers p (``tick.SIM_PARAMS``); and the stop's
+    figures in ``stats`` (``STATS``) updated with it. Compiled, the car's record costs its tick no Python per value."""
+    cv, dt = p[tk.P_CV], p[tk.P_S][tk.SP_DT]
+    t, sw = inp[tk.SI_T], out[tk.SO_SW]
+    vx, yaw_rate = x[tt.S_VX], x[tt.S_YAW_RATE]
+    row[R_T], row[R_TICK] = t, k
+    for i in range(R_TICK + 1, R_E_Y):  # v, vy, yaw_rate, x, y, psi, distance: the body's state as it is
+        row[i] = x[_BODY[i - R_TICK - 1]]
+    e_y = path_errors(x[tt.S_X], x[tt.S_Y], x[tt.S_PSI], p[tk.P_PATH])[0]
+    row[R_E_Y], row[R_SW], row[R_DRIVER], row[R_SOURCE] = e_y, sw, inp[tk.SI_DRIVER], source
+    row[R_ACCEL] = (x_next[tt.S_VX] - vx) / dt
     loads = wheel_loads(x[tt.S_AX_LOAD], x[tt.S_AY_LOAD], cv)
-    thetas = [road(*tt.wheel_point(x[tt.S_X], x[tt.S_Y], x[tt.S_PSI], px, py)) for px, py in car.wheel_positions()]
-    slips = wheel_slips(x, sw / car.steering_ratio, car)
-    e_y = path_errors(x[tt.S_X], x[tt.S_Y], x[tt.S_PSI], world.lane.vector())[0]
-    per_wheel = {
-        **{f"omega_{w}": float(x[tt.S_RW + tt.WS * i] / car.wheel_radius) for i, w in enumerate(WHEELS)},
-        **{f"slip_{w}": float(slips[i]) for i, w in enumerate(WHEELS)},
-        **{f"theta_{w}": float(thetas[i]) for i, w in enumerate(WHEELS)},
-        **{f"fn_{w}": float(loads[i]) for i, w in enumerate(WHEELS)},
-        **{f"pb_applied_{w}": float(pb[i]) for i, w in enumerate(WHEELS)},
-    }
-    return CarTick(
-        t=t,
-        tick=k,
-        v=float(x[tt.S_VX]),
-        vy=float(x[tt.S_VY]),
-        yaw_rate=float(x[tt.S_YAW_RATE]),
-        x=float(x[tt.S_X]),
-        y=float(x[tt.S_Y]),
-        psi=float(x[tt.S_PSI]),
-        distance=float(x[tt.S_DISTANCE]),
-        e_y=float(e_y),
-        sw=sw,
-        driver_pb=driver,
-        source=source,
-        accel=float((x_next[tt.S_VX] - x[tt.S_VX]) / dt),
-        **per_wheel,
-    )
+    delta = sw / cv[CV_RATIO]
+    for w in range(4):
+        px, py = wheel_position(w, cv)
+        wx, wy = wheel_point(x[tt.S_X], x[tt.S_Y], x[tt.S_PSI], px, py)
+        omega = x[tt.S_RW + tt.WS * w] / cv[CV_R]
+        slip = wheel_slip(x, w, delta, cv)
+        row[R_OMEGA + w], row[R_SLIP + w] = omega, slip
+        row[R_THETA + w] = road_theta(wx, wy, p[tk.P_EDGES], p[tk.P_STARTS], p[tk.P_XS], p[tk.P_VALUES])
+        row[R_FN + w], row[R_PB + w] = loads[w], out[tk.SO_PB_APPLIED + w]
+        if omega < LOCK_OMEGA and vx > 0.0:
+            stats[T_LOCK + w] += dt
+        if slip > stats[T_PEAK_SLIP + w]:
+            stats[T_PEAK_SLIP + w] = slip
+    stats[T_LATERAL] = max(stats[T_LATERAL], abs(e_y))
+    stats[T_YAW] = max(stats[T_YAW], abs(yaw_rate))
+    stats[T_SW_MAX] = max(stats[T_SW_MAX], abs(sw))
+    if t < FIRST_S:
+        stats[T_SW_FIRST] = stats[T_SW_MAX]
 
 
-#: a wheel is locked when it turns slower than this [rad/s] while the car moves (summary's lock times)
-LOCK_OMEGA = 0.1
-#: the first part of a stop whose largest steering wheel angle the summary reports apart [s] (a driver's reflex)
-FIRST_S = 2.0
+class CarRecord:
+    """The four-wheel car's record each tick (``record``: ``car_record_row``, compiled unless ``compiled`` is
+    False) and its stop's figures for the summary (``summary``)."""
 
+    def __init__(self, compiled: bool = True) -> None:
+        self.row = np.zeros(N_RECORD)
+        self.stats = np.zeros(len(STATS))
+        self._kernel = kernel(car_record_row, compiled)
 
-@dataclass
-class CarStats:
-    """What summary.json says of a car's stop, summed up tick by tick: each wheel's time locked [s] and peak slip,
-    the largest lateral deviation from the lane [m], the peak yaw rate [rad/s], the largest steering wheel angle in
-    the first ``FIRST_S`` and over the stop [rad]."""
-
-    dt: float
-    lock_s: list[float] = field(default_factory=lambda: [0.0] * 4)
-    peak_slip: list[float] = field(default_factory=lambda: [0.0] * 4)
-    lateral_deviation_m: float = 0.0
-    peak_yaw_rate: float = 0.0
-    sw_first_s: float = 0.0
-    sw_max: float = 0.0
-
-    def add(self, rec: CarTick) -> None:
-        for i, w in enumerate(WHEELS):
-            if getattr(rec, f"omega_{w}") < LOCK_OMEGA and rec.v > 0.0:
-                self.lock_s[i] += self.dt
-            self.peak_slip[i] = max(self.peak_slip[i], getattr(rec, f"slip_{w}"))
-        self.lateral_deviation_m = max(self.lateral_deviation_m, abs(rec.e_y))
-        self.peak_yaw_rate = max(self.peak_yaw_rate, abs(rec.yaw_rate))
-        self.sw_max = max(self.sw_max, abs(rec.sw))
-        if rec.t < FIRST_S:
-            self.sw_first_s = self.sw_max
+    def record(self, k: int, source: int, x: np.ndarray, x_next: np.ndarray, inp, out, p) -> CarTick:
+        """Tick k's record (``car_record_row``), the stop's figures updated."""
+        self._kernel(self.row, self.stats, k, source, x, x_next, inp, out, p)
+        values = self.row.tolist()
+        values[R_TICK], values[R_SOURCE] = k, source
+        return CarTick._make(values)
 
     def summary(self) -> dict:
         """The figures by name, for summary.json."""
+        v = self.stats.tolist()
         return {
             "wheels": {
-                w: {"lock_time_s": round(self.lock_s[i], 9), "peak_slip": self.peak_slip[i]}
+                w: {"lock_time_s": round(v[T_LOCK + i], 9), "peak_slip": v[T_PEAK_SLIP + i]}
                 for i, w in enumerate(WHEELS)
             },
-            "lateral_deviation_m": self.lateral_deviation_m,
-            "peak_yaw_rate_rad_s": self.peak_yaw_rate,
-            "steering_wheel_max_first_2s_rad": self.sw_first_s,
-            "steering_wheel_max_rad": self.sw_max,
+            "lateral_deviation_m": v[T_LATERAL],
+            "peak_yaw_rate_rad_s": v[T_YAW],
+            "steering_wheel_max_first_2s_rad": v[T_SW_FIRST],
+            "steering_wheel_max_rad": v[T_SW_MAX],
         }
 
 

@@ -198,7 +198,7 @@ def _lockstep(app: SimApp, bus, node: shell.Shell, answer_timeout: float) -> int
 def _realtime(app: SimApp, bus, node: shell.Shell) -> dict:
     """One tick per period of the wall clock on absolute deadlines, never waiting for the ECU. Between deadlines
     it waits on the bus, so that each BrakeCommand is stamped as it arrives: the round trip is from the
-    wheel-speed frame's send to the arrival of the BrakeCommand that echoes its tick."""
+    wheel-speed frame's send to the arrival of the brake command that echoes its tick."""
     own = app.codec.ids_sent_by(NODE) | diagnostic_ids().all()  # and the ECU's diagnostics: not ours
     period = round(app.scenario.tick * 1e9)
     sent: dict[int, int] = {}  #: tick modulo the wire's range -> when its WheelSpeedFront went out [ns]
@@ -206,7 +206,8 @@ def _realtime(app: SimApp, bus, node: shell.Shell) -> dict:
 
     def handle(msg) -> None:
         d = app.receive(msg, app.t_ns())
-        if d is not None and d.name == "BrakeCommand" and (t_sent := sent.pop(d.tick, None)) is not None:
+        # the command that echoes a tick: BrakeCommand, or the four-wheel car's WheelBrakeCommand
+        if d is not None and d.name in app.commands and (t_sent := sent.pop(d.tick, None)) is not None:
             round_trips.append(time.perf_counter_ns() - t_sent)
 
     ticker = Ticker(period)

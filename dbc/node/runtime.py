@@ -10,6 +10,7 @@ import contextlib
 import csv
 import faulthandler
 import glob
+import io
 import json
 import os
 import signal
@@ -18,6 +19,7 @@ import threading
 import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -50,15 +52,22 @@ class Trace:
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
-    """A trace as columns of floats; a last line cut short by a crash (no newline yet) is dropped."""
+    """A trace as columns of floats; a last line cut short by a crash (no newline yet) is dropped, as is any row
+    of another length."""
     text = path.read_text()
     if not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    rows = list(csv.reader(text.splitlines()))
-    if not rows:
+    head, _, body = text.partition("\n")
+    if not head:
         return {}
-    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
-    data = np.array(body, dtype=float) if body else np.zeros((0, len(header)))
+    header = next(csv.reader([head]))
+    if not body:
+        return {name: np.zeros(0) for name in header}
+    try:  # numpy's parser, in C: faster than the csv module on a whole trace
+        data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, comments=None).reshape(-1, len(header))
+    except ValueError:  # a row of another length: row by row
+        rows = [r for r in csv.reader(body.splitlines()) if len(r) == len(header)]
+        data = np.array(rows, dtype=float) if rows else np.zeros((0, len(header)))
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
@@ -230,6 +239,18 @@ def per_id(counts: dict[int, int]) -> dict[str, int]:
 def frame_digest(crc: int, frame_id: int, data: bytes) -> int:
     """Running CRC-32 over frames: fold one frame's id and payload into ``crc``."""
     return zlib.crc32(frame_id.to_bytes(4, "little") + data, crc)
+
+
+def exit_now(status: int) -> NoReturn:
+    """End a node's process with ``status`` once ``main`` has returned (its files written and closed, its bus
+    shut, its threads joined): its output flushed, then ``os._exit``, without the interpreter's teardown of
+    everything numba, cantools and python-can built, which takes tenths of a second at each run's end
+    (``absim run``'s end_stages_s)."""
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def node_main(prog: str, doc: str, add_arguments, run, argv: list[str] | None = None) -> int:

@@ -627,4 +627,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from dbc.node.runtime import exit_now
+
+    exit_now(main())  # no teardown: every socket is closed

@@ -8,7 +8,6 @@ included) leaves a log that python-can reads back, short of at most the last 50 
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING
 from dbc.node import placement
 from dbc.node.lean import node_process
 from dbc.node.lifeline import die_with_parent
-from dbc.node.runtime import STOP, STOP_GRACE_S, install_stop_handlers, node_main, signal_ready, write_json
+from dbc.node.runtime import STOP, STOP_GRACE_S, exit_now, install_stop_handlers, node_main, signal_ready, write_json
 
 if TYPE_CHECKING:
     import can
@@ -190,4 +189,4 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     node_process()  # the logger's own process, before python-can is imported: asammdf only for a .mf4 log
-    sys.exit(main())
+    exit_now(main())  # no teardown: the log is closed

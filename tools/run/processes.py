@@ -210,6 +210,7 @@ class NodeProcesses:
                     raise NodeError(f"{c.name} died ({exit_text(c.proc.returncode)}) during the run{c.said()}")
             self._note_ecu_exit(ecu)
             time.sleep(0.02)
+        self.stages.mark("sim_ended")
         if sim.proc.returncode != 0:
             raise NodeError(f"the simulator failed ({exit_text(sim.proc.returncode)}){sim.said()}")
         self._note_ecu_exit(ecu)
@@ -225,8 +226,9 @@ class NodeProcesses:
         .rrd complete) before anything reads them."""
         RUN_SIGNALS.shield()
         for names in STOP_ORDER:
-            stop_together([c for c in self.children if c.name in names])
-        self.stages.mark("nodes_stopped")
+            if group := [c for c in self.children if c.name in names]:
+                stop_together(group)
+                self.stages.mark(f"{'_'.join(c.name for c in group)}_stopped")
         wait_recorded(self.out)
         self.stages.mark("recorders_closed")
 

@@ -22,8 +22,12 @@ def read_json(path: Path) -> dict:
         return {}
 
 
-def count_log(path: Path) -> int:
-    """Frames python-can reads back from a CAN log."""
+def count_log(path: Path, logger: dict | None = None) -> int:
+    """Frames in a CAN log: as its logger reported them (``logger``, logger.json: written once the log was
+    closed whole) where that report is the log's, else those python-can reads back from it (a logger killed:
+    reading a long log back costs most of a second at every run's end)."""
+    if logger and "frames" in logger and Path(logger.get("log", "")).resolve() == path.resolve():
+        return int(logger["frames"])
     if not path.exists():
         return 0
     with can.LogReader(str(path)) as reader:
@@ -109,7 +113,7 @@ def summarize(
         # a node that never wrote its report (killed, or hung and then killed): the ticks its trace holds
         "ticks": sim.get("ticks", _rows(st)),
         "ecu_ticks": ecu.get("ticks", _rows(et)),
-        "frames_logged": count_log(log),
+        "frames_logged": count_log(log, read_json(out / "logger.json")),
         "frames_rejected": rejected,
         "deadline_misses": lateness["deadline_misses"] if lateness else 0,
         "mode": mode,

@@ -14,10 +14,11 @@
   app), ``bus``, ``recorder`` (its process started), the simulator's ``others`` (waiting for the other nodes),
   ``ready``.
 
-``end_stages_s``, each from the end of the one before [s]: ``nodes_stopped`` (from the last tick: the
-simulator's recorder closed, then the other nodes stopped), ``recorders_closed`` (the recorders' files
-finished), ``summary``, ``rrd_merge`` (the run's part of the recording and ``rerun rrd optimize``), ``plot``,
-``total``; and ``recorders_finished_at``, when each recorder had finished its files, from the last tick.
+``end_stages_s``, each from the end of the one before [s]: ``sim_ended`` (from the last tick: its recorder
+closed, its process gone), ``<nodes>_stopped`` (each group of ``tools.run.processes.STOP_ORDER``, SIGTERM to
+its end), ``recorders_closed`` (the recorders' files finished), ``summary``, ``rrd_merge`` (the run's part of
+the recording and ``rerun rrd optimize``), ``plot``, ``total``; and ``recorders_finished_at``, when each
+recorder had finished its files, from the last tick.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from dbc.node.startup import Stages
 NODES = ("bus_server", "logger", "ecu", "sim")
 #: the ready file of each node: what ``absim run`` waits for
 READY_FILES = {"bus_server": ".bus_server.port", "logger": ".logger.ready", "ecu": ".ecu.ready", "sim": ".sim.ready"}
-END = ("nodes_stopped", "recorders_closed", "summary", "rrd_merge", "plot")
+#: the command's marks of its start-up; every later one is the end's
+START = ("imports", "planned")
 
 
 def _read(path: Path) -> dict:
@@ -61,7 +63,7 @@ def startup(out: Path, command: Stages) -> dict:
     """``startup_stages_s`` of the run in ``out``; ``command``: the command's own stages (``imports``,
     ``planned``)."""
     t0 = command.start_unix
-    at = {("imported" if name == "imports" else name): t - t0 for name, t in command.marks if name not in END}
+    at = {("imported" if name == "imports" else name): t - t0 for name, t in command.marks if name in START}
     for node in NODES:
         if (t := _mtime(out / READY_FILES[node])) is not None:
             at[f"{node}_up" if node == "bus_server" else f"{node}_ready"] = t - t0
@@ -79,15 +81,15 @@ def startup(out: Path, command: Stages) -> dict:
 
 
 def end(out: Path, command: Stages) -> dict:
-    """``end_stages_s`` of the run in ``out``, from its last tick; ``command``: the command's stages, ``END``'s
-    among them."""
+    """``end_stages_s`` of the run in ``out``, from its last tick; ``command``: the command's stages, those after
+    ``START`` the end's."""
     sim = _read(out / "sim.json")
     if sim.get("start_unix") is None or sim.get("wall_s") is None:
         return {}
     before = last = sim["start_unix"] + sim["wall_s"]
     doc = {}
     for name, t in command.marks:
-        if name in END:
+        if name not in START:
             doc[name] = round(t - before, 4)
             before = t
     doc["total"] = round(before - last, 4)
