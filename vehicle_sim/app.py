@@ -96,7 +96,7 @@ class SimApp:
         n = round(sc.t_max / sc.tick) + 2
         self._noise = sc.sensor.noise_samples(n * self.wheels).reshape(n, self.wheels)
         #: the car's record each tick and its figures for the summary
-        self.car_stats = CarRecord(self.compiled) if car is not None else None
+        self.car_stats = CarRecord(self.compiled, self.x, self._inp, self._out, self._p) if car is not None else None
         self._r = sc.plant.vehicle.r
         self._every_driver = self.codec.every("DriverBrakeDemand")
         self.sensor = Sensor(self.faults, sc.tick)  #: the front-left wheel-speed sensor, with its faults
@@ -121,8 +121,9 @@ class SimApp:
 
     @staticmethod
     def is_cached() -> bool:
-        """Whether the compiled tick (``vehicle_sim.tick.sim_tick``) is in the on-disk cache already."""
-        return tick.tick_is_cached()
+        """Whether the compiled tick (``vehicle_sim.tick.sim_tick``) and the car's record are in the on-disk cache
+        already."""
+        return tick.tick_is_cached() and CarRecord.is_cached()
 
     @property
     def t(self) -> float:

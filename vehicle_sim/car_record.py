@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dbc.base.jit import kernel, per_tick
+from dbc.base.jit import is_cached, kernel, mark_cached, per_tick
 from dbc.base.slip import longitudinal_slip
 from vehicle_sim import tick as tk
 from vehicle_sim import two_track as tt
@@ -146,12 +146,22 @@ def car_record_row(row, stats, k: int, source: int, x, x_next, inp, out, p) -> N
 
 class CarRecord:
     """The four-wheel car's record each tick (``record``: ``car_record_row``, compiled unless ``compiled`` is
-    False) and its stop's figures for the summary (``summary``)."""
+    False) and its stop's figures for the summary (``summary``). The kernel runs once on copies of the tick's
+    state x, inputs, outputs and numbers p, so that it is compiled (or loaded from the cache) now, never in a
+    tick."""
 
-    def __init__(self, compiled: bool = True) -> None:
+    def __init__(self, compiled: bool, x: np.ndarray, inp: np.ndarray, out: np.ndarray, p) -> None:
         self.row = np.zeros(N_RECORD)
         self.stats = np.zeros(len(STATS))
         self._kernel = kernel(car_record_row, compiled)
+        self._kernel(self.row.copy(), self.stats.copy(), 0, 0, x.copy(), x.copy(), inp.copy(), out.copy(), p)
+        if compiled:
+            mark_cached(car_record_row)
+
+    @staticmethod
+    def is_cached() -> bool:
+        """Whether the compiled record is in the on-disk cache already."""
+        return is_cached(car_record_row)
 
     def record(self, k: int, source: int, x: np.ndarray, x_next: np.ndarray, inp, out, p) -> CarTick:
         """Tick k's record (``car_record_row``), the stop's figures updated."""
