@@ -547,6 +547,22 @@ def listen(host: str, port: int) -> socket.socket:
     return sock
 
 
+def inherited(fd: int) -> socket.socket:
+    """The listening socket the starting process passed as ``fd``, non-blocking; ValueError unless it is a TCP
+    socket listening on 127.0.0.1."""
+    sock = socket.socket(fileno=fd)
+    try:
+        host = sock.getsockname()[0]
+        listening = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ACCEPTCONN)
+    except OSError:
+        host, listening = None, 0
+    if sock.family != socket.AF_INET or sock.type != socket.SOCK_STREAM or host != HOST or not listening:
+        sock.close()
+        raise ValueError(f"--listen-fd {fd}: not a TCP socket listening on {HOST}")
+    sock.setblocking(False)
+    return sock
+
+
 def write_port_file(path: Path, port: int) -> None:
     """The port, written atomically (a temporary file renamed) once the hub listens."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -574,6 +590,14 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=DEFAULT_PORT,
         help=f"TCP port (default {DEFAULT_PORT}, python-can-remote's; 0: a free one, see --port-file)",
+    )
+    ap.add_argument(
+        "--listen-fd",
+        type=int,
+        default=None,
+        metavar="FD",
+        help="serve on this listening socket, bound to 127.0.0.1 by the process that started the server (absim run: "
+        "its nodes connect while the server starts), instead of --host and --port",
     )
     ap.add_argument(
         "--port-file",
@@ -610,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
 
         log(f"scheduling: {realtime_priority()}, {keep_cpus_awake()}")
     try:
-        listener = listen(args.host, args.port)
+        listener = listen(args.host, args.port) if args.listen_fd is None else inherited(args.listen_fd)
     except ValueError as e:
         log(f"refused: {e}")
         return 2

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -68,8 +69,9 @@ def stop_together(children: list[Child]) -> None:
             c.proc.wait()
 
 
-def spawn(name: str, argv: list[str], out: Path) -> Child:
-    """Start ``argv`` as node ``name``, its output in ``out/<name>.out``."""
+def spawn(name: str, argv: list[str], out: Path, fds: tuple[int, ...] = ()) -> Child:
+    """Start ``argv`` as node ``name``, its output in ``out/<name>.out``, with the descriptors ``fds`` besides
+    the run folder's lock."""
     path = out / f"{name}.out"
     with open_fresh(path) as f:
         # a session of its own: Ctrl-C reaches the run, which stops the nodes in order. No preexec_fn (this
@@ -81,65 +83,43 @@ def spawn(name: str, argv: list[str], out: Path) -> Child:
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             start_new_session=True,
-            pass_fds=held_fds(),
+            pass_fds=(*held_fds(), *fds),
             env={**os.environ, PARENT_ENV: str(os.getpid())},
         )
     return Child(name, proc, path)
 
 
-def wait_ready(child: Child, out: Path) -> None:
-    """Until ``child`` writes ``out/.<name>.ready``; NodeError if it ends first or takes over READY_TIMEOUT_S."""
+def wait_ready(child: Child, out: Path, beside: tuple[Child, ...] = ()) -> None:
+    """Until ``child`` writes ``out/.<name>.ready``; NodeError if it, or one of the children it needs
+    (``beside``: the bus server), ends first, or if it takes over READY_TIMEOUT_S."""
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not (out / f".{child.name}.ready").exists():
         RUN_SIGNALS.check()
-        if child.proc.poll() is not None:
-            raise NodeError(f"{child.name} {exit_text(child.proc.returncode)} before it was ready{child.said()}")
+        for c in (child, *beside):
+            if c.proc.poll() is not None:
+                raise NodeError(f"{c.name} {exit_text(c.proc.returncode)} before {child.name} was ready{c.said()}")
         if time.monotonic() > deadline:
             raise NodeError(f"{child.name} was not ready within {READY_TIMEOUT_S:.0f} s{child.said()}")
         time.sleep(0.02)
 
 
 def start_bus_server(out: Path, realtime: bool = False) -> tuple[Child, list[str], str]:
-    """The default bus: absim's bus server (``tools.run.bus_server``) on 127.0.0.1, on a free port it picks itself
-    and writes to ``out/.bus_server.port`` once it listens (so no other process can take the port first);
-    ``realtime``: under SCHED_FIFO like the nodes (where permitted), since it relays every frame of every tick.
-    Returns the server, python-can's flags for its clients and the bus's description."""
-    port_file = out / ".bus_server.port"
-    port_file.unlink(missing_ok=True)
+    """The default bus: absim's bus server (``tools.run.bus_server``) on a socket this process binds to 127.0.0.1
+    on a free port and hands it listening (so no other process can take the port, and the nodes can be started
+    at once: their connections wait in the socket's backlog while the server starts); it writes
+    ``out/.bus_server.port`` once it serves. ``realtime``: under SCHED_FIFO like the nodes (where permitted),
+    since it relays every frame of every tick. Returns the server, python-can's flags for its clients and the
+    bus's description."""
+    (out / ".bus_server.port").unlink(missing_ok=True)
     secret = secret_file.write_secret(out / BUS_SECRET)  # a new one per run: only this run's nodes get in
-    child = spawn(
-        "bus_server",
-        [
-            sys.executable,
-            "-m",
-            "tools.run.bus_server",
-            "--port",
-            "0",
-            "--secret-file",
-            str(secret),
-            "--port-file",
-            str(port_file),
-            *(["--realtime-priority"] if realtime else []),
-        ],
-        out,
-    )
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while not port_file.exists():  # written atomically: once it exists it holds the whole port
-        try:
-            RUN_SIGNALS.check()
-        except KeyboardInterrupt:
-            child.stop()
-            raise
-        if child.proc.poll() is not None or time.monotonic() > deadline:
-            child.stop()
-            how = (
-                exit_text(child.proc.returncode)
-                if child.proc.returncode is not None
-                else f"not listening after {READY_TIMEOUT_S:.0f} s"
-            )
-            raise NodeError(f"the bus server did not start ({how}){child.said()}")
-        time.sleep(0.02)
-    url = f"ws://127.0.0.1:{int(port_file.read_text())}/"
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(64)
+        port = listener.getsockname()[1]
+        argv = [sys.executable, "-m", "tools.run.bus_server", "--listen-fd", str(listener.fileno())]
+        argv += ["--secret-file", str(secret), "--port-file", str(out / ".bus_server.port")]
+        child = spawn("bus_server", [*argv, *(["--realtime-priority"] if realtime else [])], out, (listener.fileno(),))
+    url = f"ws://127.0.0.1:{port}/"
     return child, ["-i", "absim", "-c", url, "--bus-kwargs", f"secret_file={secret}"], f"absim {url} (absim bus server)"
 
 
@@ -196,8 +176,9 @@ class NodeProcesses:
         sim = self._spawn("sim", self._sim_argv(bus))
         if self.injector:  # it kills and stops processes by the pids it is given
             wait_ready(self._spawn("injector", self._injector_argv(bus)), self.out)
+        server = tuple(c for c in self.children if c.name == "bus_server")
         for child in (logger, ecu, sim):
-            wait_ready(child, self.out)
+            wait_ready(child, self.out, server)
         return ecu, sim
 
     def _watch(self, ecu: Child, sim: Child) -> None:
