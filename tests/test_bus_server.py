@@ -576,6 +576,22 @@ def test_it_binds_loopback_only(tmp_path, host):
     assert not (tmp_path / "port").exists()
 
 
+def test_a_handed_socket_that_is_not_listening_on_loopback_is_refused(tmp_path):
+    """--listen-fd (absim run binds the socket, the server serves on it): a socket bound but not listening is
+    refused with one line, and no port file is written."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        fd = sock.fileno()
+        res = subprocess.run(
+            [sys.executable, "-m", "tools.run.bus_server", "--listen-fd", str(sock.fileno()), "--secret-file",
+             str(tmp_path / "bus.secret"), "--port-file", str(tmp_path / "port")],
+            capture_output=True, text=True, timeout=60, check=False, pass_fds=(sock.fileno(),),
+        )  # fmt: skip
+    assert res.returncode == 2
+    assert f"--listen-fd {fd}: not a TCP socket listening on 127.0.0.1" in res.stderr
+    assert not (tmp_path / "port").exists()
+
+
 # -- stopping ------------------------------------------------------------------------------------------------
 
 
