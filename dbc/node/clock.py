@@ -81,10 +81,11 @@ def keep_cpus_awake() -> str:
 
 
 def freeze_heap() -> None:
-    """Collect once, then move every object alive into the collector's permanent generation (``gc.freeze``):
-    the full collections that a loop's allocations trigger now and then would otherwise walk every object
-    numba, cantools and python-can left behind at start-up, in the middle of a tick, long enough to make it late."""
-    gc.collect()
+    """Move every object alive into the collector's permanent generation (``gc.freeze``): the full collections
+    that a loop's allocations trigger now and then would otherwise walk every object numba, cantools and
+    python-can left behind at start-up, in the middle of a tick, long enough to make it late. No collection
+    first: at a node's start it finds next to nothing to free (a handful of objects) and walks the whole heap for
+    that, tenths of a second on each node's way to ready (``absim run``'s startup_stages_s, ``ready``)."""
     gc.freeze()
 
 
