@@ -40,6 +40,19 @@ def fbar_value(x3: float, sigma0: float, mu_c: float, mu_s: float, vs: float, al
     return sigma0 * abs(x3) / stribeck_value(x3, mu_c, mu_s, vs, alpha)
 
 
+def steady_slope_value(
+    vr: float, theta: float, mu_c: float, mu_s: float, vs: float, alpha: float, sigma2: float
+) -> float:
+    """The slope d mu_ss / d ln|vr| [-] of the model's steady friction at relative speed vr [m/s] on road theta:
+    eq 3 with z' = 0 gives mu_ss = h(vr)/theta + sigma2 |vr| (eq 7's h), so the slope is
+    |vr| h'(|vr|)/theta + sigma2 |vr|, with |vr| h' = -(mu_s - mu_c) alpha a^alpha exp(-a^alpha), a = |vr|/vs. At
+    constant speed ln|vr| = ln s + ln v, so it is d mu_ss / d ln s too; negative wherever the Stribeck fall
+    outweighs the viscous term (everywhere on the paper's tyre)."""
+    a = abs(vr) / vs
+    aa = math.sqrt(a) if alpha == 0.5 else a**alpha
+    return -(mu_s - mu_c) * alpha * aa * math.exp(-aa) / theta + sigma2 * abs(vr)
+
+
 class LinearModel(NamedTuple):
     """Eq 32-34: x' = A x + B u + D x1 f(x3), y = C x."""
 

@@ -71,6 +71,7 @@ from ecu.firmwares.observer_base import (
     store_observer_state,
 )
 from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED, I_TICK
+from ecu.model import MP, steady_slope_value
 from ecu.observer import observer_rates, observer_stage, theta_rate
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.vectors import fields, indices, pack, parts
@@ -98,6 +99,17 @@ STATE = (
     "y_raw",
     "y_fresh",
     "t_fresh",
+    "probe",
+    "t_probe",
+    "n_period",
+    "s_centre",
+    "mu_low",
+    "ls_low",
+    "m_re",
+    "m_im",
+    "l_re",
+    "l_im",
+    "agreement",
     "pb_model",
     "delay_at",
 )
@@ -120,11 +132,14 @@ SIGNALS = (
     "scale",
     "release_mode",
     "a_w",
+    "probe",
+    "agreement",
 )
 G = indices(SIGNALS)
 #: The firmware's own numbers (``params()``): the ECU's radius [m], theta before eq 49 can run, g [m/s^2] and
-#: sigma_v [s/m] for eq 10, the tone wheel's teeth and where its slice of the state starts ...
-OWN = ("r", "theta_init", "g", "sigma_v", "teeth", "edge_at")
+#: sigma_v [s/m] for eq 10, the tone wheel's teeth and where its slice of the state starts, the model's sigma2 [s/m]
+#: for its steady friction's slope (``ecu.model.steady_slope_value``) ...
+OWN = ("r", "theta_init", "g", "sigma_v", "teeth", "edge_at", "sigma2")
 #: ... then the ``PeakSeekingTuning`` fields the tick reads (m1, m2 and slow_gain are in eq 30's vectors)
 TUNED = (
     "dither",
@@ -152,6 +167,14 @@ TUNED = (
     "settle",
     "scale_start",
     "wheel_ahead",
+    "probe_reach",
+    "probe_dither",
+    "probe_frequency",
+    "probe_periods",
+    "agree_low",
+    "agree_high",
+    "probe_follow",
+    "model_vr",
 )
 TUNING = (*OWN, *TUNED)
 Q = indices(TUNING)
@@ -161,6 +184,9 @@ PARAMS = ("observer", "control", "tuning", "v_grid", "theta_grid", "padded", "ac
 P_OBSERVER, P_CONTROL, P_TUNING, P_V_GRID, P_THETA_GRID, P_PADDED, P_ACTUATOR, P_SOFT_CONTROL = range(len(PARAMS))
 #: the modes (the signal ``release_mode``): eq 30 on the searched slip, the wheel released, the slip brought back
 HOLD, RELEASE, SETTLE = 0.0, 1.0, 2.0
+#: the model test's phases (the signal ``probe``): the search running before the wheel first reaches its target,
+#: the probe, the search after the probe found the model wrong, the model's optimum after it found it right
+WAIT, PROBE, SEARCH, MODEL = 0.0, 1.0, 2.0, 3.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,6 +219,14 @@ class PeakSeekingTuning:
     settle: float = 0.1  #: ... or for at most this long [s]
     scale_start: float = 1.0  #: the pressure scale at power-up [-]
     wheel_ahead: float = 0.1  #: the observer's wheel ahead of v_hat by more than this moves v_hat up [m/s]
+    probe_reach: float = 0.9  #: the slip first reaching this fraction of s* starts the model test [-] ...
+    probe_dither: float = 0.1  #: ... a dither of this amplitude on log(s*) [-] ...
+    probe_frequency: float = 24.0  #: ... at this frequency [Hz] ...
+    probe_periods: float = 2.0  #: ... for this many whole periods (0: no test) [-]
+    agree_low: float = 0.6  #: the model holds where each period's measured slope / the model's is within these [-]
+    agree_high: float = 1.7
+    probe_follow: float = 0.5  #: ... and the log slip's answer is at least this fraction of the dither [-]
+    model_vr: float = 0.1  #: where the model holds, s* v_hat is this: its optimum as low as eq 49 sees [m/s]
 
 
 def peak_seeking_start(st, inp, p) -> None:
@@ -203,7 +237,7 @@ def peak_seeking_start(st, inp, p) -> None:
     st[S.v_anchor], st[S.t_anchor], st[S.a_w], st[S.a_w_max] = st[S.v_hat], 0.0, 0.0, 0.0
     st[S.period] = q[Q.release_period]
     st[S.y_raw], st[S.y_fresh], st[S.t_fresh] = inp[I_OMEGA], inp[I_OMEGA], 0.0
-    for i in range(S.pb_model, st.shape[0]):
+    for i in range(S.probe, st.shape[0]):  # the model test waits (WAIT = 0), the modulator model at rest
         st[i] = 0.0
     if q[Q.teeth] > 0.0:
         edge_start(st, int(q[Q.edge_at]))
@@ -221,6 +255,44 @@ def anchor(st, v_wheel: float, v_hat: float, t: float, q) -> None:
         if abs(ratio - 1.0) < q[Q.release_tolerance]:
             st[S.period] *= q[Q.release_growth]
     st[S.v_anchor], st[S.t_anchor] = v_wheel, t
+
+
+def probe_tick(st, mu: float, log_slip: float, t_seen: float, dt: float, v_hat: float, theta: float, p_obs, q) -> float:
+    """One tick of the model test: the high-passed friction ``mu`` and log slip [-] correlated with the probe's
+    dither at ``t_seen`` [s] after its start, over whole periods. A period's measured slope d mu / d ln s is the
+    friction's answer over the slip's (both through the same high-pass, whose gain and phase cancel in the
+    ratio, as does the wheel's lag behind the target); it must be within ``agree_low``..``agree_high`` of the
+    model's (``steady_slope_value`` at the target's centre, v_hat [m/s] and theta_hat) with the slip's answer
+    at least ``probe_follow`` of the dither, in every one of ``probe_periods`` periods. Returns the phase:
+    PROBE while it runs, SEARCH at the first period that disagrees, MODEL after the last agrees."""
+    if t_seen < 0.0:  # a tone wheel's sample from before the test
+        return PROBE
+    w_p = 2.0 * math.pi * q[Q.probe_frequency]
+    period = 1.0 / q[Q.probe_frequency]
+    k = math.floor(t_seen / period)
+    if k > st[S.n_period]:  # a period is complete: judge it
+        m_re, m_im, l_re, l_im = st[S.m_re], st[S.m_im], st[S.l_re], st[S.l_im]
+        l2 = l_re * l_re + l_im * l_im
+        measured = (m_re * l_re + m_im * l_im) / l2 if l2 > 0.0 else 0.0
+        vr = st[S.s_centre] * v_hat
+        model = steady_slope_value(
+            vr, theta, p_obs[MP.mu_c], p_obs[MP.mu_s], p_obs[MP.vs], p_obs[MP.alpha], q[Q.sigma2]
+        )
+        ratio = measured / model if model < 0.0 else 0.0
+        st[S.agreement] = ratio
+        follows = 2.0 * math.sqrt(l2) / period >= q[Q.probe_follow] * q[Q.probe_dither]
+        if not (follows and q[Q.agree_low] <= ratio <= q[Q.agree_high]):
+            return SEARCH
+        if st[S.n_period] + 1.0 >= q[Q.probe_periods]:
+            return MODEL
+        st[S.n_period] = k
+        st[S.m_re] = st[S.m_im] = st[S.l_re] = st[S.l_im] = 0.0
+    c, sn = math.cos(w_p * t_seen) * dt, math.sin(w_p * t_seen) * dt
+    st[S.m_re] += mu * sn
+    st[S.m_im] += mu * c
+    st[S.l_re] += log_slip * sn
+    st[S.l_im] += log_slip * c
+    return PROBE
 
 
 def peak_seeking_step(st, inp, p, out) -> float:
@@ -260,7 +332,8 @@ def peak_seeking_step(st, inp, p, out) -> float:
     mode, t_mode = st[S.release_mode], st[S.t_mode] + dt
     v_wheel = r * omega
     running_away = x1 > 0.0 and -x2 > q[Q.release_slip] * x1  # the wheel past any target: release it now
-    due = mode == HOLD and t - st[S.t_anchor] > st[S.period]
+    # where the model holds its slip is so low that the wheel is the car's speed to within the error of an anchor
+    due = mode == HOLD and t - st[S.t_anchor] > st[S.period] and st[S.probe] != MODEL
     if mode != RELEASE and x1 > q[Q.release_min_speed] and (due or running_away):
         mode, t_mode, st[S.a_w_max], st[S.theta_hold] = RELEASE, 0.0, 0.0, th
     elif mode == RELEASE:
@@ -280,24 +353,53 @@ def peak_seeking_step(st, inp, p, out) -> float:
             st[S.v_hat], st[S.x3_hat] = st[S.v_hat] + st[S.x3_hat], 0.0
     # the friction the wheel gets (eq 10 for mu), high-passed and demodulated by the dither
     mu = -(dv + q[Q.sigma_v] * q[Q.g] * x1) / q[Q.g]
+    slip_hat = longitudinal_slip(x1, x2, 0.0)  # eq 2
+    log_slip = math.log(max(slip_hat, 1e-4))
     # the dither the friction answers: applied over the last tick, or on a tone wheel at the last sample's time
-    phase = 2.0 * math.pi * q[Q.frequency] * (st[ie + E.t_sample] if teeth > 0.0 else st[S.t])
+    t_seen = st[ie + E.t_sample] if teeth > 0.0 else st[S.t]
+    phase = 2.0 * math.pi * q[Q.frequency] * t_seen
+    probe = st[S.probe]
     if mode == HOLD:
         j_low = st[S.j_low] + dt / (q[Q.tau_highpass] + dt) * (mu - st[S.j_low]) if dt > 0.0 else mu
-        slope = st[S.slope] + dt / (q[Q.tau_slope] + dt) * ((mu - j_low) * math.sin(phase) - st[S.slope])
-        delta = min(max(st[S.delta] + q[Q.gain] * slope * dt, q[Q.delta_min]), q[Q.delta_max])
-    else:  # the search holds still while the wheel is released and re-applied
-        j_low, slope, delta = mu, 0.0, st[S.delta]
+        if probe == MODEL:  # the model holds: its optimum is the target, nothing to search
+            slope, delta = 0.0, st[S.delta]
+        else:
+            slope = st[S.slope] + dt / (q[Q.tau_slope] + dt) * ((mu - j_low) * math.sin(phase) - st[S.slope])
+            delta = min(max(st[S.delta] + q[Q.gain] * slope * dt, q[Q.delta_min]), q[Q.delta_max])
+        if probe == PROBE:  # the test's own high-passes, started where it started
+            mu_low = st[S.mu_low] + dt / (q[Q.tau_highpass] + dt) * (mu - st[S.mu_low]) if dt > 0.0 else mu
+            ls_low = st[S.ls_low] + dt / (q[Q.tau_highpass] + dt) * (log_slip - st[S.ls_low]) if dt > 0.0 else log_slip
+            probe = probe_tick(st, mu - mu_low, log_slip - ls_low, t_seen - st[S.t_probe], dt, x1, th, p_obs, q)
+        else:
+            mu_low, ls_low = mu, log_slip
+    else:  # the search holds still while the wheel is released and re-applied; a release ends the model test
+        j_low, slope, delta, mu_low, ls_low = mu, 0.0, st[S.delta], mu, log_slip
+        probe = SEARCH if probe == PROBE else probe
     d_delta = (delta - st[S.delta]) / dt if dt > 0.0 else 0.0
     # the target: the table's slip scaled by the search and the dither, and its derivative (eq 28)
     s_tab, ds_dv, ds_dth = slip_lookup(x1, th, p[P_V_GRID], p[P_THETA_GRID], p[P_PADDED])  # figure 3
-    w = 2.0 * math.pi * q[Q.frequency]
-    arg = delta + q[Q.dither] * math.sin(w * t)
-    s = s_tab * math.exp(arg)
-    ds_dt = math.exp(arg) * (ds_dv * dv + ds_dth * dth) + s * (d_delta + q[Q.dither] * w * math.cos(w * t))
-    if s > q[Q.s_max] or s < q[Q.s_min]:
-        s, ds_dt = min(max(s, q[Q.s_min]), q[Q.s_max]), 0.0
-    slip_hat = longitudinal_slip(x1, x2, 0.0)  # eq 2
+    if probe == MODEL:  # the model's optimum: the lowest slip eq 49 still sees
+        s, ds_dt = q[Q.model_vr] / max(x1, 1e-3), -q[Q.model_vr] * dv / max(x1, 1e-3) ** 2
+        if s > q[Q.s_max]:
+            s, ds_dt = q[Q.s_max], 0.0
+    else:
+        w = 2.0 * math.pi * q[Q.frequency]
+        arg = delta + q[Q.dither] * math.sin(w * t)
+        s = s_tab * math.exp(arg)
+        ds_dt = math.exp(arg) * (ds_dv * dv + ds_dth * dth) + s * (d_delta + q[Q.dither] * w * math.cos(w * t))
+        if s > q[Q.s_max] or s < q[Q.s_min]:
+            s, ds_dt = min(max(s, q[Q.s_min]), q[Q.s_max]), 0.0
+        if probe == PROBE:  # the search's target, moved inside the range by the probe's dither, which it carries
+            a_p, w_p = q[Q.probe_dither], 2.0 * math.pi * q[Q.probe_frequency]
+            c_lo, c_hi = q[Q.s_min] * math.exp(a_p), q[Q.s_max] * math.exp(-a_p)
+            if s > c_hi or s < c_lo:
+                s, ds_dt = min(max(s, c_lo), c_hi), 0.0
+            st[S.s_centre] = s
+            wave = math.exp(a_p * math.sin(w_p * (t - st[S.t_probe])))
+            s, ds_dt = s * wave, wave * ds_dt + s * wave * a_p * w_p * math.cos(w_p * (t - st[S.t_probe]))
+        elif probe == WAIT and mode == HOLD and q[Q.probe_periods] > 0.0 and slip_hat >= q[Q.probe_reach] * s:
+            probe, st[S.t_probe], st[S.n_period] = PROBE, t, 0.0  # the wheel is there: the test starts next tick
+            st[S.m_re] = st[S.m_im] = st[S.l_re] = st[S.l_im] = 0.0
     if mode == SETTLE and (slip_hat > q[Q.reentry] * s or t_mode > q[Q.settle]):
         mode, t_mode = HOLD, 0.0
     # eq 49 unfiltered: the road as it is now; on a slow tooth (a late estimate) the paper's gentler reaching
@@ -313,12 +415,14 @@ def peak_seeking_step(st, inp, p, out) -> float:
     if teeth <= 0.0:
         store_observer_state(st, x0, x1, x2, nu_eq, th_raw, th, omega)
     st[S.t], st[S.delta], st[S.j_low], st[S.slope] = t, delta, j_low, slope
+    st[S.probe], st[S.mu_low], st[S.ls_low] = probe, mu_low, ls_low
     st[S.release_mode], st[S.t_mode], st[S.a_w] = mode, t_mode, a_w
     out[G.z_hat], out[G.v_hat], out[G.x3_hat], out[G.theta_hat], out[G.theta_raw] = x0, x1, x2, th, th_raw
     out[G.e_y], out[G.nu], out[G.nu_eq] = e, nu, nu_eq
     out[G.s_hat], out[G.slip_hat], out[G.sigma] = s, slip_hat, sigma
     out[G.mu_hat], out[G.delta], out[G.slope] = mu, delta, slope
     out[G.scale], out[G.release_mode], out[G.a_w] = scale, mode, a_w
+    out[G.probe], out[G.agreement] = probe, st[S.agreement]
     return pb
 
 
@@ -338,6 +442,7 @@ class PeakSeekingSmc(ObserverFirmware):
             theta_init=c.observer.theta_init,
             g=c.model.g,
             sigma_v=c.model.sigma_v,
+            sigma2=c.model.sigma2,
             teeth=c.sensor.teeth,
             edge_at=self.edge_at(),
         )
