@@ -13,11 +13,14 @@ import pytest
 
 from dbc.base.errors import ConfigError
 from ecu.firmwares.edge_timing import E_SIZE, edge_sample_time, edge_start
-from ecu.firmwares.peak_seeking import HOLD, RELEASE, SETTLE
+from ecu.firmwares.full_state_smc import FullStateSmc, FullStateTuning
+from ecu.firmwares.peak_seeking import HOLD, MODEL, RELEASE, SEARCH, SETTLE, PeakSeekingTuning
+from ecu.interface import load_firmware
 from ecu.scenario import ecu_config
 from tools.loop.brake_budget import max_pressure, speed_floor
-from tools.loop.limits import limit_distance
-from tools.scoreboard.board import case, row_figures, run_row, score_case
+from tools.loop.closed_loop import run_loop
+from tools.loop.limits import limit_distance, oracle
+from tools.scoreboard.board import ORACLE_GAIN, case, row_figures, run_row, score_case
 from vehicle_sim.actuator import ActuatorParams
 from vehicle_sim.sensor import sensor_measure, sensor_state
 
@@ -115,3 +118,42 @@ def test_the_limit_with_an_actuator_bounds_every_firmware_and_the_oracle():
         v = run_row(c, fw).x[:, 1]
         assert np.all(v >= floor[: v.size] - 1e-9), fw
     assert not math.isclose(limit, peak_only, rel_tol=1e-3)  # the budget binds: the first 0.06 s
+
+
+def _probe_result(r) -> float:
+    """The model test's verdict: the phase it left the firmware in (``SEARCH`` or ``MODEL``)."""
+    return float(r.signals["probe"][-1])
+
+
+def test_on_the_papers_lumped_tyre_the_model_test_confirms_the_model_and_the_stop_reaches_the_oracle():
+    """On the paper's own plant the ECU's model is the tyre: the friction's measured slope d mu / d ln s agrees
+    with the model's in every period of the test, the target goes to the model's optimum (s* v_hat =
+    ``model_vr``, far below the table's slip) and the stop is within 3 % of the best constant slip's (the
+    oracle), where the search alone held s_max for the whole stop (28 % past it)."""
+    c = case("dry", "lumped")
+    cal, limits = c.cfg.calibration, c.cfg.limits
+    held = dataclasses.replace(cal, controller=dataclasses.replace(cal.controller, m1=ORACLE_GAIN, m2=ORACLE_GAIN))
+    _, best = oracle(c.cfg, lambda s: FullStateSmc(held, limits, FullStateTuning(constant_slip=s)))
+    r = run_row(c, "peak-seeking")
+    assert _probe_result(r) == MODEL
+    assert 0.6 <= r.signals["agreement"][-1] <= 1.7
+    after = (r.t > 0.3) & (r.x[:, 1] > 5.0)
+    assert np.allclose(r.s_hat[after] * r.signals["v_hat"][after], PeakSeekingTuning().model_vr, rtol=1e-6)
+    assert r.x[-1, 3] <= 1.03 * best
+    assert row_figures(r, cal.controller.tick, c.cfg.v_stop)["lock_time_s"] == 0.0
+
+
+def test_on_the_average_lumped_tyre_the_model_test_rejects_the_model_and_costs_the_search_nothing():
+    """On the average-lumped plant (an interior friction peak the ECU's model does not have) the measured slope
+    is of the other sign or far smaller than the model's: the test ends in its first period, the search goes on
+    as without it, and the stop is the one without the test to within 0.1 %."""
+    c = case("dry", "average")
+    r = run_row(c, "peak-seeking")
+    assert _probe_result(r) == SEARCH
+    assert not 0.6 <= r.signals["agreement"][-1] <= 1.7
+    assert r.t[np.flatnonzero(r.signals["probe"] == SEARCH)[0]] < 0.15
+    cal, limits = c.cfg.calibration, c.cfg.limits
+    untested = load_firmware("peak-seeking", cal, limits, {"probe_periods": 0.0})
+    d0 = run_loop(dataclasses.replace(c.cfg, firmware=untested)).x[-1, 3]
+    assert abs(r.x[-1, 3] - d0) < 1e-3 * d0
+    assert row_figures(r, cal.controller.tick, c.cfg.v_stop)["lock_time_s"] == 0.0
