@@ -44,12 +44,17 @@ How it works, each tick:
    dither demodulated is the one applied at the sample's time, and where the last tooth took longer than
    ``slow_tooth`` eq 30 reaches with the paper's gentler gains (``slow_gain``): the delay grows as the wheel
    slows while the slip's dynamics quicken.
-
-On the paper's lumped plant (steady friction falling with slip, its best slip 0.004-0.008) the search loses to the
-table's slip: the bristles' loading at the start reads as a rising slope and drives delta to ``delta_max``, where s*
-is clamped at ``s_max`` after the dither is added, so the dither is cut off and the search stays at 0.42 for the
-stop. Starting low would reach the oracle there and costs 4 % on the average-lumped plant, whose rows the tuning
-keeps: the evidence and the decision are in docs/decisions.md ("peak-seeking on the paper's lumped plant").
+7. The model test, once a stop (``probe_tick``). On the paper's lumped plant the steady friction falls with slip
+   (its best slip 0.004-0.008) and the search alone loses: the bristles' loading at the start reads as a rising
+   slope and drives it to ``s_max``. But there the ECU's model is the tyre, which the firmware can check: when the
+   slip first reaches ``probe_reach`` of s*, a dither of its own (``probe_dither``, ``probe_frequency``) rides on
+   the search's target (moved inside the range so that the clamp cannot cut it off; the search goes on), and over
+   each whole period the friction's answer over the log slip's is the measured slope d mu / d ln s. Where it is
+   within ``agree_low``..``agree_high`` of the model's steady slope at theta_hat (``ecu.model.steady_slope_value``)
+   in every one of ``probe_periods`` periods, the target becomes the model's optimum, the lowest slip eq 49 sees
+   (s* v_hat = ``model_vr``), with no periodic release (at that slip the wheel is the car's speed to within an
+   anchor's error); at the first period that disagrees the search goes on as if the test had not run. The
+   evidence and the figures: docs/decisions.md ("peak-seeking on the paper's lumped plant").
 """
 
 from __future__ import annotations
