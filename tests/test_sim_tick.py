@@ -1,4 +1,4 @@
-"""One simulator tick (``vehicle_sim.tick.sim_tick``) on the bus and in the closed loop: the same scenario run
+"""One simulator tick (``vehicle_sim.tick.quarter_tick``) on the bus and in the closed loop: the same scenario run
 in-process on the bus and in the compiled closed loop drives the same plant."""
 
 from __future__ import annotations

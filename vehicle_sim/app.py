@@ -61,9 +61,9 @@ def record_fields(sc: SimScenario) -> tuple[tuple[str, ...], dict[str, str]]:
 
 @dataclass
 class SimApp:
-    """The simulator between frames, one ``vehicle_sim.tick.sim_tick`` per tick, of the quarter car or the
-    four-wheel car (``scenario.car``). ``compiled`` runs the tick compiled by numba (the default), False the same
-    source interpreted, for debugging."""
+    """The simulator between frames, one tick of ``vehicle_sim.tick`` (``quarter_tick``, ``car_tick``) per tick, of
+    the quarter car or the four-wheel car (``scenario.car``). ``compiled`` runs the tick compiled by numba (the
+    default), False the same source interpreted, for debugging."""
 
     scenario: SimScenario
     codec: Codec
@@ -120,10 +120,10 @@ class SimApp:
         self._tick(self._st, self._inp, self._p, self._out)  # no advance yet: the sensor's first measurement
 
     @staticmethod
-    def is_cached() -> bool:
-        """Whether the compiled tick (``vehicle_sim.tick.sim_tick``) and the car's record are in the on-disk cache
-        already."""
-        return tick.tick_is_cached() and CarRecord.is_cached()
+    def is_cached(car: bool) -> bool:
+        """Whether the compiled tick of the car (else the quarter car's: ``vehicle_sim.tick``) and the car's record
+        are in the on-disk cache already."""
+        return tick.tick_is_cached(car) and (not car or CarRecord.is_cached())
 
     @property
     def t(self) -> float:
@@ -189,7 +189,7 @@ class SimApp:
 
     def advance(self) -> SimTick:
         """Choose the pressure (the ECU's valid command, else the driver's), integrate one tick and measure the
-        wheel speed at its end (``vehicle_sim.tick.sim_tick``)."""
+        wheel speed at its end (``vehicle_sim.tick``)."""
         sc = self.scenario
         t, t_ns = self.t, self.t_ns()
         self.codec.check_timeouts(t_ns)

@@ -1,8 +1,10 @@
 """The simulator's tick as plain scalar code: the pressure the brake applies, its modulator, the plant over the
 tick and the wheel-speed sensor at the tick's end.
 
-``sim_tick`` is the one tick the simulator runs on the bus (``vehicle_sim.app``) and the closed loop runs in one
-process (``tools.loop.closed_loop``); ``dbc.base.jit`` compiles it, and the interpreted path runs the same source.
+``quarter_tick`` and ``car_tick`` are each model's one tick: the simulator runs it on the bus (``vehicle_sim.app``),
+the closed loops in one process (``tools.loop.closed_loop``, ``tools.loop.car_loop``); ``dbc.base.jit`` compiles
+it, and the interpreted path runs the same source. Two functions, not one that branches on the model, so that the
+quarter car's node loads only the quarter car's compiled tree, not the car's.
 Its state (``SIM_STATE``: the plant's, the sensor's, the actuator's), its inputs (``SIM_INPUTS``), its numbers
 (``SIM_PARAMS``) and its results (``SIM_OUT``) are declared here, by name.
 
@@ -224,16 +226,13 @@ def measured_speed(sn, omega: float, before: float, advance: bool, dt: float, te
 
 
 @per_tick
-def sim_tick(st, inp, p, out) -> None:
-    """One tick of the simulator from ``inp[SI_T]``: the pressure applied (the ECU's command held to [0, driver]
+def quarter_tick(st, inp, p, out) -> None:
+    """One tick of the quarter car from ``inp[SI_T]``: the pressure applied (the ECU's command held to [0, driver]
     while it is in force, else the driver's demand), through the actuator, the plant over the tick with it held
     (zero-order hold), then the sensor's measurement of the new state with its noise. With ``inp[SI_ADVANCE]``
     0, only the sensor's first measurement, of the state as it is. Updates ``st`` (``SIM_STATE``) and ``out``
     (``SIM_OUT``) in place."""
     s, pa = p[P_S], p[P_PA]
-    if s[SP_MODEL] == MODEL_TWO_TRACK:
-        _car_tick(st, inp, p, out)
-        return
     dt = s[SP_DT]
     x = st[S_Z : S_Z + N_STATES]
     advance = inp[SI_ADVANCE] != 0.0
@@ -251,9 +250,11 @@ def sim_tick(st, inp, p, out) -> None:
     out[SO_NEWTON_ITERATIONS] = iters
 
 
-def _car_tick(st, inp, p, out) -> None:
-    """``sim_tick`` of the four-wheel car: each wheel's pressure through its modulator, the driver's steering
-    from the state at the tick's start, the car over the tick, each wheel's sensor at its end."""
+@per_tick
+def car_tick(st, inp, p, out) -> None:
+    """One tick of the four-wheel car, as ``quarter_tick`` is the quarter car's: each wheel's pressure through its
+    modulator, the driver's steering from the state at the tick's start, the car over the tick, each wheel's sensor
+    at its end."""
     s, pa = p[P_S], p[P_PA]
     dt = s[SP_DT]
     x = st[:N_CAR]
@@ -341,10 +342,18 @@ def new_io() -> tuple[np.ndarray, np.ndarray]:
     return inp, np.zeros(len(SIM_OUT))
 
 
+def tick_of(p: SimParams) -> Callable:
+    """The tick of the model ``p`` is for: ``car_tick`` or ``quarter_tick``. One function per model, so that a
+    node or a loop loads (and numba compiles) only its own model's tree."""
+    return car_tick if p[P_S][SP_MODEL] == MODEL_TWO_TRACK else quarter_tick
+
+
 def sim_kernel(st: np.ndarray, p: SimParams, compile: bool = True) -> Callable:
-    """``sim_tick`` compiled (or loaded from the cache) or, for debugging, interpreted: the same source. Run once
-    on a copy of the state ``st`` it will run on, so that it compiles now, never inside a timed loop."""
-    tick = kernel(sim_tick, compile)
+    """The tick of ``p``'s model (``tick_of``) compiled (or loaded from the cache) or, for debugging, interpreted:
+    the same source. Run once on a copy of the state ``st`` it will run on, so that it compiles now, never inside
+    a timed loop."""
+    fn = tick_of(p)
+    tick = kernel(fn, compile)
     inp, out = new_io()
     inp[SI_DRIVER] = 0.0  # a finite pressure: the scratch run integrates
     scratch = st.copy()
@@ -353,10 +362,10 @@ def sim_kernel(st: np.ndarray, p: SimParams, compile: bool = True) -> Callable:
     tick(scratch, inp, p, out)
     reset_workspace(p)  # the run starts from nothing the scratch run left, as the closed loop does
     if compile:
-        mark_cached(sim_tick)
+        mark_cached(fn)
     return tick
 
 
-def tick_is_cached() -> bool:
-    """Whether the compiled tick is in the on-disk cache already."""
-    return is_cached(sim_tick)
+def tick_is_cached(car: bool) -> bool:
+    """Whether the compiled tick of the car (else the quarter car) is in the on-disk cache already."""
+    return is_cached(car_tick if car else quarter_tick)

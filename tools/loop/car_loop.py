@@ -1,5 +1,5 @@
 """The four-wheel car's closed loop in one process, no bus: the simulator's tick of the two-track car
-(``vehicle_sim.tick.sim_tick``, as the simulator on the bus runs it) and the four-wheel ECU's tick
+(``vehicle_sim.tick.car_tick``, as the simulator on the bus runs it) and the four-wheel ECU's tick
 (``ecu.firmware4.ecu_tick4``: the vehicle layer, the firmware on four wheels, the supervisor) with the firmware
 bound into it, the whole stop one compiled call (``dbc.base.jit``).
 
@@ -29,7 +29,7 @@ from vehicle_sim import tick as vt
 from vehicle_sim import two_track
 from vehicle_sim.car_params import WHEELS
 from vehicle_sim.road import PressureProfile, profile_value
-from vehicle_sim.tick import new_io, sim_params, sim_state, sim_tick, wheel_truth
+from vehicle_sim.tick import car_tick, new_io, sim_params, sim_state, wheel_truth
 
 #: The loop's record per tick besides the world's (``CarLoopResult``): time, the ECU's mode, its speed reference and
 #: that reference's error against the true speed [m/s], then each wheel's command [Pa].
@@ -69,7 +69,7 @@ def car_closed_loop(
     sim_in[vt.SI_ADVANCE] = 0.0
     for w in range(4):
         sim_in[vt.SI_NOISE + w] = noise[0, w]
-    sim_tick(sim, sim_in, sim_p, sim_out)  # the sensors' first measurement
+    car_tick(sim, sim_in, sim_p, sim_out)  # the sensors' first measurement
     sim_in[vt.SI_ADVANCE] = 1.0
     for k in range(n_max):
         t = k * dt
@@ -102,7 +102,7 @@ def car_closed_loop(
         v = math.sqrt(sim[two_track.S_VX] ** 2 + sim[two_track.S_VY] ** 2)  # a spinning car's vx is not its speed
         for i in range(n_st):
             world[k, i] = sim[i]
-        sim_tick(sim, sim_in, sim_p, sim_out)
+        car_tick(sim, sim_in, sim_p, sim_out)
         for i in range(sim_out.size):
             world[k, n_st + i] = sim_out[i]
         if v < s[L_V_STOP] or k == n_max - 1:

@@ -41,9 +41,9 @@ from vehicle_sim.tick import (
     SO_OMEGA_MEASURED,
     SO_PB_APPLIED,
     new_io,
+    quarter_tick,
     sim_params,
     sim_state,
-    sim_tick,
     sim_truth,
     sim_wheels,
 )
@@ -147,7 +147,7 @@ def closed_loop(
     """The closed loop from the simulator's state ``sim`` (``vehicle_sim.tick``, updated in place) for up to n_max
     ticks: at each tick the wheel speed the sensor measured (``noise`` [rad/s], (ticks, wheels), sample k on tick
     k; quantized as the bus does, with ``s[L_QUANTIZE]``), the ECU's tick with the firmware bound into it (the
-    supervisor when there is a driver demand), then the simulator's tick (``sim_tick``: the command applied through
+    supervisor when there is a driver demand), then the simulator's tick (``quarter_tick``: the command applied through
     the actuator, the plant over the tick, the next measurement), as the simulator on the bus runs it. Rows
     (``COLUMNS``, then the firmware's signals) go into ``rows``. Returns the number of rows, or -(rows + 1) if the
     plant's integrator failed after them. ``st``, ``es``, ``inp``, ``sig``, ``eo``: the ECU
@@ -161,7 +161,7 @@ def closed_loop(
     sim_in[SI_ADVANCE] = 0.0
     for w in range(wheels):
         sim_in[SI_NOISE + w] = noise[0, w]
-    sim_tick(sim, sim_in, sim_p, sim_out)  # the sensor's first measurement
+    quarter_tick(sim, sim_in, sim_p, sim_out)  # the sensor's first measurement
     sim_in[SI_ADVANCE] = 1.0
     for k in range(n_max):
         t = k * dt
@@ -185,7 +185,7 @@ def closed_loop(
             sim_in[SI_NOISE + w] = noise[k + 1, w]
         sim_in[SI_COMMAND_IN_FORCE] = 1.0 if eo[EO_MODE] == ABS_ACTIVE else 0.0
         sim_in[SI_DRIVER] = profile_value(t, drv_t, drv_v) if s[L_DRIVER] != 0.0 else math.inf
-        sim_tick(sim, sim_in, sim_p, sim_out)
+        quarter_tick(sim, sim_in, sim_p, sim_out)
         row = rows[k]
         row[C_T], row[C_Z], row[C_V], row[C_X3], row[C_DISTANCE] = t, z, v, x3, d
         row[C_THETA], row[C_OMEGA], row[C_PB], row[C_PB_APPLIED] = th, omega, eo[EO_PB_LIMITED], sim_out[SO_PB_APPLIED]

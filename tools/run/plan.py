@@ -96,7 +96,7 @@ def _apps(
     the on-disk cache, once, so that the nodes only load them."""
     car = sc.car is not None
     ecu_cached = FirmwareKernel4(fw).is_cached(car_tick_row) if car else FirmwareKernel(fw).is_cached(ecu_tick_row)
-    compile_here = not args.interpreted and not (SimApp.is_cached() and ecu_cached)
+    compile_here = not args.interpreted and not (SimApp.is_cached(car) and ecu_cached)
     compiled = not args.interpreted and (args.in_process or compile_here)
     try:
         db = load_file()  # parsed once for both (each node has its own codec state)
