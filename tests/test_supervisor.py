@@ -28,54 +28,14 @@ from tools.scoreboard.board import case, run_row
 
 TINY = DATA / "tiny-average.toml"
 
-#: A careless user's firmware, bang-bang on the wheel's deceleration: while the wheel decelerates harder than
-#: DECEL it commands DUMP + DUMP_SHARE x the driver's demand, else BUILD_SHARE x the demand [Pa]
-FIRMWARE = '''"""A careless user's firmware: {what}."""
-
-import numpy as np
-
-from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, Firmware
-
-R, DECEL, DUMP, DUMP_SHARE, BUILD_SHARE = range(5)
+#: A careless user's firmware file, of two classes that share one step (its docstring), by the test's name
+CARELESS = DATA / "careless_firmware.py"
+CLASSES = {"negative": "Negative", "greedy": "Greedy"}
 
 
-def start(st, inp, p):
-    st[0] = inp[I_OMEGA]
-
-
-def step(st, inp, p, out):
-    q, dt = p[0], inp[I_DT]
-    decel = q[R] * (st[0] - inp[I_OMEGA]) / dt if dt > 0.0 else 0.0
-    st[0] = inp[I_OMEGA]
-    out[0] = decel
-    if decel > q[DECEL]:
-        return q[DUMP] + q[DUMP_SHARE] * inp[I_DRIVER_PB]
-    return q[BUILD_SHARE] * inp[I_DRIVER_PB]
-
-
-class Careless(Firmware):
-    STATE = ("omega_prev",)
-    SIGNALS = ("wheel_decel",)
-    start = staticmethod(start)
-    step = staticmethod(step)
-
-    def params(self):
-        return (np.array([self.calibration.model.r, 25.0, {dump}, {dump_share}, {build_share}]),)
-'''
-
-CARELESS = {
-    # dumps by commanding -1e5 Pa: the codec cannot encode it, so the ECU died of it before the clamp
-    "negative": dict(what="it dumps by asking for -1e5 Pa", dump=-1e5, dump_share=0.0, build_share=1.0),
-    # builds by asking for three times the driver's demand
-    "greedy": dict(what="it builds by asking for 3 x the driver's demand", dump=0.0, dump_share=0.2, build_share=3.0),
-}
-
-
-@pytest.mark.parametrize("name", sorted(CARELESS))
+@pytest.mark.parametrize("name", sorted(CLASSES))
 def test_a_command_out_of_bounds_is_held_in_them_counted_and_the_same_in_the_closed_loop(tmp_path, absim, name):
-    fw_file = tmp_path / f"{name}.py"
-    fw_file.write_text(FIRMWARE.format(**CARELESS[name]))
-    spec = f"{fw_file}:Careless"
+    spec = f"{CARELESS}:{CLASSES[name]}"
     out = tmp_path / "run"
     res = absim_run(absim, out, str(TINY), "--in-process", "--firmware", spec)
     assert res.returncode == 0, res.stderr  # the ECU lives: never an unencodable command
