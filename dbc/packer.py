@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+import types
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -214,8 +215,15 @@ class Source:
     def build(self, head: str, name: str) -> tuple[Callable[..., Any], str]:
         """Compile the function ``head`` + lines; returns it and its source."""
         source = "\n".join([head, *self.lines]) + "\n"
-        exec(compile(source, f"<absim packer {name}>", "exec"), self.namespace)  # noqa: S102 - our own source
+        exec(_code(source, f"<absim packer {name}>"), self.namespace)  # noqa: S102 - our own source
         return self.namespace[head.split()[1].split("(")[0]], source
+
+
+@functools.cache
+def _code(source: str, filename: str) -> types.CodeType:
+    """``source`` compiled once per process: every Codec compiles the same few sources (a node's several codecs, a
+    test's many), and a code object, immutable, runs in each namespace it is given."""
+    return compile(source, filename, "exec")
 
 
 class Packer:
