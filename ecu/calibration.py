@@ -145,9 +145,14 @@ class CarCalibration:
     kb_front: float = 1.36  #: brake gain of each front wheel [N m/Pa]
     kb_rear: float = 0.34  #: brake gain of each rear wheel [N m/Pa]
     g: float = 9.81  #: [m/s^2]
+    cog_height: float = 0.50  #: the centre of gravity's height [m]: the load transfer under braking
 
     def __post_init__(self) -> None:
-        check_ranges(self, positive=("mass", "wheelbase", "wheel_radius", "wheel_inertia", "kb_front", "kb_rear", "g"))
+        check_ranges(
+            self,
+            positive=("mass", "wheelbase", "wheel_radius", "wheel_inertia", "kb_front", "kb_rear", "g"),
+            nonnegative=("cog_height",),
+        )
         if not 0.0 < self.cog_to_front < self.wheelbase:
             raise ConfigError(
                 f"cog_to_front ({self.cog_to_front} m) must lie between the axles (0 and {self.wheelbase} m)"
@@ -173,11 +178,16 @@ class VehicleCalibration:
     #: ... and by this more each second [Pa/s]: the default car's front brakes' yaw moment grows by 1.7 kN m/s, the
     #: full split-mu moment in about 1.8 s (docs/car.md, "The yaw-moment build-up limiter")
     yaw_rate: float = 500.0
+    #: each wheel's normal load estimated from the reference's deceleration (``ecu.vehicle_layer.wheel_load``) and
+    #: given to its firmware (``I_LOAD``); off: every wheel keeps its static load
+    load_estimate: bool = True
+    #: the lag of that deceleration, the body's pitch [s] (the default car's, docs/car.md)
+    pitch_lag: float = 0.1
 
     def __post_init__(self) -> None:
         check_ranges(
             self,
-            positive=("a_min", "a_max", "margin", "a_rise", "a_start", "yaw_rate"),
+            positive=("a_min", "a_max", "margin", "a_rise", "a_start", "yaw_rate", "pitch_lag"),
             nonnegative=("yaw_free",),
         )
         if not self.a_min <= self.a_max:
@@ -193,6 +203,9 @@ class Calibration:
     controller: ControllerCalibration = field(default_factory=ControllerCalibration)
     actuator: ActuatorCalibration = field(default_factory=ActuatorCalibration)
     sensor: SensorCalibration = field(default_factory=SensorCalibration)
+    #: the wheel's normal load gained per m/s^2 of the car's deceleration [kg]: a car's front wheels m h / (2 L),
+    #: its rear ones the opposite (``ecu.four_wheel.WheelModels``); 0: a quarter car, whose load does not move
+    load_transfer: float = 0.0
 
     def __post_init__(self) -> None:
         if self.controller.tick / self.observer.max_substep > MAX_SUBSTEPS:

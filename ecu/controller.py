@@ -69,6 +69,14 @@ def control_params(mc: ModelCalibration, cc: ControllerCalibration) -> np.ndarra
     return p
 
 
+def control_at_load(p, fn: float):
+    """The controller's vector ``p`` (``control_params``) for a wheel under the normal load fn [N]: a copy with q
+    = g + fn r^2 / J (eq 12), the one entry that moves with the load."""
+    out = p.copy()
+    out[C.q] = p[C.g] + fn * p[C.r] * p[C.r] / p[C.J]
+    return out
+
+
 def control(
     x: tuple[float, float, float],
     theta: float,

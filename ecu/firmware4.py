@@ -32,7 +32,7 @@ from ecu.firmware import (
 )
 from ecu.firmwares.speed_reference import R
 from ecu.four_wheel import PerWheel
-from ecu.interface import I_DRIVER_PB, I_DT, I_OMEGA, I_PB_APPLIED, INPUTS, VEHICLE, V
+from ecu.interface import I_DRIVER_PB, I_DT, I_LOAD, I_OMEGA, I_PB_APPLIED, INPUTS, VEHICLE, V
 from ecu.supervisor import (
     ABS_ACTIVE,
     CLAMP_HIGH,
@@ -49,18 +49,20 @@ from ecu.vehicle_layer import (
     VP,
     WHEELS,
     fastest_wheel,
+    load_decel_step,
     reference_error,
     reference_start,
     reference_step,
     vehicle_layer,
     vehicle_params,
+    wheel_load,
 )
 
 #: The tick's own state: whether the firmware has started, the ticks and wheels whose command the supervisor
 #: clamped up to 0 and down to the driver's demand (``ecu.supervisor.hold_in``), the last commands sent [Pa] (four,
-#: in ``WHEELS``' order), the reference's state and the yaw limiter's allowance (``ecu.vehicle_layer``). ``ES4`` is its
-#: index table.
-ECU_STATE4 = ("started", "clamped_low", "clamped_high", "pb_cmd", "reference", "yaw_allow")
+#: in ``WHEELS``' order), the reference's state, the yaw limiter's allowance and the deceleration the load estimate
+#: follows [m/s^2] (``ecu.vehicle_layer``). ``ES4`` is its index table.
+ECU_STATE4 = ("started", "clamped_low", "clamped_high", "pb_cmd", "reference", "yaw_allow", "load_decel")
 ES4_SIZES = {"pb_cmd": len(WHEELS), "reference": REFERENCE_SIZE}
 ES4 = indices(ECU_STATE4, ES4_SIZES)
 
@@ -132,6 +134,9 @@ def ecu_tick4(
         else:
             veh[V.v_ref] = reference_step(es, ES4.reference, omega, dt, p_veh)
         veh[V.a_ref] = es[ES4.reference + R.a_ref]
+        es[ES4.load_decel] = load_decel_step(es[ES4.load_decel], veh[V.a_ref], dt, p_veh)
+        for w in range(4):
+            inp[w, I_LOAD] = wheel_load(w, es[ES4.load_decel], p_veh)
         fw4_step(st, inp, veh, p, sig, wo[WO.pb_control])
         for w in range(4):
             wo[WO.pb_limited, w] = wo[WO.pb_control, w]
@@ -198,7 +203,10 @@ class FirmwareKernel4(FirmwareKernel):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.p_veh = vehicle_params(self.fw.vehicle, [cal.model.r for cal in self.fw.calibrations])
+        cals = self.fw.calibrations
+        self.p_veh = vehicle_params(
+            self.fw.vehicle, [c.model.r for c in cals], [c.model.Fn for c in cals], [c.load_transfer for c in cals]
+        )
 
     @property
     def bind(self) -> dict[str, Callable]:

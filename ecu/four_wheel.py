@@ -37,24 +37,30 @@ from ecu.vehicle_layer import WHEELS
 
 class WheelModels(NamedTuple):
     """What the ECU is flashed with about each wheel of its car, in ``WHEELS``' order: the static normal load [N],
-    the brake gain [N m/Pa], the wheel's inertia [kg m^2] and rolling radius [m]."""
+    the brake gain [N m/Pa], the wheel's inertia [kg m^2] and rolling radius [m], and the load it gains per m/s^2
+    of the car's deceleration [kg] (0: none)."""
 
     load: tuple[float, float, float, float]
     kb: tuple[float, float, float, float]
     J: tuple[float, float, float, float]
     r: tuple[float, float, float, float]
+    transfer: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     @classmethod
     def of(cls, car: CarCalibration) -> WheelModels:
         """The wheels of the car the ECU is flashed for: each front wheel carries half of m g b / L, each rear one
-        half of m g a / L (a, b: the centre of gravity behind the front axle and ahead of the rear one)."""
+        half of m g a / L (a, b: the centre of gravity behind the front axle and ahead of the rear one), and under
+        a deceleration d each front wheel half of m d h / L more, each rear one as much less (Gillespie's axle
+        loads, as the car's: docs/car.md)."""
         front = car.mass * car.g * (car.wheelbase - car.cog_to_front) / car.wheelbase / 2.0
         rear = car.mass * car.g * car.cog_to_front / car.wheelbase / 2.0
+        transfer = car.mass * car.cog_height / car.wheelbase / 2.0
         return cls(
             load=(front, front, rear, rear),
             kb=(car.kb_front, car.kb_front, car.kb_rear, car.kb_rear),
             J=(car.wheel_inertia,) * 4,
             r=(car.wheel_radius,) * 4,
+            transfer=(transfer, transfer, -transfer, -transfer),
         )
 
 
@@ -62,13 +68,13 @@ def wheel_calibrations(
     base: Calibration, wheels: WheelModels, given: Sequence[str] = ()
 ) -> tuple[Calibration, Calibration, Calibration, Calibration]:
     """Each wheel's calibration: ``base`` with its model's m, kb, J and r from the car (m = 4 load / g, so that the
-    model's normal load m g / 4 is the wheel's own), but for the model keys ``given`` (set in ``[ecu.model]``:
-    a mis-calibrated ECU), which stay the base's on every wheel."""
+    model's normal load m g / 4 is the wheel's own) and its load transfer, but for the model keys ``given`` (set in
+    ``[ecu.model]``: a mis-calibrated ECU), which stay the base's on every wheel."""
     out = []
     for w in range(len(WHEELS)):
         values = {"m": 4.0 * wheels.load[w] / base.model.g, "kb": wheels.kb[w], "J": wheels.J[w], "r": wheels.r[w]}
         model = dataclasses.replace(base.model, **{k: v for k, v in values.items() if k not in given})
-        out.append(dataclasses.replace(base, model=model))
+        out.append(dataclasses.replace(base, model=model, load_transfer=wheels.transfer[w]))
     return tuple(out)
 
 

@@ -42,9 +42,11 @@ from ecu.calibration import Calibration, VehicleCalibration
 from ecu.supervisor import SupervisorLimits
 from ecu.vectors import indices
 
-#: What a firmware gets each tick, by name (``I_*``).
-INPUTS = ("tick", "dt", "omega", "driver_pb", "pb_applied", "z", "v", "x3", "theta", "dtheta")
-I_TICK, I_DT, I_OMEGA, I_DRIVER_PB, I_PB_APPLIED, I_Z, I_V, I_X3, I_THETA, I_DTHETA = range(len(INPUTS))
+#: What a firmware gets each tick, by name (``I_*``). ``load`` is the wheel's normal load [N] as a car's vehicle layer
+#: estimates it under load transfer (``ecu.vehicle_layer.wheel_load``); 0 where nobody estimates it (a quarter car,
+#: or the estimate off): a firmware then uses the load it was flashed with.
+INPUTS = ("tick", "dt", "omega", "driver_pb", "pb_applied", "z", "v", "x3", "theta", "dtheta", "load")
+I_TICK, I_DT, I_OMEGA, I_DRIVER_PB, I_PB_APPLIED, I_Z, I_V, I_X3, I_THETA, I_DTHETA, I_LOAD = range(len(INPUTS))
 
 #: The built-in firmwares by short name (``absim ecu --firmware NAME``, ``absim bench control``).
 BUILTIN = {

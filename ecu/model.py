@@ -87,6 +87,26 @@ def observer_gain(c: ModelCalibration, gamma: float) -> np.ndarray:
     return np.array([top[0], top[1], r * bottom - top[1]])
 
 
+def observer_gain_parts(c: ModelCalibration, gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``observer_gain`` as a function of the normal load Fn: Gl(Fn) = G0 + G1 / Fn + G2 Fn, returned as (G0, G1,
+    G2). In eqs 37-41 Fn enters A21, A22 and D2 linearly, so L = D1 / D2 goes as 1 / Fn, A21 L not at all and A22
+    linearly: a car's ECU moves the gain with the wheel's load under load transfer without solving eqs 40/41
+    afresh."""
+    if not gamma < 0.0:
+        raise ConfigError(f"the observer's gamma must be negative (eq 40), got {gamma}")
+    g, r, J, s12 = c.g, c.r, c.J, c.sigma1 + c.sigma2
+    A11 = np.array([[0.0, -1.0], [g * c.sigma0, -g * (c.sigma_v + s12)]])  # eq 37
+    A12 = np.array([r, g * s12 * r])
+    a21 = np.array([-r * c.sigma0 / J, r * s12 / J])  # A21 / Fn
+    L1 = np.array([-1.0, -g * c.sigma1]) * J / (r * c.sigma1)  # L Fn (eq 38: D1 / D2)
+    top1 = A11 @ L1 - L1 * gamma  # the part of "top" in 1 / Fn; A12 the rest
+    bottom0 = -c.sigma_w / J + a21 @ L1 - gamma  # the part of "bottom" without Fn; -r^2 s12 / J Fn the rest
+    G0 = np.array([A12[0], A12[1], r * bottom0 - A12[1]])
+    G1 = np.array([top1[0], top1[1], -top1[1]])
+    G2 = np.array([0.0, 0.0, -(r**3) * s12 / J])
+    return G0, G1, G2
+
+
 def sliding_poles(c: ModelCalibration) -> np.ndarray:
     """Eigenvalues of the observer's reduced-order sliding motion, eq 47: -sigma0/sigma1 and -sigma_v g."""
     return np.array([-c.sigma0 / c.sigma1, -c.sigma_v * c.g])

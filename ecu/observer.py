@@ -32,6 +32,7 @@ from ecu.model import (
     linear_model,
     model_values,
     observer_gain,
+    observer_gain_parts,
 )
 from ecu.vectors import indices, pack
 
@@ -52,10 +53,13 @@ class ObserverOutput(NamedTuple):
 
 
 #: The flat parameter vector (``ObserverDesign.p``): the model's (eqs 32-34 and the friction that eq 49 divides
-#: by, ``ecu.model.MODEL_PARAMS``), then the gain of eqs 40/41 and the observer's tuning.
+#: by, ``ecu.model.MODEL_PARAMS``), then the gain of eqs 40/41 and the observer's tuning; then what moves with the
+#: wheel's normal load (``at_load``): the load the rest is for [N], the slopes of A[2, 0], A[2, 2] and D[2] in it
+#: [1/(N s) ...] and the gain's parts (``ecu.model.observer_gain_parts``).
 OBSERVER_TUNING = ("k", "delta", "tau_eq", "tau_theta", "z_guard", "vr_guard", "theta_min", "theta_max", "max_substep")
-OBSERVER_PARAMS = (*MODEL_PARAMS, "gl", *OBSERVER_TUNING)
-OBSERVER_SIZES = {**MODEL_SIZES, "gl": 3}
+OBSERVER_LOAD = ("fn", "da20", "da22", "dd2", "gl0", "gl1", "gl2")
+OBSERVER_PARAMS = (*MODEL_PARAMS, "gl", *OBSERVER_TUNING, *OBSERVER_LOAD)
+OBSERVER_SIZES = {**MODEL_SIZES, "gl": 3, "gl0": 3, "gl1": 3, "gl2": 3}
 P = indices(OBSERVER_PARAMS, OBSERVER_SIZES)
 NO_MATRICES = (-1.0,) + (math.nan,) * 19  #: the substep matrices of an h no step has (nothing kept yet)
 
@@ -81,11 +85,32 @@ class ObserverDesign:
         for name, value in (("A", A), ("B", B), ("C", C), ("D", D), ("Gl", Gl)):
             object.__setattr__(self, name, value)
         tuning = {n: getattr(self.cal, n) for n in OBSERVER_TUNING}
-        p = pack(OBSERVER_PARAMS, {**model_values(self.model), "gl": Gl, **tuning}, OBSERVER_SIZES)
+        m = self.model
+        dq = m.r**2 / m.J  # q = g + Fn r^2 / J (eq 12) per newton of load
+        G0, G1, G2 = observer_gain_parts(m, self.cal.gamma)
+        load = dict(
+            fn=m.Fn, da20=-dq * m.sigma0, da22=-dq * (m.sigma1 + m.sigma2), dd2=dq * m.sigma1, gl0=G0, gl1=G1, gl2=G2
+        )
+        p = pack(OBSERVER_PARAMS, {**model_values(m), "gl": Gl, **tuning, **load}, OBSERVER_SIZES)
         p.setflags(write=False)
         object.__setattr__(self, "p", p)
         object.__setattr__(self, "_p", tuple(p.tolist()))  # Python floats: indexing them is cheap in the ECU
         object.__setattr__(self, "_last", [NO_MATRICES])  # the matrices of the last step (a steady rate reuses them)
+
+
+def at_load(p, fn: float):
+    """The observer's parameter vector ``p`` for a wheel under the normal load fn [N] instead of the one it was
+    flashed for: a copy with the entries that move with the load (q of eq 12 in A's and D's last rows, the gain of
+    eqs 40/41) for fn. The load of a car's wheel under load transfer (``ecu.vehicle_layer.wheel_load``)."""
+    out = p.copy()
+    d = fn - p[P.fn]
+    out[P.a + 6] = p[P.a + 6] + p[P.da20] * d
+    out[P.a + 8] = p[P.a + 8] + p[P.da22] * d
+    out[P.d + 2] = p[P.d + 2] + p[P.dd2] * d
+    for i in range(3):
+        out[P.gl + i] = p[P.gl0 + i] + p[P.gl1 + i] / fn + p[P.gl2 + i] * fn
+    out[P.fn] = fn
+    return out
 
 
 def substep_count(dt: float, max_substep: float) -> int:

@@ -27,6 +27,11 @@ off by calibration (``ecu.calibration.VehicleCalibration``).
   follows the low-mu wheel's dumps, as a GMA modulates it. The numbers are pressures of the car's own brake (as a
   real ECU's bar/s, calibrated per car; docs/car.md derives the default car's). It never raises a command: a
   firmware that dumps still dumps.
+- Load estimate. Under braking the load moves to the front axle, by m d h / L at a deceleration d (Gillespie's
+  axle loads, as the car's: docs/car.md); a wheel flashed with its static load alone reads the front tyre's
+  extra force as a road of more friction and the rear's missing force as less. Each wheel's load is estimated
+  from the reference's slope, lagged by the body's pitch (``load_decel_step``, ``wheel_load``), and given to its
+  firmware as ``I_LOAD``. The lateral transfer is not estimated: the ECU has no lateral accelerometer.
 """
 
 from __future__ import annotations
@@ -42,8 +47,9 @@ from ecu.vectors import indices, pack
 
 #: The vehicle layer's numbers (``vehicle_params``), by name: each part on (1) or off (0); the reference's slope
 #: bounds [m/s^2], its margin [-], its rise bound and its slope at the start [m/s^2]; the yaw limiter's front
-#: pressure difference allowed at once [Pa] and its growth [Pa/s]; the four wheels' radii [m] (the ECU's
-#: calibration), from VP.r_fl in ``WHEELS``' order.
+#: pressure difference allowed at once [Pa] and its growth [Pa/s]; the load estimate's switch and its pitch lag
+#: [s]; the four wheels' radii [m], static loads [N] and load gained per m/s^2 of deceleration [kg] (the ECU's
+#: calibration), each from VP.r_fl, VP.fn_fl, VP.dfn_fl in ``WHEELS``' order.
 VEHICLE_PARAMS = (
     "reference",
     "select_low_rear",
@@ -55,10 +61,20 @@ VEHICLE_PARAMS = (
     "a_start",
     "yaw_free",
     "yaw_rate",
+    "load_estimate",
+    "pitch_lag",
     "r_fl",
     "r_fr",
     "r_rl",
     "r_rr",
+    "fn_fl",
+    "fn_fr",
+    "fn_rl",
+    "fn_rr",
+    "dfn_fl",
+    "dfn_fr",
+    "dfn_rl",
+    "dfn_rr",
 )
 VP = indices(VEHICLE_PARAMS)
 
@@ -148,16 +164,44 @@ def vehicle_layer(cmd, control, driver_pb: float, dt: float, p_veh, st, i: int, 
             cmd[W_FR], yaw_flags[W_FR] = fr, 1.0
 
 
+#: the least load the estimate gives a wheel, as a fraction of its static load [-]: a rear wheel's load that the
+#: estimate would take to 0 (a deceleration past what the car's tyres give) still has a model
+LOAD_FLOOR = 0.1
+
+
+def load_decel_step(decel: float, a_ref: float, dt: float, p_veh) -> float:
+    """The deceleration the loads follow [m/s^2] after dt [s], from its last value ``decel``: the reference's
+    slope a_ref [m/s^2] through the body's pitch lag (first order, implicit Euler; the car's loads follow its
+    acceleration so, docs/car.md)."""
+    return decel + dt / (p_veh[VP.pitch_lag] + dt) * (a_ref - decel)
+
+
+def wheel_load(w: int, decel: float, p_veh) -> float:
+    """Wheel w's normal load [N] at the deceleration ``decel`` [m/s^2] (``load_decel_step``): its static load plus
+    its share of the transfer, m d h / (2 L) onto each front wheel and off each rear one, never below
+    ``LOAD_FLOOR`` of the static load; 0 (the firmware's flashed load) where the estimate is off."""
+    if p_veh[VP.load_estimate] == 0.0:
+        return 0.0
+    static = p_veh[VP.fn_fl + w]
+    return max(static + p_veh[VP.dfn_fl + w] * decel, LOAD_FLOOR * static)
+
+
 def reference_error(v_ref: float, v_true: float) -> float:
     """The reference's error v_ref - v_true [m/s]; NaN where the true speed is not known (a bus)."""
     return v_ref - v_true if math.isfinite(v_true) else math.nan
 
 
-def vehicle_params(cal: VehicleCalibration, radii: Sequence[float]) -> np.ndarray:
+def vehicle_params(
+    cal: VehicleCalibration,
+    radii: Sequence[float],
+    loads: Sequence[float] = (0.0,) * 4,
+    transfers: Sequence[float] = (0.0,) * 4,
+) -> np.ndarray:
     """The vehicle layer's numbers (``VEHICLE_PARAMS``, read-only) from its calibration and the four wheels' radii
-    [m] in ``WHEELS``' order."""
+    [m], static loads [N] and load transfers [kg per m/s^2] in ``WHEELS``' order."""
     named = {name: float(getattr(cal, name)) for name in VEHICLE_PARAMS[: VP.r_fl]}
-    named.update({f"r_{w}": float(r) for w, r in zip(WHEELS, radii, strict=True)})
+    for key, values in (("r", radii), ("fn", loads), ("dfn", transfers)):
+        named.update({f"{key}_{w}": float(v) for w, v in zip(WHEELS, values, strict=True)})
     p = pack(VEHICLE_PARAMS, named)
     p.setflags(write=False)
     return p

@@ -144,6 +144,20 @@ def test_a_symmetric_car_on_a_uniform_road_brakes_straight(tmp_path):
     assert np.nanmax(np.abs(r["v_ref_error"])) < 2.0
 
 
+def test_the_papers_observer_smc_on_the_car_keeps_each_wheels_speed_estimate_with_the_load_estimate(tmp_path):
+    """A 100 km/h stop on dry, the compiled closed loop: with the vehicle layer's load estimate each wheel's observer
+    follows the car's speed (front v_hat within 1.5 m/s of it at 2 s) and the rear ones find the dry road; flashed
+    with the static loads alone (``load_estimate = false``) the front observers read the load moved onto them as
+    friction and their v_hat falls far below the car's, and the rear ones read ice."""
+    text = '[vehicle]\nmodel = "two-track"\nv0 = 27.78\n[road]\ntheta = 1.0\n[end]\nt_max = 2\n'
+    for estimate, front_error, rear_theta in ((True, (0.0, 1.5), (0.5, 2.0)), (False, (5.0, 30.0), (4.0, 6.0))):
+        r = _car_loop(tmp_path, text + f"[ecu.vehicle]\nload_estimate = {str(estimate).lower()}\n")
+        error = r.world["vx"][-1] - r.signals["v_hat"][-1, :2]
+        assert np.all((front_error[0] < error) & (error < front_error[1])), (estimate, error)
+        theta = r.signals["theta_hat"][r["t"] == 1.5][0, 2:]
+        assert np.all((rear_theta[0] <= theta) & (theta <= rear_theta[1])), (estimate, theta)
+
+
 def test_split_mu_without_the_driver_yaws_to_the_high_side(tmp_path):
     """Dry left, icy right, the steering wheel held straight: the car yaws left, towards the dry side."""
     r = _car_loop(

@@ -139,3 +139,48 @@ def test_the_vehicle_calibration_refuses_what_cannot_stand():
         VehicleCalibration(yaw_free=-1.0)
     with pytest.raises(ConfigError, match="a_min"):
         VehicleCalibration(a_min=5.0, a_max=2.0)
+
+
+def test_each_wheels_load_estimate_is_its_static_load_plus_the_transfer_of_the_lagged_deceleration():
+    """The default car flashed into the ECU (ecu.four_wheel.WheelModels): at a steady deceleration d the front axle
+    carries m g b / L + m d h / L (the car's own load transfer, docs/car.md), the four loads sum to m g, the estimate
+    follows the reference's slope through the pitch lag, and off by calibration it gives every wheel's firmware 0
+    (its flashed load)."""
+    from ecu.calibration import CarCalibration
+    from ecu.four_wheel import WheelModels
+    from ecu.vehicle_layer import load_decel_step, wheel_load
+
+    car = CarCalibration()
+    wheels = WheelModels.of(car)
+    p = vehicle_params(VehicleCalibration(), [R] * 4, wheels.load, wheels.transfer)
+    m, g, h, L, a = car.mass, car.g, car.cog_height, car.wheelbase, car.cog_to_front
+    d = 8.0
+    loads = [wheel_load(w, d, p) for w in range(4)]
+    assert loads[0] + loads[1] == pytest.approx(m * g * (L - a) / L + m * d * h / L, rel=1e-12)
+    assert sum(loads) == pytest.approx(m * g, rel=1e-12)
+    assert wheel_load(2, 100.0, p) == pytest.approx(0.1 * wheels.load[2])  # the floor: never a lifted wheel
+    decel = 0.0
+    for _ in range(100):  # 0.1 s, one pitch lag: 1 - 1/e of the step (implicit Euler: a little less)
+        decel = load_decel_step(decel, d, DT, p)
+    assert 0.62 * d < decel < 0.64 * d
+    off = vehicle_params(VehicleCalibration(load_estimate=False), [R] * 4, wheels.load, wheels.transfer)
+    assert [wheel_load(w, d, off) for w in range(4)] == [0.0] * 4
+
+
+def test_the_observer_and_controller_at_a_load_are_the_ones_flashed_for_that_load():
+    """ecu.observer.at_load and ecu.controller.control_at_load move what the load enters (q of eq 12, the gain of
+    eqs 40/41) to the load given: the same vectors as an observer and a controller designed for it, within
+    rounding."""
+    import dataclasses
+
+    from ecu.calibration import ControllerCalibration, ModelCalibration, ObserverCalibration
+    from ecu.controller import control_at_load, control_params
+    from ecu.observer import ObserverDesign, at_load
+
+    flashed = ModelCalibration(m=4.0 * 4919.0 / 9.81)
+    loaded = dataclasses.replace(flashed, m=4.0 * 6500.0 / 9.81)
+    obs, cc = ObserverCalibration(), ControllerCalibration()
+    got = at_load(ObserverDesign(flashed, obs).p, loaded.Fn)
+    np.testing.assert_allclose(got, ObserverDesign(loaded, obs).p, rtol=1e-12, atol=1e-9)
+    got = control_at_load(control_params(flashed, cc), loaded.Fn)
+    np.testing.assert_allclose(got, control_params(loaded, cc), rtol=1e-14)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from dbc.base.slip import longitudinal_slip
 from ecu.calibration import Calibration
-from ecu.controller import control_law, control_params
+from ecu.controller import control_at_load, control_law, control_params
 from ecu.firmwares.observer_base import (
     OBSERVER_STATE,
     ObserverFirmware,
@@ -19,8 +19,8 @@ from ecu.firmwares.observer_base import (
     power_up,
     store_observer_state,
 )
-from ecu.interface import I_DT, I_OMEGA, I_PB_APPLIED
-from ecu.observer import observer_stage
+from ecu.interface import I_DT, I_LOAD, I_OMEGA, I_PB_APPLIED
+from ecu.observer import P, at_load, observer_stage
 from ecu.slip_table import SlipTable, slip_lookup
 from ecu.supervisor import SupervisorLimits
 from ecu.vectors import indices, pack, parts
@@ -50,15 +50,24 @@ def observer_smc_start(st, inp, p) -> None:
 def observer_smc_step(st, inp, p, out) -> float:
     """Advance the observer by dt [s] to the wheel speed omega [rad/s] under the command in force (eq 35 in
     implicit substeps, eqs 48-49), look up the optimal slip and its gradient (figure 3), and compute the next
-    command (eq 30). dt = 0 (the first tick) runs the controller on the initial estimate."""
-    p_obs = p[P_OBSERVER]
+    command (eq 30). dt = 0 (the first tick) runs the controller on the initial estimate. On a car the observer
+    and eq 30 are for the wheel's load as the vehicle layer estimates it (``I_LOAD``), where that is not the one
+    flashed (docs/decisions.md, "The wheel's load on a car")."""
+    fn, p_obs = inp[I_LOAD], p[P_OBSERVER]
+    if fn > 0.0 and fn != p_obs[P.fn]:
+        return observer_smc_tick(st, inp, p, at_load(p_obs, fn), control_at_load(p[P_CONTROL], fn), out)
+    return observer_smc_tick(st, inp, p, p_obs, p[P_CONTROL], out)
+
+
+def observer_smc_tick(st, inp, p, p_obs, p_ctl, out) -> float:
+    """``observer_smc_step`` with the observer's vector p_obs and the controller's p_ctl."""
     omega, u = inp[I_OMEGA], inp[I_PB_APPLIED]
     x0, x1, x2, nu_eq, th_raw, th, e, nu, _, dv, _, dth = observer_stage(
         *observer_state(st), omega, u, inp[I_DT], p_obs
     )
     s, ds_dv, ds_dth = slip_lookup(x1, th, p[P_V_GRID], p[P_THETA_GRID], p[P_PADDED])  # figure 3 at (v_hat, theta_hat)
     ds_dt = ds_dv * dv + ds_dth * dth  # chain rule for eq 28
-    pb, pb_unlimited, sigma = control_law(x0, x1, x2, th, s, ds_dt, p[P_CONTROL])
+    pb, pb_unlimited, sigma = control_law(x0, x1, x2, th, s, ds_dt, p_ctl)
     store_observer_state(st, x0, x1, x2, nu_eq, th_raw, th, omega)
     out[G.z_hat], out[G.v_hat], out[G.x3_hat], out[G.theta_hat], out[G.theta_raw] = x0, x1, x2, th, th_raw
     out[G.e_y], out[G.nu], out[G.nu_eq] = e, nu, nu_eq
