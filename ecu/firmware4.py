@@ -124,6 +124,7 @@ def ecu_tick4(
     if computed:
         omega = inp[:, I_OMEGA]
         dt = inp[0, I_DT]
+        v_prev = es[ES4.reference + R.v_ref]
         if es[ES4.started] == 0.0:
             for w in range(4):
                 inp[w, I_DT], inp[w, I_PB_APPLIED] = 0.0, 0.0
@@ -134,7 +135,7 @@ def ecu_tick4(
         else:
             veh[V.v_ref] = reference_step(es, ES4.reference, omega, dt, p_veh)
         veh[V.a_ref] = es[ES4.reference + R.a_ref]
-        es[ES4.load_decel] = load_decel_step(es[ES4.load_decel], veh[V.a_ref], dt, p_veh)
+        es[ES4.load_decel] = load_decel_step(es[ES4.load_decel], v_prev, veh[V.v_ref], dt, p_veh)
         for w in range(4):
             inp[w, I_LOAD] = wheel_load(w, es[ES4.load_decel], p_veh)
         fw4_step(st, inp, veh, p, sig, wo[WO.pb_control])

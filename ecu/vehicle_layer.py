@@ -30,7 +30,7 @@ off by calibration (``ecu.calibration.VehicleCalibration``).
 - Load estimate. Under braking the load moves to the front axle, by m d h / L at a deceleration d (Gillespie's
   axle loads, as the car's: docs/car.md); a wheel flashed with its static load alone reads the front tyre's
   extra force as a road of more friction and the rear's missing force as less. Each wheel's load is estimated
-  from the reference's slope, lagged by the body's pitch (``load_decel_step``, ``wheel_load``), and given to its
+  from the reference's fall, lagged by the body's pitch (``load_decel_step``, ``wheel_load``), and given to its
   firmware as ``I_LOAD``. The lateral transfer is not estimated: the ECU has no lateral accelerometer.
 """
 
@@ -169,11 +169,16 @@ def vehicle_layer(cmd, control, driver_pb: float, dt: float, p_veh, st, i: int, 
 LOAD_FLOOR = 0.1
 
 
-def load_decel_step(decel: float, a_ref: float, dt: float, p_veh) -> float:
-    """The deceleration the loads follow [m/s^2] after dt [s], from its last value ``decel``: the reference's
-    slope a_ref [m/s^2] through the body's pitch lag (first order, implicit Euler; the car's loads follow its
-    acceleration so, docs/car.md)."""
-    return decel + dt / (p_veh[VP.pitch_lag] + dt) * (a_ref - decel)
+def load_decel_step(decel: float, v_prev: float, v_ref: float, dt: float, p_veh) -> float:
+    """The deceleration the loads follow [m/s^2] after dt [s] (none: ``decel`` as it is), from its last value
+    ``decel``: the speed reference's fall from v_prev to v_ref [m/s] over dt, within [0, a_max], through the
+    body's pitch lag (first order, implicit Euler; the car's loads follow its acceleration so, docs/car.md). Not
+    the reference's slope a_ref: that is measured only when a wheel re-joins the reference, and stays at its
+    start value while the fastest wheel never leaves it (a lightly braked rear wheel on ice)."""
+    if dt <= 0.0:
+        return decel
+    fall = min(max((v_prev - v_ref) / dt, 0.0), p_veh[VP.a_max])
+    return decel + dt / (p_veh[VP.pitch_lag] + dt) * (fall - decel)
 
 
 def wheel_load(w: int, decel: float, p_veh) -> float:

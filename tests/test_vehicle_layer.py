@@ -144,7 +144,7 @@ def test_the_vehicle_calibration_refuses_what_cannot_stand():
 def test_each_wheels_load_estimate_is_its_static_load_plus_the_transfer_of_the_lagged_deceleration():
     """The default car flashed into the ECU (ecu.four_wheel.WheelModels): at a steady deceleration d the front axle
     carries m g b / L + m d h / L (the car's own load transfer, docs/car.md), the four loads sum to m g, the estimate
-    follows the reference's slope through the pitch lag, and off by calibration it gives every wheel's firmware 0
+    follows the reference's fall through the pitch lag, and off by calibration it gives every wheel's firmware 0
     (its flashed load)."""
     from ecu.calibration import CarCalibration
     from ecu.four_wheel import WheelModels
@@ -159,10 +159,13 @@ def test_each_wheels_load_estimate_is_its_static_load_plus_the_transfer_of_the_l
     assert loads[0] + loads[1] == pytest.approx(m * g * (L - a) / L + m * d * h / L, rel=1e-12)
     assert sum(loads) == pytest.approx(m * g, rel=1e-12)
     assert wheel_load(2, 100.0, p) == pytest.approx(0.1 * wheels.load[2])  # the floor: never a lifted wheel
-    decel = 0.0
-    for _ in range(100):  # 0.1 s, one pitch lag: 1 - 1/e of the step (implicit Euler: a little less)
-        decel = load_decel_step(decel, d, DT, p)
+    decel, v = 0.0, 30.0
+    for _ in range(100):  # the reference falling at d for 0.1 s, one pitch lag: 1 - 1/e of d (implicit Euler: less)
+        decel = load_decel_step(decel, v, v - d * DT, DT, p)
+        v -= d * DT
     assert 0.62 * d < decel < 0.64 * d
+    assert load_decel_step(decel, v, v + 1.0, DT, p) < decel  # a reference that rises is no deceleration
+    assert load_decel_step(decel, v, v, 0.0, p) == decel  # no time, no change
     off = vehicle_params(VehicleCalibration(load_estimate=False), [R] * 4, wheels.load, wheels.transfer)
     assert [wheel_load(w, d, off) for w in range(4)] == [0.0] * 4
 
