@@ -134,7 +134,8 @@ SIM_PARAMS = (
 )
 P_S, P_PP, P_PA, P_TH_TIMES, P_TH_VALUES, P_CV, P_EDGES, P_STARTS, P_XS, P_VALUES, P_PATH, P_DP = range(12)
 P_MAT, P_PIV, P_KEY, P_STEP = range(12, 16)  #: the workspace's four arrays
-SimParams = tuple[np.ndarray, ...]  #: ``SIM_PARAMS``' vectors, in that order
+QUARTER_PARAMS = P_TH_VALUES + 1  #: the quarter car's are the first five: its tick reads no other
+SimParams = tuple[np.ndarray, ...]  #: ``SIM_PARAMS``' vectors, in that order (the quarter car's first five alone)
 
 
 def _read_only(a: np.ndarray) -> np.ndarray:
@@ -160,22 +161,20 @@ def sim_params(
     _read_only(pa)
     named = {"s": s, "pp": plant_params_of(plant), "pa": pa, "th_times": theta.times, "th_values": theta.values}
     if car is None:
-        empty = _read_only(np.zeros(0))
-        named |= {k: empty for k in ("cv", "xs", "values", "path", "dp")}
-        named |= {"edges": empty, "starts": _read_only(np.zeros(1, dtype=np.int64))}
-        named |= {"mat": np.zeros((0, 0)), "piv": np.zeros(0, dtype=np.int64), "key": np.zeros(0), "step": np.zeros(0)}
-    else:
-        cp = car.car
-        s[SP_R], s[SP_MODEL] = cp.wheel_radius, MODEL_TWO_TRACK
-        s[SP_O_ACTUATOR], s[SP_N_ACTUATOR] = C_SENSOR + 4 * N_SENSOR, act.size
-        s[SP_O_DRIVER] = C_SENSOR + 4 * N_SENSOR + 4 * act.size
-        s[SP_STEER], s[SP_SW0] = float(car.steer), car.sw
-        road = car.road
-        named |= {"cv": car_vector(cp), "edges": road.edges, "starts": road.starts}
-        named |= {"xs": road.xs, "values": road.values}
-        named |= {"path": _read_only(car.lane.vector())}
-        named |= {"dp": _read_only(driver_vector(car.driver, cp.steering_ratio, cp.wheelbase, dt))}
-        named |= dict(zip(("mat", "piv", "key", "step"), newton_workspace()))
+        # the quarter car's tick reads only the first QUARTER_PARAMS: each array more is one more to pass per call
+        _read_only(s)
+        return tuple(named[name] for name in SIM_PARAMS[:QUARTER_PARAMS])
+    cp = car.car
+    s[SP_R], s[SP_MODEL] = cp.wheel_radius, MODEL_TWO_TRACK
+    s[SP_O_ACTUATOR], s[SP_N_ACTUATOR] = C_SENSOR + 4 * N_SENSOR, act.size
+    s[SP_O_DRIVER] = C_SENSOR + 4 * N_SENSOR + 4 * act.size
+    s[SP_STEER], s[SP_SW0] = float(car.steer), car.sw
+    road = car.road
+    named |= {"cv": car_vector(cp), "edges": road.edges, "starts": road.starts}
+    named |= {"xs": road.xs, "values": road.values}
+    named |= {"path": _read_only(car.lane.vector())}
+    named |= {"dp": _read_only(driver_vector(car.driver, cp.steering_ratio, cp.wheelbase, dt))}
+    named |= dict(zip(("mat", "piv", "key", "step"), newton_workspace()))
     _read_only(s)
     return tuple(named[name] for name in SIM_PARAMS)
 
@@ -331,7 +330,7 @@ def wheel_truth(st, p, w: int) -> tuple:
 
 def reset_workspace(p: SimParams) -> None:
     """Forget what the car's integrator kept (``two_track.newton_workspace``): the next step starts afresh."""
-    if p[P_KEY].size:  # the quarter car has none
+    if len(p) > P_KEY:  # the quarter car has none
         p[P_KEY][:] = newton_workspace()[2]
 
 
